@@ -1,0 +1,1 @@
+"""The onboard companion: MAVLink link, EKF disturbance observer, MPC, missions."""

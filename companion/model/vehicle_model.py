@@ -1,0 +1,118 @@
+"""The companion's own model of the vehicle (eq. 1 of the LMPC/NMPC paper), identified, never the plant's truth.
+
+Frames: world ENU (z up), body FLU. Euler angles are intrinsic Z-Y-X (roll about x, pitch about y, yaw about z),
+so with yaw 0 a positive pitch accelerates towards +x and a positive roll towards -y.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+GRAVITY_MPS2 = 9.80665
+_PACKAGED = Path(__file__).resolve().parent.parent / "vehicle_models"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class AttitudeAxis(_Strict):
+    """First-order attitude response t_dot = (k * t_cmd - t) / tau, identified from a step response."""
+
+    tau_s: float = Field(gt=0.0, le=2.0)
+    gain: float = Field(gt=0.0, le=2.0)
+
+
+class VehicleLimits(_Strict):
+    max_tilt_rad: float = Field(default=0.6, gt=0.0, lt=1.5)
+    min_thrust_n: float = Field(default=0.0, ge=0.0)
+    max_thrust_n: float = Field(gt=0.0)
+    max_speed_mps: float = Field(default=10.0, gt=0.0)
+
+
+class VehicleModel(_Strict):
+    name: str
+    mass_kg: float = Field(gt=0.0, le=100.0)
+    hover_thrust: float = Field(gt=0.05, lt=1.0, description="normalised thrust that hovers (MPC_THR_HOVER)")
+    roll: AttitudeAxis
+    pitch: AttitudeAxis
+    yaw: AttitudeAxis
+    drag_lin_n_per_mps: tuple[float, float, float] = Field(description="linear drag per world axis, N/(m/s)")
+    limits: VehicleLimits
+
+    @field_validator("drag_lin_n_per_mps")
+    @classmethod
+    def _drag_non_negative(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if any(c < 0.0 or not np.isfinite(c) for c in v):
+            raise ValueError("drag coefficients must be finite and >= 0")
+        return v
+
+    @property
+    def max_thrust_full_n(self) -> float:
+        """Thrust at normalised 1.0, from the linear thrust map T = thrust_norm * m g / hover_thrust."""
+        return self.mass_kg * GRAVITY_MPS2 / self.hover_thrust
+
+    def thrust_n_to_norm(self, thrust_n: float) -> float:
+        """Newtons to the autopilot's normalised thrust, clipped to [0, 1]."""
+        return float(np.clip(thrust_n / self.max_thrust_full_n, 0.0, 1.0))
+
+    def thrust_norm_to_n(self, thrust_norm: float) -> float:
+        return float(thrust_norm) * self.max_thrust_full_n
+
+    @property
+    def tau_s(self) -> np.ndarray:
+        return np.array([self.roll.tau_s, self.pitch.tau_s, self.yaw.tau_s])
+
+    @property
+    def gain(self) -> np.ndarray:
+        return np.array([self.roll.gain, self.pitch.gain, self.yaw.gain])
+
+    @property
+    def drag(self) -> np.ndarray:
+        return np.asarray(self.drag_lin_n_per_mps, dtype=float)
+
+
+def load_vehicle_model(name_or_path: str | Path) -> VehicleModel:
+    """Load a vehicle model by packaged name (``default_quad``) or path; errors name the field."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = _PACKAGED / f"{name_or_path}.yaml"
+    with open(path, encoding="utf-8") as fh:
+        data = yaml.safe_load(fh)
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a vehicle model must be a YAML mapping")
+    return VehicleModel.model_validate(data)
+
+
+def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Body FLU -> world ENU rotation matrix for Z-Y-X Euler angles."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def dynamics_enu(
+    model: VehicleModel, state: np.ndarray, att_cmd_rad: np.ndarray, thrust_n: float, dist_enu_n: np.ndarray
+) -> np.ndarray:
+    """Eq. 1: state [p(3), v(3), roll, pitch, yaw] in ENU -> its time derivative.
+
+    ``att_cmd_rad`` is [roll_cmd, pitch_cmd, yaw_cmd]; ``dist_enu_n`` the disturbance force held constant.
+    """
+    v = state[3:6]
+    att = state[6:9]
+    body_z_enu = rotation_zyx(att[0], att[1], att[2])[:, 2]
+    acc = (body_z_enu * thrust_n - model.drag * v + dist_enu_n) / model.mass_kg
+    acc[2] -= GRAVITY_MPS2
+    att_dot = (model.gain * np.asarray(att_cmd_rad) - att) / model.tau_s
+    return np.concatenate([v, acc, att_dot])

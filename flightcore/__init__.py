@@ -1,0 +1,1 @@
+"""What plant and companion share: frame conversions, PX4 constants, run-log conventions."""
