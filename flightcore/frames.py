@@ -6,6 +6,8 @@ Quaternions are scalar-first ``[w, x, y, z]`` and rotate body vectors into the w
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -18,20 +20,26 @@ _R_FLU_TO_FRD = Rotation.from_matrix(_FRD_TO_FLU)
 
 def ned_to_enu(vec_ned: np.ndarray) -> np.ndarray:
     """Vector (or rows of vectors) from NED to ENU."""
-    return np.asarray(vec_ned, dtype=float) @ _NED_TO_ENU.T
+    v = np.asarray(vec_ned, dtype=float)
+    if v.ndim == 1:
+        return np.array([v[1], v[0], -v[2]])
+    return v @ _NED_TO_ENU.T
 
 
 def enu_to_ned(vec_enu: np.ndarray) -> np.ndarray:
     """Vector (or rows of vectors) from ENU to NED (the map is its own inverse)."""
-    return np.asarray(vec_enu, dtype=float) @ _NED_TO_ENU.T
+    return ned_to_enu(vec_enu)
 
 
 def frd_to_flu(vec_frd: np.ndarray) -> np.ndarray:
-    return np.asarray(vec_frd, dtype=float) @ _FRD_TO_FLU.T
+    v = np.asarray(vec_frd, dtype=float)
+    if v.ndim == 1:
+        return np.array([v[0], -v[1], -v[2]])
+    return v @ _FRD_TO_FLU.T
 
 
 def flu_to_frd(vec_flu: np.ndarray) -> np.ndarray:
-    return np.asarray(vec_flu, dtype=float) @ _FRD_TO_FLU.T
+    return frd_to_flu(vec_flu)
 
 
 def wxyz_to_rotation(q_wxyz: np.ndarray) -> Rotation:
@@ -45,26 +53,47 @@ def rotation_to_wxyz(rot: Rotation) -> np.ndarray:
     return q if q[0] >= 0.0 else -q
 
 
+_S = math.sqrt(0.5)
+
+
 def quat_frd_ned_to_flu_enu(q_frd_to_ned_wxyz: np.ndarray) -> np.ndarray:
-    """Attitude body FRD -> NED (MAVLink) into body FLU -> ENU (z-up)."""
-    rot = _R_NED_TO_ENU * wxyz_to_rotation(q_frd_to_ned_wxyz) * _R_FLU_TO_FRD
-    return rotation_to_wxyz(rot)
+    """Attitude body FRD -> NED (MAVLink) into body FLU -> ENU (z-up).
+
+    q_enu = a * q * b with a the NED->ENU half turn about (1, 1, 0)/sqrt 2 and b the FLU->FRD half turn
+    about x, multiplied out (this runs on every message, so no Rotation objects here).
+    """
+    w, x, y, z = (float(c) for c in q_frd_to_ned_wxyz)
+    q = np.array([-(w + z), -(x + y), y - x, z - w]) * _S
+    return q if q[0] >= 0.0 else -q
 
 
 def quat_flu_enu_to_frd_ned(q_flu_to_enu_wxyz: np.ndarray) -> np.ndarray:
-    """Attitude body FLU -> ENU (z-up) into body FRD -> NED (MAVLink)."""
-    rot = _R_NED_TO_ENU.inv() * wxyz_to_rotation(q_flu_to_enu_wxyz) * _R_FLU_TO_FRD.inv()
-    return rotation_to_wxyz(rot)
+    """Attitude body FLU -> ENU (z-up) into body FRD -> NED; both half turns are their own inverses."""
+    return quat_frd_ned_to_flu_enu(q_flu_to_enu_wxyz)
 
 
 def euler_zyx_from_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw (rad), intrinsic Z-Y-X, of a body->world quaternion."""
-    yaw, pitch, roll = wxyz_to_rotation(q_wxyz).as_euler("ZYX")
+    """Roll, pitch, yaw (rad), intrinsic Z-Y-X, of a unit body->world quaternion."""
+    w, x, y, z = (float(c) for c in q_wxyz)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return np.array([roll, pitch, yaw])
 
 
 def wxyz_from_euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    return rotation_to_wxyz(Rotation.from_euler("ZYX", [yaw, pitch, roll]))
+    cr, sr = math.cos(roll / 2.0), math.sin(roll / 2.0)
+    cp, sp = math.cos(pitch / 2.0), math.sin(pitch / 2.0)
+    cy, sy = math.cos(yaw / 2.0), math.sin(yaw / 2.0)
+    q = np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+    return q if q[0] >= 0.0 else -q
 
 
 def wrap_pi(angle_rad: float | np.ndarray) -> float | np.ndarray:

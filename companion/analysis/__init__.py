@@ -1,0 +1,1 @@
+"""Flight analysis: metrics (pure functions) and the summary of a run log."""

@@ -1,0 +1,63 @@
+"""From a heading-free plan input to the command sent: tilt clip, eq. 3 back-rotation, eq. 9, thrust map.
+
+Every controller and every fallback level goes through :func:`command_from_plan_input`, so one place
+guarantees that the commanded tilt and thrust respect the limits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.control.types import ResolvedLimits
+from companion.control.yaw import world_from_hf
+from companion.model.vehicle_model import VehicleModel
+
+
+def clip_tilt(roll_rad: float, pitch_rad: float, max_tilt_rad: float) -> tuple[float, float]:
+    """Scale (roll, pitch) into the disc of radius max_tilt.
+
+    For Z-Y-X Euler angles cos(tilt) = cos(roll) cos(pitch) and tilt <= hypot(roll, pitch) (spherical
+    Pythagoras), so the disc bounds the true tilt; eq. 3 is a rotation, so it preserves the disc.
+    """
+    norm = float(np.hypot(roll_rad, pitch_rad))
+    if norm > max_tilt_rad:
+        scale = max_tilt_rad / norm
+        return roll_rad * scale, pitch_rad * scale
+    return roll_rad, pitch_rad
+
+
+def compensate_thrust(thrust_z_n: float, roll_rad: float, pitch_rad: float, max_tilt_rad: float) -> float:
+    """Eq. 9: T / (cos(roll) cos(pitch)) with the current attitude, the factor capped at the tilt limit."""
+    cos_product = max(float(np.cos(roll_rad) * np.cos(pitch_rad)), float(np.cos(max_tilt_rad)))
+    return thrust_z_n / cos_product
+
+
+def command_from_plan_input(
+    model: VehicleModel,
+    limits: ResolvedLimits,
+    u_plan: np.ndarray,
+    att_now_rad: np.ndarray,
+    yaw_cmd_rad: float,
+) -> tuple[np.ndarray, float, float]:
+    """Plan input [roll_cmd_hf, pitch_cmd_hf, thrust_z_n] + current attitude -> (att_cmd, thrust_n, norm).
+
+    The back-rotation of eq. 3 uses the current yaw, the heading in which the plan's frame was defined.
+    Non-finite inputs give non-finite outputs (callers test ``np.isfinite`` and fall back).
+    """
+    roll_hf, pitch_hf = clip_tilt(float(u_plan[0]), float(u_plan[1]), limits.max_tilt_rad)
+    roll_cmd, pitch_cmd = world_from_hf(roll_hf, pitch_hf, float(att_now_rad[2]))
+    thrust = compensate_thrust(float(u_plan[2]), float(att_now_rad[0]), float(att_now_rad[1]), limits.max_tilt_rad)
+    if np.isfinite(thrust):
+        thrust = float(np.clip(thrust, limits.min_thrust_n, limits.max_thrust_n))
+    att_cmd = np.array([roll_cmd, pitch_cmd, float(yaw_cmd_rad)])
+    thrust_norm = model.thrust_n_to_norm(thrust) if np.isfinite(thrust) else float("nan")
+    return att_cmd, thrust, thrust_norm
+
+
+def within_limits(limits: ResolvedLimits, att_cmd_rad: np.ndarray, thrust_n: float, thrust_norm: float) -> bool:
+    """The contract every output must meet before it goes on the wire."""
+    if not (np.all(np.isfinite(att_cmd_rad)) and np.isfinite(thrust_n) and np.isfinite(thrust_norm)):
+        return False
+    tilt_ok = np.hypot(att_cmd_rad[0], att_cmd_rad[1]) <= limits.max_tilt_rad * (1.0 + 1e-9)
+    thrust_ok = limits.min_thrust_n - 1e-9 <= thrust_n <= limits.max_thrust_n + 1e-9
+    return bool(tilt_ok and thrust_ok and 0.0 <= thrust_norm <= 1.0)

@@ -1,0 +1,174 @@
+"""What goes on the wire when the MPC cannot be trusted this tick.
+
+Levels, tried in order until one gives a finite command within limits:
+
+0. the primary controller's solution (accepted status, finite, within the solve-time budget);
+1. the shifted previous plan: the last accepted plan's input for this tick, while it lasts;
+2. an LQR hover at the position held when the chain first left level 0 (DARE gain of the same hover
+   linearisation and weights as the LMPC, saturated);
+3. level hover: roll = pitch = 0, thrust = m g (through the thrust map), yaw held.
+
+Triggers: a status not in ``cfg.accepted_statuses`` (max_iter, infeasible, error, ...), a non-finite
+output, a solve slower than ``cfg.solve_budget_fraction`` of the sample time, an exception in the solver.
+Every output passes the same clip-and-check (``within_limits``); each level is counted. A fallback output
+keeps the primary's status, iterations and (if finite) prediction for the log, else empty (0, 3) arrays.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from companion.control.commands import command_from_plan_input, within_limits
+from companion.control.linear_model import HoverLinearModel, lqr_gain
+from companion.control.types import Controller, ControlOutput, MpcConfig, ReferenceWindow
+from companion.control.yaw import hf_from_world
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
+
+LEVEL_NAMES = {0: "primary", 1: "shifted_plan", 2: "lqr_hover", 3: "level_hover"}
+
+
+def _as_floats(value: object, size: int) -> np.ndarray:
+    """The input as a float vector of ``size``, or all NaN if it is not one (the levels then skip it)."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return np.full(size, np.nan)
+    return arr if arr.shape == (size,) else np.full(size, np.nan)
+
+
+class FallbackChain:
+    """Wraps a primary Controller; itself satisfies the Controller protocol so the app calls only this."""
+
+    def __init__(self, primary: Controller, model: VehicleModel, cfg: MpcConfig) -> None:
+        self.primary = primary
+        self.model = model
+        self.cfg = cfg
+        self.name = f"{primary.name}+fallback"
+        self.dt_s = primary.dt_s
+        self.horizon_steps = primary.horizon_steps
+        self.limits = cfg.limits(model)
+        self.budget_s = cfg.solve_budget_s
+        self.lin = HoverLinearModel.build(model, primary.dt_s)
+        w = cfg.weights
+        self.k_lqr = lqr_gain(self.lin.a, self.lin.b, w.q_diag, w.r_diag)
+        self.counts = dict.fromkeys(LEVEL_NAMES, 0)
+        self.last_reason = ""
+        self._tick = 0
+        self._plan: np.ndarray | None = None
+        self._plan_tick = 0
+        self._hold_pos: np.ndarray | None = None
+        self._yaw_hold: float | None = None
+
+    def reset(self) -> None:
+        self.primary.reset()
+        self._plan = None
+        self._hold_pos = None
+        self._yaw_hold = None
+
+    def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
+        self._tick += 1
+        out, reason = self._primary(x0, dist_enu_n, ref)
+        x0, dist = _as_floats(x0, 9), _as_floats(dist_enu_n, 3)
+        if not reason:
+            self._plan = np.array(out.predicted_inputs, dtype=float, copy=True)
+            self._plan_tick = self._tick
+            self._hold_pos = None
+            self._yaw_hold = float(out.att_cmd_rad[2])
+            return self._finish(out, 0, "")
+        base = out if out is not None else self._empty_output()
+        if not (np.all(np.isfinite(base.predicted_pos_enu_m)) and np.all(np.isfinite(base.predicted_inputs))):
+            base.predicted_pos_enu_m, base.predicted_inputs = np.empty((0, 3)), np.empty((0, 3))
+        for level, attempt in ((1, self._shifted_plan), (2, self._lqr_hover), (3, self._level_hover)):
+            cmd = attempt(x0, dist)
+            if cmd is None:
+                continue
+            att_cmd, thrust_n, thrust_norm, note = cmd
+            if within_limits(self.limits, att_cmd, thrust_n, thrust_norm):
+                base.att_cmd_rad, base.thrust_n, base.thrust_norm = att_cmd, thrust_n, thrust_norm
+                return self._finish(base, level, reason + note)
+            reason += f"; {LEVEL_NAMES[level]} gave no valid command"
+        raise AssertionError("level hover must always be valid")  # m g is inside the checked thrust range
+
+    # --- levels ----------------------------------------------------------------------------------------
+
+    def _primary(self, x0: object, dist: object, ref: ReferenceWindow) -> tuple[ControlOutput | None, str]:
+        t0 = time.perf_counter()
+        try:
+            out = self.primary.solve(x0, dist, ref)
+        except Exception as exc:  # the solver must never take the vehicle down with it
+            return None, f"exception in {self.primary.name}: {type(exc).__name__}: {exc}"
+        wall = time.perf_counter() - t0
+        solve_time = out.solve_time_s if np.isfinite(out.solve_time_s) else wall
+        if out.status not in self.cfg.accepted_statuses:
+            return out, f"status {out.status}"
+        if not out.is_finite or not np.all(np.isfinite(out.predicted_inputs)):
+            return out, "non-finite output"
+        if solve_time > self.budget_s:
+            return out, f"solve time {solve_time * 1e3:.3f} ms over budget {self.budget_s * 1e3:.3f} ms"
+        if not within_limits(self.limits, out.att_cmd_rad, out.thrust_n, out.thrust_norm):
+            return out, "output outside limits"
+        return out, ""
+
+    def _yaw(self, x0: np.ndarray) -> float:
+        if self._yaw_hold is None:
+            self._yaw_hold = float(x0[8]) if np.isfinite(x0[8]) else 0.0
+        return self._yaw_hold
+
+    def _shifted_plan(self, x0: np.ndarray, dist: np.ndarray) -> tuple | None:
+        if self._plan is None:
+            return None
+        k = self._tick - self._plan_tick
+        if k >= self._plan.shape[0]:
+            return None
+        att_cmd, thrust_n, thrust_norm = command_from_plan_input(
+            self.model, self.limits, self._plan[k], x0[6:9], self._yaw(x0)
+        )
+        return att_cmd, thrust_n, thrust_norm, f"; plan step {k}/{self._plan.shape[0]}"
+
+    def _lqr_hover(self, x0: np.ndarray, dist: np.ndarray) -> tuple | None:
+        if not np.all(np.isfinite(x0)):
+            return None
+        note = ""
+        if not np.all(np.isfinite(dist)):
+            dist, note = np.zeros(3), "; disturbance ignored (non-finite)"
+        if self._hold_pos is None:
+            self._hold_pos = x0[:3].copy()
+        roll_hf, pitch_hf = hf_from_world(x0[6], x0[7], x0[8])
+        xi = np.array([*x0[:6], roll_hf, pitch_hf])
+        xi_hover, u_hover = self.lin.hover_state_input(self._hold_pos, dist)
+        u = u_hover - self.k_lqr @ (xi - xi_hover)
+        att_cmd, thrust_n, thrust_norm = command_from_plan_input(self.model, self.limits, u, x0[6:9], self._yaw(x0))
+        return att_cmd, thrust_n, thrust_norm, f"; holding {np.round(self._hold_pos, 3).tolist()}{note}"
+
+    def _level_hover(self, x0: np.ndarray, dist: np.ndarray) -> tuple:
+        thrust_n = float(np.clip(self.model.mass_kg * GRAVITY_MPS2, self.limits.min_thrust_n, self.limits.max_thrust_n))
+        att_cmd = np.array([0.0, 0.0, self._yaw(x0)])
+        return att_cmd, thrust_n, self.model.thrust_n_to_norm(thrust_n), ""
+
+    # --- bookkeeping -----------------------------------------------------------------------------------
+
+    def _empty_output(self) -> ControlOutput:
+        return ControlOutput(
+            att_cmd_rad=np.zeros(3),
+            thrust_n=0.0,
+            thrust_norm=0.0,
+            predicted_pos_enu_m=np.empty((0, 3)),
+            predicted_inputs=np.empty((0, 3)),
+            status="error",
+            solver_iterations=0,
+            solve_time_s=float("nan"),
+            controller=self.primary.name,
+        )
+
+    def _finish(self, out: ControlOutput, level: int, reason: str) -> ControlOutput:
+        if not within_limits(self.limits, out.att_cmd_rad, out.thrust_n, out.thrust_norm):
+            raise AssertionError(f"fallback level {level} produced an invalid command")
+        out.fallback_level = level
+        out.fallback_reason = reason
+        if level:
+            out.controller = f"{self.primary.name}:{LEVEL_NAMES[level]}"
+        self.counts[level] += 1
+        self.last_reason = reason
+        return out

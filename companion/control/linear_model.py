@@ -1,0 +1,157 @@
+"""Eq. 1 linearised at hover in the heading-free frame (eq. 3-6) and discretised once by ZOH.
+
+State xi_L = [p_enu(3), v_enu(3), roll_hf, pitch_hf], input u_L = [roll_cmd_hf, pitch_cmd_hf, thrust_z_n]
+where thrust_z_n is the vertical thrust component (eq. 9 restores the tilted magnitude). Positions and
+velocities stay in world ENU: with the tilt expressed in {hf} the small-angle acceleration is
+a = [g pitch_hf, -g roll_hf, T/m - g] (minus drag, plus d/m), independent of yaw. The LMPC and the LQR
+hover fallback share this model and its helpers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from companion.control.yaw import hf_from_world
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
+
+NX = 8
+NU = 3
+IX_POS = slice(0, 3)
+IX_VEL = slice(3, 6)
+IX_ATT = slice(6, 8)  # roll_hf, pitch_hf
+IU_ATT = slice(0, 2)
+IU_THRUST = 2
+_MIN_LIFT_FRACTION = 0.05  # a demanded vertical force below 5 % of the weight is trimmed at that value
+
+
+def continuous_hover_model(model: VehicleModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A_c, B_c, Bd_c) of the hover linearisation; Bd_c maps a world force (N) into the state rate."""
+    m = model.mass_kg
+    drag = model.drag
+    a = np.zeros((NX, NX))
+    b = np.zeros((NX, NU))
+    bd = np.zeros((NX, 3))
+    a[IX_POS, IX_VEL] = np.eye(3)
+    a[IX_VEL, IX_VEL] = -np.diag(drag) / m
+    a[3, 7] = GRAVITY_MPS2  # pitch_hf tilts thrust towards +x
+    a[4, 6] = -GRAVITY_MPS2  # roll_hf tilts thrust towards -y
+    for i, axis in enumerate((model.roll, model.pitch)):
+        a[6 + i, 6 + i] = -1.0 / axis.tau_s
+        b[6 + i, i] = axis.gain / axis.tau_s
+    b[5, IU_THRUST] = 1.0 / m
+    bd[IX_VEL, :] = np.eye(3) / m
+    return a, b, bd
+
+
+def zoh(a_c: np.ndarray, b_c: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation through the augmented matrix exponential."""
+    n, m = b_c.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = a_c
+    aug[:n, n:] = b_c
+    phi = scipy.linalg.expm(aug * dt_s)
+    return phi[:n, :n], phi[:n, n:]
+
+
+@dataclass(frozen=True)
+class HoverLinearModel:
+    """Discrete x[k+1] = A x[k] + B u[k] + Bd (d + gravity force), built once at start-up."""
+
+    model: VehicleModel
+    dt_s: float
+    a_c: np.ndarray
+    b_c: np.ndarray
+    bd_c: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    bd: np.ndarray
+
+    @classmethod
+    def build(cls, model: VehicleModel, dt_s: float) -> HoverLinearModel:
+        if not (np.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"dt_s: must be finite and > 0, got {dt_s}")
+        a_c, b_c, bd_c = continuous_hover_model(model)
+        a, b_both = zoh(a_c, np.hstack([b_c, bd_c]), dt_s)
+        return cls(model, dt_s, a_c, b_c, bd_c, a, b_both[:, :NU], b_both[:, NU:])
+
+    def gravity_force_n(self) -> np.ndarray:
+        return np.array([0.0, 0.0, -self.model.mass_kg * GRAVITY_MPS2])
+
+    def affine_term(self, dist_enu_n: np.ndarray) -> np.ndarray:
+        """Bd (d + m g_vec): the constant forcing of the discrete model, disturbance held over the horizon."""
+        return self.bd @ (np.asarray(dist_enu_n, dtype=float) + self.gravity_force_n())
+
+    def trim(
+        self, vel_enu_mps: np.ndarray, acc_enu_mps2: np.ndarray, dist_enu_n: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Heading-free attitude (..., 2) and vertical thrust (...) that give ``acc`` at ``vel`` under ``d``.
+
+        Inverts the linear model's acceleration row by row: the feed-forward of the "full" reference mode,
+        and the disturbance-compensating hover of both modes (vel = acc = 0).
+        """
+        m = self.model.mass_kg
+        force = m * np.asarray(acc_enu_mps2, dtype=float) + self.model.drag * np.asarray(vel_enu_mps, dtype=float)
+        force -= np.asarray(dist_enu_n, dtype=float)
+        att_hf = np.empty((*force.shape[:-1], 2))
+        att_hf[..., 0] = force[..., 1] * (-1.0 / (m * GRAVITY_MPS2))
+        att_hf[..., 1] = force[..., 0] * (1.0 / (m * GRAVITY_MPS2))
+        return att_hf, force[..., 2] + m * GRAVITY_MPS2
+
+    def exact_trim(
+        self, vel_enu_mps: np.ndarray, acc_enu_mps2: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Trim of eq. 1 itself, with the command sent through eq. 3 at ``yaw_rad`` and eq. 9.
+
+        Returns (att_hf (..., 2), thrust_z_n (...), residual_n (..., 3)) where the residual is the force
+        eq. 1 produces at that trim minus what the hover linearisation predicts there. Adding it to the
+        disturbance makes :meth:`trim` return exactly this attitude, so linear model and eq. 1 agree.
+        """
+        m = self.model.mass_kg
+        force = m * np.asarray(acc_enu_mps2, dtype=float) + self.model.drag * np.asarray(vel_enu_mps, dtype=float)
+        force -= np.asarray(dist_enu_n, dtype=float)
+        force[..., 2] = np.maximum(force[..., 2] + m * GRAVITY_MPS2, _MIN_LIFT_FRACTION * m * GRAVITY_MPS2)
+        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        x_head = c * force[..., 0] + s * force[..., 1]  # the demanded force in the heading frame
+        y_head = -s * force[..., 0] + c * force[..., 1]
+        norm = np.linalg.norm(force, axis=-1)
+        # body z = [sin(pitch) cos(roll), -sin(roll), cos(pitch) cos(roll)] in the heading frame
+        roll = np.arcsin(-y_head / norm)
+        pitch = np.arctan2(x_head, force[..., 2])
+        att_hf = np.empty((*force.shape[:-1], 2))
+        att_hf[..., 0], att_hf[..., 1] = hf_from_world(roll, pitch, yaw_rad)
+        m_g = m * GRAVITY_MPS2
+        residual = force.copy()
+        residual[..., 0] -= m_g * att_hf[..., 1]
+        residual[..., 1] += m_g * att_hf[..., 0]
+        residual[..., 2] = 0.0
+        return att_hf, force[..., 2], residual
+
+    def attitude_command_for(self, att_hf_now: np.ndarray, att_hf_next: np.ndarray) -> np.ndarray:
+        """Command that moves the first-order attitude from ``now`` to ``next`` in one step (exact in ZOH)."""
+        a_att = np.diag(self.a[IX_ATT, IX_ATT])
+        b_att = np.diag(self.b[IX_ATT, IU_ATT])
+        return (np.asarray(att_hf_next) - a_att * np.asarray(att_hf_now)) * (1.0 / b_att)
+
+    def hover_state_input(self, pos_enu_m: np.ndarray, dist_enu_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The equilibrium (xi, u) that holds ``pos`` against a constant disturbance."""
+        att_hf, thrust_z = self.trim(np.zeros(3), np.zeros(3), dist_enu_n)
+        xi = np.concatenate([np.asarray(pos_enu_m, dtype=float), np.zeros(3), att_hf])
+        gains = np.array([self.model.roll.gain, self.model.pitch.gain])
+        u = np.concatenate([att_hf / gains, [thrust_z]])
+        return xi, u
+
+
+def dare_terminal(a: np.ndarray, b: np.ndarray, q_diag: np.ndarray, r_diag: np.ndarray) -> np.ndarray:
+    """P of the discrete algebraic Riccati equation of (A, B, Q, R)."""
+    p = scipy.linalg.solve_discrete_are(a, b, np.diag(q_diag), np.diag(r_diag))
+    return 0.5 * (p + p.T)
+
+
+def lqr_gain(a: np.ndarray, b: np.ndarray, q_diag: np.ndarray, r_diag: np.ndarray) -> np.ndarray:
+    """K of u = -K x for the infinite-horizon discrete LQR of the same weights as the MPC."""
+    p = dare_terminal(a, b, q_diag, r_diag)
+    r = np.diag(r_diag)
+    return np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)

@@ -1,0 +1,277 @@
+"""Controller-agnostic types shared by the LMPC, the NMPC and the fallback chain.
+
+Frames: world ENU, body FLU, Euler Z-Y-X [roll, pitch, yaw] in rad. State vectors handed to a controller are
+``x0 = [p_enu_m(3), v_enu_mps(3), roll, pitch, yaw]``.
+
+Config types are pydantic dataclasses so that a YAML block or a typo'd value fails with the field's name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+from pydantic import ConfigDict, Field, ValidationInfo, field_validator
+from pydantic.dataclasses import dataclass as pydantic_dataclass
+
+from companion.model.vehicle_model import VehicleModel
+
+_STRICT = ConfigDict(extra="forbid", frozen=True)
+
+PositiveTriple = tuple[float, float, float]
+
+
+def _non_negative(name: str, values: tuple[float, ...]) -> tuple[float, ...]:
+    if any(not np.isfinite(v) or v < 0.0 for v in values):
+        raise ValueError(f"{name}: weights must be finite and >= 0, got {values}")
+    return values
+
+
+@pydantic_dataclass(config=_STRICT)
+class MpcWeights:
+    """Diagonal tracking weights of eq. 7 (SI units: m, m/s, rad, N).
+
+    ``terminal`` is ``"dare"`` (P solves the discrete Riccati equation of the same (A, B, Q, R), the
+    infinite-horizon cost-to-go of the unconstrained problem) or a positive scale of Q.
+    """
+
+    q_pos: PositiveTriple = (40.0, 40.0, 60.0)
+    q_vel: PositiveTriple = (4.0, 4.0, 6.0)
+    q_att: tuple[float, float] = (1.0, 1.0)
+    r_att: tuple[float, float] = (10.0, 10.0)
+    r_thrust: float = Field(default=0.02, gt=0.0)
+    terminal: Literal["dare"] | float = "dare"
+
+    @field_validator("q_pos", "q_vel", "q_att")
+    @classmethod
+    def _q_ok(cls, v: tuple[float, ...], info: ValidationInfo) -> tuple[float, ...]:
+        return _non_negative(info.field_name, v)
+
+    @field_validator("r_att")
+    @classmethod
+    def _r_ok(cls, v: tuple[float, float], info: ValidationInfo) -> tuple[float, float]:
+        if any(not np.isfinite(c) or c <= 0.0 for c in v):
+            raise ValueError(f"{info.field_name}: input weights must be finite and > 0 (R must be positive)")
+        return v
+
+    @field_validator("terminal")
+    @classmethod
+    def _terminal_ok(cls, v: str | float) -> str | float:
+        if not isinstance(v, str) and (not np.isfinite(v) or v < 0.0):
+            raise ValueError(f"terminal: a scale of Q must be finite and >= 0, got {v}")
+        return v
+
+    @property
+    def q_diag(self) -> np.ndarray:
+        """Q over the 8 states [p(3), v(3), roll_hf, pitch_hf]."""
+        return np.array([*self.q_pos, *self.q_vel, *self.q_att], dtype=float)
+
+    @property
+    def r_diag(self) -> np.ndarray:
+        """R over the 3 inputs [roll_cmd_hf, pitch_cmd_hf, thrust_n]."""
+        return np.array([*self.r_att, self.r_thrust], dtype=float)
+
+
+@pydantic_dataclass(config=_STRICT)
+class QpSettings:
+    """OSQP settings; the same object configures the LMPC and the NMPC's RTI QP so they compare fairly.
+
+    Defaults were tuned on the warm-started LMPC along a Lissajous and a 4 m step (bench/bench_lmpc.py):
+    with rho 0.2 and little over-relaxation (alpha 1.2) and a termination check every iteration, the
+    warm-started QP needs a median of ~7 iterations at eps 1e-4 (OSQP's alpha 1.6 needs ~18).
+    """
+
+    eps_abs: float = Field(default=1e-4, gt=0.0)
+    eps_rel: float = Field(default=1e-4, gt=0.0)
+    max_iter: int = Field(default=4000, ge=1)
+    warm_start: bool = True
+    polish: bool = False
+    check_termination: int = Field(default=1, ge=1)
+    adaptive_rho: bool = True
+    rho: float = Field(default=0.2, gt=0.0)
+    alpha: float = Field(default=1.2, gt=0.0, lt=2.0, description="ADMM over-relaxation")
+    time_limit_s: float = Field(default=0.0, ge=0.0, description="0 = no OSQP wall time limit")
+
+    def osqp_kwargs(self) -> dict:
+        kw: dict = {
+            "eps_abs": self.eps_abs,
+            "eps_rel": self.eps_rel,
+            "max_iter": self.max_iter,
+            "warm_starting": self.warm_start,
+            "polishing": self.polish,
+            "check_termination": self.check_termination,
+            "adaptive_rho": self.adaptive_rho,
+            "rho": self.rho,
+            "alpha": self.alpha,
+            "verbose": False,
+        }
+        if self.time_limit_s > 0.0:
+            kw["time_limit"] = self.time_limit_s
+        return kw
+
+
+@pydantic_dataclass(config=_STRICT)
+class MpcConfig:
+    """Meta-parameters of a trajectory MPC (paper defaults for the LMPC: 40 Hz, 70 steps).
+
+    ``reference_mode``: ``"position"`` is the paper's implementation (only the position reference, every
+    other reference at hover); ``"full"`` adds the reference velocity and the attitude/thrust feed-forward
+    that produce the reference acceleration. Both compensate the disturbance estimate in the hover input,
+    so both are offset-free in hover. ``"full"`` is the default: it tracks a moving reference without the
+    lag of the position-only form (see tests/test_lmpc.py and bench/bench_lmpc.py).
+
+    ``trim_correction`` (LMPC only): hold in eq. 8's r the EKF disturbance plus the hover linearisation's
+    residual at each reference trim. The paper leaves that residual to the EKF, but an EKF built on eq. 1
+    cannot see it, and it leaves a hover offset of a few mm per N of disturbance (tests/test_lmpc.py).
+
+    Limits left as ``None`` come from the vehicle model's ``limits``; values given here may only tighten them.
+    """
+
+    rate_hz: float = Field(default=40.0, gt=0.0, le=1000.0)
+    horizon_steps: int = Field(default=70, ge=1, le=500)
+    weights: MpcWeights = field(default_factory=MpcWeights)
+    qp: QpSettings = field(default_factory=QpSettings)
+    reference_mode: Literal["position", "full"] = "full"
+    max_tilt_rad: float | None = Field(default=None, gt=0.0, lt=1.5)
+    min_thrust_n: float | None = Field(default=None, ge=0.0)
+    max_thrust_n: float | None = Field(default=None, gt=0.0)
+    max_speed_mps: float | None = Field(default=None, gt=0.0)
+    trim_correction: bool = True
+    yaw_rate_max_radps: float = Field(default=1.0, gt=0.0)
+    solve_budget_fraction: float = Field(
+        default=0.6, ge=0.0, description="solve time allowed as a fraction of the sample time (paper: 60 %)"
+    )
+    accepted_statuses: tuple[str, ...] = ("solved",)
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def solve_budget_s(self) -> float:
+        return self.solve_budget_fraction * self.dt_s
+
+    def limits(self, model: VehicleModel) -> ResolvedLimits:
+        """Merge with the model's limits; a config limit looser than the vehicle's is an error."""
+        lim = model.limits
+        tilt = lim.max_tilt_rad if self.max_tilt_rad is None else self.max_tilt_rad
+        if tilt > lim.max_tilt_rad:
+            raise ValueError(f"max_tilt_rad: {tilt} exceeds the vehicle model's limit {lim.max_tilt_rad}")
+        t_max_vehicle = min(lim.max_thrust_n, model.max_thrust_full_n)
+        t_max = t_max_vehicle if self.max_thrust_n is None else self.max_thrust_n
+        if t_max > t_max_vehicle + 1e-9:
+            raise ValueError(f"max_thrust_n: {t_max} N exceeds the vehicle model's {t_max_vehicle:.3f} N")
+        t_min = lim.min_thrust_n if self.min_thrust_n is None else max(self.min_thrust_n, lim.min_thrust_n)
+        weight_n = model.mass_kg * 9.80665
+        if not t_min < weight_n < t_max:
+            raise ValueError(f"min_thrust_n/max_thrust_n: [{t_min}, {t_max}] N excludes the weight {weight_n:.3f} N")
+        speed = lim.max_speed_mps if self.max_speed_mps is None else min(self.max_speed_mps, lim.max_speed_mps)
+        return ResolvedLimits(max_tilt_rad=tilt, min_thrust_n=t_min, max_thrust_n=t_max, max_speed_mps=speed)
+
+
+@dataclass(frozen=True)
+class ResolvedLimits:
+    max_tilt_rad: float
+    min_thrust_n: float
+    max_thrust_n: float
+    max_speed_mps: float
+
+
+def _as_array(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"ReferenceWindow.{name}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"ReferenceWindow.{name}: contains non-finite values")
+    return arr
+
+
+@dataclass
+class ReferenceWindow:
+    """The reference over the horizon, sampled at the controller's dt: N + 1 points starting at now.
+
+    ``yaw_rad`` may be None: the yaw commander then holds the yaw it found at the first solve.
+    """
+
+    t_s: np.ndarray
+    pos_enu_m: np.ndarray
+    vel_enu_mps: np.ndarray
+    acc_enu_mps2: np.ndarray
+    yaw_rad: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t_s, dtype=float)
+        if t.ndim != 1 or t.size < 2:
+            raise ValueError(f"ReferenceWindow.t_s: expected a 1-D array of N + 1 >= 2 times, got shape {t.shape}")
+        n1 = t.size
+        self.t_s = _as_array("t_s", t, (n1,))
+        if np.any(np.diff(self.t_s) <= 0.0):
+            raise ValueError("ReferenceWindow.t_s: times must be strictly increasing")
+        self.pos_enu_m = _as_array("pos_enu_m", self.pos_enu_m, (n1, 3))
+        self.vel_enu_mps = _as_array("vel_enu_mps", self.vel_enu_mps, (n1, 3))
+        self.acc_enu_mps2 = _as_array("acc_enu_mps2", self.acc_enu_mps2, (n1, 3))
+        if self.yaw_rad is not None:
+            self.yaw_rad = _as_array("yaw_rad", self.yaw_rad, (n1,))
+
+    @property
+    def steps(self) -> int:
+        return self.t_s.size - 1
+
+    @classmethod
+    def hover(
+        cls, pos_enu_m: np.ndarray, steps: int, dt_s: float, t0_s: float = 0.0, yaw_rad: float | None = None
+    ) -> ReferenceWindow:
+        """A constant-position window (hover at a point)."""
+        t = t0_s + dt_s * np.arange(steps + 1)
+        pos = np.tile(np.asarray(pos_enu_m, dtype=float).reshape(1, 3), (steps + 1, 1))
+        zeros = np.zeros_like(pos)
+        yaw = None if yaw_rad is None else np.full(steps + 1, float(yaw_rad))
+        return cls(t_s=t, pos_enu_m=pos, vel_enu_mps=zeros, acc_enu_mps2=zeros.copy(), yaw_rad=yaw)
+
+
+@dataclass
+class ControlOutput:
+    """One controller tick's result, ready for SET_ATTITUDE_TARGET after the link's ENU -> NED conversion.
+
+    ``att_cmd_rad`` is [roll, pitch, yaw] in the world (ENU) Euler sense, i.e. after eq. 3's back-rotation;
+    ``thrust_n`` is after eq. 9's tilt compensation and clipped to the limits; ``thrust_norm`` the autopilot's
+    0..1 value from the model's thrust map. ``predicted_inputs`` (N, 3) is the plan in the heading-free,
+    pre-compensation form [roll_cmd_hf, pitch_cmd_hf, thrust_z_n] that every controller fills the same way,
+    so the fallback chain can replay it whatever produced it. ``solve_time_s`` is wall time around the
+    solver including its data update.
+    """
+
+    att_cmd_rad: np.ndarray
+    thrust_n: float
+    thrust_norm: float
+    predicted_pos_enu_m: np.ndarray
+    predicted_inputs: np.ndarray
+    status: str
+    solver_iterations: int
+    solve_time_s: float
+    fallback_level: int = 0
+    fallback_reason: str = ""
+    controller: str = ""
+
+    @property
+    def is_finite(self) -> bool:
+        return bool(
+            np.all(np.isfinite(self.att_cmd_rad)) and np.isfinite(self.thrust_n) and np.isfinite(self.thrust_norm)
+        )
+
+
+class Controller(Protocol):
+    """What the app (and the fallback chain) needs from a trajectory controller."""
+
+    name: str
+    dt_s: float
+    horizon_steps: int
+
+    def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
+        """x0 = [p(3), v(3), roll, pitch, yaw] ENU; dist_enu_n the EKF force (N), held over the horizon."""
+        ...
+
+    def reset(self) -> None:
+        """Forget warm starts and held yaw (after a mode change or a long gap)."""
+        ...

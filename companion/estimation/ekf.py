@@ -1,0 +1,553 @@
+"""Extended-state EKF disturbance observer (eq. 2 of the LMPC/NMPC paper) in world ENU / body FLU.
+
+State ``[p_enu_m(3), v_enu_mps(3), roll, pitch, yaw (rad), d_enu_n(3)]`` (12). The process model is eq. 1
+(``companion.model.symbolic``, RK4 with its exact CasADi Jacobians) driven by the attitude and thrust the
+companion last commanded; the disturbance force is a random walk ("slowly varying"), so whatever eq. 1 does
+not explain (wind, mass and drag mismatch, thrust-map error) ends up in ``d``, which the MPCs hold constant.
+Measurements: position (mocap), world-frame velocity (the link's), Euler angles (IMU). filterpy's
+``ExtendedKalmanFilter`` holds x and P and does the (Joseph-form) update; we supply the nonlinear prediction.
+
+Time handling, the choices a flight needs:
+
+* Irregular samples: every event carries its own stamp; the filter integrates to it in substeps of at most
+  ``max_substep_s``. Missing messages just mean longer predictions (covariance grows).
+* Inputs stamped in the future (the setpoint takes effect after the computation delay) are queued and
+  switched in when the filter's clock passes their stamp, so they never push the clock ahead of the sensors.
+* Late messages (stamp older than the filter's clock) within ``max_lateness_s`` are fused exactly: the filter
+  keeps a short history of events with the state just before each, rolls back to the last one not later than
+  the late stamp, and re-runs the events in time order with the late one inserted (re-filtering, cost grows
+  with the lateness). Older ones, or ones before the history starts, are dropped and counted.
+* Outliers: a measurement whose normalised innovation squared exceeds ``gate_nis`` is rejected and counted;
+  ``max_consecutive_rejects`` in a row of the same sensor mean the filter, not the sensor, is wrong (e.g. a
+  mocap re-origin), so that block of the state is re-initialised on the measurement and counted as a reset.
+* Yaw: the state's yaw is continuous (it may pass ±pi and keep going); measured yaw (wrapped) is compared
+  through the wrapped residual, and the commanded yaw is unwrapped against the state's yaw.
+* Non-finite inputs are rejected and counted; estimates are never NaN; P is kept symmetric positive definite.
+* On the ground ``d`` absorbs the ground's support of whatever thrust is commanded: call
+  ``reset_disturbance()`` at take-off. Before the first ``set_input`` the filter assumes a level hover.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from pydantic import ConfigDict, Field
+from pydantic.dataclasses import dataclass as pydantic_dataclass
+
+from companion.model import symbolic
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
+from flightcore.frames import wrap_pi
+
+DIM_X = 12
+POS = slice(0, 3)
+VEL = slice(3, 6)
+ATT = slice(6, 9)
+DIST = slice(9, 12)
+_YAW = 8
+
+# Upper bound on RK4 substeps in one prediction: max_gap_s / max_substep_s is validated against it.
+_MAX_SUBSTEPS = 20000
+# Queued future commands kept at most (a flood from a misbehaving caller must not grow without bound).
+_MAX_PENDING = 64
+
+
+@pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid", allow_inf_nan=False))
+class EkfConfig:
+    """Noise, gating and timing of the observer; defaults tuned for mocap/flow/IMU rates of the paper's quad.
+
+    Process noises are continuous-time white-noise densities (the discrete covariance grows with dt).
+    ``q_dist`` against ``q_vel`` sets the disturbance bandwidth: with the defaults and 2 mm / 0.05 m/s /
+    0.5 deg sensors at 100 / 50 / 100 Hz a step in d is followed (0.5 s mean within 10 %) in ~2.5 s, and the
+    estimate's noise is ~0.02 N rms; a larger ``q_dist`` is faster and noisier.
+    """
+
+    q_pos_m_per_sqrt_s: float = Field(default=0.002, gt=0.0, description="unmodelled position kinematics")
+    q_vel_mps_per_sqrt_s: float = Field(default=0.04, gt=0.0, description="unmodelled acceleration")
+    q_att_rad_per_sqrt_s: float = Field(default=0.05, gt=0.0, description="attitude-loop mismatch")
+    q_dist_n_per_sqrt_s: float = Field(default=0.07, gt=0.0, description="disturbance random walk")
+    r_pos_m: float = Field(default=0.002, gt=0.0, description="mocap position noise (1 sigma)")
+    r_vel_mps: float = Field(default=0.05, gt=0.0, description="velocity noise (1 sigma)")
+    r_att_rad: float = Field(default=math.radians(0.5), gt=0.0, description="Euler angle noise (1 sigma)")
+    init_std_pos_m: float = Field(default=0.05, gt=0.0)
+    init_std_vel_mps: float = Field(default=0.5, gt=0.0)
+    init_std_att_rad: float = Field(default=0.2, gt=0.0)
+    init_std_dist_n: float = Field(default=2.0, gt=0.0)
+    gate_nis: float = Field(default=16.27, gt=0.0, description="chi-square bound, 3 dof (16.27: p = 0.999)")
+    max_consecutive_rejects: int = Field(default=25, ge=1, description="then re-initialise that state block")
+    max_substep_s: float = Field(default=0.005, gt=0.0, le=0.05, description="longest RK4 prediction step")
+    max_lateness_s: float = Field(default=0.25, ge=0.0, le=2.0, description="older messages are dropped")
+    max_gap_s: float = Field(default=5.0, gt=0.0, description="no measurement this long: needs re-init")
+
+    def __post_init__(self) -> None:
+        if self.max_gap_s / self.max_substep_s > _MAX_SUBSTEPS:
+            raise ValueError(
+                f"max_gap_s / max_substep_s must be <= {_MAX_SUBSTEPS} "
+                f"(got {self.max_gap_s} / {self.max_substep_s})"
+            )
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """Outcome of one measurement. ``nis`` is -1.0 when it was not computed (non-finite, dropped, no init)."""
+
+    accepted: bool
+    nis: float
+    reason: str  # "ok", "gated", "reset", "initialized", "non-finite", "late-dropped", "not-initialized"
+
+
+@dataclass
+class EkfCounters:
+    accepted: int = 0
+    rejected: int = 0  # gated outliers
+    late_refiltered: int = 0
+    late_dropped: int = 0
+    nonfinite: int = 0
+    resets: int = 0  # divergence recoveries: re-initialised blocks, stale gaps, explicit reset()
+    covariance_repairs: int = 0
+
+
+@dataclass
+class _Event:
+    t_s: float
+    kind: str  # "pos", "vel", "att", "input", "mark"
+    value: np.ndarray
+
+
+@dataclass
+class _Checkpoint:
+    t_s: float
+    x: np.ndarray
+    P: np.ndarray
+    u: np.ndarray | None
+
+
+@dataclass
+class _Entry:
+    checkpoint: _Checkpoint  # filter state at event.t_s just before the event was applied
+    event: _Event
+
+
+@dataclass
+class _Pending:
+    events: list[_Event] = field(default_factory=list)
+
+    def push(self, event: _Event) -> None:
+        keys = [e.t_s for e in self.events]
+        self.events.insert(bisect.bisect_right(keys, event.t_s), event)
+        if len(self.events) > _MAX_PENDING:
+            del self.events[0]
+
+
+class _ExtendedStateKF(ExtendedKalmanFilter):
+    """filterpy's EKF with eq. 1 (RK4) as the state propagation instead of its linear ``F x + B u``."""
+
+    def __init__(self, step_jac: symbolic.NumericFunction) -> None:
+        super().__init__(dim_x=DIM_X, dim_z=3)
+        self._step_jac = step_jac
+        self.x = np.zeros(DIM_X)
+        self.F = np.eye(DIM_X)
+
+    def predict_x(self, u: tuple[np.ndarray, float] | None = None) -> None:
+        """Propagate x over ``dt`` and set F to the exact Jacobian at the prior (filterpy then does P)."""
+        if u is None:
+            raise ValueError("predict needs u = (input [roll_cmd, pitch_cmd, yaw_cmd, thrust_n], dt_s)")
+        u_vec, dt_s = u
+        x_next, a_mat, _, e_mat = self._step_jac(self.x[:9], u_vec, self.x[DIST], dt_s)
+        self.F[:9, :9] = a_mat
+        self.F[:9, DIST] = e_mat
+        self.x = np.concatenate([x_next, self.x[DIST]])
+
+
+def _as_vector3(value: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (3,):
+        raise ValueError(f"{name} must have 3 elements, got shape {np.shape(value)}")
+    return arr
+
+
+class DisturbanceEKF:
+    """The companion's state and disturbance observer; see the module docstring for the time handling."""
+
+    def __init__(self, model: VehicleModel, cfg: EkfConfig | None = None) -> None:
+        self.model = model
+        self.cfg = cfg if cfg is not None else EkfConfig()
+        c = self.cfg
+        step = symbolic.NumericFunction(symbolic.dense(symbolic.rk4_jacobians(model, dt_s=None)))
+        self._kf = _ExtendedStateKF(step)
+        q_std = [c.q_pos_m_per_sqrt_s, c.q_vel_mps_per_sqrt_s, c.q_att_rad_per_sqrt_s, c.q_dist_n_per_sqrt_s]
+        self._q_density = np.repeat(np.square(q_std), 3)
+        self._p0_diag = np.repeat(
+            [c.init_std_pos_m**2, c.init_std_vel_mps**2, c.init_std_att_rad**2, c.init_std_dist_n**2], 3
+        )
+        self._slices = {"pos": POS, "vel": VEL, "att": ATT}
+        self._R = {
+            "pos": np.eye(3) * c.r_pos_m**2,
+            "vel": np.eye(3) * c.r_vel_mps**2,
+            "att": np.eye(3) * c.r_att_rad**2,
+        }
+        self._H = {}
+        for kind, sl in self._slices.items():
+            h = np.zeros((3, DIM_X))
+            h[:, sl] = np.eye(3)
+            self._H[kind] = h
+        self.counters = EkfCounters()
+        self.initialized = False
+        self._t_s = 0.0
+        self._t_last_meas_s = 0.0
+        self._u: np.ndarray | None = None  # None: hover, level, hold the estimated yaw
+        self._pending = _Pending()
+        self._history: list[_Entry] = []
+        self._streak = {"pos": 0, "vel": 0, "att": 0}
+
+    # ----------------------------------------------------------------- estimates (copies, never views)
+    @property
+    def t_s(self) -> float:
+        return self._t_s
+
+    @property
+    def pos_enu_m(self) -> np.ndarray:
+        return self._kf.x[POS].copy()
+
+    @property
+    def vel_enu_mps(self) -> np.ndarray:
+        return self._kf.x[VEL].copy()
+
+    @property
+    def att_rad(self) -> np.ndarray:
+        """[roll, pitch, yaw]; the yaw is continuous (not wrapped), see ``yaw_wrapped_rad``."""
+        return self._kf.x[ATT].copy()
+
+    @property
+    def yaw_wrapped_rad(self) -> float:
+        return float(wrap_pi(self._kf.x[_YAW]))
+
+    @property
+    def dist_enu_n(self) -> np.ndarray:
+        return self._kf.x[DIST].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._kf.P.copy()
+
+    @property
+    def std(self) -> np.ndarray:
+        """1-sigma of each state, same layout as ``state_vector()``."""
+        return np.sqrt(np.diag(self._kf.P))
+
+    def state_vector(self) -> np.ndarray:
+        return self._kf.x.copy()
+
+    # ----------------------------------------------------------------- set-up and recovery
+    def initialize(
+        self,
+        t_s: float,
+        pos_enu_m: np.ndarray,
+        vel_enu_mps: np.ndarray | None = None,
+        att_rad: np.ndarray | None = None,
+        dist_enu_n: np.ndarray | None = None,
+    ) -> None:
+        """Start (or restart) at a known state; unknown parts start at zero with the initial uncertainty."""
+        values = {
+            "t_s": np.array([t_s], dtype=float),
+            "pos_enu_m": _as_vector3(pos_enu_m, "pos_enu_m"),
+            "vel_enu_mps": np.zeros(3) if vel_enu_mps is None else _as_vector3(vel_enu_mps, "vel_enu_mps"),
+            "att_rad": np.zeros(3) if att_rad is None else _as_vector3(att_rad, "att_rad"),
+            "dist_enu_n": np.zeros(3) if dist_enu_n is None else _as_vector3(dist_enu_n, "dist_enu_n"),
+        }
+        for name, val in values.items():
+            if not np.all(np.isfinite(val)):
+                raise ValueError(f"initialize: {name} must be finite, got {val}")
+        self._kf.x = np.concatenate(
+            [values["pos_enu_m"], values["vel_enu_mps"], values["att_rad"], values["dist_enu_n"]]
+        )
+        self._kf.P = np.diag(self._p0_diag)
+        self._t_s = float(t_s)
+        self._t_last_meas_s = self._t_s
+        # Commands stamped up to now: the last is in effect; later ones stay queued.
+        due = [e for e in self._pending.events if e.t_s <= self._t_s]
+        if due:
+            self._u = due[-1].value.copy()
+        self._pending = _Pending([e for e in self._pending.events if e.t_s > self._t_s])
+        self._history = []
+        self._record(_Event(self._t_s, "mark", np.zeros(0)))
+        self._streak = dict.fromkeys(self._streak, 0)
+        self.initialized = True
+
+    def reset(
+        self,
+        t_s: float | None = None,
+        pos_enu_m: np.ndarray | None = None,
+        vel_enu_mps: np.ndarray | None = None,
+        att_rad: np.ndarray | None = None,
+        keep_disturbance: bool = False,
+    ) -> None:
+        """Divergence recovery: restart from the given values, else from the current estimate, with P0."""
+        x = self._kf.x
+        self.initialize(
+            self._t_s if t_s is None else t_s,
+            x[POS] if pos_enu_m is None else pos_enu_m,
+            x[VEL] if vel_enu_mps is None else vel_enu_mps,
+            x[ATT] if att_rad is None else att_rad,
+            x[DIST] if keep_disturbance else None,
+        )
+        self.counters.resets += 1
+
+    def reset_disturbance(self) -> None:
+        """Forget the disturbance estimate (d = 0, initial uncertainty, correlations dropped).
+
+        For the moments the force balance changes in a way eq. 1 cannot see, above all leaving the ground:
+        while landed ``d`` absorbs the ground's reaction to whatever thrust is commanded, which is no wind.
+        """
+        if not self.initialized:
+            return
+        self._kf.x[DIST] = 0.0
+        p = self._kf.P
+        p[DIST, :] = 0.0
+        p[:, DIST] = 0.0
+        p[DIST, DIST] = np.diag(self._p0_diag[DIST])
+        self._history = []
+        self._record(_Event(self._t_s, "mark", np.zeros(0)))
+
+    # ----------------------------------------------------------------- inputs and measurements
+    def set_input(self, t_s: float, att_cmd_rad: np.ndarray, thrust_n: float) -> bool:
+        """The attitude [roll, pitch, yaw] rad and thrust N commanded from ``t_s`` on, held until changed.
+
+        A stamp ahead of the filter's clock is queued (takes effect when the clock passes it); one behind it
+        is re-filtered like a late measurement. Non-finite commands are rejected (False) and counted; the
+        thrust is clipped to what the autopilot can produce (its 0..1 thrust map).
+        """
+        cmd = _as_vector3(att_cmd_rad, "att_cmd_rad")
+        thrust = float(thrust_n)
+        if not (math.isfinite(float(t_s)) and np.all(np.isfinite(cmd)) and math.isfinite(thrust)):
+            self.counters.nonfinite += 1
+            return False
+        thrust = self.model.thrust_norm_to_n(self.model.thrust_n_to_norm(thrust))
+        event = _Event(float(t_s), "input", np.append(cmd, thrust))
+        if not self.initialized or event.t_s > self._t_s:
+            self._pending.push(event)
+            return True
+        return self._submit(event).accepted
+
+    def predict_to(self, t_s: float) -> None:
+        """Advance the estimate to ``t_s`` with no measurement; earlier or non-finite stamps are ignored."""
+        if not math.isfinite(float(t_s)):
+            self.counters.nonfinite += 1
+            return
+        if self.initialized and t_s > self._t_s:
+            self._advance(float(t_s))
+
+    def update_position(self, t_s: float, pos_enu_m: np.ndarray) -> UpdateResult:
+        """Mocap position (ENU, m). On an uninitialised filter the first one initialises it."""
+        return self._measure(t_s, "pos", _as_vector3(pos_enu_m, "pos_enu_m"))
+
+    def update_velocity(self, t_s: float, vel_enu_mps: np.ndarray) -> UpdateResult:
+        """World-frame velocity (ENU, m/s)."""
+        return self._measure(t_s, "vel", _as_vector3(vel_enu_mps, "vel_enu_mps"))
+
+    def update_attitude(self, t_s: float, att_rad: np.ndarray) -> UpdateResult:
+        """Euler Z-Y-X [roll, pitch, yaw] rad, yaw in any 2 pi branch (compared against the state's yaw)."""
+        return self._measure(t_s, "att", _as_vector3(att_rad, "att_rad"))
+
+    # ----------------------------------------------------------------- internals
+    def _measure(self, t_s: float, kind: str, z: np.ndarray) -> UpdateResult:
+        t = float(t_s)
+        if not (math.isfinite(t) and np.all(np.isfinite(z))):
+            self.counters.nonfinite += 1
+            return UpdateResult(False, -1.0, "non-finite")
+        event = _Event(t, kind, z)
+        if not self.initialized:
+            return self._start_from(event)
+        return self._submit(event)
+
+    def _start_from(self, event: _Event) -> UpdateResult:
+        """An uninitialised filter starts at the first position; it keeps its last attitude as a guess."""
+        if event.kind != "pos":
+            return UpdateResult(False, -1.0, "not-initialized")
+        self.initialize(event.t_s, event.value, att_rad=self._kf.x[ATT])
+        return UpdateResult(True, -1.0, "initialized")
+
+    def _submit(self, event: _Event) -> UpdateResult:
+        """Apply an event now if it is in order, by re-filtering if it is late, or drop it."""
+        if event.t_s >= self._t_s:
+            self._advance(event.t_s)
+            if not self.initialized:  # the gap was too long: the filter needs a fresh start
+                return self._start_from(event)
+            result = self._apply(event, new=True, live=True)
+            self._prune()
+            return result
+        if self._t_s - event.t_s > self.cfg.max_lateness_s:
+            self.counters.late_dropped += 1
+            return UpdateResult(False, -1.0, "late-dropped")
+        times = [entry.event.t_s for entry in self._history]
+        start = bisect.bisect_right(times, event.t_s) - 1
+        if start < 0:
+            self.counters.late_dropped += 1
+            return UpdateResult(False, -1.0, "late-dropped")
+        return self._refilter(start, event)
+
+    def _refilter(self, start: int, late: _Event) -> UpdateResult:
+        t_end = self._t_s
+        replay = self._history[start:]
+        del self._history[start:]
+        self._restore(replay[0].checkpoint)
+        events = [entry.event for entry in replay]
+        insert_at = bisect.bisect_right([e.t_s for e in events], late.t_s)
+        events.insert(insert_at, late)
+        result = UpdateResult(False, -1.0, "late-dropped")
+        for event in events:
+            self._propagate(event.t_s)
+            r = self._apply(event, new=event is late, live=False)
+            if event is late:
+                result = r
+        self._propagate(t_end)
+        self.counters.late_refiltered += 1
+        return result
+
+    def _advance(self, t_s: float) -> None:
+        """Move the clock to ``t_s``, switching in queued commands on the way."""
+        if t_s - self._t_last_meas_s > self.cfg.max_gap_s:
+            # No sensor for this long: dead reckoning is meaningless and the next position restarts the filter.
+            self.initialized = False
+            self.counters.resets += 1
+            self._history = []
+            self._pending = _Pending([e for e in self._pending.events if e.t_s > t_s])
+            self._t_s = t_s
+            return
+        while self._pending.events and self._pending.events[0].t_s <= t_s:
+            event = self._pending.events.pop(0)
+            self._propagate(max(event.t_s, self._t_s))
+            self._apply(event, new=True, live=True)
+        self._propagate(t_s)
+
+    def _propagate(self, t_s: float) -> None:
+        """Eq. 1 with the held input, RK4 substeps of at most ``max_substep_s``; P by filterpy."""
+        dt_total = t_s - self._t_s
+        if dt_total <= 0.0:
+            return
+        n = max(1, math.ceil(dt_total / self.cfg.max_substep_s - 1e-9))
+        h = dt_total / n
+        q = np.diag(self._q_density * h)
+        for _ in range(n):
+            self._kf.Q = q
+            self._kf.predict(u=(self._effective_input(), h))
+        self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
+        self._t_s = t_s
+
+    def _effective_input(self) -> np.ndarray:
+        """The held command, its yaw moved to the 2 pi branch nearest the state's (continuous) yaw."""
+        yaw = self._kf.x[_YAW]
+        if self._u is None:
+            return np.array([0.0, 0.0, yaw / self.model.yaw.gain, self.model.mass_kg * GRAVITY_MPS2])
+        u = self._u.copy()
+        target = yaw / self.model.yaw.gain
+        u[2] += 2.0 * math.pi * round((target - u[2]) / (2.0 * math.pi))
+        return u
+
+    def _apply(self, event: _Event, new: bool, live: bool) -> UpdateResult:
+        """Apply one event at the current clock (== its stamp), recording it for re-filtering.
+
+        ``new``: first time this event is seen (counts it). ``live``: applied at the present, not inside a
+        replay, so it may trigger a block re-initialisation.
+        """
+        checkpoint = self._snapshot()
+        if event.kind == "input":
+            self._u = event.value.copy()
+            result = UpdateResult(True, -1.0, "ok")
+        elif event.kind == "mark":
+            result = UpdateResult(True, -1.0, "ok")
+        else:
+            self._t_last_meas_s = max(self._t_last_meas_s, event.t_s)
+            result = self._update(event.kind, event.value, new, live)
+        if not (np.all(np.isfinite(self._kf.x)) and np.all(np.isfinite(self._kf.P))):
+            self._restore(checkpoint)  # cannot happen with finite inputs; never let a NaN out if it does
+            self._kf.P = np.diag(self._p0_diag)
+            self.counters.resets += 1
+            result = UpdateResult(False, -1.0, "diverged")
+        if result.reason == "reset":
+            # A replay must not undo the re-initialisation: history restarts after it.
+            self._history = []
+            self._record(_Event(self._t_s, "mark", np.zeros(0)))
+        else:
+            self._history.append(_Entry(checkpoint, event))
+        return result
+
+    def _update(self, kind: str, z: np.ndarray, new: bool, live: bool) -> UpdateResult:
+        kf = self._kf
+        sl, h_mat, r_mat = self._slices[kind], self._H[kind], self._R[kind]
+        residual = _wrapped_residual if kind == "att" else np.subtract
+        innovation = residual(z, kf.x[sl])
+        s_mat = h_mat @ kf.P @ h_mat.T + r_mat
+        nis = float(innovation @ np.linalg.solve(s_mat, innovation))
+        if nis > self.cfg.gate_nis:
+            if new:
+                self.counters.rejected += 1
+            if live:
+                self._streak[kind] += 1
+                if self._streak[kind] >= self.cfg.max_consecutive_rejects:
+                    self._reinit_block(kind, kf.x[sl] + innovation)
+                    return UpdateResult(True, nis, "reset")
+            return UpdateResult(False, nis, "gated")
+        if live:
+            self._streak[kind] = 0
+        kf.update(z, lambda _x: h_mat, lambda x: x[sl], R=r_mat, residual=residual)
+        self._condition()
+        if new:
+            self.counters.accepted += 1
+        return UpdateResult(True, nis, "ok")
+
+    def _reinit_block(self, kind: str, value: np.ndarray) -> None:
+        """The sensor has disagreed too long: believe it, forget the block's correlations."""
+        sl = self._slices[kind]
+        kf = self._kf
+        x = kf.x.copy()
+        x[sl] = value
+        p = kf.P.copy()
+        p[sl, :] = 0.0
+        p[:, sl] = 0.0
+        p[sl, sl] = np.diag(self._p0_diag[sl])
+        kf.x, kf.P = x, p
+        self._streak[kind] = 0
+        self.counters.resets += 1
+
+    def _condition(self) -> None:
+        """Keep P symmetric positive definite (Joseph form already keeps it so up to rounding)."""
+        p = 0.5 * (self._kf.P + self._kf.P.T)
+        try:
+            np.linalg.cholesky(p)
+        except np.linalg.LinAlgError:
+            w, v = np.linalg.eigh(p)
+            p = (v * np.maximum(w, 1e-12)) @ v.T
+            p = 0.5 * (p + p.T)
+            self.counters.covariance_repairs += 1
+        self._kf.P = p
+
+    def _snapshot(self) -> _Checkpoint:
+        return _Checkpoint(
+            self._t_s, self._kf.x.copy(), self._kf.P.copy(), None if self._u is None else self._u.copy()
+        )
+
+    def _restore(self, cp: _Checkpoint) -> None:
+        self._t_s = cp.t_s
+        self._kf.x = cp.x.copy()
+        self._kf.P = cp.P.copy()
+        self._u = None if cp.u is None else cp.u.copy()
+
+    def _record(self, event: _Event) -> None:
+        self._history.append(_Entry(self._snapshot(), event))
+
+    def _prune(self) -> None:
+        """Keep the last entry at or before now - max_lateness (the oldest state a late message can need)."""
+        horizon = self._t_s - self.cfg.max_lateness_s
+        times = [entry.event.t_s for entry in self._history]
+        keep_from = max(0, bisect.bisect_right(times, horizon) - 1)
+        if keep_from:
+            del self._history[:keep_from]
+
+
+def _wrapped_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    """Angle residual on the circle, so a wrapped measured yaw meets a continuous state yaw."""
+    return np.asarray(wrap_pi(np.asarray(z) - np.asarray(hx)), dtype=float)

@@ -1,0 +1,107 @@
+"""A mission's whole reference timeline: takeoff to the start point, start hold, track (x repeats), end hold.
+
+Mission time 0 is the moment the companion takes over (armed, offboard). Each sample carries its phase label
+so that tracking metrics can be computed over the "track" phase only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from companion.mission.minsnap import min_snap_within_limits
+from companion.mission.trajectories import (
+    Concatenation,
+    Hover,
+    PolynomialTrajectory,
+    Trajectory,
+    TrajectorySample,
+)
+
+if TYPE_CHECKING:
+    from companion.mission.schema import Mission
+
+PHASES = ("takeoff", "start_hold", "track", "end_hold")
+_MIN_MOVE_M = 0.02  # closer than this the takeoff leg is skipped
+
+
+@dataclass(frozen=True)
+class ReferenceSample(TrajectorySample):
+    """A trajectory sample plus the mission phase of each instant."""
+
+    phase: np.ndarray = None  # type: ignore[assignment]  # (n,) str, one of PHASES
+
+
+class MissionReference(Concatenation):
+    """The reference as a function of mission time; also a Trajectory (clipped at both ends)."""
+
+    def __init__(self, pieces: list[Trajectory], labels: list[str]):
+        super().__init__(pieces)
+        self.labels = labels
+        self.phase_spans_s: dict[str, tuple[float, float]] = {}
+        for label, t0, t1 in zip(labels, self.starts_s[:-1], self.starts_s[1:], strict=True):
+            lo, hi = self.phase_spans_s.get(label, (float(t0), float(t1)))
+            self.phase_spans_s[label] = (min(lo, float(t0)), max(hi, float(t1)))
+
+    @property
+    def track_start_s(self) -> float:
+        return self.phase_spans_s["track"][0]
+
+    @property
+    def track_end_s(self) -> float:
+        return self.phase_spans_s["track"][1]
+
+    def phase_at(self, t_s: float | np.ndarray) -> np.ndarray:
+        """Phase label per time; before 0 is "takeoff", after the end is "end_hold" (the end point, held)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        idx = self.piece_index(np.clip(t, 0.0, self.duration_s))
+        return np.array(self.labels, dtype="<U10")[idx]
+
+    def sample(self, t_s: float | np.ndarray) -> ReferenceSample:
+        s = super().sample(t_s)
+        return ReferenceSample(s.pos_enu_m, s.vel_enu_mps, s.acc_enu_mps2, s.yaw_rad, self.phase_at(t_s))
+
+
+def _leg(a: np.ndarray, b: np.ndarray, speed_mps: float, acc_mps2: float, yaw_rad: float) -> Trajectory:
+    return PolynomialTrajectory(min_snap_within_limits(np.vstack([a, b]), speed_mps, acc_mps2), yaw_rad)
+
+
+def mission_reference(
+    mission: Mission,
+    home_enu_m: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0),
+    transit_speed_mps: float = 0.8,
+    transit_acc_mps2: float = 1.0,
+) -> MissionReference:
+    """Takeoff (vertical climb to ``takeoff_altitude_m``, then a straight leg to the trajectory's start, both
+    rest-to-rest minimum-snap within the transit limits), start hold, the trajectory, end hold.
+
+    ``home_enu_m`` is where the vehicle is when the companion takes over; if it is already at or above the
+    takeoff altitude the climb is skipped.
+    """
+    track = mission.trajectory_obj()
+    home = np.asarray(home_enu_m, dtype=float).reshape(3)
+    if not np.all(np.isfinite(home)):
+        raise ValueError("home_enu_m must be finite")
+    start, end = track.start_pos_enu_m, track.end_pos_enu_m
+    yaw0 = float(track.sample(0.0).yaw_rad[0])
+    yaw1 = float(track.sample(track.duration_s).yaw_rad[0])
+    pieces: list[Trajectory] = []
+    labels: list[str] = []
+    top = np.array([home[0], home[1], max(home[2], mission.takeoff_altitude_m)])
+    if top[2] - home[2] > _MIN_MOVE_M:
+        pieces.append(_leg(home, top, transit_speed_mps, transit_acc_mps2, yaw0))
+        labels.append("takeoff")
+    if np.linalg.norm(start - top) > _MIN_MOVE_M:
+        pieces.append(_leg(top, start, transit_speed_mps, transit_acc_mps2, yaw0))
+        labels.append("takeoff")
+    if mission.start_hold_s > 0.0:
+        pieces.append(Hover(start, mission.start_hold_s, yaw0))
+        labels.append("start_hold")
+    pieces.append(track)
+    labels.append("track")
+    if mission.end_hold_s > 0.0:
+        pieces.append(Hover(end, mission.end_hold_s, yaw1))
+        labels.append("end_hold")
+    return MissionReference(pieces, labels)

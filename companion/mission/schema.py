@@ -1,0 +1,671 @@
+"""Mission files: YAML validated by pydantic, every problem reported as ``file:line:col: field: message``.
+
+Scalars are strict (a quoted ``"40"`` is not a number, ``yes`` is not an integer), NaN and infinity are
+refused, unknown fields are refused everywhere (with the closest known name suggested). Line numbers come from
+composing the YAML node tree alongside the data and walking it with pydantic's error locations.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import types
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+import yaml
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    Strict,
+    TypeAdapter,
+    ValidationError,
+    model_validator,
+)
+
+from companion.mission.trajectories import TRAJECTORY_TYPES, Repeated, Trajectory, TrajectoryError
+from companion.model.vehicle_model import _PACKAGED as _PACKAGED_VEHICLE_MODELS
+
+MAX_HORIZON_S = 5.0  # a prediction horizon longer than this is a typo, not a tuning
+MAX_TRACK_S = 3600.0  # no battery lasts longer
+MIN_ALTITUDE_M = 0.1  # references below this (ENU z above home) would fly into the ground
+PAPER_PAIRS: dict[str, tuple[float, int]] = {"lmpc": (40.0, 70), "nmpc": (20.0, 30)}  # {rate Hz, steps}
+
+# Bounds keep every derived quantity finite (no NaN reaches a controller), far beyond any real flight.
+_BIG = 1.0e4
+Num = Annotated[float, Strict(), Field(ge=-_BIG, le=_BIG)]
+Pos = Annotated[float, Strict(), Field(gt=0.0, le=_BIG)]
+NonNeg = Annotated[float, Strict(), Field(ge=0.0, le=_BIG)]
+Speed = Annotated[float, Strict(), Field(gt=0.0, le=30.0)]
+Acc = Annotated[float, Strict(), Field(gt=0.0, le=100.0)]
+Duration = Annotated[float, Strict(), Field(gt=0.0, le=MAX_TRACK_S)]
+Omega = Annotated[float, Strict(), Field(ge=0.0, le=50.0)]
+Int = Annotated[int, Strict()]
+Bool = Annotated[bool, Strict()]
+Str = Annotated[str, Strict()]
+
+
+def _exactly(n: int, what: str) -> BeforeValidator:
+    def check(value: Any) -> Any:
+        if isinstance(value, list | tuple) and len(value) != n:
+            raise ValueError(f"must be {n} numbers {what}, got {len(value)}")
+        return value
+
+    return BeforeValidator(check)
+
+
+Vec3 = Annotated[list[Num], _exactly(3, "[x, y, z]")]
+NonNegVec3 = Annotated[list[NonNeg], _exactly(3, "[x, y, z]")]
+OmegaVec3 = Annotated[list[Omega], _exactly(3, "[x, y, z]")]
+NonNegVec2 = Annotated[list[NonNeg], _exactly(2, "[roll, pitch]")]
+PosVec2 = Annotated[list[Pos], _exactly(2, "[roll, pitch]")]
+Points = Annotated[list[Vec3], Field(min_length=2)]
+
+
+def _scalar_to_list(value: Any) -> Any:
+    return value if isinstance(value, list | tuple) else [value]
+
+
+SpeedList = Annotated[list[Speed], BeforeValidator(_scalar_to_list), Field(min_length=1)]
+
+
+class _FieldProblems(ValueError):
+    """Raised from model validators: problems at locations relative to the model being validated."""
+
+    def __init__(self, problems: list[tuple[tuple[str | int, ...], str]]):
+        super().__init__("; ".join(f"{_dotted(loc)}: {msg}" if loc else msg for loc, msg in problems))
+        self.problems = problems
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+# ---------------------------------------------------------------------------------------------- controller
+class Weights(_Strict):
+    """MPC cost weights; any left out take the controller's tuned defaults."""
+
+    q_pos: NonNegVec3 | None = None
+    q_vel: NonNegVec3 | None = None
+    q_att: NonNegVec2 | None = None
+    r_att: PosVec2 | None = None
+    r_thrust: Pos | None = None
+
+
+class ControllerConfig(_Strict):
+    type: Literal["lmpc", "nmpc", "auto"] = "auto"
+    rate_hz: Annotated[float, Strict(), Field(gt=0.0, le=100.0)] | None = None
+    horizon_steps: Annotated[int, Strict(), Field(ge=1, le=200)] | None = None
+    weights: Weights = Field(default_factory=Weights)
+    max_error_matters: Bool = False
+    reference_mode: Literal["full", "position"] = "full"
+    _given: dict[str, Any] = PrivateAttr(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _resolve(self) -> ControllerConfig:
+        self._given = {
+            k: getattr(self, k) for k in ("rate_hz", "horizon_steps") if getattr(self, k) is not None
+        }
+        problems = []
+        for kind in ("lmpc", "nmpc") if self.type == "auto" else (self.type,):
+            rate, steps = self.pair(kind)
+            if steps / rate > MAX_HORIZON_S:
+                where = "horizon_steps" if "horizon_steps" in self._given else "rate_hz"
+                problems.append(
+                    (
+                        (where,),
+                        f"horizon too long for {kind}: {steps} steps at {rate:g} Hz = {steps / rate:.2f} s "
+                        f"(at most {MAX_HORIZON_S:g} s)",
+                    )
+                )
+                break
+        if problems:
+            raise _FieldProblems(problems)
+        if self.type != "auto":  # a fixed controller gets concrete values; `auto` waits for the recipe
+            self.rate_hz, self.horizon_steps = self.pair(self.type)
+        return self
+
+    def pair(self, kind: str) -> tuple[float, int]:
+        """(rate Hz, horizon steps) for ``kind``: the file's values if given, else the paper's tuned pair."""
+        rate, steps = PAPER_PAIRS[kind]
+        return float(self._given.get("rate_hz", rate)), int(self._given.get("horizon_steps", steps))
+
+
+# ---------------------------------------------------------------------------------------------- trajectories
+class _TrajBase(_Strict):
+    repeats: Annotated[int, Strict(), Field(ge=1, le=1000)] = 1
+    yaw_rad: Annotated[float, Strict(), Field(ge=-2.0 * math.pi, le=2.0 * math.pi)] = 0.0
+
+
+class HoverConfig(_TrajBase):
+    type: Literal["hover"]
+    position_enu_m: Vec3
+    duration_s: Duration
+
+
+class LissajousConfig(_TrajBase):
+    type: Literal["lissajous"]
+    centre_enu_m: Vec3
+    amplitude_m: NonNegVec3
+    omega_radps: OmegaVec3
+    phase_rad: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    duration_s: Duration | None = None
+
+
+class FigureEightConfig(_TrajBase):
+    type: Literal["figure_eight"]
+    centre_enu_m: Vec3
+    size_m: Pos
+    period_s: Duration
+    vertical_m: NonNeg | None = None
+
+
+class CircleConfig(_TrajBase):
+    type: Literal["circle"]
+    centre_enu_m: Vec3
+    radius_m: Pos
+    speed_mps: Speed | None = None
+    period_s: Duration | None = None
+    turns: Pos = 1.0
+    start_angle_rad: Num = 0.0
+    clockwise: Bool = False
+
+    @model_validator(mode="after")
+    def _one_speed(self) -> CircleConfig:
+        if (self.speed_mps is None) == (self.period_s is None):
+            raise _FieldProblems([(("speed_mps",), "give exactly one of speed_mps or period_s")])
+        return self
+
+
+class HelixConfig(_TrajBase):
+    type: Literal["helix", "screw"]
+    centre_enu_m: Vec3
+    radius_m: Pos
+    climb_m: Num
+    turns: Pos
+    speed_mps: Speed
+    start_angle_rad: Num = 0.0
+    clockwise: Bool = False
+
+
+class PolygonConfig(_TrajBase):
+    type: Literal["polygon"]
+    vertices: Points
+    closed: Bool = True
+    speed_mps: SpeedList
+    acc_mps2: Acc = 2.0
+    stop_s: Annotated[float, Strict(), Field(ge=0.0, le=600.0)] = 2.0
+    profile: Literal["trapezoid", "smooth"] = "trapezoid"
+
+
+class ZigZagConfig(_TrajBase):
+    type: Literal["zigzag"]
+    vertices: Points
+    speed_mps: Speed
+    corner_acc_mps2: Acc = 10.0
+    profile: Literal["trapezoid", "smooth"] = "trapezoid"
+
+
+class WaypointsConfig(_TrajBase):
+    type: Literal["waypoints"]
+    waypoints_enu_m: Points
+    durations_s: Annotated[list[Duration], Field(min_length=1)] | None = None
+    max_speed_mps: Speed = 1.0
+    max_acc_mps2: Acc = 1.0
+
+    @model_validator(mode="after")
+    def _durations_match(self) -> WaypointsConfig:
+        if self.durations_s is not None and len(self.durations_s) != len(self.waypoints_enu_m) - 1:
+            raise _FieldProblems(
+                [
+                    (
+                        ("durations_s",),
+                        f"needs {len(self.waypoints_enu_m) - 1} entries (one per segment between "
+                        f"{len(self.waypoints_enu_m)} waypoints), got {len(self.durations_s)}",
+                    )
+                ]
+            )
+        return self
+
+
+class GateConfig(_Strict):
+    centre_enu_m: Vec3
+    yaw_rad: Num = 0.0
+
+
+class GatesConfig(_TrajBase):
+    type: Literal["gates"]
+    start_enu_m: Vec3
+    gates: Annotated[list[GateConfig], Field(min_length=1)]
+    end_enu_m: Vec3 | None = None
+    max_speed_mps: Speed = 1.0
+    max_acc_mps2: Acc = 1.0
+
+
+class StepConfig(_TrajBase):
+    type: Literal["step"]
+    from_enu_m: Vec3
+    to_enu_m: Vec3
+    step_at_s: Annotated[float, Strict(), Field(ge=0.0, le=MAX_TRACK_S)] = 1.0
+    back_at_s: Duration | None = None
+    duration_s: Duration
+
+    @model_validator(mode="after")
+    def _order(self) -> StepConfig:
+        last = self.step_at_s
+        if self.back_at_s is not None:
+            if self.back_at_s <= self.step_at_s:
+                raise _FieldProblems([(("back_at_s",), f"must be > step_at_s ({self.step_at_s} s)")])
+            last = self.back_at_s
+        if self.duration_s <= last:
+            raise _FieldProblems([(("duration_s",), f"must be > the last jump at {last} s")])
+        return self
+
+
+TrajectoryConfig = Annotated[
+    Union[  # noqa: UP007 - a discriminated union reads best spelled out
+        HoverConfig,
+        LissajousConfig,
+        FigureEightConfig,
+        CircleConfig,
+        HelixConfig,
+        PolygonConfig,
+        ZigZagConfig,
+        WaypointsConfig,
+        GatesConfig,
+        StepConfig,
+    ],
+    Field(discriminator="type"),
+]
+_TRAJECTORY_ADAPTER: TypeAdapter[Any] = TypeAdapter(TrajectoryConfig)
+
+
+def validate_trajectory_config(data: dict[str, Any]) -> Any:
+    """A trajectory mapping -> its validated config model (pydantic ValidationError on bad input)."""
+    return _TRAJECTORY_ADAPTER.validate_python(data)
+
+
+# ---------------------------------------------------------------------------------------------- mission
+class Mission(_Strict):
+    name: Annotated[str, Strict(), Field(min_length=1, max_length=100, pattern=r"^[^/\\]+$")]
+    description: Str = ""
+    vehicle_model: Annotated[str, Strict(), Field(min_length=1)] = "default_quad"
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    trajectory: TrajectoryConfig
+    takeoff_altitude_m: Annotated[float, Strict(), Field(gt=0.0, le=100.0)] = 1.0
+    start_hold_s: Annotated[float, Strict(), Field(ge=0.0, le=600.0)] = 2.0
+    end_hold_s: Annotated[float, Strict(), Field(ge=0.0, le=600.0)] = 2.0
+    land: Bool = True
+    time_critical: Bool = False
+    plant: dict[str, Any] = Field(default_factory=dict)
+    seed: Annotated[int, Strict(), Field(ge=0)] = 0
+    _trajectory: Trajectory | None = PrivateAttr(default=None)
+    _source: Path | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _build(self) -> Mission:
+        try:
+            traj = Trajectory.from_config(self.trajectory)
+        except TrajectoryError as exc:
+            raise _FieldProblems([(("trajectory", *exc.loc), str(exc))]) from exc
+        if traj.duration_s > MAX_TRACK_S:
+            raise _FieldProblems(
+                [
+                    (
+                        ("trajectory", "repeats"),
+                        f"the trajectory lasts {traj.duration_s:.0f} s (max {MAX_TRACK_S:g})",
+                    )
+                ]
+            )
+        base = traj.base if isinstance(traj, Repeated) else traj
+        times = base.dense_times_s(0.01)
+        with np.errstate(all="ignore"):
+            sampled = base.sample(times)
+        arrays = (sampled.pos_enu_m, sampled.vel_enu_mps, sampled.acc_enu_mps2)
+        if not all(np.all(np.isfinite(x)) for x in arrays):
+            raise _FieldProblems([(("trajectory",), "produces non-finite values: check its magnitudes")])
+        z = sampled.pos_enu_m[:, 2]
+        if np.min(z) < MIN_ALTITUDE_M:
+            k = int(np.argmin(z))
+            raise _FieldProblems(
+                [
+                    (
+                        ("trajectory",),
+                        f"goes down to z = {z[k]:.2f} m at t = {times[k]:.2f} s: references must stay above "
+                        f"{MIN_ALTITUDE_M} m (ENU z above home)",
+                    )
+                ]
+            )
+        self._trajectory = traj
+        return self
+
+    def trajectory_obj(self) -> Trajectory:
+        """The trajectory, built once at validation (repeats included)."""
+        if self._trajectory is None:  # only for a Mission made without validation (model_construct)
+            self._trajectory = Trajectory.from_config(self.trajectory)
+        return self._trajectory
+
+    @property
+    def source_path(self) -> Path | None:
+        """The file this mission was loaded from (None when built in code)."""
+        return self._source
+
+    def vehicle_model_path(self) -> Path:
+        """Packaged model by name (``default_quad``) or a path (relative to the mission's folder or cwd)."""
+        return _vehicle_model_path(self.vehicle_model, self._source)
+
+
+def _vehicle_model_path(value: str, source: Path | None) -> Path:
+    path = Path(value)
+    if not path.suffix and len(path.parts) == 1:
+        return _PACKAGED_VEHICLE_MODELS / f"{value}.yaml"
+    if path.is_absolute():
+        return path
+    if source is not None and (source.parent / path).exists():
+        return source.parent / path
+    return path
+
+
+# ---------------------------------------------------------------------------------------------- errors
+@dataclass(frozen=True)
+class Problem:
+    file: str
+    line: int  # 1-based
+    column: int  # 1-based
+    field: str  # dotted path, e.g. "trajectory.vertices[2]"
+    message: str
+
+    def __str__(self) -> str:
+        where = f"{self.file}:{self.line}:{self.column}"
+        return f"{where}: {self.field}: {self.message}" if self.field else f"{where}: {self.message}"
+
+
+class MissionError(ValueError):
+    """A mission file that cannot be used; ``problems`` lists every one, each with line, column and field."""
+
+    def __init__(self, problems: list[Problem]):
+        self.problems = sorted(problems, key=lambda p: (p.line, p.column, p.field))
+        super().__init__("\n".join(str(p) for p in self.problems))
+
+
+def _dotted(loc: tuple[str | int, ...]) -> str:
+    out = ""
+    for elem in loc:
+        out += f"[{elem}]" if isinstance(elem, int) else (f".{elem}" if out else str(elem))
+    return out
+
+
+def _check_duplicates(node: yaml.Node, found: list[tuple[yaml.Node, str]]) -> None:
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[Any, yaml.Node] = {}
+        for key, value in node.value:
+            if isinstance(key, yaml.ScalarNode):
+                if key.value in seen:
+                    first = seen[key.value].start_mark.line + 1
+                    found.append((key, f"duplicate key '{key.value}' (first given on line {first})"))
+                else:
+                    seen[key.value] = key
+            _check_duplicates(value, found)
+    elif isinstance(node, yaml.SequenceNode):
+        for item in node.value:
+            _check_duplicates(item, found)
+
+
+def _locate(root: yaml.Node, loc: tuple[str | int, ...], at_key: bool) -> tuple[yaml.Mark, str]:
+    """Walk the YAML nodes along a pydantic location; returns the best mark and the displayed field path."""
+    node: yaml.Node = root
+    mark = root.start_mark
+    shown: list[str | int] = []
+    for i, elem in enumerate(loc):
+        last = i == len(loc) - 1
+        if isinstance(node, yaml.MappingNode):
+            pair = next((kv for kv in node.value if kv[0].value == elem), None)
+            if pair is not None:
+                shown.append(elem)
+                key, node = pair
+                scalar = not isinstance(node, yaml.MappingNode | yaml.SequenceNode)
+                # Point at the value of a scalar, else at the key that opens the block (or the unknown key).
+                mark = node.start_mark if scalar and not at_key else key.start_mark
+                if scalar and not last:
+                    break
+                continue
+            shown.extend(loc[i:])  # absent: a missing field, or a default the file did not spell out
+            break
+        elif isinstance(node, yaml.SequenceNode) and isinstance(elem, int) and 0 <= elem < len(node.value):
+            shown.append(elem)
+            node = node.value[elem]
+            mark = node.start_mark
+        else:
+            break
+    return mark, _dotted(tuple(shown))
+
+
+def _type_at(loc: tuple[str | int, ...]) -> Any:
+    """The schema type at a pydantic location (following discriminator tags), for suggesting field names."""
+    tp: Any = Mission
+    for elem in loc:
+        tp = _unwrap(tp)
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            if elem not in tp.model_fields:
+                return None
+            tp = tp.model_fields[elem].annotation
+            continue
+        if typing.get_origin(tp) in (Union, types.UnionType):
+            members = [m for m in typing.get_args(tp) if isinstance(m, type) and issubclass(m, BaseModel)]
+            tagged = [m for m in members if "type" in m.model_fields and elem in _literal_values(m, "type")]
+            if tagged:
+                tp = tagged[0]
+                continue
+            return None
+        if typing.get_origin(tp) in (list, tuple) and isinstance(elem, int):
+            tp = typing.get_args(tp)[0]
+            continue
+        return None
+    return _unwrap(tp)
+
+
+def _unwrap(tp: Any) -> Any:
+    while True:
+        origin = typing.get_origin(tp)
+        if origin is Annotated:
+            tp = typing.get_args(tp)[0]
+        elif origin in (Union, types.UnionType):
+            args = [a for a in typing.get_args(tp) if a is not type(None)]
+            if len(args) != 1:
+                return tp
+            tp = args[0]
+        else:
+            return tp
+
+
+def _literal_values(model: type[BaseModel], field: str) -> tuple[Any, ...]:
+    return typing.get_args(_unwrap(model.model_fields[field].annotation))
+
+
+def _suggest(word: str, choices: list[str]) -> str:
+    close = difflib.get_close_matches(str(word), choices, n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _describe(err: dict[str, Any]) -> str:
+    kind, ctx, value = err["type"], err.get("ctx", {}), err.get("input")
+    if kind == "missing":
+        return "required field missing"
+    if kind == "extra_forbidden":
+        field = str(err["loc"][-1])
+        parent = _type_at(tuple(err["loc"][:-1]))
+        known = (
+            list(parent.model_fields) if isinstance(parent, type) and issubclass(parent, BaseModel) else []
+        )
+        hint = _suggest(field, known)
+        return f"unknown field '{field}'{hint}" + (f"; known fields: {', '.join(known)}" if not hint else "")
+    if kind == "union_tag_invalid":
+        tag = ctx.get("tag")
+        return (
+            f"unknown trajectory type '{tag}'{_suggest(tag, list(TRAJECTORY_TYPES))}; known types: "
+            + ", ".join(TRAJECTORY_TYPES)
+        )
+    if kind == "union_tag_not_found":
+        return "missing 'type' (one of: " + ", ".join(TRAJECTORY_TYPES) + ")"
+    if kind == "literal_error":
+        options = re.findall(r"'([^']*)'", str(ctx.get("expected", "")))
+        return f"must be one of {', '.join(options)}, got {value!r}{_suggest(str(value), options)}"
+    simple = {
+        "greater_than": lambda: f"must be > {ctx['gt']:g}, got {value}",
+        "greater_than_equal": lambda: f"must be >= {ctx['ge']:g}, got {value}",
+        "less_than": lambda: f"must be < {ctx['lt']:g}, got {value}",
+        "less_than_equal": lambda: f"must be <= {ctx['le']:g}, got {value}",
+        "finite_number": lambda: f"must be a finite number, got {value}",
+        "float_type": lambda: f"must be a number, got {value!r}",
+        "int_type": lambda: f"must be an integer, got {value!r}",
+        "bool_type": lambda: f"must be true or false, got {value!r}",
+        "string_type": lambda: f"must be a string, got {value!r}",
+        "list_type": lambda: f"must be a list, got {value!r}",
+        "dict_type": lambda: f"must be a mapping, got {value!r}",
+        "model_type": lambda: f"must be a mapping of fields, got {value!r}",
+        "model_attributes_type": lambda: f"must be a mapping of fields, got {value!r}",
+        "string_pattern_mismatch": lambda: f"must not contain '/' or '\\', got {value!r}",
+        "string_too_short": lambda: "must not be empty",
+        "too_short": lambda: _length_message(ctx, value),
+        "too_long": lambda: _length_message(ctx, value),
+    }
+    if kind in simple:
+        return simple[kind]()
+    if kind == "value_error" and isinstance(ctx.get("error"), ValueError):
+        return str(ctx["error"])
+    return str(err["msg"])
+
+
+def _length_message(ctx: dict[str, Any], value: Any) -> str:
+    lo, hi = ctx.get("min_length"), ctx.get("max_length")
+    n = ctx.get("actual_length", len(value) if hasattr(value, "__len__") else "?")
+    if lo is not None and lo == hi:
+        return f"must have exactly {lo} items, got {n}"
+    if lo is not None:
+        return f"must have at least {lo} items, got {n}"
+    return f"must have at most {hi} items, got {n}"
+
+
+def _strip_tag(loc: tuple[str | int, ...]) -> tuple[str | int, ...]:
+    """Drop the discriminator tag pydantic puts after "trajectory" (it is not a key of the file)."""
+    if len(loc) >= 2 and loc[0] == "trajectory" and loc[1] in TRAJECTORY_TYPES:
+        return (loc[0], *loc[2:])
+    return loc
+
+
+def _problems_from(exc: ValidationError, root: yaml.Node, source: str) -> list[Problem]:
+    out: list[Problem] = []
+    for err in exc.errors():
+        loc = _strip_tag(tuple(err["loc"]))
+        error = err.get("ctx", {}).get("error")
+        if err["type"] == "value_error" and isinstance(error, _FieldProblems):
+            items = [(loc + rel, msg, False) for rel, msg in error.problems]
+        elif err["type"] == "union_tag_invalid":
+            items = [((*loc, "type"), _describe(err), False)]
+        else:
+            items = [(loc, _describe(err), err["type"] == "extra_forbidden")]
+        for item_loc, msg, at_key in items:
+            mark, shown = _locate(root, item_loc, at_key)
+            out.append(Problem(source, mark.line + 1, mark.column + 1, shown, msg))
+    return out
+
+
+def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool = True) -> Mission:
+    """Validate mission YAML text; raises MissionError naming ``source``, line, column and field."""
+    try:
+        loader = yaml.SafeLoader(text)
+        try:
+            root = loader.get_single_node()
+            data = loader.construct_document(root) if root is not None else None
+        finally:
+            loader.dispose()
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line, col = (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
+        detail = " ".join(str(x) for x in (exc.context, exc.problem) if x)
+        if exc.context_mark is not None and mark is not None and exc.context_mark.line != mark.line:
+            detail += f" (opened on line {exc.context_mark.line + 1})"
+        raise MissionError([Problem(source, line, col, "", f"YAML syntax error: {detail}")]) from None
+    except yaml.YAMLError as exc:
+        raise MissionError([Problem(source, 1, 1, "", f"YAML error: {exc}")]) from None
+    if root is None or data is None:
+        raise MissionError(
+            [Problem(source, 1, 1, "", "the file is empty: a mission needs at least name and trajectory")]
+        )
+    if not isinstance(data, dict):
+        raise MissionError(
+            [
+                Problem(
+                    source,
+                    root.start_mark.line + 1,
+                    root.start_mark.column + 1,
+                    "",
+                    "a mission must be a mapping",
+                )
+            ]
+        )
+    duplicates: list[tuple[yaml.Node, str]] = []
+    _check_duplicates(root, duplicates)
+    if duplicates:
+        raise MissionError(
+            [
+                Problem(source, n.start_mark.line + 1, n.start_mark.column + 1, "", msg)
+                for n, msg in duplicates
+            ]
+        )
+    try:
+        mission = Mission.model_validate(data)
+    except ValidationError as exc:
+        raise MissionError(_problems_from(exc, root, source)) from None
+    mission._source = Path(source) if source != "<string>" else None
+    if check_vehicle_model:
+        path = mission.vehicle_model_path()
+        if not path.is_file():
+            mark, shown = _locate(root, ("vehicle_model",), False)
+            known = sorted(p.stem for p in _PACKAGED_VEHICLE_MODELS.glob("*.yaml"))
+            hint = _suggest(mission.vehicle_model, known)
+            raise MissionError(
+                [
+                    Problem(
+                        source,
+                        mark.line + 1,
+                        mark.column + 1,
+                        shown,
+                        f"no vehicle model file {str(path)!r}{hint}; packaged models: "
+                        + (", ".join(known) or "none"),
+                    )
+                ]
+            )
+    return mission
+
+
+def load_mission(path: str | Path, check_vehicle_model: bool = True) -> Mission:
+    """Load and validate a mission file; every problem is reported in one MissionError."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError([Problem(str(p), 1, 1, "", f"cannot read the mission file: {exc}")]) from None
+    return parse_mission(text, str(p), check_vehicle_model)
+
+
+from companion.mission.reference import MissionReference, ReferenceSample, mission_reference  # noqa: E402
+
+__all__ = [
+    "Mission",
+    "MissionError",
+    "MissionReference",
+    "Problem",
+    "ReferenceSample",
+    "load_mission",
+    "mission_reference",
+    "parse_mission",
+    "validate_trajectory_config",
+]

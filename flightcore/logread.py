@@ -1,0 +1,643 @@
+"""Reading, inspecting and merging run logs (MCAP), including parts whose writer was killed.
+
+A killed writer leaves no summary or footer, and maybe half a record at the end. The mcap library's readers
+either need the summary (seeking) or raise at the first short read (streaming), so this module walks the
+record framing itself (opcode + length), parses each complete record with ``mcap.records`` and decompresses
+chunks with ``mcap.stream_reader``, stopping cleanly where the file is cut.
+"""
+
+from __future__ import annotations
+
+import heapq
+import io
+import json
+import logging
+import os
+import struct
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
+from mcap.writer import CompressionType, Writer
+
+__all__ = [
+    "MERGE_METADATA",
+    "LogError",
+    "LogInfo",
+    "LogMessage",
+    "TopicInfo",
+    "inspect",
+    "merge_logs",
+    "read_messages",
+    "register_decoder",
+]
+
+_log = logging.getLogger(__name__)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_FRAME = struct.Struct("<BQ")  # record opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+MERGE_METADATA = "merge"
+# what decoding a damaged chunk raises: the codecs' own errors and short reads inside the chunk
+_CHUNK_ERRORS: tuple[type[BaseException], ...] = (
+    McapError,
+    struct.error,
+    UnicodeDecodeError,
+    ValueError,
+    OverflowError,  # a damaged length field
+    MemoryError,  # a damaged uncompressed size asking for an absurd buffer
+    zstandard.ZstdError,
+    RuntimeError,  # lz4.frame reports damaged frames as RuntimeError
+)
+
+
+class LogError(ValueError):
+    """A run log that is not MCAP, or is corrupt (as opposed to merely cut short)."""
+
+
+@dataclass(frozen=True, slots=True)
+class LogMessage:
+    topic: str
+    log_time_ns: int
+    data: dict[str, Any]
+    schema_name: str = ""
+
+
+Decoder = Callable[[bytes], Any]
+_DECODERS: dict[str, Decoder] = {"json": json.loads}
+
+
+def register_decoder(message_encoding: str, decode: Decoder) -> None:
+    """Teach read_messages another message encoding (e.g. protobuf once Foxglove schemas arrive)."""
+    _DECODERS[message_encoding] = decode
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    topic: str
+    message_count: int
+    schema_name: str
+    schema_encoding: str
+    message_encoding: str
+
+
+@dataclass(frozen=True)
+class LogInfo:
+    path: Path
+    complete: bool  # footer (with its summary) and closing magic present
+    size_bytes: int
+    valid_bytes: int  # end of the last complete record
+    truncated_at_byte: int | None  # where an unfinished file stops being readable
+    profile: str
+    library: str
+    topics: dict[str, TopicInfo]
+    message_count: int
+    chunk_count: int
+    metadata: dict[str, dict[str, str]]  # a repeated name gets "#2", "#3" appended
+    attachments: list[str]
+    start_ns: int | None
+    end_ns: int | None
+
+    @property
+    def bytes_lost(self) -> int:
+        """Bytes of the cut tail that could not be read back (what the writer still buffered is unknown)."""
+        return self.size_bytes - self.valid_bytes
+
+    @property
+    def duration_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) * 1e-9
+
+    def describe(self) -> str:
+        state = (
+            "complete"
+            if self.complete
+            else f"INCOMPLETE: truncated at byte {self.truncated_at_byte}, {self.bytes_lost} bytes lost"
+        )
+        lines = [
+            f"{self.path} ({self.size_bytes} bytes, {state})",
+            f"  {self.message_count} messages in {self.chunk_count} chunks over {self.duration_s:.3f} s",
+        ]
+        for info in sorted(self.topics.values(), key=lambda t: t.topic):
+            lines.append(f"  {info.topic:<32} {info.message_count:>8}  {info.schema_name}")
+        if self.metadata:
+            lines.append(f"  metadata: {', '.join(self.metadata)}")
+        if self.attachments:
+            lines.append(f"  attachments: {', '.join(self.attachments)}")
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------- scanning
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    offset: int
+    opcode: int
+    length: int
+
+    @property
+    def end(self) -> int:
+        return self.offset + _FRAME.size + self.length
+
+
+def _opname(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name
+    except ValueError:
+        return f"opcode 0x{opcode:02x}"
+
+
+class _Scanner:
+    """Record framing over one file: yields complete records, notes where an unfinished file is cut."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        try:
+            self._file: BinaryIO = open(self.path, "rb")  # noqa: SIM115 - closed by close()
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot open run log: {exc.strerror or exc}") from None
+        self.size = os.fstat(self._file.fileno()).st_size
+        self.complete = False
+        self.truncated_at: int | None = None
+        self.valid_end = 0
+        self.header: Header | None = None
+        if self.size == 0:
+            self.close()
+            raise LogError(f"{self.path}: empty file, not an MCAP run log")
+        magic = self._file.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            self.close()
+            if MCAP_MAGIC.startswith(magic):
+                raise LogError(f"{self.path}: truncated to {self.size} bytes, before the MCAP header")
+            raise LogError(f"{self.path}: not an MCAP file (the first bytes are not the MCAP magic)")
+        self._finished_shape = self._tail_is_magic()
+        self.valid_end = len(MCAP_MAGIC)
+
+    def _tail_is_magic(self) -> bool:
+        if self.size < 2 * len(MCAP_MAGIC):
+            return False
+        self._file.seek(self.size - len(MCAP_MAGIC))
+        return self._file.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+
+    def corrupt(self, offset: int, what: str) -> LogError:
+        return LogError(f"{self.path}: corrupt run log at byte {offset}: {what}")
+
+    def frames(self) -> Iterator[_Frame]:
+        """Every complete record from the header on; a finished file whose framing breaks is corrupt."""
+        pos = len(MCAP_MAGIC)
+        first = True
+        while True:
+            self._file.seek(pos)
+            head = self._file.read(_FRAME.size)
+            if len(head) < _FRAME.size:
+                if self._finished_shape:
+                    raise self.corrupt(pos, "the file ends with the MCAP magic but its footer is missing")
+                self.truncated_at = pos
+                return
+            opcode, length = _FRAME.unpack(head)
+            frame = _Frame(pos, opcode, length)
+            if opcode == 0:
+                raise self.corrupt(pos, "record with the reserved opcode 0x00")
+            if first and opcode != Opcode.HEADER:
+                raise self.corrupt(pos, f"the first record is {_opname(opcode)}, not a Header")
+            if frame.end > self.size:
+                if self._finished_shape:
+                    raise self.corrupt(pos, f"{_opname(opcode)} record claims {length} bytes past the end")
+                self.truncated_at = pos
+                return
+            if first:
+                self.header = self.parse(frame, Header.read)
+                first = False
+            yield frame
+            pos = frame.end
+            self.valid_end = pos
+            if opcode == Opcode.FOOTER:
+                self._file.seek(pos)
+                if self._file.read(len(MCAP_MAGIC)) == MCAP_MAGIC:
+                    self.complete = True
+                    self.valid_end = pos + len(MCAP_MAGIC)
+                else:
+                    self.truncated_at = pos
+                return
+
+    def body(self, frame: _Frame) -> bytes:
+        self._file.seek(frame.offset + _FRAME.size)
+        return self._file.read(frame.length)
+
+    def parse(self, frame: _Frame, reader: Callable[..., Any], *args: Any) -> Any:
+        try:
+            return reader(ReadDataStream(io.BytesIO(self.body(frame))), *args)
+        except (McapError, struct.error, UnicodeDecodeError, ValueError, OverflowError) as exc:
+            raise self.corrupt(frame.offset, f"unreadable {_opname(frame.opcode)} record ({exc})") from None
+
+    def message(self, frame: _Frame) -> Message:
+        return self.parse(frame, Message.read, frame.length)
+
+    def chunk(self, frame: _Frame) -> Chunk:
+        return self.parse(frame, Chunk.read)
+
+    def chunk_records(self, frame: _Frame, chunk: Chunk | None = None) -> list[Schema | Channel | Message]:
+        """A chunk's records. Decompression and CRC are the library's; the walk over the records is ours
+        because the library's per-field reads of every message dominate the time of a whole-log pass."""
+        if chunk is None:
+            chunk = self.chunk(frame)
+        try:
+            stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+            buf = stream.read(size)
+        except CRCValidationError:
+            raise self.corrupt(frame.offset, "chunk CRC mismatch") from None
+        except _CHUNK_ERRORS as exc:
+            raise self.corrupt(frame.offset, f"undecodable chunk ({type(exc).__name__}: {exc})") from None
+        records: list[Schema | Channel | Message] = []
+        pos, end = 0, len(buf)
+        while pos < end:
+            if pos + _FRAME.size > end:
+                raise self.corrupt(frame.offset, f"record header cut short at chunk byte {pos}")
+            opcode, length = _FRAME.unpack_from(buf, pos)
+            start, stop = pos + _FRAME.size, pos + _FRAME.size + length
+            if stop > end:
+                raise self.corrupt(frame.offset, f"record at chunk byte {pos} runs past the chunk")
+            if opcode == Opcode.MESSAGE:
+                if length < _MESSAGE_HEAD.size:
+                    raise self.corrupt(frame.offset, f"message at chunk byte {pos} is too short")
+                channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, start)
+                records.append(
+                    Message(
+                        channel_id=channel_id,
+                        sequence=sequence,
+                        log_time=log_time,
+                        publish_time=publish_time,
+                        data=buf[start + _MESSAGE_HEAD.size : stop],
+                    )
+                )
+            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                reader = Schema.read if opcode == Opcode.SCHEMA else Channel.read
+                try:
+                    records.append(reader(ReadDataStream(io.BytesIO(buf[start:stop]))))
+                except (McapError, struct.error, UnicodeDecodeError, ValueError, OverflowError) as exc:
+                    raise self.corrupt(
+                        frame.offset, f"unreadable {_opname(opcode)} in chunk ({exc})"
+                    ) from None
+            pos = stop  # other opcodes have no business in a chunk: skipped, as the spec asks
+        return records
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> _Scanner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _data_records(scanner: _Scanner) -> Iterator[tuple[_Frame, Any]]:
+    """Schema/Channel/Message records of the data section, in file order (chunks opened one at a time)."""
+    for frame in scanner.frames():
+        op = frame.opcode
+        if op == Opcode.CHUNK:
+            for record in scanner.chunk_records(frame):
+                yield frame, record
+        elif op == Opcode.MESSAGE:
+            yield frame, scanner.message(frame)
+        elif op == Opcode.SCHEMA:
+            yield frame, scanner.parse(frame, Schema.read)
+        elif op == Opcode.CHANNEL:
+            yield frame, scanner.parse(frame, Channel.read)
+        elif op == Opcode.DATA_END:
+            return
+
+
+# --------------------------------------------------------------------------------------------- reading
+
+
+def read_messages(path: Path | str, topics: set[str] | None = None) -> Iterator[LogMessage]:
+    """Messages in file order (time order for our writers and for merged logs), one chunk in memory."""
+    wanted = None if topics is None else set(topics)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with _Scanner(path) as scanner:
+        for frame, record in _data_records(scanner):
+            if isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    raise scanner.corrupt(frame.offset, f"message on unknown channel {record.channel_id}")
+                if wanted is not None and channel.topic not in wanted:
+                    continue
+                schema = schemas.get(channel.schema_id)
+                yield LogMessage(
+                    topic=channel.topic,
+                    log_time_ns=record.log_time,
+                    data=_decode(scanner, frame, channel, record.data),
+                    schema_name=schema.name if schema is not None else "",
+                )
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Schema):
+                schemas[record.id] = record
+
+
+def _decode(scanner: _Scanner, frame: _Frame, channel: Channel, data: bytes) -> dict[str, Any]:
+    decoder = _DECODERS.get(channel.message_encoding)
+    if decoder is None:
+        raise LogError(
+            f"{scanner.path}: topic '{channel.topic}' uses message encoding '{channel.message_encoding}', "
+            "which has no decoder (see flightcore.logread.register_decoder)"
+        )
+    try:
+        value = decoder(data)
+    except Exception as exc:
+        raise scanner.corrupt(frame.offset, f"undecodable message on '{channel.topic}' ({exc})") from None
+    if not isinstance(value, dict):
+        raise scanner.corrupt(frame.offset, f"message on '{channel.topic}' is not an object")
+    return value
+
+
+def _unique_name(names: dict[str, Any], name: str) -> str:
+    if name not in names:
+        return name
+    n = 2
+    while f"{name}#{n}" in names:
+        n += 1
+    return f"{name}#{n}"
+
+
+def inspect(path: Path | str) -> LogInfo:
+    """What a log holds and whether it was finished; reads it linearly (works on killed writers' files)."""
+    counts: dict[int, int] = {}
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: list[str] = []
+    chunk_count = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+    with _Scanner(path) as scanner:
+        in_data = True
+        for frame in scanner.frames():
+            op = frame.opcode
+            if not in_data:
+                continue  # summary section: only walked to find the footer
+            if op == Opcode.DATA_END:
+                in_data = False
+                continue
+            if op == Opcode.METADATA:
+                record = scanner.parse(frame, Metadata.read)
+                metadata[_unique_name(metadata, record.name)] = dict(record.metadata)
+                continue
+            if op == Opcode.ATTACHMENT:
+                attachments.append(scanner.parse(frame, Attachment.read).name)
+                continue
+            if op == Opcode.CHUNK:
+                chunk_count += 1
+                records = scanner.chunk_records(frame)
+            elif op == Opcode.MESSAGE:
+                records = [scanner.message(frame)]
+            elif op == Opcode.SCHEMA:
+                records = [scanner.parse(frame, Schema.read)]
+            elif op == Opcode.CHANNEL:
+                records = [scanner.parse(frame, Channel.read)]
+            else:
+                continue
+            for record in records:
+                if isinstance(record, Message):
+                    counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+                    t = record.log_time
+                    start_ns = t if start_ns is None else min(start_ns, t)
+                    end_ns = t if end_ns is None else max(end_ns, t)
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+        header = scanner.header
+    topics: dict[str, TopicInfo] = {}
+    for channel_id, channel in channels.items():
+        schema = schemas.get(channel.schema_id)
+        previous = topics.get(channel.topic)
+        topics[channel.topic] = TopicInfo(
+            topic=channel.topic,
+            message_count=counts.get(channel_id, 0) + (previous.message_count if previous else 0),
+            schema_name=schema.name if schema else "",
+            schema_encoding=schema.encoding if schema else "",
+            message_encoding=channel.message_encoding,
+        )
+    return LogInfo(
+        path=scanner.path,
+        complete=scanner.complete,
+        size_bytes=scanner.size,
+        valid_bytes=scanner.valid_end,
+        truncated_at_byte=None if scanner.complete else scanner.truncated_at,
+        profile=header.profile if header else "",
+        library=header.library if header else "",
+        topics=topics,
+        message_count=sum(counts.values()),
+        chunk_count=chunk_count,
+        metadata=metadata,
+        attachments=attachments,
+        start_ns=start_ns,
+        end_ns=end_ns,
+    )
+
+
+# --------------------------------------------------------------------------------------------- merging
+
+
+@dataclass
+class _Part:
+    """Pass 1 over one part: everything but the messages, plus where its chunks are."""
+
+    index: int
+    path: Path
+    scanner: _Scanner | None = None
+    header: Header | None = None
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    chunks: list[tuple[int, _Frame]] = field(default_factory=list)  # (message_start_time, frame)
+    loose_messages: list[Message] = field(default_factory=list)
+    metadata: list[_Frame] = field(default_factory=list)
+    attachments: list[_Frame] = field(default_factory=list)
+    error: str = ""
+    complete: bool = False
+    truncated_at: int | None = None
+    size: int = 0
+    valid_end: int = 0
+    messages: int = 0
+
+
+def _plan_part(index: int, path: Path) -> _Part:
+    part = _Part(index=index, path=path)
+    try:
+        part.scanner = scanner = _Scanner(path)
+    except LogError as exc:
+        part.error = str(exc)
+        return part
+    part.size = scanner.size
+    in_data = True
+    try:
+        for frame in scanner.frames():
+            op = frame.opcode
+            if not in_data:
+                continue  # summary section: walked only to find the footer
+            if op == Opcode.CHUNK:
+                chunk = scanner.chunk(frame)
+                for record in scanner.chunk_records(frame, chunk):  # validates it, finds schemas/channels
+                    if isinstance(record, Schema):
+                        part.schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        part.channels[record.id] = record
+                part.chunks.append((chunk.message_start_time, frame))
+            elif op == Opcode.MESSAGE:
+                part.loose_messages.append(scanner.message(frame))
+            elif op == Opcode.SCHEMA:
+                schema = scanner.parse(frame, Schema.read)
+                part.schemas[schema.id] = schema
+            elif op == Opcode.CHANNEL:
+                channel = scanner.parse(frame, Channel.read)
+                part.channels[channel.id] = channel
+            elif op == Opcode.METADATA:
+                part.metadata.append(frame)
+            elif op == Opcode.ATTACHMENT:
+                part.attachments.append(frame)
+            elif op == Opcode.DATA_END:
+                in_data = False
+    except LogError as exc:  # keep what came before the damage
+        part.error = str(exc)
+    part.header = scanner.header
+    part.complete = scanner.complete and not part.error
+    part.truncated_at = scanner.truncated_at
+    part.valid_end = scanner.valid_end
+    return part
+
+
+def merge_logs(parts: list[Path], out: Path) -> Path:
+    """One MCAP with every part's schemas, channels, metadata, attachments and messages in log-time order.
+
+    Parts cut short are merged as far as they go; parts that cannot be read at all (missing, empty, not MCAP)
+    are skipped. Either is recorded in the ``merge`` metadata record. Memory holds about one chunk per part.
+    """
+    out = Path(out)
+    paths = [Path(p) for p in parts]
+    if not paths:
+        raise LogError("merge_logs: no parts given")
+    if any(p.resolve() == out.resolve() for p in paths):
+        raise LogError(f"merge_logs: output {out} is also one of the parts")
+    plans = [_plan_part(i, p) for i, p in enumerate(paths)]
+    try:
+        if all(p.scanner is None for p in plans):
+            raise LogError("merge_logs: no readable part: " + "; ".join(p.error for p in plans))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".partial")
+        try:
+            with open(tmp, "wb") as stream:
+                _write_merged(plans, stream)
+            os.replace(tmp, out)
+        finally:
+            tmp.unlink(missing_ok=True)
+    finally:
+        for plan in plans:
+            if plan.scanner is not None:
+                plan.scanner.close()
+    return out
+
+
+def _write_merged(plans: list[_Part], stream: BinaryIO) -> None:
+    readable = [p for p in plans if p.scanner is not None]
+    profile = next((p.header.profile for p in readable if p.header is not None), "")
+    writer = Writer(stream, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+    writer.start(profile=profile, library="mpcflight-logread-merge/1")
+
+    schema_ids: dict[tuple[str, str, bytes], int] = {}
+    channel_ids: dict[tuple[str, str, int, tuple[tuple[str, str], ...]], int] = {}
+    channel_map: dict[tuple[int, int], int] = {}  # (part, channel id in the part) -> id in the output
+    for plan in readable:
+        for old_id, channel in plan.channels.items():
+            new_schema = 0
+            schema = plan.schemas.get(channel.schema_id)
+            if schema is not None:
+                skey = (schema.name, schema.encoding, schema.data)
+                if skey not in schema_ids:
+                    schema_ids[skey] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                new_schema = schema_ids[skey]
+            ckey = (
+                channel.topic,
+                channel.message_encoding,
+                new_schema,
+                tuple(sorted(channel.metadata.items())),
+            )
+            if ckey not in channel_ids:
+                channel_ids[ckey] = writer.register_channel(
+                    channel.topic, channel.message_encoding, new_schema, dict(channel.metadata)
+                )
+            channel_map[(plan.index, old_id)] = channel_ids[ckey]
+
+    for plan in readable:
+        assert plan.scanner is not None
+        for frame in plan.metadata:
+            meta: Metadata = plan.scanner.parse(frame, Metadata.read)
+            writer.add_metadata(meta.name, dict(meta.metadata))
+        for frame in plan.attachments:
+            att: Attachment = plan.scanner.parse(frame, Attachment.read)
+            writer.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
+
+    # k-way merge: a chunk enters the heap at its first message time and is opened when it is the earliest
+    # thing left, so messages come out in log-time order with only overlapping chunks in memory; ties keep
+    # part order, then file order.
+    heap: list[tuple[int, int, int, Any]] = []
+    counter = 0
+    for plan in readable:
+        for start, frame in plan.chunks:
+            heap.append((start, plan.index, counter, frame))
+            counter += 1
+        for message in plan.loose_messages:
+            heap.append((message.log_time, plan.index, counter, message))
+            counter += 1
+    heapq.heapify(heap)
+    by_index = {p.index: p for p in readable}
+    while heap:
+        _, index, _, item = heapq.heappop(heap)
+        plan = by_index[index]
+        if isinstance(item, _Frame):
+            assert plan.scanner is not None
+            for record in plan.scanner.chunk_records(item):
+                if isinstance(record, Message):
+                    heapq.heappush(heap, (record.log_time, index, counter, record))
+                    counter += 1
+            continue
+        new_channel = channel_map.get((index, item.channel_id))
+        if new_channel is None:
+            plan.error = plan.error or f"messages on unknown channel {item.channel_id} dropped"
+            continue
+        writer.add_message(new_channel, item.log_time, item.data, item.publish_time, item.sequence)
+        plan.messages += 1
+
+    writer.add_metadata(MERGE_METADATA, _merge_record(plans))
+    writer.finish()
+
+
+def _merge_record(plans: list[_Part]) -> dict[str, str]:
+    record: dict[str, str] = {
+        "parts": str(len(plans)),
+        "complete": str(all(p.complete and not p.error for p in plans)).lower(),
+    }
+    for plan in plans:
+        key = f"part{plan.index}"
+        record[f"{key}.path"] = str(plan.path)
+        record[f"{key}.complete"] = str(plan.complete).lower()
+        record[f"{key}.messages"] = str(plan.messages)
+        if plan.truncated_at is not None and not plan.complete:
+            record[f"{key}.truncated_at_byte"] = str(plan.truncated_at)
+            record[f"{key}.bytes_lost"] = str(plan.size - plan.valid_end)
+        if plan.error:
+            record[f"{key}.error"] = plan.error
+        if not plan.complete:
+            _log.warning("merging %s: part is %s", plan.path, plan.error or "unfinished")
+    return record

@@ -1,0 +1,461 @@
+"""The run log both processes write: one MCAP file per process, merged by ``fly`` (see flightcore.logread).
+
+Conventions: one channel per topic; message times are the run's clock (sim time in lockstep) in ns, with
+``log_time == publish_time``. Messages are JSON with a titled JSON Schema for now; a topic can instead be
+registered with any :class:`ChannelCodec` (the extension point for protobuf / Foxglove schemas later).
+
+Crash safety: the chunk in progress is closed and the file flushed to the OS at least every
+``flush_interval_s`` of wall time by a small background thread, so a writer killed with SIGKILL loses about
+that much; normal exit (atexit) and SIGTERM/SIGINT (:func:`install_signal_handlers`) finish the file.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import logging
+import math
+import operator
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping
+from enum import Enum
+from pathlib import Path
+from types import FrameType
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+__all__ = [
+    "DEFAULT_CHUNK_SIZE",
+    "ChannelCodec",
+    "JsonCodec",
+    "RunLog",
+    "infer_schema",
+    "install_signal_handlers",
+    "to_json_bytes",
+]
+
+_log = logging.getLogger(__name__)
+
+DEFAULT_CHUNK_SIZE = 256 * 1024
+LIBRARY_ID = "mpcflight-runlog/1"
+
+
+# --------------------------------------------------------------------------------------------- encoding
+
+
+def _json_default(obj: Any) -> Any:
+    """Types json does not know but our payloads carry (numpy, paths, enums)."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, Enum):
+        return obj.value
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj)
+    raise TypeError(type(obj).__name__)
+
+
+def _sanitize(obj: Any, where: str) -> Any:
+    """Slow path: NaN/inf -> None, numpy -> Python, naming the offending field on unsupported types."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, (str, bool, int)):
+        return obj
+    if isinstance(obj, Mapping):
+        return {str(k): _sanitize(v, f"{where}.{k}" if where else str(k)) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_sanitize(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, (np.ndarray, np.generic)):
+        return _sanitize(obj.tolist(), where)
+    try:
+        return _sanitize(_json_default(obj), where)
+    except TypeError:
+        raise TypeError(
+            f"field '{where or '<message>'}' has type {type(obj).__name__}, which a JSON run log cannot hold"
+        ) from None
+
+
+def to_json_bytes(msg: Any, *, topic: str = "") -> bytes:
+    """Compact JSON; numpy arrays/scalars become lists/numbers and NaN/inf become null (valid JSON)."""
+    try:
+        return json.dumps(msg, separators=(",", ":"), allow_nan=False, default=_json_default).encode()
+    except (ValueError, TypeError):
+        pass  # a non-finite float or an unsupported type somewhere: take the slow, explaining path
+    try:
+        clean = _sanitize(msg, "")
+    except TypeError as exc:
+        raise TypeError(f"topic '{topic}': {exc}") from None
+    try:
+        return json.dumps(clean, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError as exc:  # e.g. a circular reference
+        raise TypeError(f"topic '{topic}': message cannot be encoded as JSON: {exc}") from None
+
+
+def _infer(value: Any) -> dict[str, Any]:
+    if isinstance(value, bool | np.bool_):
+        return {"type": "boolean"}
+    if isinstance(value, int | float | np.integer | np.floating):
+        return {"type": "number"}  # ints in payloads are often numbers that happen to be whole
+    if isinstance(value, str):
+        return {"type": "string"}
+    if isinstance(value, np.ndarray):
+        if value.ndim == 0:
+            return _infer(value.item())
+        return {"type": "array", "items": _infer(value[0]) if len(value) else {}}
+    if isinstance(value, list | tuple):
+        return {"type": "array", "items": _infer(value[0]) if value else {}}
+    if isinstance(value, Mapping):
+        return {"type": "object", "properties": {str(k): _infer(v) for k, v in value.items()}}
+    return {}  # None or unknown: any
+
+
+def infer_schema(title: str, example: Mapping[str, Any]) -> dict[str, Any]:
+    """A JSON Schema (field types only) from one example message, for topics nobody registered."""
+    schema = _infer(example)
+    schema.setdefault("type", "object")
+    return {"title": title, **schema}
+
+
+@runtime_checkable
+class ChannelCodec(Protocol):
+    """How one topic's messages are encoded; JsonCodec now, a protobuf/Foxglove codec later."""
+
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+
+    def encode(self, msg: Any) -> bytes: ...
+
+
+class JsonCodec:
+    """JSON messages described by a titled JSON Schema (what Foxglove reads for plotting)."""
+
+    schema_encoding = SchemaEncoding.JSONSchema
+    message_encoding = MessageEncoding.JSON
+
+    def __init__(self, topic: str, schema: Mapping[str, Any]) -> None:
+        if not isinstance(schema, Mapping):
+            raise TypeError(
+                f"topic '{topic}': schema must be a JSON Schema dict, got {type(schema).__name__}"
+            )
+        title = schema.get("title")
+        if not isinstance(title, str) or not title:
+            raise ValueError(
+                f"topic '{topic}': JSON Schema needs a non-empty string 'title' (the schema name)"
+            )
+        self.topic = topic
+        self.schema = dict(schema)
+        self.schema_name = title
+        self.schema_data = json.dumps(self.schema, separators=(",", ":"), sort_keys=True).encode()
+
+    def encode(self, msg: Any) -> bytes:
+        if not isinstance(msg, Mapping):
+            raise TypeError(f"topic '{self.topic}': message must be a dict, got {type(msg).__name__}")
+        return to_json_bytes(msg, topic=self.topic)
+
+
+# --------------------------------------------------------------------------------------------- writer
+
+
+def _time_ns(t_ns: Any, topic: str) -> int:
+    try:
+        t = operator.index(t_ns)
+    except TypeError:
+        raise TypeError(
+            f"topic '{topic}': t_ns must be an integer number of nanoseconds, got {type(t_ns).__name__}"
+        ) from None
+    if t < 0 or t >= 2**64:
+        raise ValueError(f"topic '{topic}': t_ns={t} is outside 0 .. 2**64-1")
+    return t
+
+
+def _str_values(name: str, values: Mapping[str, Any]) -> dict[str, str]:
+    if not isinstance(values, Mapping):
+        raise TypeError(
+            f"metadata '{name}': values must be a dict of str -> str, got {type(values).__name__}"
+        )
+    out: dict[str, str] = {}
+    for key, value in values.items():
+        if not isinstance(key, str):
+            raise TypeError(f"metadata '{name}': key {key!r} is not a string")
+        if isinstance(value, str):
+            out[key] = value
+        elif isinstance(value, bool | int | float | Path | np.generic):
+            out[key] = str(value)
+        else:
+            raise TypeError(
+                f"metadata '{name}': value of '{key}' has type {type(value).__name__}, expected str"
+            )
+    return out
+
+
+class RunLog:
+    """One process's MCAP part. Thread-safe; cheap per message (JSON encode + append to the open chunk)."""
+
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        profile: str = "",
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_interval_s: float = 1.0,
+        compression: CompressionType = CompressionType.ZSTD,
+    ) -> None:
+        if not (isinstance(flush_interval_s, int | float) and 0.0 < flush_interval_s < math.inf):
+            raise ValueError(
+                f"flush_interval_s must be a positive number of seconds, got {flush_interval_s!r}"
+            )
+        if not (isinstance(chunk_size, int) and chunk_size > 0):
+            raise ValueError(f"chunk_size must be a positive number of bytes, got {chunk_size!r}")
+        clean_metadata = {name: _str_values(name, values) for name, values in (metadata or {}).items()}
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.flush_interval_s = float(flush_interval_s)
+        self._lock = threading.Lock()
+        self._lock_owner: int | None = None
+        self._after_unlock: Callable[[], None] | None = None
+        self._codecs: dict[str, ChannelCodec] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._sequence: dict[int, int] = {}
+        self._schema_ids: dict[tuple[str, str, bytes], int] = {}
+        self._closed = False
+        self._dirty = False
+        self._warned_closed = False
+        self.message_count = 0
+        self.dropped_after_close = 0
+        self._file = open(self.path, "wb")  # noqa: SIM115 - owned until close()
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
+        self._writer.start(profile=profile, library=LIBRARY_ID)
+        for name, values in clean_metadata.items():
+            self._writer.add_metadata(name, values)
+        self._writer.flush()  # the header is on disk even if we are killed in the first second
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(
+            target=self._flush_loop, name=f"runlog-flush:{self.path.name}", daemon=True
+        )
+        self._flusher.start()
+        atexit.register(self.close)
+
+    # -- locking: the signal handler runs in the main thread, possibly while it is inside a write
+
+    def _acquire(self) -> None:
+        self._lock.acquire()
+        self._lock_owner = threading.get_ident()
+
+    def _release(self) -> None:
+        self._lock_owner = None
+        self._lock.release()
+        if self._after_unlock is not None and threading.current_thread() is threading.main_thread():
+            callback, self._after_unlock = self._after_unlock, None
+            callback()
+
+    # -- public API
+
+    def register(self, topic: str, schema: Mapping[str, Any] | ChannelCodec) -> None:
+        """Declare a topic's schema: a titled JSON Schema dict, or a ChannelCodec for other encodings."""
+        if not isinstance(topic, str) or not topic:
+            raise ValueError(f"topic must be a non-empty string, got {topic!r}")
+        codec = schema if isinstance(schema, ChannelCodec) else JsonCodec(topic, schema)
+        self._acquire()
+        try:
+            self._register_locked(topic, codec)
+        finally:
+            self._release()
+
+    def _register_locked(self, topic: str, codec: ChannelCodec) -> None:
+        known = self._codecs.get(topic)
+        if known is not None:
+            same = (known.schema_name, known.schema_encoding, known.schema_data, known.message_encoding) == (
+                codec.schema_name,
+                codec.schema_encoding,
+                codec.schema_data,
+                codec.message_encoding,
+            )
+            if not same:
+                raise ValueError(f"topic '{topic}' is already registered with schema '{known.schema_name}'")
+            return
+        if self._closed:
+            return
+        key = (codec.schema_name, codec.schema_encoding, codec.schema_data)
+        schema_id = self._schema_ids.get(key)
+        if schema_id is None:
+            schema_id = self._writer.register_schema(
+                codec.schema_name, codec.schema_encoding, codec.schema_data
+            )
+            self._schema_ids[key] = schema_id
+        channel_id = self._writer.register_channel(topic, codec.message_encoding, schema_id)
+        self._codecs[topic] = codec
+        self._channel_ids[topic] = channel_id
+        self._sequence[channel_id] = 0
+        self._dirty = True
+
+    def log(self, topic: str, t_ns: int, msg: Mapping[str, Any]) -> None:
+        """Append one message stamped with the run's clock (ns); unknown topics get an inferred schema."""
+        codec = self._codecs.get(topic)
+        if codec is None:
+            if not isinstance(topic, str) or not topic:
+                raise ValueError(f"topic must be a non-empty string, got {topic!r}")
+            if not isinstance(msg, Mapping):
+                raise TypeError(f"topic '{topic}': message must be a dict, got {type(msg).__name__}")
+            codec = JsonCodec(topic, infer_schema(topic, msg))  # registered under the lock below
+        t = _time_ns(t_ns, topic)
+        data = codec.encode(msg)
+        self._acquire()
+        try:
+            if self._closed:
+                self._drop(topic)
+                return
+            if topic not in self._channel_ids:
+                self._register_locked(topic, codec)
+            channel_id = self._channel_ids[topic]
+            seq = self._sequence[channel_id]
+            self._sequence[channel_id] = seq + 1
+            self._writer.add_message(channel_id, log_time=t, data=data, publish_time=t, sequence=seq)
+            self.message_count += 1
+            self._dirty = True
+        finally:
+            self._release()
+
+    def attach(self, name: str, data: bytes, media_type: str, t_ns: int = 0) -> None:
+        """Store a file (config, mission, airframe) in the log."""
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise TypeError(f"attachment '{name}': data must be bytes, got {type(data).__name__}")
+        t = _time_ns(t_ns, f"attachment {name}")
+        self._acquire()
+        try:
+            if self._closed:
+                self._drop(f"attachment {name}")
+                return
+            self._writer.add_attachment(
+                create_time=time.time_ns(), log_time=t, name=name, media_type=media_type, data=bytes(data)
+            )
+            self._dirty = True
+        finally:
+            self._release()
+
+    def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """Key/value strings (run configuration, versions, seeds)."""
+        clean = _str_values(name, values)
+        self._acquire()
+        try:
+            if self._closed:
+                self._drop(f"metadata {name}")
+                return
+            self._writer.add_metadata(name, clean)
+            self._dirty = True
+        finally:
+            self._release()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the OS (done periodically anyway)."""
+        self._acquire()
+        try:
+            self._flush_locked()
+        finally:
+            self._release()
+
+    def _flush_locked(self) -> None:
+        if self._closed or not self._dirty:
+            return
+        self._writer.flush()
+        self._dirty = False
+
+    def close(self) -> None:
+        """Finish the file (summary, footer). Idempotent; later log() calls are dropped."""
+        self._acquire()
+        try:
+            if self._closed:
+                return
+            self._closed = True
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
+        finally:
+            self._release()
+        self._stop.set()
+        if self._flusher is not threading.current_thread():
+            self._flusher.join(timeout=5.0)
+        atexit.unregister(self.close)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> RunLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals
+
+    def _drop(self, what: str) -> None:
+        self.dropped_after_close += 1
+        if not self._warned_closed:
+            self._warned_closed = True
+            _log.warning("run log %s is closed: dropping %s (and any later writes)", self.path, what)
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self.flush_interval_s):
+            try:
+                self.flush()
+            except Exception:  # a full disk must not kill the process; the next close() will raise
+                _log.exception("run log %s: periodic flush failed", self.path)
+                return
+
+    def _close_from_signal(self, on_deferred: Callable[[], None]) -> bool:
+        """Close now, unless the main thread was interrupted inside a write: then close right after it."""
+        if self._lock_owner == threading.get_ident() or not self._lock.acquire(timeout=2.0):
+            self._after_unlock = on_deferred
+            return False
+        self._lock.release()
+        self.close()
+        return True
+
+
+def install_signal_handlers(
+    *logs: RunLog, signals: tuple[signal.Signals, ...] = (signal.SIGTERM, signal.SIGINT)
+) -> None:
+    """On SIGTERM/SIGINT finish the logs, then behave as before: the previous handler runs (SIGINT ->
+    KeyboardInterrupt) or, where it was the default action, the process exits with status 128 + signal.
+    Call from the main thread (the process owner decides; asyncio apps may call it before the loop runs)."""
+    if not logs:
+        raise ValueError("install_signal_handlers needs at least one RunLog")
+
+    for signum in signals:
+        previous = signal.getsignal(signum)
+
+        def handler(sig: int, frame: FrameType | None, previous: Any = previous) -> None:
+            done = False
+
+            def finish() -> None:
+                nonlocal done
+                if done:
+                    return
+                done = True
+                for log in logs:
+                    log.close()
+                if callable(previous):
+                    previous(sig, frame)
+                elif previous == signal.SIG_IGN:
+                    return
+                else:  # SIG_DFL (or unknown): exit like the default action would, but with cleanup
+                    sys.exit(128 + sig)
+
+            deferred = [log for log in logs if not log._close_from_signal(finish)]
+            if not deferred:
+                finish()
+
+        signal.signal(signum, handler)

@@ -1,0 +1,227 @@
+"""The emulated autopilot at 100 Hz: commander decides who flies, this picks the setpoint and runs the loops.
+
+The autopilot controls on the true state (its estimator is taken as ideal); what it *reports* over MAVLink
+comes from the sensors. Offboard setpoints are timestamped on the plant clock and take effect after the
+modelled delay, so lockstep runs reproduce the computation delay a real companion has.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from flightcore import px4
+from flightcore.frames import euler_zyx_from_wxyz, wxyz_from_euler_zyx
+from plant.autopilot.attitude_control import AttitudeController
+from plant.autopilot.commander import Commander, PreflightStatus, VehicleSnapshot
+from plant.autopilot.land_detector import LandDetector
+from plant.autopilot.params import ParamTable
+from plant.autopilot.position_control import (
+    PositionController,
+    hold_setpoint,
+    land_setpoint,
+    takeoff_setpoint,
+)
+from plant.dynamics.airframe import Airframe
+from plant.dynamics.multirotor import VehicleState
+
+FORCE_DISARM_MAGIC = 21196.0
+ATTITUDE_DT_S = 0.01
+
+
+@dataclass
+class OffboardSetpoint:
+    """The latest accepted offboard setpoint, as PX4 keeps it (attitude, rates or position/velocity)."""
+
+    kind: str = "none"  # "attitude" | "rates" | "position"
+    t_effective_us: int = 0
+    q_frd_ned: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    rates_frd_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    thrust_norm: float = 0.0
+    pos_ned_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    vel_ned_mps: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    yaw_rad: float = float("nan")
+
+
+@dataclass
+class LoopInternals:
+    """What the attitude loop did this tick, for the run log."""
+
+    source: str = "idle"
+    q_sp_frd_ned: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    thrust_sp_norm: float = 0.0
+    rate_sp_frd_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    torque_norm_frd: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    motor_cmd: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    saturated: bool = False
+
+
+class FlightStack:
+    def __init__(self, airframe: Airframe, params: ParamTable, home_alt_amsl_m: float = 0.0) -> None:
+        self.airframe = airframe
+        self.home_alt_amsl_m = home_alt_amsl_m
+        self.params = params
+        self.commander = Commander(params)
+        self.land_detector = LandDetector(params)
+        self.attitude = AttitudeController(params.as_mapping(), airframe)
+        self.position = PositionController(params.as_mapping())
+        params.on_change(self._params_changed)
+        self.pending: list[OffboardSetpoint] = []
+        self.setpoint = OffboardSetpoint()
+        self.internals = LoopInternals(motor_cmd=np.zeros(len(airframe.rotors)))
+        self.landed_state = mavlink.MAV_LANDED_STATE_ON_GROUND
+        self._last_source = "idle"
+        self._takeoff_target_ned_m: np.ndarray | None = None
+        self.events: list[Any] = []
+
+    def _params_changed(self, *_: Any) -> None:
+        values = self.params.as_mapping()
+        self.attitude.set_params(values)
+        self.position.set_params(values)
+
+    # ---- inputs from the link -------------------------------------------------------------------------
+    def attitude_target(self, msg: Any, t_now_us: int, delay_us: int) -> None:
+        mask = int(msg.type_mask)
+        sp = OffboardSetpoint(t_effective_us=t_now_us + delay_us)
+        sp.thrust_norm = (
+            self.setpoint.thrust_norm if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE else float(msg.thrust)
+        )
+        if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            sp.kind = "rates"
+            sp.rates_frd_radps = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
+        else:
+            sp.kind = "attitude"
+            q = np.asarray(msg.q, dtype=float)
+            sp.q_frd_ned = q / np.linalg.norm(q)
+        self.pending.append(sp)
+        self.commander.offboard_setpoint(t_now_us * 1e-6)
+
+    def position_target(self, msg: Any, t_now_us: int, delay_us: int) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED: position and/or velocity, yaw."""
+        if int(msg.coordinate_frame) != mavlink.MAV_FRAME_LOCAL_NED:
+            return False
+        mask = int(msg.type_mask)
+        pos = np.array([msg.x, msg.y, msg.z], dtype=float)
+        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        if mask & 0b111:
+            pos[:] = np.nan
+        if mask & 0b111000:
+            vel[:] = np.nan
+        if np.all(np.isnan(pos)) and np.all(np.isnan(vel)):
+            return False
+        if not (np.all(np.isfinite(pos) | np.isnan(pos)) and np.all(np.isfinite(vel) | np.isnan(vel))):
+            return False
+        sp = OffboardSetpoint(kind="position", t_effective_us=t_now_us + delay_us, pos_ned_m=pos, vel_ned_mps=vel)
+        sp.yaw_rad = float("nan") if mask & (1 << 10) else float(msg.yaw)
+        self.pending.append(sp)
+        self.commander.offboard_setpoint(t_now_us * 1e-6)
+        return True
+
+    def command(self, cmd: int, p: tuple[float, ...], t_us: int, preflight: PreflightStatus) -> tuple[int, str]:
+        result = self._command(cmd, p, t_us * 1e-6, preflight)
+        self.events.extend(self.commander.pop_events())
+        return result
+
+    def _command(self, cmd: int, p: tuple[float, ...], t_s: float, preflight: PreflightStatus) -> tuple[int, str]:
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            out = self.commander.arm(t_s, p[0] > 0.5, abs(p[1] - FORCE_DISARM_MAGIC) < 0.5, preflight)
+            return out.result, out.reason
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            base_mode = int(p[0])
+            if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return mavlink.MAV_RESULT_UNSUPPORTED, "only custom modes are supported"
+            out = self.commander.set_mode(t_s, px4.encode_custom_mode(int(p[1]), int(p[2])))
+            return out.result, out.reason
+        if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            # param7 is altitude AMSL (PX4); NaN (MAVSDK) means MIS_TAKEOFF_ALT above home.
+            alt = p[6] - self.home_alt_amsl_m if math.isfinite(p[6]) else None
+            out = self.commander.takeoff(t_s, alt if alt is None or alt > 0.0 else None)
+            return out.result, out.reason
+        if cmd == mavlink.MAV_CMD_NAV_LAND:
+            out = self.commander.land(t_s)
+            return out.result, out.reason
+        if cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            out = self.commander.land(t_s)  # RTL from home-hover is a landing; documented simplification
+            return out.result, out.reason
+        return mavlink.MAV_RESULT_UNSUPPORTED, f"command {cmd} unsupported"
+
+    # ---- the 100 Hz loop ------------------------------------------------------------------------------
+    def update(self, t_us: int, truth: VehicleState, on_ground: bool) -> np.ndarray:
+        t_s = t_us * 1e-6
+        while self.pending and self.pending[0].t_effective_us <= t_us:
+            self.setpoint = self.pending.pop(0)
+        thrust_for_ld = self.internals.thrust_sp_norm if self.commander.armed else 0.0
+        self.landed_state = self.land_detector.update(
+            t_s, truth.vel_ned_mps, thrust_for_ld, self.commander.armed, on_ground
+        )
+        yaw_now = float(euler_zyx_from_wxyz(truth.q_frd_ned)[2])
+        snapshot = VehicleSnapshot(
+            pos_ned_m=truth.pos_ned_m, vel_ned_mps=truth.vel_ned_mps, landed_state=self.landed_state,
+            yaw_rad=yaw_now,
+        )
+        self.events.extend(self.commander.update(t_s, snapshot))
+        source = self.commander.active_setpoint
+        if source != self._last_source:
+            self.position.reset(yaw_now)
+            self._last_source = source
+        internals = self.internals
+        internals.source = source
+        if source == "idle":
+            internals.q_sp_frd_ned = wxyz_from_euler_zyx(0.0, 0.0, yaw_now)
+            internals.thrust_sp_norm = 0.0
+            internals.motor_cmd = np.zeros(len(self.airframe.rotors))
+            internals.rate_sp_frd_radps = np.zeros(3)
+            internals.torque_norm_frd = np.zeros(3)
+            internals.saturated = False
+            return internals.motor_cmd
+        if source == "offboard" and self.setpoint.kind == "rates":
+            out = self.attitude.update_rates(
+                self.setpoint.rates_frd_radps, self.setpoint.thrust_norm, truth.omega_frd_radps, ATTITUDE_DT_S
+            )
+            internals.q_sp_frd_ned = truth.q_frd_ned
+            internals.thrust_sp_norm = self.setpoint.thrust_norm
+        else:
+            landed = self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            q_sp, thrust = self._attitude_setpoint(source, truth, yaw_now, landed)
+            if landed and source in ("hold", "land"):
+                q_sp, thrust = wxyz_from_euler_zyx(0.0, 0.0, yaw_now), 0.0  # spin at idle on the ground
+            out = self.attitude.update(q_sp, thrust, truth.q_frd_ned, truth.omega_frd_radps, ATTITUDE_DT_S,
+                                       landed=landed)  # fmt: skip
+            internals.q_sp_frd_ned = q_sp
+            internals.thrust_sp_norm = thrust
+        internals.rate_sp_frd_radps = out.rate_sp_frd_radps
+        internals.torque_norm_frd = out.torque_norm_frd
+        internals.motor_cmd = out.motor_cmd
+        internals.saturated = out.saturated
+        return out.motor_cmd
+
+    def _attitude_setpoint(
+        self, source: str, truth: VehicleState, yaw_now: float, landed: bool
+    ) -> tuple[np.ndarray, float]:
+        pos, vel = truth.pos_ned_m, truth.vel_ned_mps
+        if source == "offboard":
+            sp = self.setpoint
+            if sp.kind == "attitude":
+                return sp.q_frd_ned, sp.thrust_norm
+            if sp.kind == "position":
+                yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else yaw_now
+                out = self.position.update(sp.pos_ned_m, sp.vel_ned_mps, yaw, pos, vel, ATTITUDE_DT_S, landed)
+                return out.q_sp_frd_ned, out.thrust_norm
+            return wxyz_from_euler_zyx(0.0, 0.0, yaw_now), float(self.params.get("MPC_THR_HOVER"))
+        yaw_hold = float(getattr(self.commander, "hold_yaw_rad", yaw_now))
+        values = self.params.as_mapping()
+        vel_max_up = None
+        if source == "hold":
+            pos_sp, vel_sp = hold_setpoint(self.commander.hold_position_ned_m)
+        elif source == "land":
+            pos_sp, vel_sp = land_setpoint(self.commander.hold_position_ned_m, values)
+        elif source == "takeoff":
+            pos_sp, vel_sp, vel_max_up = takeoff_setpoint(self.commander.takeoff_target_ned_m, values)
+        else:
+            return wxyz_from_euler_zyx(0.0, 0.0, yaw_now), 0.0
+        out = self.position.update(pos_sp, vel_sp, yaw_hold, pos, vel, ATTITUDE_DT_S, landed, vel_max_up)
+        return out.q_sp_frd_ned, out.thrust_norm

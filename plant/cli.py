@@ -1,0 +1,97 @@
+"""`python -m plant`: a PX4-SITL-like vehicle on the default ports, on the ground, disarmed."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+
+from flightcore import px4
+from plant.config import PlantConfig, PlantConfigError, load_plant_config, plant_config_from_mapping
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m plant", description=__doc__)
+    p.add_argument("--conditions", type=Path, help="plant conditions YAML (airframe, wind, sensors, seed, ...)")
+    p.add_argument("--airframe", help="airframe name (plant/airframes/<name>.yaml) or path; overrides the file")
+    p.add_argument("--seed", type=int, help="random seed for sensors and wind; overrides the file")
+    p.add_argument("--lockstep", action="store_true", help="sim clock is the master (see docs/architecture.md)")
+    p.add_argument("--lockstep-period-us", type=int, help="control period the plant waits at (SIM_LKS_PER_US)")
+    p.add_argument("--lockstep-timeout", type=float, default=2.0, help="wall seconds to wait for a setpoint")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (loopback by default)")
+    p.add_argument("--remote-host", help="where to send (default: --host, or 127.0.0.1 when binding 0.0.0.0)")
+    p.add_argument("--offboard-port", type=int, default=px4.OFFBOARD_PORT, help="remote port of the API link")
+    p.add_argument("--gcs-port", type=int, default=px4.GCS_PORT, help="remote port of the GCS link (0: off)")
+    p.add_argument("--offboard-local-port", type=int, default=14580)
+    p.add_argument("--gcs-local-port", type=int, default=18570)
+    p.add_argument("--log", type=Path, help="write the plant's MCAP run log here")
+    p.add_argument("--duration", type=float, help="stop after this many seconds of plant time")
+    p.add_argument("--speed", type=float, default=1.0, help="real time only: run this many times faster")
+    p.add_argument("--check", action="store_true", help="validate the conditions and exit")
+    p.add_argument("--stats", type=Path, help="write link and timing statistics as JSON on exit")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def resolve_config(args: argparse.Namespace) -> PlantConfig:
+    cfg = load_plant_config(args.conditions) if args.conditions else plant_config_from_mapping({})
+    overrides = {}
+    if args.airframe:
+        overrides["airframe"] = args.airframe
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    if overrides:
+        cfg = plant_config_from_mapping(cfg.model_dump() | overrides, "command line")
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="plant %(levelname)s %(message)s")  # fmt: skip
+    try:
+        cfg = resolve_config(args)
+        from plant.sim import SimOptions, build_airframe
+
+        build_airframe(cfg)  # airframe errors surface here, before any socket opens
+    except (PlantConfigError, ValueError, OSError) as exc:
+        print(f"plant: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        print(f"plant: conditions OK (airframe {cfg.airframe}, seed {cfg.seed})")
+        return 0
+    opts = SimOptions(
+        lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout, duration_s=args.duration,
+        host=args.host, remote_host=args.remote_host, offboard_port=args.offboard_port, gcs_port=args.gcs_port,
+        offboard_local_port=args.offboard_local_port, gcs_local_port=args.gcs_local_port,
+        log_path=args.log, speed_factor=args.speed, lockstep_period_us=args.lockstep_period_us,
+    )  # fmt: skip
+    return asyncio.run(_run(cfg, opts, args.stats))
+
+
+async def _run(cfg: PlantConfig, opts, stats_path: Path | None) -> int:
+    from plant.sim import PlantSim
+
+    sim = PlantSim(cfg, opts)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, sim.stop)
+    mode = "lockstep" if opts.lockstep else "real time"
+    logging.getLogger("plant").info(
+        "%s vehicle (%s) on %s: offboard -> %d, gcs -> %d", cfg.airframe, mode, opts.host,
+        opts.offboard_port, opts.gcs_port,
+    )  # fmt: skip
+    try:
+        await sim.run()
+    except OSError as exc:
+        print(f"plant: {exc}", file=sys.stderr)
+        return 2
+    if stats_path is not None:
+        stats_path.write_text(json.dumps(sim.stats(), default=str, indent=2))
+    return 0

@@ -1,0 +1,450 @@
+"""The plant's MAVLink 2 endpoint, laid out like a PX4 SITL instance.
+
+PX4 SITL sends from local UDP ports to 14540 (offboard API) and 14550 (ground station) on loopback and answers
+whoever last wrote to it; we do the same. Protocol-level services (streams, message requests, parameters,
+mission list, timesync, acknowledgements and their retries) live here; what a command *means* is the flight
+stack's business, reached through :class:`VehicleServices`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import struct
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from flightcore import px4
+from plant.link import telemetry
+from plant.link.streams import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamTable
+
+log = logging.getLogger(__name__)
+
+ACK_CACHE_S = 2.0  # retried commands within this window get the first answer again, not a second execution
+UNIT_QUAT_TOL = 1e-2
+
+
+class VehicleServices(Protocol):
+    """What the endpoint needs from the flight stack."""
+
+    snapshot: telemetry.TelemetrySnapshot
+
+    def now_us(self) -> int: ...
+
+    def command(self, command: int, params: tuple[float, ...], source: tuple[int, int]) -> tuple[int, str]: ...
+
+    def attitude_target(self, msg: Any, source: tuple[int, int]) -> None: ...
+
+    def position_target(self, msg: Any, source: tuple[int, int]) -> None: ...
+
+
+class ParamStore(Protocol):
+    def names(self) -> list[str]: ...
+
+    def get(self, name: str) -> float: ...
+
+    def set(self, name: str, value: float) -> float: ...
+
+    def param_type(self, name: str) -> int: ...
+
+
+@dataclass
+class LinkStats:
+    rx_datagrams: int = 0
+    rx_messages: int = 0
+    rx_bad: int = 0
+    rx_unknown: int = 0
+    rx_foreign_target: int = 0
+    tx_messages: int = 0
+    setpoints_accepted: int = 0
+    setpoints_rejected: Counter = field(default_factory=Counter)
+    rx_by_type: Counter = field(default_factory=Counter)
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: UdpLink) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.link.on_datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable while nobody listens
+        log.debug("udp %s: %s", self.link.name, exc)
+
+
+class UdpLink:
+    """One MAVLink instance: its own parser, sequence numbers, stream table and remote address."""
+
+    def __init__(
+        self,
+        name: str,
+        endpoint: MavlinkEndpoint,
+        bind: tuple[str, int],
+        remote: tuple[str, int],
+        rates_hz: dict[int, float],
+    ) -> None:
+        self.name = name
+        self.endpoint = endpoint
+        self.bind = bind
+        self.remote = remote
+        self.mav = mavlink.MAVLink(None, srcSystem=endpoint.sysid, srcComponent=endpoint.compid)
+        self.mav.robust_parsing = True
+        self.streams = StreamTable(dict(rates_hz))
+        self.transport: asyncio.DatagramTransport | None = None
+        self.stats = LinkStats()
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        self.transport, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), local_addr=self.bind)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+            self.transport = None
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        if self.transport is None:
+            return
+        try:
+            self.transport.sendto(msg.pack(self.mav), self.remote)
+            self.stats.tx_messages += 1
+        except (OSError, ValueError, TypeError) as exc:  # a bad field must not stop the vehicle
+            log.warning("%s: could not send %s: %s", self.name, msg.get_type(), exc)
+
+    def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.stats.rx_datagrams += 1
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raises on some malformed input even when robust
+            self.stats.rx_bad += 1
+            log.debug("%s: unparsable datagram: %s", self.name, exc)
+            return
+        for msg in msgs:
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                self.stats.rx_bad += 1
+                continue
+            if kind.startswith("UNKNOWN"):
+                self.stats.rx_unknown += 1
+                continue
+            self.remote = addr  # answer whoever talks to us, as PX4 does
+            self.stats.rx_messages += 1
+            self.stats.rx_by_type[kind] += 1
+            try:
+                self.endpoint.handle(self, msg)
+            except Exception:  # a handler bug must not take the link down; it is logged loudly
+                log.exception("%s: error handling %s", self.name, kind)
+
+
+class MavlinkEndpoint:
+    def __init__(
+        self,
+        vehicle: VehicleServices,
+        params: ParamStore,
+        *,
+        host: str = "127.0.0.1",
+        remote_host: str | None = None,
+        offboard_port: int = px4.OFFBOARD_PORT,
+        gcs_port: int = px4.GCS_PORT,
+        offboard_local_port: int = 14580,
+        gcs_local_port: int = 18570,
+        sysid: int = px4.AUTOPILOT_SYSID,
+        compid: int = px4.AUTOPILOT_COMPID,
+        on_message: Callable[[str, Any], None] | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.params = params
+        self.sysid = sysid
+        self.compid = compid
+        self.on_message = on_message
+        remote = remote_host or (host if host not in ("0.0.0.0", "") else "127.0.0.1")
+        self.links: list[UdpLink] = [
+            UdpLink("offboard", self, (host, offboard_local_port), (remote, offboard_port), ONBOARD_RATES_HZ),
+        ]
+        if gcs_port > 0:
+            self.links.append(UdpLink("gcs", self, (host, gcs_local_port), (remote, gcs_port), GCS_RATES_HZ))
+        self._ack_cache: dict[tuple[int, int, int], tuple[float, int, str]] = {}
+        self._next_heartbeat_wall = 0.0
+        self._param_tx: list[tuple[UdpLink, int]] = []
+        self._after_ack: list[mavlink.MAVLink_message] = []
+
+    async def open(self) -> None:
+        for link in self.links:
+            await link.open()
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    # ---- outgoing -------------------------------------------------------------------------------------
+    def send_all(self, build: Callable[[mavlink.MAVLink], mavlink.MAVLink_message]) -> None:
+        for link in self.links:
+            link.send(build(link.mav))
+
+    def heartbeat(self) -> None:
+        snap = self.vehicle.snapshot
+        self.send_all(lambda mav: telemetry.heartbeat(mav, snap))
+
+    def publish_due(self, now_us: int) -> None:
+        """Streams due at ``now_us`` on every link (HEARTBEAT is paced on the wall clock by the caller)."""
+        snap = self.vehicle.snapshot
+        for link in self.links:
+            for msg_id in link.streams.due(now_us):
+                msg = telemetry.build(link.mav, msg_id, snap)
+                if msg is not None:
+                    link.send(msg)
+        self._drain_param_list()
+
+    def send_tick_marker(self, now_us: int) -> None:
+        """Lockstep tick marker: SYSTEM_TIME stamped with the control instant, on the offboard link."""
+        snap = self.vehicle.snapshot
+        link = self.links[0]
+        link.send(link.mav.system_time_encode(snap.unix_epoch_us + now_us, now_us // 1000))
+
+    def status_text(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        data = text.encode("ascii", "replace")[:50]
+        self.send_all(lambda mav: mav.statustext_encode(severity, data, 0, 0))
+
+    # ---- incoming -------------------------------------------------------------------------------------
+    def _for_us(self, msg: Any, link: UdpLink, system_field: str = "target_system") -> bool:
+        target_sys = getattr(msg, system_field, 0)
+        target_comp = getattr(msg, "target_component", 0)
+        ok = target_sys in (0, self.sysid) and target_comp in (0, self.compid)
+        if not ok:
+            link.stats.rx_foreign_target += 1
+        return ok
+
+    def handle(self, link: UdpLink, msg: Any) -> None:
+        kind = msg.get_type()
+        if self.on_message is not None:
+            self.on_message(link.name, msg)
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "SET_ATTITUDE_TARGET":
+            if not self._for_us(msg, link):
+                return
+            reason = attitude_target_problem(msg)
+            if reason:
+                link.stats.setpoints_rejected[reason] += 1
+                return
+            link.stats.setpoints_accepted += 1
+            self.vehicle.attitude_target(msg, source)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if self._for_us(msg, link):
+                self.vehicle.position_target(msg, source)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if self._for_us(msg, link):
+                self._handle_command(link, msg, source)
+        elif kind == "PARAM_REQUEST_LIST":
+            if self._for_us(msg, link):
+                self._param_tx = [(link, i) for i in range(len(self.params.names()))]
+        elif kind == "PARAM_REQUEST_READ":
+            if self._for_us(msg, link):
+                self._param_read(link, msg)
+        elif kind == "PARAM_SET":
+            if self._for_us(msg, link):
+                self._param_set(link, msg)
+        elif kind == "MISSION_REQUEST_LIST":
+            if self._for_us(msg, link):
+                link.send(link.mav.mission_count_encode(source[0], source[1], 0, msg.mission_type))
+        elif kind == "MISSION_CLEAR_ALL":
+            if self._for_us(msg, link):
+                link.send(
+                    link.mav.mission_ack_encode(
+                        source[0], source[1], mavlink.MAV_MISSION_ACCEPTED, msg.mission_type, 0
+                    )
+                )
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:  # a request: answer with our clock in ns, echoing theirs
+                link.send(link.mav.timesync_encode(self.vehicle.now_us() * 1000, msg.ts1))
+        elif kind == "SET_MODE" and self._for_us(msg, link):
+            # Legacy message, no ACK in the protocol; PX4 still answers with COMMAND_ACK for DO_SET_MODE.
+            self.vehicle.command(
+                mavlink.MAV_CMD_DO_SET_MODE, (float(msg.base_mode), float(msg.custom_mode >> 16 & 0xFF),
+                                              float(msg.custom_mode >> 24 & 0xFF), 0, 0, 0, 0), source
+            )  # fmt: skip
+
+    def _handle_command(self, link: UdpLink, msg: Any, source: tuple[int, int]) -> None:
+        cmd = int(msg.command)
+        if msg.get_type() == "COMMAND_INT":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+            confirmation = 0
+        else:
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            confirmation = int(msg.confirmation)
+        key = (source[0], source[1], cmd)
+        now = asyncio.get_running_loop().time()
+        cached = self._ack_cache.get(key)
+        if confirmation > 0 and cached is not None and now - cached[0] < ACK_CACHE_S:
+            result, text = cached[1], cached[2]  # a retry of a command we already executed
+        else:
+            result, text = self._execute(link, cmd, params, source)
+            self._ack_cache[key] = (now, result, text)
+        link.send(link.mav.command_ack_encode(cmd, result, 0, 0, source[0], source[1]))
+        for msg in self._after_ack:  # requested messages follow their acknowledgement, as on PX4
+            link.send(msg)
+        self._after_ack.clear()
+        if text and result != mavlink.MAV_RESULT_ACCEPTED:
+            link.send(link.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, text.encode()[:50], 0, 0))
+
+    def _execute(self, link: UdpLink, cmd: int, p: tuple[float, ...], source: tuple[int, int]) -> tuple[int, str]:
+        if not all(math.isfinite(x) for x in p[:4]) and cmd != mavlink.MAV_CMD_NAV_TAKEOFF:
+            return mavlink.MAV_RESULT_DENIED, "non-finite command parameter"
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(p[0]), p[1]
+            if interval_us == 0:  # default rate
+                default = (ONBOARD_RATES_HZ if link.name == "offboard" else GCS_RATES_HZ).get(msg_id, 0.0)
+                link.streams.set_rate(msg_id, default, self.vehicle.now_us())
+            elif interval_us < 0:
+                link.streams.set_rate(msg_id, 0.0, self.vehicle.now_us())
+            else:
+                if msg_id != mavlink.MAVLINK_MSG_ID_HEARTBEAT and not self._streamable(msg_id):
+                    return mavlink.MAV_RESULT_UNSUPPORTED, f"cannot stream message {msg_id}"
+                link.streams.set_rate(msg_id, 1e6 / interval_us, self.vehicle.now_us())
+            return mavlink.MAV_RESULT_ACCEPTED, ""
+        if cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            interval = link.streams.interval_us(int(p[0]))
+            self._after_ack.append(link.mav.message_interval_encode(int(p[0]), interval))
+            return mavlink.MAV_RESULT_ACCEPTED, ""
+        if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            return self._request_message(link, int(p[0]))
+        if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._request_message(link, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        if cmd == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            return self._request_message(link, PROTOCOL_VERSION_MSG_ID)
+        if cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
+            return self._request_message(link, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        return self.vehicle.command(cmd, p, source)
+
+    def _streamable(self, msg_id: int) -> bool:
+        return telemetry.build(self.links[0].mav.__class__(None), msg_id, self.vehicle.snapshot) is not None
+
+    def _request_message(self, link: UdpLink, msg_id: int) -> tuple[int, str]:
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            msg = telemetry.autopilot_version(link.mav)
+        elif msg_id == PROTOCOL_VERSION_MSG_ID:
+            msg = ProtocolVersionMessage()
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            msg = telemetry.heartbeat(link.mav, self.vehicle.snapshot)
+        else:
+            msg = telemetry.build(link.mav, msg_id, self.vehicle.snapshot)
+            if msg is None:
+                return mavlink.MAV_RESULT_UNSUPPORTED, f"message {msg_id} not available"
+        self._after_ack.append(msg)
+        return mavlink.MAV_RESULT_ACCEPTED, ""
+
+    # ---- parameter protocol ---------------------------------------------------------------------------
+    def _param_value(self, link: UdpLink, index: int) -> None:
+        names = self.params.names()
+        name = names[index]
+        ptype = self.params.param_type(name)
+        wire = encode_param_bytewise(self.params.get(name), ptype)
+        link.send(link.mav.param_value_encode(name.encode(), wire, ptype, len(names), index))
+
+    def _drain_param_list(self, batch: int = 20) -> None:
+        """PARAM_REQUEST_LIST answers are paced (PX4 streams them too) so they don't flood a UDP buffer."""
+        for _ in range(min(batch, len(self._param_tx))):
+            link, index = self._param_tx.pop(0)
+            self._param_value(link, index)
+
+    def _param_read(self, link: UdpLink, msg: Any) -> None:
+        names = self.params.names()
+        name = _param_name(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index < len(names):
+                self._param_value(link, msg.param_index)
+            return
+        if name in names:
+            self._param_value(link, names.index(name))
+
+    def _param_set(self, link: UdpLink, msg: Any) -> None:
+        name = _param_name(msg.param_id)
+        names = self.params.names()
+        if name not in names:
+            text = f"unknown param {name}".encode()[:50]
+            link.send(link.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, text, 0, 0))
+            return
+        try:
+            self.params.set(name, decode_param_bytewise(float(msg.param_value), self.params.param_type(name)))
+        except ValueError as exc:  # out of range / wrong type: PX4 answers with the unchanged value
+            link.send(link.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, str(exc).encode()[:50], 0, 0))
+        self._param_value(link, names.index(name))
+
+
+def encode_param_bytewise(value: float, param_type: int) -> float:
+    """PX4 puts an INT32 parameter's bytes into PARAM_VALUE's float field (MAVSDK and QGC read it so)."""
+    if param_type == mavlink.MAV_PARAM_TYPE_INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param_bytewise(wire: float, param_type: int) -> float:
+    if param_type == mavlink.MAV_PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+    return wire
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+def attitude_target_problem(msg: Any) -> str:
+    """Why a SET_ATTITUDE_TARGET must be refused, or '' if it is usable (as PX4 reads it)."""
+    mask = int(msg.type_mask)
+    ignore_att = bool(mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    ignore_thrust = bool(mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+    rates_ignored = (mask & 0b111) == 0b111
+    if not ignore_att:
+        q = msg.q
+        if not all(math.isfinite(c) for c in q):
+            return "non-finite quaternion"
+        norm = math.sqrt(sum(c * c for c in q))
+        if abs(norm - 1.0) > UNIT_QUAT_TOL:
+            return "non-unit quaternion"
+    elif rates_ignored:
+        return "attitude and rates both ignored"
+    if not rates_ignored:
+        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        if not all(math.isfinite(r) for r in rates):
+            return "non-finite body rate"
+    if not ignore_thrust:
+        if not math.isfinite(msg.thrust):
+            return "non-finite thrust"
+        if not -1e-6 <= msg.thrust <= 1.0 + 1e-6:
+            return "thrust outside [0, 1]"
+    return ""
+
+
+# PROTOCOL_VERSION (300) is not in pymavlink's generated dialects any more; it is simple enough to carry here.
+PROTOCOL_VERSION_MSG_ID = 300
+
+
+class ProtocolVersionMessage(mavlink.MAVLink_message):
+    """MAVLink 2 PROTOCOL_VERSION: version 200, min 100, max 200, hashes zero."""
+
+    id = PROTOCOL_VERSION_MSG_ID
+    msgname = "PROTOCOL_VERSION"
+    fieldnames: ClassVar[list[str]] = [
+        "version", "min_version", "max_version", "spec_version_hash", "library_version_hash"
+    ]
+    ordered_fieldnames: ClassVar[list[str]] = fieldnames
+    fieldtypes: ClassVar[list[str]] = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+
+    def __init__(self) -> None:
+        super().__init__(PROTOCOL_VERSION_MSG_ID, "PROTOCOL_VERSION")
+        self._fieldnames = self.fieldnames
+        self.version, self.min_version, self.max_version = 200, 100, 200
+        self.spec_version_hash = [0] * 8
+        self.library_version_hash = [0] * 8
+
+    def pack(self, mav: mavlink.MAVLink, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(200, 100, 200, *([0] * 16))
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)

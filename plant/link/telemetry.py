@@ -1,0 +1,194 @@
+"""Telemetry messages built from what the emulated autopilot knows (its sensors), never from ground truth."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from flightcore.frames import euler_zyx_from_wxyz
+
+EARTH_RADIUS_M = 6378137.0
+
+# SYS_STATUS bits MAVSDK reads for health (gyro, accel, mag, GPS/vision -> position, pre-arm check).
+SENSOR_BITS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW
+    | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+
+
+@dataclass
+class HomeLocation:
+    lat_deg: float = 47.397742  # PX4 SITL default home (Zurich)
+    lon_deg: float = 8.545594
+    alt_amsl_m: float = 488.0
+
+    def ned_to_global(self, pos_ned_m: np.ndarray) -> tuple[int, int, int]:
+        """Flat-earth offset from home -> (lat 1e7 deg, lon 1e7 deg, alt mm AMSL)."""
+        lat = self.lat_deg + math.degrees(pos_ned_m[0] / EARTH_RADIUS_M)
+        lon = self.lon_deg + math.degrees(
+            pos_ned_m[1] / (EARTH_RADIUS_M * math.cos(math.radians(self.lat_deg)))
+        )
+        return round(lat * 1e7), round(lon * 1e7), round((self.alt_amsl_m - pos_ned_m[2]) * 1e3)
+
+
+@dataclass
+class TelemetrySnapshot:
+    """The autopilot's view at one instant; the sim refreshes it every 10 ms block."""
+
+    time_us: int = 0
+    armed: bool = False
+    custom_mode: int = 0
+    landed_state: int = mavlink.MAV_LANDED_STATE_ON_GROUND
+    system_status: int = mavlink.MAV_STATE_STANDBY
+    sensors_healthy: bool = True
+    q_frd_ned: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    omega_frd_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    att_time_us: int = 0
+    pos_ned_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    pos_time_us: int = 0
+    vel_ned_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acc_frd_mps2: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.80665]))
+    gyro_frd_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    imu_time_us: int = 0
+    thrust_sp_norm: float = 0.0
+    q_sp_frd_ned: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    battery_voltage_v: float = 16.2
+    battery_remaining_pct: int = 100
+    home: HomeLocation = field(default_factory=HomeLocation)
+    unix_epoch_us: int = 0
+    cpu_load: float = 0.0
+
+
+def heartbeat(mav: mavlink.MAVLink, s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if s.armed:
+        base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    return mav.heartbeat_encode(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, s.custom_mode, s.system_status, 3
+    )
+
+
+def build(mav: mavlink.MAVLink, msg_id: int, s: TelemetrySnapshot) -> mavlink.MAVLink_message | None:
+    """One telemetry message, or None for ids this autopilot does not stream."""
+    t_ms = s.time_us // 1000
+    if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+        roll, pitch, yaw = euler_zyx_from_wxyz(s.q_frd_ned)
+        w = s.omega_frd_radps
+        return mav.attitude_encode(s.att_time_us // 1000, roll, pitch, yaw, w[0], w[1], w[2])
+    if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+        q, w = s.q_frd_ned, s.omega_frd_radps
+        return mav.attitude_quaternion_encode(
+            s.att_time_us // 1000, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0]
+        )
+    if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+        p, v = s.pos_ned_m, s.vel_ned_mps
+        return mav.local_position_ned_encode(s.pos_time_us // 1000, p[0], p[1], p[2], v[0], v[1], v[2])
+    if msg_id == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
+        a, g = s.acc_frd_mps2, s.gyro_frd_radps
+        alt = s.home.alt_amsl_m - s.pos_ned_m[2]
+        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        return mav.highres_imu_encode(
+            s.imu_time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.21, 0.0, 0.42,
+            pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0,
+        )  # fmt: skip
+    if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+        lat, lon, alt = s.home.ned_to_global(s.pos_ned_m)
+        v = s.vel_ned_mps
+        _, _, yaw = euler_zyx_from_wxyz(s.q_frd_ned)
+        hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
+        return mav.global_position_int_encode(
+            t_ms, lat, lon, alt, round(-s.pos_ned_m[2] * 1e3),
+            _cms(v[0]), _cms(v[1]), _cms(v[2]), hdg,
+        )  # fmt: skip
+    if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
+        lat, lon, alt = s.home.ned_to_global(s.pos_ned_m)
+        speed = float(np.hypot(s.vel_ned_mps[0], s.vel_ned_mps[1]))
+        cog = int(math.degrees(math.atan2(s.vel_ned_mps[1], s.vel_ned_mps[0])) % 360.0 * 100) % 36000
+        return mav.gps_raw_int_encode(
+            s.time_us, mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 70, 90, int(speed * 100), cog, 12,
+            alt, 500, 800, 200, 0, 0,
+        )  # fmt: skip
+    if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+        health = SENSOR_BITS if s.sensors_healthy else SENSOR_BITS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        return mav.sys_status_encode(
+            SENSOR_BITS, SENSOR_BITS, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
+            -1, s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+    if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+        return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state)
+    if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+        cell_mv = int(s.battery_voltage_v * 1000 / 4)
+        voltages = [cell_mv] * 4 + [65535] * 6
+        return mav.battery_status_encode(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, voltages, -1, -1, -1,
+            s.battery_remaining_pct, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
+        )  # fmt: skip
+    if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+        h = s.home
+        return mav.home_position_encode(
+            round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_amsl_m * 1e3),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.time_us,
+        )  # fmt: skip
+    if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+        return mav.system_time_encode(s.unix_epoch_us + s.time_us, t_ms)
+    if msg_id == mavlink.MAVLINK_MSG_ID_TIMESYNC:
+        return mav.timesync_encode(0, s.time_us * 1000)
+    if msg_id == mavlink.MAVLINK_MSG_ID_ALTITUDE:
+        alt_rel = -float(s.pos_ned_m[2])
+        return mav.altitude_encode(
+            s.time_us, alt_rel, s.home.alt_amsl_m + alt_rel, alt_rel, alt_rel, float("nan"), float("nan")
+        )
+    if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
+        _, _, yaw = euler_zyx_from_wxyz(s.q_frd_ned)
+        speed = float(np.hypot(s.vel_ned_mps[0], s.vel_ned_mps[1]))
+        return mav.vfr_hud_encode(
+            speed, speed, int(math.degrees(yaw) % 360.0), int(s.thrust_sp_norm * 100),
+            s.home.alt_amsl_m - s.pos_ned_m[2], -s.vel_ned_mps[2],
+        )  # fmt: skip
+    if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+        q = s.q_sp_frd_ned
+        return mav.attitude_target_encode(t_ms, 0b00000111, list(q), 0.0, 0.0, 0.0, s.thrust_sp_norm)
+    return None
+
+
+def _cms(v_mps: float) -> int:
+    return int(np.clip(round(v_mps * 100.0), -32768, 32767))
+
+
+AUTOPILOT_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+)
+
+
+def autopilot_version(mav: mavlink.MAVLink) -> mavlink.MAVLink_message:
+    """Reports itself as PX4 v1.15.0 (release) so clients pick PX4 semantics."""
+    px4_version = (1 << 24) | (15 << 16) | (0 << 8) | 255
+    return mav.autopilot_version_encode(
+        AUTOPILOT_CAPABILITIES, px4_version, px4_version, 0, 0,
+        [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x4D50434631, [0] * 18,
+    )  # fmt: skip

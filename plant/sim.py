@@ -1,0 +1,372 @@
+"""The plant's world loop: physics, sensors, the 100 Hz autopilot and the MAVLink endpoint on one clock.
+
+Time is integer microseconds of the plant clock. In real time the clock follows the wall; in lockstep it is the
+master and waits at every control instant for the companion's setpoint (docs/architecture.md, "Lockstep").
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from flightcore import px4
+from flightcore.runlog import RunLog
+from plant.autopilot.commander import PreflightStatus
+from plant.autopilot.flight_stack import FlightStack
+from plant.autopilot.params import ParamTable
+from plant.config import PlantConfig
+from plant.dynamics.airframe import Airframe, load_airframe
+from plant.dynamics.multirotor import Multirotor
+from plant.dynamics.wind import WindModel
+from plant.link.mavlink_endpoint import MavlinkEndpoint
+from plant.link.telemetry import HomeLocation, TelemetrySnapshot
+from plant.sensors.sensors import SensorSuite
+
+log = logging.getLogger(__name__)
+
+AUTOPILOT_PERIOD_US = 10_000  # the 100 Hz attitude loop
+TRUTH_LOG_PERIOD_US = 10_000
+WALL_HEARTBEAT_S = 1.0
+FROZEN_PUBLISH_S = 0.02
+
+
+@dataclass
+class SimOptions:
+    lockstep: bool = False
+    lockstep_timeout_s: float = 2.0
+    duration_s: float | None = None  # stop after this much plant time (None: until cancelled)
+    host: str = "127.0.0.1"
+    remote_host: str | None = None
+    offboard_port: int = px4.OFFBOARD_PORT
+    gcs_port: int = px4.GCS_PORT
+    offboard_local_port: int = 14580
+    gcs_local_port: int = 18570
+    log_path: Path | None = None
+    speed_factor: float = 1.0  # real time only: 2.0 runs twice as fast as the wall clock, inf free-runs
+    lockstep_period_us: int | None = None  # overrides SIM_LKS_PER_US at start
+
+
+def build_airframe(cfg: PlantConfig) -> Airframe:
+    """The true airframe with the conditions' mismatch scales applied."""
+    base = load_airframe(cfg.airframe)
+    m = cfg.mismatch
+    if (m.mass_scale, m.drag_scale, m.thrust_scale) == (1.0, 1.0, 1.0):
+        return base
+    return base.model_copy(
+        update={
+            "mass_kg": base.mass_kg * m.mass_scale,
+            "inertia_kgm2": tuple(i * m.mass_scale for i in base.inertia_kgm2),
+            "drag_lin_n_per_mps": tuple(d * m.drag_scale for d in base.drag_lin_n_per_mps),
+            "drag_quad_n_per_mps2": tuple(d * m.drag_scale for d in base.drag_quad_n_per_mps2),
+            "thrust_coeff_n_per_radps2": base.thrust_coeff_n_per_radps2 * m.thrust_scale,
+        }
+    )
+
+
+class PlantSim:
+    def __init__(self, cfg: PlantConfig, opts: SimOptions) -> None:
+        self.cfg = cfg
+        self.opts = opts
+        self.airframe = build_airframe(cfg)
+        self.params = ParamTable()
+        self.params.set("MPC_THR_HOVER", round(self.airframe.hover_thrust_norm, 4))
+        for name, value in cfg.params.items():
+            self.params.set(name, value)
+        if opts.lockstep_period_us:
+            self.params.set("SIM_LKS_PER_US", opts.lockstep_period_us)
+        self.wind = WindModel(cfg.wind, seed=cfg.seed)
+        self.vehicle = Multirotor(
+            self.airframe, self.wind, pos_ned_m=cfg.initial.pos_ned_m, yaw_rad=cfg.initial.yaw_rad
+        )
+        self.vehicle.prepare()  # a first-time compile must not stall the running loop
+        self.sensors = SensorSuite(cfg.sensors, seed=cfg.seed)
+        self.stack = FlightStack(self.airframe, self.params, home_alt_amsl_m=cfg.home.alt_amsl_m)
+        self.snapshot = TelemetrySnapshot(home=HomeLocation(**cfg.home.model_dump()))
+        self.snapshot.unix_epoch_us = int(time.time() * 1e6)
+        self.t_us = 0
+        self.endpoint = MavlinkEndpoint(
+            self,
+            _ParamAdapter(self.params),
+            host=opts.host,
+            remote_host=opts.remote_host,
+            offboard_port=opts.offboard_port,
+            gcs_port=opts.gcs_port,
+            offboard_local_port=opts.offboard_local_port,
+            gcs_local_port=opts.gcs_local_port,
+            on_message=self._on_message,
+        )
+        if opts.lockstep:  # the tick markers replace the periodic SYSTEM_TIME on the offboard link
+            self.endpoint.links[0].streams.set_rate(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 0.0, 0)
+        self.runlog: RunLog | None = None
+        self._setpoint_event = asyncio.Event()
+        self._last_setpoint_ms = -1
+        self._first_setpoint = False
+        self._lockstep_engaged = opts.lockstep
+        self.lockstep_waits = 0
+        self.lockstep_timeouts = 0
+        self.wall_overruns = 0
+        self._stop = asyncio.Event()
+        self._refresh_snapshot()
+
+    # ---- VehicleServices for the endpoint -------------------------------------------------------------
+    def now_us(self) -> int:
+        return self.t_us
+
+    def command(self, cmd: int, params: tuple[float, ...], source: tuple[int, int]) -> tuple[int, str]:
+        result, text = self.stack.command(cmd, params, self.t_us, self._preflight())
+        self._log("/plant/commands", {"t_s": self.t_us * 1e-6, "command": cmd, "params": list(params),
+                                      "source": list(source), "result": result, "text": text})  # fmt: skip
+        self._drain_events()
+        self._refresh_snapshot()
+        return result, text
+
+    def attitude_target(self, msg: Any, source: tuple[int, int]) -> None:
+        delay = int(self.params.get("SIM_LKS_DELAY_US")) if self.opts.lockstep else 0
+        self.stack.attitude_target(msg, self.t_us, delay)
+        self._last_setpoint_ms = max(self._last_setpoint_ms, int(msg.time_boot_ms))
+        self._first_setpoint = True
+        self._setpoint_event.set()
+        self._log("/plant/setpoint", {"t_s": self.t_us * 1e-6, "stamp_ms": int(msg.time_boot_ms),
+                                      "type_mask": int(msg.type_mask), "q_frd_ned": list(msg.q),
+                                      "thrust_norm": float(msg.thrust),
+                                      "body_rates_frd_radps": [msg.body_roll_rate, msg.body_pitch_rate,
+                                                               msg.body_yaw_rate]})  # fmt: skip
+
+    def position_target(self, msg: Any, source: tuple[int, int]) -> None:
+        self.stack.position_target(msg, self.t_us, 0)
+        self._first_setpoint = True
+        self._last_setpoint_ms = max(self._last_setpoint_ms, int(msg.time_boot_ms))
+        self._setpoint_event.set()
+
+    def _on_message(self, link: str, msg: Any) -> None:
+        if self.runlog is not None and msg.get_type() not in ("SET_ATTITUDE_TARGET",):
+            self._log(f"/plant/mavlink_rx/{msg.get_type()}", _msg_dict(msg) | {"link": link})
+
+    def _preflight(self) -> PreflightStatus:
+        return PreflightStatus(sensors_healthy=self.snapshot.sensors_healthy, q_frd_ned=self.vehicle.state.q_frd_ned,
+                               battery_ok=self.snapshot.battery_remaining_pct > 10)  # fmt: skip
+
+    # ---- the loop -------------------------------------------------------------------------------------
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> None:
+        await self.endpoint.open()
+        if self.opts.log_path is not None:
+            self.runlog = RunLog(self.opts.log_path, profile="mpcflight-plant",
+                                 metadata={"plant": {"airframe": self.cfg.airframe, "seed": str(self.cfg.seed),
+                                                     "lockstep": str(self.opts.lockstep)}})  # fmt: skip
+            self.runlog.attach("plant_config.json", self.cfg.model_dump_json(indent=2).encode(), "application/json")
+        try:
+            await self._loop()
+        finally:
+            self.endpoint.close()
+            if self.runlog is not None:
+                self.runlog.close()
+
+    async def _loop(self) -> None:
+        wall0 = time.monotonic()
+        sim_at_wall0 = 0
+        next_hb_wall = 0.0
+        next_hb_sim = 0
+        next_autopilot = 0
+        next_truth_log = 0
+        next_sync = 0
+        motor_cmd = np.zeros(len(self.airframe.rotors))
+        frozen = self.opts.lockstep
+        while not self._stop.is_set():
+            wall = time.monotonic()
+            if wall >= next_hb_wall or self.t_us >= next_hb_sim:
+                self.endpoint.heartbeat()
+                next_hb_wall = wall + WALL_HEARTBEAT_S
+                next_hb_sim = self.t_us + 1_000_000
+            if frozen:
+                # Lockstep before the first setpoint: the clock stays at 0, telemetry flows on the wall clock.
+                if self._first_setpoint:
+                    frozen = False
+                    wall0, sim_at_wall0 = time.monotonic(), self.t_us
+                    for link in self.endpoint.links:
+                        link.streams.next_due_us.clear()
+                    next_sync = self.t_us + self._period_us()
+                    continue
+                self.endpoint.publish_due(int((wall - wall0) * 1e6))
+                await asyncio.sleep(FROZEN_PUBLISH_S)
+                continue
+            if self.opts.duration_s is not None and self.t_us >= self.opts.duration_s * 1e6:
+                break
+            # One autopilot tick, then physics up to the next event (autopilot tick or lockstep instant).
+            if self.t_us >= next_autopilot:
+                motor_cmd = self.stack.update(self.t_us, self.vehicle.state, self.vehicle.on_ground)
+                self._drain_events()
+                next_autopilot += AUTOPILOT_PERIOD_US
+            t_next = next_autopilot
+            if self._lockstep_engaged:
+                t_next = min(t_next, next_sync)
+            self.vehicle.step(motor_cmd, (t_next - self.t_us) * 1e-6)
+            self.t_us = t_next
+            self.sensors.update(self.t_us * 1e-6, self.vehicle.state, self.vehicle.specific_force_frd_mps2)
+            self._refresh_snapshot()
+            self.endpoint.publish_due(self.t_us)
+            if self.t_us >= next_truth_log:
+                self._log_truth()
+                next_truth_log += TRUTH_LOG_PERIOD_US
+            if self.opts.lockstep and self.t_us >= next_sync:
+                next_sync = self.t_us + self._period_us()
+                await self._lockstep_wait()
+            if self.opts.lockstep and self._lockstep_engaged:
+                wall0, sim_at_wall0 = time.monotonic(), self.t_us  # if the peer goes quiet, pace from here
+                await asyncio.sleep(0)  # let the receive path run
+            else:
+                await self._pace(wall0, sim_at_wall0)
+
+    def _period_us(self) -> int:
+        return max(1000, int(self.params.get("SIM_LKS_PER_US")))
+
+    async def _lockstep_wait(self) -> None:
+        """Tick marker out, then wait for the setpoint that answers it (or fall back to the wall clock)."""
+        self.endpoint.send_tick_marker(self.t_us)
+        stamp_ms = self.t_us // 1000
+        if not self._lockstep_engaged:
+            if self._last_setpoint_ms >= 0 and self._setpoint_event.is_set():
+                self._lockstep_engaged = True  # setpoints are back: lockstep again
+                log.info("lockstep re-engaged at t=%.3f s", self.t_us * 1e-6)
+            else:
+                return
+        self.lockstep_waits += 1
+        deadline = time.monotonic() + self.opts.lockstep_timeout_s
+        while self._last_setpoint_ms < stamp_ms:
+            self._setpoint_event.clear()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self.lockstep_timeouts += 1
+                self._lockstep_engaged = False
+                self._setpoint_event.clear()
+                log.warning("lockstep: no setpoint for t=%d ms within %.1f s wall; pacing on the wall clock",
+                            stamp_ms, self.opts.lockstep_timeout_s)  # fmt: skip
+                self._event("lockstep", "no setpoint from the companion: plant runs on the wall clock")
+                return
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._setpoint_event.wait(), timeout=remaining)
+
+    async def _pace(self, wall0: float, sim_at_wall0: int) -> None:
+        if math.isinf(self.opts.speed_factor):  # free-running (benchmarks): as fast as the CPU allows
+            await asyncio.sleep(0)
+            return
+        target = wall0 + (self.t_us - sim_at_wall0) * 1e-6 / self.opts.speed_factor
+        delay = target - time.monotonic()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        else:
+            if delay < -0.2:
+                self.wall_overruns += 1
+            await asyncio.sleep(0)
+
+    # ---- state out ------------------------------------------------------------------------------------
+    def _refresh_snapshot(self) -> None:
+        s = self.snapshot
+        now_s = self.t_us * 1e-6
+        s.time_us = self.t_us
+        s.armed = self.stack.commander.armed
+        s.custom_mode = self.stack.commander.custom_mode
+        s.landed_state = self.stack.landed_state
+        s.system_status = mavlink.MAV_STATE_ACTIVE if s.armed else mavlink.MAV_STATE_STANDBY
+        att = self.sensors.latest("attitude", now_s)
+        if att is not None:
+            s.q_frd_ned, s.omega_frd_radps = att.values["q_frd_ned"], att.values["omega_frd_radps"]
+            s.att_time_us = round(att.t_sample_s * 1e6)
+        pos = self.sensors.latest("mocap", now_s)
+        if pos is not None:
+            s.pos_ned_m = pos.values["pos_ned_m"]
+            s.pos_time_us = round(pos.t_sample_s * 1e6)
+        vel = self.sensors.latest("flow", now_s)
+        if vel is not None:
+            s.vel_ned_mps = vel.values["vel_ned_mps"]
+        imu = self.sensors.latest("imu", now_s)
+        if imu is not None:
+            s.acc_frd_mps2, s.gyro_frd_radps = imu.values["accel_frd_mps2"], imu.values["gyro_frd_radps"]
+            s.imu_time_us = round(imu.t_sample_s * 1e6)
+        s.q_sp_frd_ned = self.stack.internals.q_sp_frd_ned
+        s.thrust_sp_norm = self.stack.internals.thrust_sp_norm
+
+    def _log(self, topic: str, payload: dict[str, Any]) -> None:
+        if self.runlog is not None:
+            self.runlog.log(topic, self.t_us * 1000, payload)
+
+    def _log_truth(self) -> None:
+        if self.runlog is None:
+            return
+        st = self.vehicle.state
+        internals = self.stack.internals
+        t_s = self.t_us * 1e-6
+        self._log("/plant/truth", {"t_s": t_s, "pos_ned_m": st.pos_ned_m, "vel_ned_mps": st.vel_ned_mps,
+                                   "q_frd_ned": st.q_frd_ned, "omega_frd_radps": st.omega_frd_radps,
+                                   "rotor_speed_radps": st.rotor_speed_radps,
+                                   "wind_ned_mps": self.vehicle.wind_ned_mps,
+                                   "on_ground": bool(self.vehicle.on_ground)})  # fmt: skip
+        self._log("/plant/attitude_loop", {"t_s": t_s, "source": internals.source,
+                                           "q_sp_frd_ned": internals.q_sp_frd_ned,
+                                           "thrust_sp_norm": internals.thrust_sp_norm,
+                                           "rate_sp_frd_radps": internals.rate_sp_frd_radps,
+                                           "torque_norm_frd": internals.torque_norm_frd,
+                                           "motor_cmd": internals.motor_cmd, "saturated": internals.saturated,
+                                           "armed": self.stack.commander.armed,
+                                           "custom_mode": self.stack.commander.custom_mode,
+                                           "landed_state": self.stack.landed_state})  # fmt: skip
+
+    def _event(self, kind: str, message: str) -> None:
+        self._log("/plant/events", {"t_s": self.t_us * 1e-6, "kind": kind, "message": message})
+
+    def _drain_events(self) -> None:
+        for ev in self.stack.events:
+            self._event(ev.kind, ev.message)
+            self.endpoint.status_text(ev.message)
+        self.stack.events.clear()
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "t_s": self.t_us * 1e-6,
+            "lockstep_waits": self.lockstep_waits,
+            "lockstep_timeouts": self.lockstep_timeouts,
+            "wall_overruns": self.wall_overruns,
+            "links": {link.name: vars(link.stats) for link in self.endpoint.links},
+        }
+
+
+class _ParamAdapter:
+    """The endpoint's view of the parameter table (MAVLink types per name)."""
+
+    def __init__(self, table: ParamTable) -> None:
+        self.table = table
+
+    def names(self) -> list[str]:
+        return list(self.table.names())
+
+    def get(self, name: str) -> float:
+        return float(self.table.get(name))
+
+    def set(self, name: str, value: float) -> float:
+        return float(self.table.set(name, value))
+
+    def param_type(self, name: str) -> int:
+        return int(self.table.param_type(name))
+
+
+def _msg_dict(msg: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in msg.get_fieldnames():
+        value = getattr(msg, name)
+        if isinstance(value, bytes):
+            value = value.decode("ascii", "replace").rstrip("\x00")
+        elif isinstance(value, float) and not math.isfinite(value):
+            value = None
+        out[name] = value
+    return out
