@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import signal
 import statistics
 import sys
@@ -25,8 +26,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.control.fallback import FallbackChain
 from companion.control.lmpc import LinearMpc, predict_forward
-from companion.control.types import ControlOutput, MpcConfig, MpcWeights, ReferenceWindow
-from companion.estimation.ekf import DisturbanceEKF
+from companion.control.types import MpcConfig, MpcWeights, ReferenceWindow
+from companion.estimation.ekf import DisturbanceEKF, EkfConfig
+from companion.flight_log import CompanionLog
 from companion.link.autopilot import CommandSpec, configure_autopilot, select_profile
 from companion.link.connection import DEFAULT_URL, LinkEvent, LinkEventKind, MavlinkLink
 from companion.link.measurements import (
@@ -40,7 +42,6 @@ from companion.mission.reference import MissionReference, mission_reference
 from companion.mission.schema import Mission
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model
 from companion.progress import MissionProgress
-from flightcore.runlog import RunLog
 
 log = logging.getLogger("companion")
 
@@ -48,6 +49,10 @@ STREAM_BEFORE_OFFBOARD_S = 1.0  # PX4 wants the setpoint stream running before t
 LANDING_TIMEOUT_S = 60.0
 AIRBORNE_ALT_M = 0.15  # above this the ground no longer holds the vehicle up (EKF input model)
 LOCKSTEP_TICK_TIMEOUT_S = 10.0
+# In flight the disturbance is not constant: quadratic drag in wind changes it with the speed along the path.
+# A faster random walk than the estimator's default follows that (Lissajous (2) in 1.2 m/s wind: RMSE 0.8 cm
+# with 0.07 N/sqrt(s), 0.4 cm with 0.3) at the price of a noisier estimate (~0.04 N rms in hover).
+FLIGHT_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3)
 
 
 class Phase(StrEnum):
@@ -78,13 +83,19 @@ class FlightOutcome:
     fallbacks: dict[int, int] = field(default_factory=dict)
 
 
-def mpc_config_for(mission: Mission) -> MpcConfig:
-    """The mission's controller block as the controllers' configuration (defaults where the file is silent)."""
+def mpc_config_for(mission: Mission, lockstep: bool = False) -> MpcConfig:
+    """The mission's controller block as the controllers' configuration (defaults where the file is silent).
+
+    In lockstep the computation delay is modelled, not lived: a wall-clock budget there would make a run
+    depend on how busy the machine is, so the fallback's budget check is off (deadline misses still count).
+    """
     ctrl = mission.controller
     rate, steps = ctrl.pair("lmpc" if ctrl.type == "auto" else ctrl.type)
     given = {k: v for k, v in ctrl.weights.model_dump().items() if v is not None}
     weights = MpcWeights(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
-    return MpcConfig(rate_hz=rate, horizon_steps=steps, weights=weights, reference_mode=ctrl.reference_mode)
+    extra = {"solve_budget_fraction": math.inf} if lockstep else {}
+    return MpcConfig(rate_hz=rate, horizon_steps=steps, weights=weights, reference_mode=ctrl.reference_mode,
+                     **extra)  # fmt: skip
 
 
 class Companion:
@@ -92,12 +103,12 @@ class Companion:
         self.mission = mission
         self.opts = opts
         self.model: VehicleModel = load_vehicle_model(mission.vehicle_model_path())
-        self.cfg = mpc_config_for(mission)
+        self.cfg = mpc_config_for(mission, opts.lockstep)
         self.controller = FallbackChain(LinearMpc(self.model, self.cfg), self.model, self.cfg)
-        self.ekf = DisturbanceEKF(self.model)
+        self.ekf = DisturbanceEKF(self.model, FLIGHT_EKF)
         self.decoder = MeasurementDecoder()
         self.link = MavlinkLink(opts.url, opts.source_system, opts.source_component)
-        self.runlog: RunLog | None = None
+        self.runlog: CompanionLog | None = None
         self.phase = Phase.CONNECT
         self.profile: Any = None
         self.reference: MissionReference | None = None
@@ -127,11 +138,8 @@ class Companion:
     # ---- events and measurements ----------------------------------------------------------------------
     def _event(self, kind: str, message: str, level: int = logging.INFO) -> None:
         log.log(level, "%s", message)
-        self._log("/companion/events", {"t_s": self._now_s(), "kind": kind, "message": message})
-
-    def _log(self, topic: str, payload: dict[str, Any]) -> None:
         if self.runlog is not None:
-            self.runlog.log(topic, max(0, round(self._now_s() * 1e9)), payload)
+            self.runlog.event(self._now_s(), kind, message)
 
     def _now_s(self) -> float:
         """The autopilot's clock: sim time in lockstep; in real time its last stamp plus the wall since."""
@@ -147,7 +155,7 @@ class Companion:
         if isinstance(stamp, int) and stamp >= self._latest_stamp_ms:
             self._latest_stamp_ms, self._latest_stamp_mono = stamp, time.monotonic()
         if self.runlog is not None and kind != "BAD_DATA":
-            self._log(f"mavlink/{kind}", msg.to_dict())
+            self.runlog.mavlink(self._now_s(), msg)
         if kind == "HEARTBEAT":
             self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if self.profile is not None:
@@ -200,7 +208,7 @@ class Companion:
             self._event("link", "link regained")
         elif ev.kind == LinkEventKind.TIME_RESET:
             self._event("link", f"autopilot restarted ({ev.detail}): state is stale", logging.ERROR)
-            self.ekf = DisturbanceEKF(self.model)
+            self.ekf = DisturbanceEKF(self.model, FLIGHT_EKF)
             self.decoder.reset()
             if self.phase in (Phase.FLY, Phase.LAND):
                 self._end("autopilot restarted mid-flight")
@@ -219,9 +227,9 @@ class Companion:
 
     async def run(self) -> FlightOutcome:
         if self.opts.log_path is not None:
-            self.runlog = RunLog(self.opts.log_path, profile="mpcflight-companion", metadata={"run": {
-                "mission": self.mission.name, "controller": "lmpc", "seed": str(self.mission.seed),
-                "lockstep": str(self.opts.lockstep), "url": self.opts.url}})  # fmt: skip
+            self.runlog = CompanionLog(self.opts.log_path, {"run": {
+                "mission": self.mission.name, "controller": self.mission.controller.type,
+                "seed": str(self.mission.seed), "lockstep": str(self.opts.lockstep), "url": self.opts.url}})
             if self.mission.source_path is not None:
                 self.runlog.attach("mission.yaml", Path(self.mission.source_path).read_bytes(), "application/yaml")
             self.runlog.attach("mpc_config.txt", repr(self.cfg).encode(), "text/plain")
@@ -396,11 +404,10 @@ class Companion:
         if out.fallback_level:
             self.fallbacks[out.fallback_level] = self.fallbacks.get(out.fallback_level, 0) + 1
         self._send(stamp_ms, out.att_cmd_rad, out.thrust_norm, out.thrust_n, t_s)
-        self._log("/companion/reference", {"t_s": t_s, "pos_enu_m": ref.pos_enu_m[0], "vel_enu_mps": ref.vel_enu_mps[0],
-                                           "acc_enu_mps2": ref.acc_enu_mps2[0], "yaw_rad": float(ref.yaw_rad[0]),
-                                           "phase": str(ref.phase[0]), "mission_t_s": tau})  # fmt: skip
-        self._log_control(t_s, out, deadline_miss, late_s)
-        self._log_estimate(t_s)
+        if self.runlog is not None:
+            self.runlog.reference(t_s, tau, ref)
+            self.runlog.control(t_s, out, deadline_miss, late_s)
+            self.runlog.estimate(t_s, self.ekf)
         if self.progress is not None:
             err_cm = 100.0 * float(np.linalg.norm(self.ekf.pos_enu_m - ref.pos_enu_m[0]))
             self.progress.update(tau, f"{ref.phase[0]}  err {err_cm:4.1f} cm  solve {1e3 * out.solve_time_s:.2f} ms")
@@ -433,23 +440,6 @@ class Companion:
     def _send_last(self, stamp_ms: int) -> None:
         att, thrust_n = self._last_cmd
         self._send(stamp_ms, att, self.model.thrust_n_to_norm(thrust_n), thrust_n, stamp_ms * 1e-3)
-
-    # ---- logging --------------------------------------------------------------------------------------
-    def _log_control(self, t_s: float, out: ControlOutput, deadline_miss: bool, late_s: float) -> None:
-        self._log("/companion/control", {
-            "t_s": t_s, "controller": out.controller, "status": out.status, "solve_time_s": out.solve_time_s,
-            "iterations": out.solver_iterations, "fallback_level": out.fallback_level,
-            "fallback_reason": out.fallback_reason, "deadline_miss": deadline_miss, "late_s": late_s,
-            "thrust_n": out.thrust_n, "thrust_norm": out.thrust_norm, "att_cmd_rad": out.att_cmd_rad,
-        })  # fmt: skip
-        if out.predicted_pos_enu_m is not None:
-            self._log("/companion/prediction", {"t_s": t_s, "pos_enu_m": out.predicted_pos_enu_m})
-
-    def _log_estimate(self, t_s: float) -> None:
-        self._log("/companion/estimate", {
-            "t_s": t_s, "pos_enu_m": self.ekf.pos_enu_m, "vel_enu_mps": self.ekf.vel_enu_mps,
-            "att_rad": self.ekf.att_rad, "dist_enu_n": self.ekf.dist_enu_n, "cov_diag": np.diag(self.ekf.P),
-        })  # fmt: skip
 
 
 def install_stop_handlers(companion: Companion) -> None:

@@ -96,6 +96,19 @@ def wxyz_from_euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return q if q[0] >= 0.0 else -q
 
 
+def rotate_wxyz(q_wxyz: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """Rotate ``vec`` by the unit quaternion (body -> world for our attitudes), without Rotation objects."""
+    w, x, y, z = (float(c) for c in q_wxyz)
+    vx, vy, vz = (float(c) for c in vec)
+    # v' = v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
+    cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
+    return np.array([
+        vx + 2.0 * (w * cx + y * cz - z * cy),
+        vy + 2.0 * (w * cy + z * cx - x * cz),
+        vz + 2.0 * (w * cz + x * cy - y * cx),
+    ])  # fmt: skip
+
+
 def wrap_pi(angle_rad: float | np.ndarray) -> float | np.ndarray:
     """Wrap to [-pi, pi)."""
     return (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi

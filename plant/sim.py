@@ -19,7 +19,6 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore import px4
-from flightcore.runlog import RunLog
 from plant.autopilot.commander import PreflightStatus
 from plant.autopilot.flight_stack import FlightStack
 from plant.autopilot.params import ParamTable
@@ -27,6 +26,7 @@ from plant.config import PlantConfig
 from plant.dynamics.airframe import Airframe, load_airframe
 from plant.dynamics.multirotor import Multirotor
 from plant.dynamics.wind import WindModel
+from plant.flight_log import PlantLog
 from plant.link.mavlink_endpoint import MavlinkEndpoint
 from plant.link.telemetry import HomeLocation, TelemetrySnapshot
 from plant.sensors.sensors import SensorSuite
@@ -106,7 +106,7 @@ class PlantSim:
         )
         if opts.lockstep:  # the tick markers replace the periodic SYSTEM_TIME on the offboard link
             self.endpoint.links[0].streams.set_rate(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 0.0, 0)
-        self.runlog: RunLog | None = None
+        self.runlog: PlantLog | None = None
         self._setpoint_event = asyncio.Event()
         self._last_setpoint_ms = -1
         self._first_setpoint = False
@@ -123,8 +123,8 @@ class PlantSim:
 
     def command(self, cmd: int, params: tuple[float, ...], source: tuple[int, int]) -> tuple[int, str]:
         result, text = self.stack.command(cmd, params, self.t_us, self._preflight())
-        self._log("/plant/commands", {"t_s": self.t_us * 1e-6, "command": cmd, "params": list(params),
-                                      "source": list(source), "result": result, "text": text})  # fmt: skip
+        if self.runlog is not None:
+            self.runlog.command(self.t_us, cmd, params, source, result, text)
         self._drain_events()
         self._refresh_snapshot()
         return result, text
@@ -135,11 +135,8 @@ class PlantSim:
         self._last_setpoint_ms = max(self._last_setpoint_ms, int(msg.time_boot_ms))
         self._first_setpoint = True
         self._setpoint_event.set()
-        self._log("/plant/setpoint", {"t_s": self.t_us * 1e-6, "stamp_ms": int(msg.time_boot_ms),
-                                      "type_mask": int(msg.type_mask), "q_frd_ned": list(msg.q),
-                                      "thrust_norm": float(msg.thrust),
-                                      "body_rates_frd_radps": [msg.body_roll_rate, msg.body_pitch_rate,
-                                                               msg.body_yaw_rate]})  # fmt: skip
+        if self.runlog is not None:
+            self.runlog.setpoint(self.t_us, msg)
 
     def position_target(self, msg: Any, source: tuple[int, int]) -> None:
         self.stack.position_target(msg, self.t_us, 0)
@@ -148,8 +145,8 @@ class PlantSim:
         self._setpoint_event.set()
 
     def _on_message(self, link: str, msg: Any) -> None:
-        if self.runlog is not None and msg.get_type() not in ("SET_ATTITUDE_TARGET",):
-            self._log(f"/plant/mavlink_rx/{msg.get_type()}", _msg_dict(msg) | {"link": link})
+        if self.runlog is not None and msg.get_type() != "SET_ATTITUDE_TARGET":  # those go to /plant/setpoint
+            self.runlog.mavlink_rx(self.t_us, link, msg)
 
     def _preflight(self) -> PreflightStatus:
         return PreflightStatus(sensors_healthy=self.snapshot.sensors_healthy, q_frd_ned=self.vehicle.state.q_frd_ned,
@@ -162,10 +159,9 @@ class PlantSim:
     async def run(self) -> None:
         await self.endpoint.open()
         if self.opts.log_path is not None:
-            self.runlog = RunLog(self.opts.log_path, profile="mpcflight-plant",
-                                 metadata={"plant": {"airframe": self.cfg.airframe, "seed": str(self.cfg.seed),
-                                                     "lockstep": str(self.opts.lockstep)}})  # fmt: skip
-            self.runlog.attach("plant_config.json", self.cfg.model_dump_json(indent=2).encode(), "application/json")
+            self.runlog = PlantLog(self.opts.log_path, {"plant": {
+                "airframe": self.cfg.airframe, "seed": str(self.cfg.seed), "lockstep": str(self.opts.lockstep)}})
+            self.runlog.config("plant_config.json", self.cfg.model_dump_json(indent=2).encode())
         try:
             await self._loop()
         finally:
@@ -217,7 +213,8 @@ class PlantSim:
             self._refresh_snapshot()
             self.endpoint.publish_due(self.t_us)
             if self.t_us >= next_truth_log:
-                self._log_truth()
+                if self.runlog is not None:
+                    self.runlog.truth(self.t_us, self.vehicle, self.stack)
                 next_truth_log += TRUTH_LOG_PERIOD_US
             if self.opts.lockstep and self.t_us >= next_sync:
                 next_sync = self.t_us + self._period_us()
@@ -297,33 +294,9 @@ class PlantSim:
         s.q_sp_frd_ned = self.stack.internals.q_sp_frd_ned
         s.thrust_sp_norm = self.stack.internals.thrust_sp_norm
 
-    def _log(self, topic: str, payload: dict[str, Any]) -> None:
-        if self.runlog is not None:
-            self.runlog.log(topic, self.t_us * 1000, payload)
-
-    def _log_truth(self) -> None:
-        if self.runlog is None:
-            return
-        st = self.vehicle.state
-        internals = self.stack.internals
-        t_s = self.t_us * 1e-6
-        self._log("/plant/truth", {"t_s": t_s, "pos_ned_m": st.pos_ned_m, "vel_ned_mps": st.vel_ned_mps,
-                                   "q_frd_ned": st.q_frd_ned, "omega_frd_radps": st.omega_frd_radps,
-                                   "rotor_speed_radps": st.rotor_speed_radps,
-                                   "wind_ned_mps": self.vehicle.wind_ned_mps,
-                                   "on_ground": bool(self.vehicle.on_ground)})  # fmt: skip
-        self._log("/plant/attitude_loop", {"t_s": t_s, "source": internals.source,
-                                           "q_sp_frd_ned": internals.q_sp_frd_ned,
-                                           "thrust_sp_norm": internals.thrust_sp_norm,
-                                           "rate_sp_frd_radps": internals.rate_sp_frd_radps,
-                                           "torque_norm_frd": internals.torque_norm_frd,
-                                           "motor_cmd": internals.motor_cmd, "saturated": internals.saturated,
-                                           "armed": self.stack.commander.armed,
-                                           "custom_mode": self.stack.commander.custom_mode,
-                                           "landed_state": self.stack.landed_state})  # fmt: skip
-
     def _event(self, kind: str, message: str) -> None:
-        self._log("/plant/events", {"t_s": self.t_us * 1e-6, "kind": kind, "message": message})
+        if self.runlog is not None:
+            self.runlog.event(self.t_us, kind, message)
 
     def _drain_events(self) -> None:
         for ev in self.stack.events:
@@ -358,15 +331,3 @@ class _ParamAdapter:
 
     def param_type(self, name: str) -> int:
         return int(self.table.param_type(name))
-
-
-def _msg_dict(msg: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for name in msg.get_fieldnames():
-        value = getattr(msg, name)
-        if isinstance(value, bytes):
-            value = value.decode("ascii", "replace").rstrip("\x00")
-        elif isinstance(value, float) and not math.isfinite(value):
-            value = None
-        out[name] = value
-    return out

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import queue
 import signal
 import socket
 import subprocess
@@ -77,6 +78,12 @@ class MavClient:
         self.conn = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=source_system, source_component=source_component, dialect="common"
         )
+        # A reader thread drains the socket all the time, as a real client does: a client that stops reading
+        # lets the OS buffer fill, and then the plant's answers are dropped by the kernel.
+        self._inbox: queue.Queue = queue.Queue()
+        self._closed = threading.Event()
+        self._reader = threading.Thread(target=self._read_loop, daemon=True)
+        self._reader.start()
         self._stream: threading.Thread | None = None
         self._stream_stop = threading.Event()
         self.setpoint: dict[str, Any] = {"q": [1.0, 0.0, 0.0, 0.0], "thrust": 0.0}
@@ -84,23 +91,48 @@ class MavClient:
         self.last_setpoint_wall = 0.0
         self._lock = threading.Lock()
 
+    def _read_loop(self) -> None:
+        while not self._closed.is_set():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            except (OSError, ValueError):
+                return
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                self._inbox.put(msg)
+
     def close(self) -> None:
         self.stop_stream()
+        self._closed.set()
+        self._reader.join(timeout=2.0)
         self.conn.close()
 
     def wait_heartbeat(self, timeout_s: float = 20.0) -> Any:
-        hb = self.conn.wait_heartbeat(timeout=timeout_s)
+        hb = self.recv("HEARTBEAT", timeout_s, lambda m: m.get_srcComponent() == 1)
         assert hb is not None, "no heartbeat from the plant"
         return hb
 
     def recv(self, kind: str | list[str], timeout_s: float = 5.0, condition=None) -> Any:
+        """The next message of that type (older messages of other types are dropped)."""
+        kinds = {kind} if isinstance(kind, str) else set(kind)
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self._lock:
-                msg = self.conn.recv_match(type=kind, blocking=True, timeout=0.05)
-            if msg is not None and (condition is None or condition(msg)):
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            try:
+                msg = self._inbox.get(timeout=min(remaining, 0.05))
+            except queue.Empty:
+                continue
+            if msg.get_type() in kinds and (condition is None or condition(msg)):
                 return msg
-        return None
+
+    def drain(self) -> None:
+        """Forget what has queued up (the next recv sees only newer messages)."""
+        while True:
+            try:
+                self._inbox.get_nowait()
+            except queue.Empty:
+                return
 
     def command(self, cmd: int, *params: float, confirmation: int = 0, timeout_s: float = 3.0) -> int | None:
         p = [*params, *[0.0] * (7 - len(params))]
@@ -147,6 +179,8 @@ class MavClient:
         return None if msg is None else msg.param_value
 
     def local_position(self, timeout_s: float = 2.0) -> Any:
+        """The newest position: what queued up while nobody asked is skipped."""
+        self.drain()
         return self.recv("LOCAL_POSITION_NED", timeout_s)
 
     def heartbeat_mode(self, timeout_s: float = 3.0) -> tuple[bool, int] | None:

@@ -62,3 +62,11 @@ def test_euler_matches_scipy_both_ways():
 def test_wrap_pi():
     np.testing.assert_allclose(frames.wrap_pi(np.array([3 * math.pi, -3.5 * math.pi, 0.1])),
                                [-math.pi, 0.5 * math.pi, 0.1], atol=1e-12)  # fmt: skip
+
+
+def test_rotate_matches_scipy():
+    rng = np.random.default_rng(4)
+    for q in _random_quats(100, seed=3):
+        v = rng.normal(size=3)
+        expected = Rotation.from_quat([q[1], q[2], q[3], q[0]]).apply(v)
+        np.testing.assert_allclose(frames.rotate_wxyz(q, v), expected, atol=1e-12)

@@ -233,6 +233,24 @@ def test_reference_trim_is_an_equilibrium_of_eq1(correction: bool, max_acc: floa
         assert np.abs(acc).max() > 1e-3
 
 
+def test_exact_trim_produces_the_demanded_force_and_matches_the_linear_trim() -> None:
+    rng = np.random.default_rng(4)
+    lin = HoverLinearModel.build(MODEL, DT)
+    vel, acc = rng.normal(0, 1.0, (50, 3)), rng.normal(0, 2.0, (50, 3))
+    acc[0, 2] = -12.0  # free fall demanded: trimmed at the minimum lift
+    dist, yaw = np.array([0.7, -0.4, 0.9]), 2.5
+    att_hf, thrust_z, residual = lin.exact_trim(vel, acc, dist, yaw)
+    att_lin, thrust_lin = lin.trim(vel, acc, dist + residual)
+    np.testing.assert_allclose(att_lin, att_hf, atol=1e-12)
+    np.testing.assert_allclose(thrust_lin, thrust_z, atol=1e-12)
+    assert thrust_z[0] == pytest.approx(0.05 * MODEL.mass_kg * GRAVITY_MPS2)
+    demanded = MODEL.mass_kg * acc + MODEL.drag * vel - dist + [0.0, 0.0, MODEL.mass_kg * GRAVITY_MPS2]
+    for k in range(1, 50):  # eq. 1 with eq. 3 and eq. 9 gives exactly the demanded force
+        roll, pitch = world_from_hf(att_hf[k, 0], att_hf[k, 1], yaw)
+        force = rotation_zyx(roll, pitch, yaw)[:, 2] * thrust_z[k] / (math.cos(roll) * math.cos(pitch))
+        np.testing.assert_allclose(force, demanded[k], atol=1e-9)
+
+
 # --- limits and thrust ----------------------------------------------------------------------------------
 
 

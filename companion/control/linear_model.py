@@ -9,6 +9,7 @@ hover fallback share this model and its helpers.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,24 +111,24 @@ class HoverLinearModel:
         disturbance makes :meth:`trim` return exactly this attitude, so linear model and eq. 1 agree.
         """
         m = self.model.mass_kg
+        m_g = m * GRAVITY_MPS2
         force = m * np.asarray(acc_enu_mps2, dtype=float) + self.model.drag * np.asarray(vel_enu_mps, dtype=float)
         force -= np.asarray(dist_enu_n, dtype=float)
-        force[..., 2] = np.maximum(force[..., 2] + m * GRAVITY_MPS2, _MIN_LIFT_FRACTION * m * GRAVITY_MPS2)
-        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-        x_head = c * force[..., 0] + s * force[..., 1]  # the demanded force in the heading frame
-        y_head = -s * force[..., 0] + c * force[..., 1]
-        norm = np.linalg.norm(force, axis=-1)
+        fx, fy = force[..., 0], force[..., 1]
+        fz_raw = force[..., 2] + m_g
+        fz = np.maximum(fz_raw, _MIN_LIFT_FRACTION * m_g)  # no trim for free fall: keep some lift
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        y_head = c * fy - s * fx  # lateral demanded force in the heading frame
         # body z = [sin(pitch) cos(roll), -sin(roll), cos(pitch) cos(roll)] in the heading frame
-        roll = np.arcsin(-y_head / norm)
-        pitch = np.arctan2(x_head, force[..., 2])
+        roll = np.arcsin(-y_head / np.sqrt(fx * fx + fy * fy + fz * fz))
+        pitch = np.arctan2(c * fx + s * fy, fz)
         att_hf = np.empty((*force.shape[:-1], 2))
         att_hf[..., 0], att_hf[..., 1] = hf_from_world(roll, pitch, yaw_rad)
-        m_g = m * GRAVITY_MPS2
-        residual = force.copy()
-        residual[..., 0] -= m_g * att_hf[..., 1]
-        residual[..., 1] += m_g * att_hf[..., 0]
-        residual[..., 2] = 0.0
-        return att_hf, force[..., 2], residual
+        residual = np.empty_like(force)
+        residual[..., 0] = fx - m_g * att_hf[..., 1]
+        residual[..., 1] = fy + m_g * att_hf[..., 0]
+        residual[..., 2] = fz_raw - fz  # so that the linear trim also returns the clipped thrust
+        return att_hf, fz, residual
 
     def attitude_command_for(self, att_hf_now: np.ndarray, att_hf_next: np.ndarray) -> np.ndarray:
         """Command that moves the first-order attitude from ``now`` to ``next`` in one step (exact in ZOH)."""

@@ -78,8 +78,8 @@ class QpSettings:
     """OSQP settings; the same object configures the LMPC and the NMPC's RTI QP so they compare fairly.
 
     Defaults were tuned on the warm-started LMPC along a Lissajous and a 4 m step (bench/bench_lmpc.py):
-    with rho 0.2 and little over-relaxation (alpha 1.2) and a termination check every iteration, the
-    warm-started QP needs a median of ~7 iterations at eps 1e-4 (OSQP's alpha 1.6 needs ~18).
+    with rho 0.2, little over-relaxation (alpha 1.2) and a termination check every iteration, the
+    warm-started QP needs a median of 5-7 iterations at eps 1e-4 (with OSQP's alpha 1.6, ~18).
     """
 
     eps_abs: float = Field(default=1e-4, gt=0.0)
@@ -123,7 +123,8 @@ class MpcConfig:
 
     ``trim_correction`` (LMPC only): hold in eq. 8's r the EKF disturbance plus the hover linearisation's
     residual at each reference trim. The paper leaves that residual to the EKF, but an EKF built on eq. 1
-    cannot see it, and it leaves a hover offset of a few mm per N of disturbance (tests/test_lmpc.py).
+    cannot see it: without it, holding against a 1.2 N side and 0.5 N vertical disturbance leaves a 2.5 mm
+    offset, and the Lissajous (2) RMSE is ~4 mm instead of ~0.1 mm (tests/test_lmpc.py, bench/bench_lmpc.py).
 
     Limits left as ``None`` come from the vehicle model's ``limits``; values given here may only tighten them.
     """

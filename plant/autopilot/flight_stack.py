@@ -128,13 +128,15 @@ class FlightStack:
 
     def _command(self, cmd: int, p: tuple[float, ...], t_s: float, preflight: PreflightStatus) -> tuple[int, str]:
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            out = self.commander.arm(t_s, p[0] > 0.5, abs(p[1] - FORCE_DISARM_MAGIC) < 0.5, preflight)
+            force = math.isfinite(p[1]) and abs(p[1] - FORCE_DISARM_MAGIC) < 0.5
+            out = self.commander.arm(t_s, p[0] > 0.5, force, preflight)
             return out.result, out.reason
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
             base_mode = int(p[0])
             if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return mavlink.MAV_RESULT_UNSUPPORTED, "only custom modes are supported"
-            out = self.commander.set_mode(t_s, px4.encode_custom_mode(int(p[1]), int(p[2])))
+            sub = int(p[2]) if math.isfinite(p[2]) else 0
+            out = self.commander.set_mode(t_s, px4.encode_custom_mode(int(p[1]), sub))
             return out.result, out.reason
         if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
             # param7 is altitude AMSL (PX4); NaN (MAVSDK) means MIS_TAKEOFF_ALT above home.

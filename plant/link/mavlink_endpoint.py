@@ -25,7 +25,14 @@ from plant.link.streams import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamTable
 
 log = logging.getLogger(__name__)
 
-ACK_CACHE_S = 2.0  # retried commands within this window get the first answer again, not a second execution
+ACK_CACHE_S = 2.0
+_FINITE_PARAMS = {  # how many leading parameters a command needs finite
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: 2,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: 1,
+    mavlink.MAV_CMD_REQUEST_MESSAGE: 1,
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: 1,
+    mavlink.MAV_CMD_DO_SET_MODE: 2,
+}  # retried commands within this window get the first answer again, not a second execution
 UNIT_QUAT_TOL = 1e-2
 
 
@@ -292,8 +299,11 @@ class MavlinkEndpoint:
             link.send(link.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, text.encode()[:50], 0, 0))
 
     def _execute(self, link: UdpLink, cmd: int, p: tuple[float, ...], source: tuple[int, int]) -> tuple[int, str]:
-        if not all(math.isfinite(x) for x in p[:4]) and cmd != mavlink.MAV_CMD_NAV_TAKEOFF:
-            return mavlink.MAV_RESULT_DENIED, "non-finite command parameter"
+        # NaN means "unused / keep the default" in MAVLink commands (MAVSDK sends it); each command checks
+        # the parameters it reads.
+        needs = _FINITE_PARAMS.get(cmd, 0)
+        if not all(math.isfinite(x) for x in p[:needs]):
+            return mavlink.MAV_RESULT_DENIED, f"command {cmd}: parameters 1..{needs} must be finite"
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p[0]), p[1]
             if interval_us == 0:  # default rate
