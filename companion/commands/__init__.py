@@ -1,0 +1,3 @@
+"""One module per `mpcflight` verb; each has ``register(subparsers)`` that adds its parser and handler."""
+
+VERBS = ("fly", "run", "check", "plan", "analyze", "bench", "sweep")

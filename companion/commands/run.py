@@ -1,0 +1,37 @@
+"""`mpcflight run MISSION --url URL`: the companion alone, against an autopilot that is already running."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from pathlib import Path
+
+from companion.commands.common import load_mission_or_report
+from companion.link.connection import DEFAULT_URL
+
+
+def run(args: argparse.Namespace) -> int:
+    from companion.app import CompanionOptions, run_companion
+
+    mission = load_mission_or_report(args.mission)
+    if mission is None:
+        return 2
+    opts = CompanionOptions(url=args.url, lockstep=args.lockstep, log_path=args.log, progress=not args.no_progress,
+                            source_system=args.sysid, source_component=args.compid)  # fmt: skip
+    outcome = asyncio.run(run_companion(mission, opts))
+    print(f"companion: {outcome.reason} ({outcome.ticks} ticks, {outcome.deadline_misses} deadline misses, "
+          f"fallbacks {outcome.fallbacks or 'none'})", file=sys.stderr)  # fmt: skip
+    return 0 if outcome.ok else 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    r = sub.add_parser("run", help="run the companion against an autopilot that is already running")
+    r.add_argument("mission", type=Path)
+    r.add_argument("--url", default=DEFAULT_URL, help="pymavlink connection string")
+    r.add_argument("--lockstep", action="store_true", help="the autopilot is our plant in lockstep")
+    r.add_argument("--log", type=Path, help="MCAP run log to write")
+    r.add_argument("--sysid", type=int, default=1)
+    r.add_argument("--compid", type=int, default=191)
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=run)
