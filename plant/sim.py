@@ -217,8 +217,8 @@ class PlantSim:
                     self.runlog.truth(self.t_us, self.vehicle, self.stack)
                 next_truth_log += TRUTH_LOG_PERIOD_US
             if self.opts.lockstep and self.t_us >= next_sync:
-                next_sync = self.t_us + self._period_us()
                 await self._lockstep_wait()
+                next_sync = self.t_us + self._period_us()  # after the wait: a new period set meanwhile applies now
             if self.opts.lockstep and self._lockstep_engaged:
                 wall0, sim_at_wall0 = time.monotonic(), self.t_us  # if the peer goes quiet, pace from here
                 await asyncio.sleep(0)  # let the receive path run

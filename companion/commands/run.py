@@ -22,6 +22,8 @@ def run(args: argparse.Namespace) -> int:
     outcome = asyncio.run(run_companion(mission, opts))
     print(f"companion: {outcome.reason} ({outcome.ticks} ticks, {outcome.deadline_misses} deadline misses, "
           f"fallbacks {outcome.fallbacks or 'none'})", file=sys.stderr)  # fmt: skip
+    if outcome.reason == "stopped: landed and disarmed":
+        return 130  # interrupted by the user, and the vehicle is safely down
     return 0 if outcome.ok else 1
 
 

@@ -13,13 +13,13 @@ import logging
 import math
 import struct
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightcore import px4
+from flightcore import px4, signing
 from plant.link import telemetry
 from plant.link.streams import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamTable
 
@@ -34,6 +34,11 @@ _FINITE_PARAMS = {  # how many leading parameters a command needs finite
     mavlink.MAV_CMD_DO_SET_MODE: 2,
 }  # retried commands within this window get the first answer again, not a second execution
 UNIT_QUAT_TOL = 1e-2
+# What changes the vehicle: with an allow-list only its sources are obeyed (reads, timesync stay open to all).
+CONTROL_MESSAGES = frozenset({
+    "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET",
+    "MISSION_CLEAR_ALL",
+})  # fmt: skip
 
 
 class VehicleServices(Protocol):
@@ -67,6 +72,10 @@ class LinkStats:
     rx_bad: int = 0
     rx_unknown: int = 0
     rx_foreign_target: int = 0
+    rx_foreign_source: int = 0  # control messages from a source not on the allow-list
+    rx_unsigned: int = 0  # signing on: frames without a signature
+    rx_bad_signature: int = 0  # signing on: signature does not verify (wrong key, altered frame)
+    rx_replayed: int = 0  # signing on: timestamp not newer than the last one of its stream
     tx_messages: int = 0
     setpoints_accepted: int = 0
     setpoints_rejected: Counter = field(default_factory=Counter)
@@ -94,16 +103,29 @@ class UdpLink:
         bind: tuple[str, int],
         remote: tuple[str, int],
         rates_hz: dict[int, float],
+        *,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
     ) -> None:
         self.name = name
         self.endpoint = endpoint
         self.bind = bind
         self.remote = remote
-        self.mav = mavlink.MAVLink(None, srcSystem=endpoint.sysid, srcComponent=endpoint.compid)
+        self.mav = signing.guarded(mavlink.MAVLink)(None, srcSystem=endpoint.sysid, srcComponent=endpoint.compid)
         self.mav.robust_parsing = True
         self.streams = StreamTable(dict(rates_hz))
         self.transport: asyncio.DatagramTransport | None = None
         self.stats = LinkStats()
+        if signing_key is not None:
+            signing.enable_signing(self.mav, signing_key, link_id=link_id, on_reject=self._signature_rejected)
+
+    def _signature_rejected(self, reason: str) -> None:
+        if reason == signing.UNSIGNED:
+            self.stats.rx_unsigned += 1
+        elif reason == signing.REPLAYED:
+            self.stats.rx_replayed += 1
+        else:
+            self.stats.rx_bad_signature += 1
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -134,12 +156,14 @@ class UdpLink:
         for msg in msgs:
             kind = msg.get_type()
             if kind == "BAD_DATA":
-                self.stats.rx_bad += 1
+                if getattr(msg, "reason", "") != signing.SIGNATURE_REJECTED:  # those are counted by reason
+                    self.stats.rx_bad += 1
                 continue
             if kind.startswith("UNKNOWN"):
                 self.stats.rx_unknown += 1
                 continue
-            self.remote = addr  # answer whoever talks to us, as PX4 does
+            if self.endpoint.source_allowed((msg.get_srcSystem(), msg.get_srcComponent())):
+                self.remote = addr  # answer whoever talks to us, as PX4 does (with an allow-list: only them)
             self.stats.rx_messages += 1
             self.stats.rx_by_type[kind] += 1
             try:
@@ -163,18 +187,27 @@ class MavlinkEndpoint:
         sysid: int = px4.AUTOPILOT_SYSID,
         compid: int = px4.AUTOPILOT_COMPID,
         on_message: Callable[[str, Any], None] | None = None,
+        signing_key: bytes | None = None,
+        allowed_sources: Iterable[tuple[int, int]] | None = None,
     ) -> None:
+        """``signing_key``: sign every message and accept only signed ones (one link id per link).
+        ``allowed_sources``: (system, component) pairs whose commands and setpoints are obeyed; None or empty
+        obeys anyone, as PX4 does."""
         self.vehicle = vehicle
         self.params = params
         self.sysid = sysid
         self.compid = compid
         self.on_message = on_message
+        self.allowed_sources = frozenset(allowed_sources or ())
+        self._warned_sources: set[tuple[int, int]] = set()
         remote = remote_host or (host if host not in ("0.0.0.0", "") else "127.0.0.1")
         self.links: list[UdpLink] = [
-            UdpLink("offboard", self, (host, offboard_local_port), (remote, offboard_port), ONBOARD_RATES_HZ),
-        ]
+            UdpLink("offboard", self, (host, offboard_local_port), (remote, offboard_port), ONBOARD_RATES_HZ,
+                    signing_key=signing_key, link_id=0),
+        ]  # fmt: skip
         if gcs_port > 0:
-            self.links.append(UdpLink("gcs", self, (host, gcs_local_port), (remote, gcs_port), GCS_RATES_HZ))
+            self.links.append(UdpLink("gcs", self, (host, gcs_local_port), (remote, gcs_port), GCS_RATES_HZ,
+                                      signing_key=signing_key, link_id=1))  # fmt: skip
         self._ack_cache: dict[tuple[int, int, int], tuple[float, int, str]] = {}
         self._next_heartbeat_wall = 0.0
         self._param_tx: list[tuple[UdpLink, int]] = []
@@ -218,6 +251,9 @@ class MavlinkEndpoint:
         self.send_all(lambda mav: mav.statustext_encode(severity, data, 0, 0))
 
     # ---- incoming -------------------------------------------------------------------------------------
+    def source_allowed(self, source: tuple[int, int]) -> bool:
+        return not self.allowed_sources or source in self.allowed_sources
+
     def _for_us(self, msg: Any, link: UdpLink, system_field: str = "target_system") -> bool:
         target_sys = getattr(msg, system_field, 0)
         target_comp = getattr(msg, "target_component", 0)
@@ -231,6 +267,12 @@ class MavlinkEndpoint:
         if self.on_message is not None:
             self.on_message(link.name, msg)
         source = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind in CONTROL_MESSAGES and not self.source_allowed(source):
+            link.stats.rx_foreign_source += 1
+            if source not in self._warned_sources:
+                self._warned_sources.add(source)
+                log.warning("%s: ignoring %s from %d:%d, not an allowed source", link.name, kind, *source)
+            return
         if kind == "SET_ATTITUDE_TARGET":
             if not self._for_us(msg, link):
                 return
