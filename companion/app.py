@@ -72,6 +72,7 @@ class CompanionOptions:
     source_component: int = 191
     connect_timeout_s: float = 30.0
     progress: bool = True
+    signing_key: bytes | None = None  # MAVLink 2 signing secret (flightcore.signing.load_signing_key)
 
 
 @dataclass
@@ -107,7 +108,7 @@ class Companion:
         self.controller = FallbackChain(LinearMpc(self.model, self.cfg), self.model, self.cfg)
         self.ekf = DisturbanceEKF(self.model, FLIGHT_EKF)
         self.decoder = MeasurementDecoder()
-        self.link = MavlinkLink(opts.url, opts.source_system, opts.source_component)
+        self.link = MavlinkLink(opts.url, opts.source_system, opts.source_component, signing_key=opts.signing_key)
         self.runlog: CompanionLog | None = None
         self.phase = Phase.CONNECT
         self.profile: Any = None
@@ -398,7 +399,8 @@ class Companion:
                                  acc_enu_mps2=ref.acc_enu_mps2, yaw_rad=ref.yaw_rad)  # fmt: skip
         out = self.controller.solve(x0, dist, window)
         self.solve_times.append(out.solve_time_s)
-        deadline_miss = out.solve_time_s > dt or late_s > 0.5 * dt
+        # Missed: the setpoint for this instant left after the next instant was due.
+        deadline_miss = max(late_s, 0.0) + out.solve_time_s > dt
         if deadline_miss:
             self.deadline_misses += 1
         if out.fallback_level:

@@ -31,6 +31,7 @@ class FlyOptions:
     progress: bool = True
     keep_parts: bool = False
     python: str = sys.executable
+    signing_key_file: Path | None = None  # MAVLink 2 signing on both processes' links
 
 
 @dataclass
@@ -56,6 +57,18 @@ def _check_plant_conditions(mission: Mission, conditions: Path, opts: FlyOptions
     return None
 
 
+def _check_signing_key(opts: FlyOptions) -> str | None:
+    from flightcore.signing import SigningKeyError, load_signing_key
+
+    if opts.signing_key_file is None:
+        return None
+    try:
+        load_signing_key(opts.signing_key_file)
+    except SigningKeyError as exc:
+        return f"fly: {exc}"
+    return None
+
+
 def _env() -> dict[str, str]:
     root = str(Path(__file__).resolve().parent.parent)
     env = dict(os.environ)
@@ -74,7 +87,7 @@ def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
     parts.mkdir(parents=True, exist_ok=True)
     conditions = parts / "plant_conditions.yaml"
     conditions.write_text(yaml.safe_dump(mission.plant or {}, sort_keys=False))
-    problem = _check_plant_conditions(mission, conditions, opts)
+    problem = _check_signing_key(opts) or _check_plant_conditions(mission, conditions, opts)
     if problem:
         print(problem, file=sys.stderr)
         return FlyResult(2, None, 2, 2)
@@ -92,6 +105,9 @@ def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
         companion_cmd.append("--lockstep")
     if not opts.progress:
         companion_cmd.append("--no-progress")
+    if opts.signing_key_file is not None:
+        plant_cmd += ["--signing-key", str(opts.signing_key_file)]
+        companion_cmd += ["--signing-key", str(opts.signing_key_file)]
 
     with open(parts / "plant_output.txt", "w") as plant_out:
         plant = subprocess.Popen(plant_cmd, env=_env(), stdout=plant_out, stderr=subprocess.STDOUT)

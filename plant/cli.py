@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from flightcore import px4
+from flightcore.signing import SigningKeyError, load_signing_key
 from plant.config import PlantConfig, PlantConfigError, load_plant_config, plant_config_from_mapping
 
 
@@ -34,8 +35,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="real time only: run this many times faster")
     p.add_argument("--check", action="store_true", help="validate the conditions and exit")
     p.add_argument("--stats", type=Path, help="write link and timing statistics as JSON on exit")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 raw bytes or 64 hex): sign all, accept only signed")
+    p.add_argument("--allow-source", type=parse_source, action="append", default=[], metavar="SYS:COMP",
+                   help="obey commands and setpoints only from this system:component (repeatable; default: any)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
+
+
+def parse_source(text: str) -> tuple[int, int]:
+    """``SYS:COMP`` -> (system, component), each 1..255."""
+    try:
+        sys_text, comp_text = text.split(":")
+        source = (int(sys_text), int(comp_text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected SYS:COMP, e.g. 1:191") from None
+    if not all(1 <= v <= 255 for v in source):
+        raise argparse.ArgumentTypeError(f"{text!r}: system and component ids are 1..255")
+    return source
 
 
 def resolve_config(args: argparse.Namespace) -> PlantConfig:
@@ -54,12 +71,15 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="plant %(levelname)s %(message)s")  # fmt: skip
+    if not args.verbose:  # pymavlink logs every refused signature at INFO: a flood must not flood the log
+        logging.getLogger("pymavlink").setLevel(logging.WARNING)
     try:
         cfg = resolve_config(args)
         from plant.sim import SimOptions, build_airframe
 
         build_airframe(cfg)  # airframe errors surface here, before any socket opens
-    except (PlantConfigError, ValueError, OSError) as exc:
+        signing_key = load_signing_key(args.signing_key) if args.signing_key else None
+    except (PlantConfigError, SigningKeyError, ValueError, OSError) as exc:
         print(f"plant: {exc}", file=sys.stderr)
         return 2
     if args.check:
@@ -70,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         host=args.host, remote_host=args.remote_host, offboard_port=args.offboard_port, gcs_port=args.gcs_port,
         offboard_local_port=args.offboard_local_port, gcs_local_port=args.gcs_local_port,
         log_path=args.log, speed_factor=args.speed, lockstep_period_us=args.lockstep_period_us,
+        signing_key=signing_key, allowed_sources=tuple(args.allow_source),
     )  # fmt: skip
     return asyncio.run(_run(cfg, opts, args.stats))
 

@@ -53,6 +53,8 @@ class SimOptions:
     log_path: Path | None = None
     speed_factor: float = 1.0  # real time only: 2.0 runs twice as fast as the wall clock, inf free-runs
     lockstep_period_us: int | None = None  # overrides SIM_LKS_PER_US at start
+    signing_key: bytes | None = None  # MAVLink 2 signing on every link (flightcore.signing)
+    allowed_sources: tuple[tuple[int, int], ...] = ()  # (system, component) obeyed; empty: anyone, as PX4
 
 
 def build_airframe(cfg: PlantConfig) -> Airframe:
@@ -103,6 +105,8 @@ class PlantSim:
             offboard_local_port=opts.offboard_local_port,
             gcs_local_port=opts.gcs_local_port,
             on_message=self._on_message,
+            signing_key=opts.signing_key,
+            allowed_sources=opts.allowed_sources,
         )
         if opts.lockstep:  # the tick markers replace the periodic SYSTEM_TIME on the offboard link
             self.endpoint.links[0].streams.set_rate(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 0.0, 0)
@@ -310,6 +314,7 @@ class PlantSim:
             "lockstep_waits": self.lockstep_waits,
             "lockstep_timeouts": self.lockstep_timeouts,
             "wall_overruns": self.wall_overruns,
+            "signing": self.opts.signing_key is not None,
             "links": {link.name: vars(link.stats) for link in self.endpoint.links},
         }
 

@@ -109,8 +109,8 @@ def test_waypoint_step(tmp_path):
 
 def test_realtime_60_s_flight_has_no_deadline_misses(tmp_path):
     path = _variant(tmp_path, "hover", "hover_rt", trajectory={"type": "hover", "position_enu_m": [0, 0, 1.0],
-                                                               "duration_s": 45.0})  # fmt: skip
+                                                               "duration_s": 50.0})  # fmt: skip
     _, s = _fly(tmp_path, path, realtime=True)
     assert s.duration_s >= 60.0
-    assert s.control_ticks > 0.9 * 40 * 45
+    assert s.control_ticks > 0.9 * 40 * 50
     assert s.deadline_misses == 0, f"{s.deadline_misses} deadline misses"

@@ -15,7 +15,7 @@ def run(args: argparse.Namespace) -> int:
     if mission is None:
         return 2
     opts = FlyOptions(realtime=args.realtime, log_dir=args.log_dir, gcs=args.gcs, progress=not args.no_progress,
-                      keep_parts=args.keep_parts)  # fmt: skip
+                      keep_parts=args.keep_parts, signing_key_file=args.signing_key)  # fmt: skip
     return fly(mission, args.mission, opts).returncode
 
 
@@ -27,4 +27,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--gcs", action="store_true", help="also stream to a ground station on UDP 14550")
     f.add_argument("--keep-parts", action="store_true", help="keep the per-process log parts")
     f.add_argument("--no-progress", action="store_true")
+    f.add_argument("--signing-key", type=Path, metavar="FILE", help="sign the link both ways with this key file")
     f.set_defaults(func=run)

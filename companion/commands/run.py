@@ -9,6 +9,7 @@ from pathlib import Path
 
 from companion.commands.common import load_mission_or_report
 from companion.link.connection import DEFAULT_URL
+from flightcore.signing import SigningKeyError, load_signing_key
 
 
 def run(args: argparse.Namespace) -> int:
@@ -17,8 +18,14 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission_or_report(args.mission)
     if mission is None:
         return 2
+    try:
+        signing_key = load_signing_key(args.signing_key) if args.signing_key else None
+    except SigningKeyError as exc:
+        print(f"companion: {exc}", file=sys.stderr)
+        return 2
     opts = CompanionOptions(url=args.url, lockstep=args.lockstep, log_path=args.log, progress=not args.no_progress,
-                            source_system=args.sysid, source_component=args.compid)  # fmt: skip
+                            source_system=args.sysid, source_component=args.compid,
+                            signing_key=signing_key)  # fmt: skip
     outcome = asyncio.run(run_companion(mission, opts))
     print(f"companion: {outcome.reason} ({outcome.ticks} ticks, {outcome.deadline_misses} deadline misses, "
           f"fallbacks {outcome.fallbacks or 'none'})", file=sys.stderr)  # fmt: skip
@@ -36,4 +43,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--sysid", type=int, default=1)
     r.add_argument("--compid", type=int, default=191)
     r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 raw bytes or 64 hex); off by default (MAVSDK cannot sign)")
     r.set_defaults(func=run)
