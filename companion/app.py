@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import signal
 import statistics
 import sys
@@ -24,9 +23,9 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.control.fallback import FallbackChain
-from companion.control.lmpc import LinearMpc, predict_forward
-from companion.control.types import MpcConfig, MpcWeights, ReferenceWindow
+from companion.control.lmpc import predict_forward
+from companion.control.selection import ControllerSelection
+from companion.control.types import MpcConfig, ReferenceWindow
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig
 from companion.flight_log import CompanionLog
 from companion.link.autopilot import CommandSpec, configure_autopilot, select_profile
@@ -84,28 +83,12 @@ class FlightOutcome:
     fallbacks: dict[int, int] = field(default_factory=dict)
 
 
-def mpc_config_for(mission: Mission, lockstep: bool = False) -> MpcConfig:
-    """The mission's controller block as the controllers' configuration (defaults where the file is silent).
-
-    In lockstep the computation delay is modelled, not lived: a wall-clock budget there would make a run
-    depend on how busy the machine is, so the fallback's budget check is off (deadline misses still count).
-    """
-    ctrl = mission.controller
-    rate, steps = ctrl.pair("lmpc" if ctrl.type == "auto" else ctrl.type)
-    given = {k: v for k, v in ctrl.weights.model_dump().items() if v is not None}
-    weights = MpcWeights(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
-    extra = {"solve_budget_fraction": math.inf} if lockstep else {}
-    return MpcConfig(rate_hz=rate, horizon_steps=steps, weights=weights, reference_mode=ctrl.reference_mode,
-                     **extra)  # fmt: skip
-
-
 class Companion:
     def __init__(self, mission: Mission, opts: CompanionOptions) -> None:
         self.mission = mission
         self.opts = opts
         self.model: VehicleModel = load_vehicle_model(mission.vehicle_model_path())
-        self.cfg = mpc_config_for(mission, opts.lockstep)
-        self.controller = FallbackChain(LinearMpc(self.model, self.cfg), self.model, self.cfg)
+        self.selection = ControllerSelection(mission, self.model, opts.lockstep)
         self.ekf = DisturbanceEKF(self.model, FLIGHT_EKF)
         self.decoder = MeasurementDecoder()
         self.link = MavlinkLink(opts.url, opts.source_system, opts.source_component, signing_key=opts.signing_key)
@@ -140,7 +123,7 @@ class Companion:
     def _event(self, kind: str, message: str, level: int = logging.INFO) -> None:
         log.log(level, "%s", message)
         if self.runlog is not None:
-            self.runlog.event(self._now_s(), kind, message)
+            self.runlog.event(self._now_s(), kind, message, level)
 
     def _now_s(self) -> float:
         """The autopilot's clock: sim time in lockstep; in real time its last stamp plus the wall since."""
@@ -233,7 +216,8 @@ class Companion:
                 "seed": str(self.mission.seed), "lockstep": str(self.opts.lockstep), "url": self.opts.url}})
             if self.mission.source_path is not None:
                 self.runlog.attach("mission.yaml", Path(self.mission.source_path).read_bytes(), "application/yaml")
-            self.runlog.attach("mpc_config.txt", repr(self.cfg).encode(), "text/plain")
+            configs = "\n".join(f"{k}: {cfg!r}" for k, cfg in self.selection.configs.items())
+            self.runlog.attach("mpc_config.txt", configs.encode(), "text/plain")
         try:
             async with self.link:
                 return await self._fly()
@@ -330,6 +314,9 @@ class Companion:
                     self._end("mission complete")
                 self._send_last(stamp_ms)
                 return
+            wanted = self.selection.wanted_at(t_s - self.t_fly0_s)
+            if wanted != self.selection.active:
+                await self._switch_to(wanted)
             self._control_step(t_s, stamp_ms, late_s)
             return
         if self.phase == Phase.LAND:
@@ -368,11 +355,31 @@ class Companion:
         self._offboard = True
         home = self.ekf.pos_enu_m.copy()
         self.reference = mission_reference(self.mission, home_enu_m=home)
+        if self.runlog is not None:
+            self.runlog.reference_path(t_s, self.reference)
         self.t_fly0_s = t_s
-        self.controller.reset()
+        for seg in self.selection.plan_segments(self.reference.track_start_s, self.reference.duration_s):
+            self._event("recipe", f"{seg.t0_s:6.1f}-{seg.t1_s:6.1f} s: {seg.controller} ({seg.reason})")
+        await self._switch_to(self.selection.wanted_at(0.0), force=True)
         self.phase = Phase.FLY
         self.progress = MissionProgress(self.reference.duration_s, self.mission.name, self.opts.progress)
         self._event("offboard", f"Offboard: flying '{self.mission.name}' ({self.reference.duration_s:.1f} s)")
+
+    @property
+    def cfg(self) -> MpcConfig:
+        return self.selection.cfg
+
+    async def _switch_to(self, kind: str, force: bool = False) -> None:
+        """Change controller (and, in lockstep, the plant's tick period) before this tick's setpoint goes out."""
+        if kind != self.selection.active or force:
+            yaw_cmd = float(self._last_cmd[0][2])
+            if kind != self.selection.active:
+                self.selection.switch(kind, yaw_cmd)
+                self._event("controller", f"switched to {kind}")
+            else:
+                self.selection.chain.reset()
+        if self.opts.lockstep:
+            await self.link.param_set("SIM_LKS_PER_US", round(1e6 / self.cfg.rate_hz), mavlink.MAV_PARAM_TYPE_INT32)
 
     async def _command(self, spec: CommandSpec) -> int:
         try:
@@ -397,8 +404,10 @@ class Companion:
         ref = self.reference.sample(t_window)
         window = ReferenceWindow(t_s=t_window, pos_enu_m=ref.pos_enu_m, vel_enu_mps=ref.vel_enu_mps,
                                  acc_enu_mps2=ref.acc_enu_mps2, yaw_rad=ref.yaw_rad)  # fmt: skip
-        out = self.controller.solve(x0, dist, window)
+        out = self.selection.chain.solve(x0, dist, window)
         self.solve_times.append(out.solve_time_s)
+        if self.selection.note_solve(self.selection.active, out.solve_time_s):
+            self._event("controller", f"{self.selection.nmpc_disabled}: the LMPC takes over", logging.WARNING)
         # Missed: the setpoint for this instant left after the next instant was due.
         deadline_miss = max(late_s, 0.0) + out.solve_time_s > dt
         if deadline_miss:

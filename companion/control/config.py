@@ -1,0 +1,33 @@
+"""The one place a mission's controller block becomes a controller configuration (LMPC or NMPC)."""
+
+from __future__ import annotations
+
+import math
+
+from companion.control.types import MpcConfig, MpcWeights
+from companion.mission.schema import PAPER_PAIRS, Mission
+from companion.recipe.achievable import small_angle_tilt_rad
+
+CONTROLLERS = ("lmpc", "nmpc")
+
+
+def controller_config(mission: Mission, kind: str, *, lockstep: bool = False) -> MpcConfig:
+    """The MpcConfig ``kind`` flies this mission with.
+
+    The file's rate and horizon belong to the controller it names (or to both with ``auto``); the other gets the
+    paper's tuned pair. The LMPC's tilt is held to its small-angle validity bound (the paper's X_L; the same
+    bound its feasible set uses in the recipe), the NMPC flies the vehicle's full tilt. In lockstep the
+    computation delay is modelled, not lived: a wall-clock budget there would make a run depend on how busy
+    the machine is, so the fallback's budget check is off (deadline misses are still counted).
+    """
+    if kind not in CONTROLLERS:
+        raise ValueError(f"controller: expected one of {CONTROLLERS}, got {kind!r}")
+    ctrl = mission.controller
+    rate, steps = ctrl.pair(kind) if ctrl.type in (kind, "auto") else PAPER_PAIRS[kind]
+    given = {k: v for k, v in ctrl.weights.model_dump().items() if v is not None}
+    weights = MpcWeights(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
+    extra: dict = {"solve_budget_fraction": math.inf} if lockstep else {}
+    if kind == "lmpc":
+        extra["max_tilt_rad"] = small_angle_tilt_rad()
+    return MpcConfig(rate_hz=float(rate), horizon_steps=int(steps), weights=weights,
+                     reference_mode=ctrl.reference_mode, **extra)  # fmt: skip
