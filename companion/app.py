@@ -48,6 +48,8 @@ STREAM_BEFORE_OFFBOARD_S = 1.0  # PX4 wants the setpoint stream running before t
 LANDING_TIMEOUT_S = 60.0
 AIRBORNE_ALT_M = 0.15  # above this the ground no longer holds the vehicle up (EKF input model)
 LOCKSTEP_TICK_TIMEOUT_S = 10.0
+LINK_GIVE_UP_S = 30.0  # a lost link that has not come back by then ends the companion (the vehicle is the
+# autopilot's: its failsafe holds and lands it)
 # In flight the disturbance is not constant: quadratic drag in wind changes it with the speed along the path.
 # A faster random walk than the estimator's default follows that (Lissajous (2) in 1.2 m/s wind: RMSE 0.8 cm
 # with 0.07 N/sqrt(s), 0.4 cm with 0.3) at the price of a noisier estimate (~0.04 N rms in hover).
@@ -113,6 +115,7 @@ class Companion:
         self._landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
         self._stop_requested = False
         self._link_lost = False
+        self._link_lost_mono = 0.0
         self._last_cmd = (np.zeros(3), 0.0)  # att_cmd_rad, thrust_n actually sent
         self._t_stream_start_s: float | None = None
         self._t_land_s = 0.0
@@ -186,6 +189,7 @@ class Companion:
     def _on_link_event(self, ev: LinkEvent) -> None:
         if ev.kind == LinkEventKind.LINK_LOST:
             self._link_lost = True
+            self._link_lost_mono = time.monotonic()
             self._event("link", f"link lost ({ev.detail}): the autopilot's failsafe takes over", logging.ERROR)
         elif ev.kind == LinkEventKind.LINK_REGAINED:
             self._link_lost = False
@@ -287,7 +291,11 @@ class Companion:
     async def _tick(self, t_s: float, stamp_ms: int, late_s: float) -> None:
         self.ticks += 1
         if self._link_lost:
-            return  # the autopilot's failsafe flies now; nothing we send would arrive
+            # The autopilot's failsafe flies now; nothing we send would arrive. Wait a while for the link to
+            # come back, but a stop request, or a link gone for good, ends the companion.
+            if self._stop_requested or time.monotonic() - self._link_lost_mono > LINK_GIVE_UP_S:
+                self._end("link lost: the autopilot's failsafe has the vehicle")
+            return
         if self.phase == Phase.PREARM:
             await self._prearm_step(t_s, stamp_ms)
             return
@@ -360,6 +368,8 @@ class Companion:
         self.t_fly0_s = t_s
         for seg in self.selection.plan_segments(self.reference.track_start_s, self.reference.duration_s):
             self._event("recipe", f"{seg.t0_s:6.1f}-{seg.t1_s:6.1f} s: {seg.controller} ({seg.reason})")
+            if self.runlog is not None:
+                self.runlog.recipe(t_s, seg.details)
         await self._switch_to(self.selection.wanted_at(0.0), force=True)
         self.phase = Phase.FLY
         self.progress = MissionProgress(self.reference.duration_s, self.mission.name, self.opts.progress)

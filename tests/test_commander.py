@@ -149,7 +149,7 @@ def test_offboard_needs_a_stream() -> None:
     out = rig.cmd.set_mode(rig.t, px4.OFFBOARD_MODE)
     assert out.result == REJECTED and rig.cmd.custom_mode == px4.HOLD_MODE
     assert rig.cmd.arm(rig.t, True, False, OK).result == ACCEPTED
-    rig.cmd.offboard_setpoint(rig.t)  # one setpoint is not a stream (PX4: > 2 Hz)
+    rig.run(0.1)  # armed, no setpoint yet: still refused
     assert rig.cmd.set_mode(rig.t, px4.OFFBOARD_MODE).result == REJECTED
     rig.start_stream()
     rig.run(0.1)

@@ -7,7 +7,7 @@ budget in real time hands over to the LMPC for the rest of the flight.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from companion.control.config import controller_config
 from companion.control.fallback import FallbackChain
@@ -27,6 +27,7 @@ class PlannedSegment:
     t1_s: float
     controller: str
     reason: str
+    details: dict = field(default_factory=dict)  # the recipe's metrics (af_/pfm_<controller>, rule), for the log
 
 
 def _build(kind: str, model: VehicleModel, cfg: MpcConfig) -> FallbackChain:
@@ -54,13 +55,16 @@ class ControllerSelection:
     def plan_segments(self, track_start_s: float, duration_s: float) -> list[PlannedSegment]:
         """The recipe per track segment (mission time); fixed controllers get one segment."""
         if self.mission.controller.type != "auto":
-            self.plan = [PlannedSegment(0.0, duration_s, self.active, f"mission says {self.active}")]
+            reason = f"mission says {self.active}"
+            self.plan = [PlannedSegment(0.0, duration_s, self.active, reason,
+                                        {"t0_s": 0.0, "t1_s": duration_s, "controller": self.active, "reason": reason})]
             return self.plan
         from companion.recipe.recipe import segments
 
         found = segments(self.mission, self.model)
         self.plan = [
-            PlannedSegment(track_start_s + s.t0_s, track_start_s + s.t1_s, s.decision.controller, s.decision.reason)
+            PlannedSegment(track_start_s + s.t0_s, track_start_s + s.t1_s, s.decision.controller, s.decision.reason,
+                           s.as_dict() | {"t0_s": track_start_s + s.t0_s, "t1_s": track_start_s + s.t1_s})
             for s in found
         ]
         self.active = self.plan[0].controller if self.plan else "lmpc"

@@ -60,7 +60,8 @@ _LANDED_STATES = (
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (PX4)
 MAX_ARM_TILT_RAD = math.radians(30.0)  # an estimator this far from level is not trusted for arming
 STREAM_WINDOW_S = 1.0  # the ">2 Hz" check counts setpoints in this window
-STREAM_MIN_COUNT = 2
+STREAM_MIN_COUNT = 2  # what it takes to call the stream "back" during a failsafe (a straggler is not)
+ENGAGE_MIN_COUNT = 1  # PX4 engages Offboard on a setpoint fresher than COM_OF_LOSS_T (MAVSDK sets one, then starts)
 FAIL_DELAY_MIN_S = 0.1  # PX4 skips the hold delay when COM_FAIL_ACT_T is this small
 _T_EPS_S = 1e-9
 
@@ -225,10 +226,10 @@ class Commander:
     def failsafe_cause(self) -> str | None:
         return None if self._failsafe is None else self._failsafe.cause
 
-    def offboard_stream_ok(self, t_s: float) -> bool:
+    def offboard_stream_ok(self, t_s: float, min_count: int = STREAM_MIN_COUNT) -> bool:
         """PX4's condition to enter (or arm in) Offboard: a fresh setpoint and at least ~2 Hz."""
         self._stream.trim(t_s)
-        return self._stream_fresh(t_s) and len(self._stream.times) >= STREAM_MIN_COUNT
+        return self._stream_fresh(t_s) and len(self._stream.times) >= min_count
 
     def pop_events(self) -> list[Event]:
         events, self._events = self._events, []
@@ -268,7 +269,7 @@ class Commander:
         label = mode_label(target)
         if problem:
             return self._deny(t_s, "mode", f"Switching to {label} is currently not possible: {problem}")
-        if target == px4.OFFBOARD_MODE and not self.offboard_stream_ok(t_s):
+        if target == px4.OFFBOARD_MODE and not self.offboard_stream_ok(t_s, ENGAGE_MIN_COUNT):
             return self._deny(
                 t_s, "mode", "Switching to Offboard is currently not possible: no offboard setpoints"
             )
@@ -375,7 +376,7 @@ class Commander:
         needs_position = self.custom_mode in (px4.HOLD_MODE, px4.POSCTL_MODE, px4.TAKEOFF_MODE)
         if needs_position and not pre.position_valid:
             return f"{self.mode_name} mode needs a local position estimate"
-        if self.custom_mode == px4.OFFBOARD_MODE and not self.offboard_stream_ok(t_s):
+        if self.custom_mode == px4.OFFBOARD_MODE and not self.offboard_stream_ok(t_s, ENGAGE_MIN_COUNT):
             return "no offboard setpoints"
         return ""
 

@@ -34,6 +34,11 @@ _FINITE_PARAMS = {  # how many leading parameters a command needs finite
     mavlink.MAV_CMD_DO_SET_MODE: 2,
 }  # retried commands within this window get the first answer again, not a second execution
 UNIT_QUAT_TOL = 1e-2
+_MESSAGE_ID_COMMANDS = {  # commands whose param1 is a message id: its largest value (MESSAGE_INTERVAL has 16 bits)
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: 2**24 - 1,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: 2**16 - 1,
+    mavlink.MAV_CMD_REQUEST_MESSAGE: 2**24 - 1,
+}
 # What changes the vehicle: with an allow-list only its sources are obeyed (reads, timesync stay open to all).
 CONTROL_MESSAGES = frozenset({
     "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET",
@@ -141,8 +146,9 @@ class UdpLink:
             return
         try:
             self.transport.sendto(msg.pack(self.mav), self.remote)
+            self.mav.seq = (self.mav.seq + 1) % 256  # pack() stamps the sequence; moving it on is the sender's job
             self.stats.tx_messages += 1
-        except (OSError, ValueError, TypeError) as exc:  # a bad field must not stop the vehicle
+        except (OSError, ValueError, TypeError, struct.error) as exc:  # a bad field must not stop the vehicle
             log.warning("%s: could not send %s: %s", self.name, msg.get_type(), exc)
 
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
@@ -152,7 +158,12 @@ class UdpLink:
         except Exception as exc:  # pymavlink raises on some malformed input even when robust
             self.stats.rx_bad += 1
             log.debug("%s: unparsable datagram: %s", self.name, exc)
-            return
+            msgs = []
+        if self.mav.buf_len():
+            # A frame never spans datagrams: what is left is a cut frame, which must not swallow the next one.
+            self.stats.rx_bad += 1
+            self.mav.buf, self.mav.buf_index = bytearray(), 0
+            self.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         for msg in msgs:
             kind = msg.get_type()
             if kind == "BAD_DATA":
@@ -302,11 +313,8 @@ class MavlinkEndpoint:
                 link.send(link.mav.mission_count_encode(source[0], source[1], 0, msg.mission_type))
         elif kind == "MISSION_CLEAR_ALL":
             if self._for_us(msg, link):
-                link.send(
-                    link.mav.mission_ack_encode(
-                        source[0], source[1], mavlink.MAV_MISSION_ACCEPTED, msg.mission_type, 0
-                    )
-                )
+                link.send(link.mav.mission_ack_encode(source[0], source[1], mavlink.MAV_MISSION_ACCEPTED,
+                                                      msg.mission_type))  # fmt: skip
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:  # a request: answer with our clock in ns, echoing theirs
                 link.send(link.mav.timesync_encode(self.vehicle.now_us() * 1000, msg.ts1))
@@ -346,6 +354,9 @@ class MavlinkEndpoint:
         needs = _FINITE_PARAMS.get(cmd, 0)
         if not all(math.isfinite(x) for x in p[:needs]):
             return mavlink.MAV_RESULT_DENIED, f"command {cmd}: parameters 1..{needs} must be finite"
+        top_id = _MESSAGE_ID_COMMANDS.get(cmd)
+        if top_id is not None and not (p[0] == int(p[0]) and 0 <= p[0] <= top_id):
+            return mavlink.MAV_RESULT_DENIED, f"command {cmd}: param1 must be a message id 0..{top_id}"
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p[0]), p[1]
             if interval_us == 0:  # default rate
