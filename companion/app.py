@@ -242,15 +242,26 @@ class Companion:
             await self.link.param_set("SIM_LKS_PER_US", round(1e6 / self.cfg.rate_hz),
                                       mavlink.MAV_PARAM_TYPE_INT32)  # fmt: skip
         self.phase = Phase.PREARM
+        await self._wait_for_state(wall_timeout_s=10.0)
+        await self._prepare_flight()
         if self.opts.lockstep:
-            await self._wait_for_state(wall_timeout_s=10.0)
             self._send_idle(0)  # the first setpoint starts the plant's clock
             await self._run_lockstep()
         else:
-            await self._wait_for_state(wall_timeout_s=10.0)
             await self._run_realtime()
         ok = self._end_reason in ("mission complete", "landed and disarmed")
         return FlightOutcome(ok, self._end_reason, self.ticks, self.deadline_misses, dict(self.fallbacks))
+
+    async def _prepare_flight(self) -> None:
+        """The reference from where the vehicle sits, and the recipe's plan: done before the setpoint stream
+        starts, because the recipe measures solve times (seconds), in a worker thread so the link stays served."""
+        self.reference = mission_reference(self.mission, home_enu_m=self.ekf.pos_enu_m.copy())
+        plan = await asyncio.to_thread(self.selection.plan_segments, self.reference.track_start_s,
+                                       self.reference.duration_s)  # fmt: skip
+        for seg in plan:
+            self._event("recipe", f"{seg.t0_s:6.1f}-{seg.t1_s:6.1f} s: {seg.controller} ({seg.reason})")
+            if self.runlog is not None:
+                self.runlog.recipe(self._now_s(), seg.details)
 
     async def _wait_for_state(self, wall_timeout_s: float) -> None:
         deadline = time.monotonic() + wall_timeout_s
@@ -361,15 +372,10 @@ class Companion:
             self._end(f"offboard refused (MAV_RESULT {result})")
             return
         self._offboard = True
-        home = self.ekf.pos_enu_m.copy()
-        self.reference = mission_reference(self.mission, home_enu_m=home)
+        assert self.reference is not None
         if self.runlog is not None:
             self.runlog.reference_path(t_s, self.reference)
         self.t_fly0_s = t_s
-        for seg in self.selection.plan_segments(self.reference.track_start_s, self.reference.duration_s):
-            self._event("recipe", f"{seg.t0_s:6.1f}-{seg.t1_s:6.1f} s: {seg.controller} ({seg.reason})")
-            if self.runlog is not None:
-                self.runlog.recipe(t_s, seg.details)
         await self._switch_to(self.selection.wanted_at(0.0), force=True)
         self.phase = Phase.FLY
         self.progress = MissionProgress(self.reference.duration_s, self.mission.name, self.opts.progress)
