@@ -3,6 +3,8 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# the independent MCAP reader the log tests run (tests/mcap_reader: @mcap/core + Foxglove's schemas, from npm)
+MCAP_READER := tests/mcap_reader/node_modules/.package-lock.json
 
 .PHONY: install fly test lint bench clean
 
@@ -14,12 +16,15 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+$(MCAP_READER): tests/mcap_reader/package.json tests/mcap_reader/package-lock.json
+	cd tests/mcap_reader && npm ci --no-audit --no-fund --ignore-scripts --loglevel=error
+
 install: $(STAMP)
 
 fly: $(STAMP)
 	$(BIN)/mpcflight fly missions/default.yaml
 
-test: $(STAMP)
+test: $(STAMP) $(MCAP_READER)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 

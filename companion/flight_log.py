@@ -1,58 +1,184 @@
 """What the companion writes to its run log: one method per kind of record, so the layout lives in one place.
 
 Time stamps are the autopilot's clock (sim time in lockstep) in ns, so the plant's and the companion's parts
-merge onto one time line.
+merge onto one time line. Foxglove's own types carry what its 3D panel draws (EKF pose, reference pose and
+path, predicted path); JSON with titled schemas carries the numbers (docs/logs.md lists every topic).
 """
 
 from __future__ import annotations
 
+import json
+import logging
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from companion.control.types import ControlOutput
-from flightcore.runlog import RunLog
+from flightcore import foxglove as fx
+from flightcore.frames import wxyz_from_euler_zyx
+from flightcore.runlog import RunLog, mavlink_payload, mavlink_schema, object_schema, software_versions
+
+REFERENCE = "/companion/reference"
+CONTROL = "/companion/control"
+ESTIMATE = "/companion/estimate"
+COVARIANCE = "/companion/covariance"
+TRACKING_ERROR = "/companion/tracking_error"
+RECIPE = "/companion/recipe"
+EVENTS = "/companion/events"
+TF = "/companion/tf"
+ESTIMATE_POSE = "/companion/estimate_pose"
+REFERENCE_POSE = "/companion/reference_pose"
+REFERENCE_PATH = "/companion/reference_path"
+PREDICTION = "/companion/prediction"
+MAVLINK = "mavlink/"  # + message name: every message the companion decoded from the autopilot
+
+REFERENCE_PATH_PERIOD_S = 1.0  # republished so that a viewer that seeks anywhere finds it within a second
+COVARIANCE_PERIOD_S = 1.0  # the full matrix is 144 numbers: once a second; its diagonal goes with every estimate
+REFERENCE_PATH_MAX_POINTS = 2000
+PATH_RGBA = (0.2, 0.6, 1.0, 0.8)
+PREDICTION_RGBA = (1.0, 0.45, 0.0, 1.0)
+
+_SCHEMAS = {
+    REFERENCE: object_schema("mpcflight.companion.Reference", {
+        "t_s": "number", "pos_enu_m": ("number", 3), "vel_enu_mps": ("number", 3), "acc_enu_mps2": ("number", 3),
+        "yaw_rad": "number", "phase": "string", "mission_t_s": "number",
+    }, "The mission reference at this control instant (world ENU); phase: takeoff, start_hold, track, ..."),
+    CONTROL: object_schema("mpcflight.companion.Control", {
+        "t_s": "number", "controller": "string", "status": "string", "solve_time_s": "number",
+        "iterations": "integer", "fallback_level": "integer", "fallback_reason": "string",
+        "deadline_miss": "boolean", "late_s": "number", "thrust_n": "number", "thrust_norm": "number",
+        "att_cmd_rad": ("number", 3),
+    }, "One control tick: solver statistics and the setpoint sent (ENU Euler roll/pitch/yaw, thrust).",
+        units={"solve_time_s": "wall time around the solver, s", "late_s": "tick start after its instant, s"}),
+    ESTIMATE: object_schema("mpcflight.companion.Estimate", {
+        "t_s": "number", "pos_enu_m": ("number", 3), "vel_enu_mps": ("number", 3), "att_rad": ("number", 3),
+        "dist_enu_n": ("number", 3), "cov_diag": ("number", 12), "counters": {"type": "object"},
+    }, "EKF state [p, v, roll/pitch/yaw, disturbance force] (ENU) and the diagonal of its covariance."),
+    COVARIANCE: object_schema("mpcflight.companion.Covariance", {
+        "t_s": "number", "state": ("string", 12), "P": ("number", 144),
+    }, "The EKF's full covariance, row-major over the states named in 'state'."),
+    TRACKING_ERROR: object_schema("mpcflight.companion.TrackingError", {
+        "t_s": "number", "error_enu_m": ("number", 3), "error_norm_m": "number",
+    }, "EKF estimate minus reference: the error as the companion sees it (truth is the plant's)."),
+    RECIPE: {"title": "mpcflight.companion.RecipeDecision", "type": "object",
+             "description": "A recipe decision: feasibility (AF, PFM) per controller and the choice made",
+             "properties": {"t_s": {"type": "number"}, "chosen": {"type": "string"}, "reason": {"type": "string"},
+                            "af_lmpc": {"type": "number"}, "pfm_lmpc": {"type": "number"},
+                            "af_nmpc": {"type": "number"}, "pfm_nmpc": {"type": "number"}},
+             "required": ["t_s"]},
+}  # fmt: skip
+_EKF_STATES = ("px", "py", "pz", "vx", "vy", "vz", "roll", "pitch", "yaw", "dx", "dy", "dz")
 
 
 class CompanionLog:
     def __init__(self, path: Path, metadata: dict[str, dict[str, str]]) -> None:
-        self.runlog = RunLog(path, profile="mpcflight-companion", metadata=metadata)
+        software = software_versions()
+        metadata = {name: dict(values) for name, values in metadata.items()}
+        metadata.setdefault("run", {})["version"] = software["mpcflight"]
+        self.runlog = RunLog(path, profile="mpcflight-companion", metadata={**metadata, "companion_software": software})
+        for topic, schema in _SCHEMAS.items():
+            self.runlog.register(topic, schema)
+        self.runlog.register(TF, fx.FoxgloveCodec(fx.fm.FrameTransforms))
+        for topic in (ESTIMATE_POSE, REFERENCE_POSE):
+            self.runlog.register(topic, fx.FoxgloveCodec(fx.fm.PoseInFrame))
+        for topic in (REFERENCE_PATH, PREDICTION):
+            self.runlog.register(topic, fx.FoxgloveCodec(fx.fm.SceneUpdate))
+        self.runlog.register(EVENTS, fx.FoxgloveCodec(fx.fm.Log))
+        self._mavlink_topics: set[str] = set()
+        self._path_enu_m: np.ndarray | None = None
+        self._t_path_s = -np.inf
+        self._t_cov_s = -np.inf
+        self._ref_pos_enu_m: np.ndarray | None = None
+        self._model_logged = False
 
     def close(self) -> None:
         self.runlog.close()
 
-    def _log(self, topic: str, t_s: float, payload: dict[str, Any]) -> None:
-        self.runlog.log(topic, max(0, round(t_s * 1e9)), payload)
+    @staticmethod
+    def _ns(t_s: float) -> int:
+        return max(0, round(t_s * 1e9))
+
+    def _log(self, topic: str, t_s: float, payload: Any) -> None:
+        self.runlog.log(topic, self._ns(t_s), payload)
 
     def attach(self, name: str, data: bytes, media_type: str) -> None:
         self.runlog.attach(name, data, media_type)
 
     def mavlink(self, t_s: float, msg: Any) -> None:
-        self._log(f"mavlink/{msg.get_type()}", t_s, msg.to_dict())
+        topic = MAVLINK + msg.get_type()
+        if topic not in self._mavlink_topics:
+            self.runlog.register(topic, mavlink_schema(msg))
+            self._mavlink_topics.add(topic)
+        self._log(topic, t_s, mavlink_payload(msg))
 
-    def event(self, t_s: float, kind: str, message: str) -> None:
-        self._log("/companion/events", t_s, {"t_s": t_s, "kind": kind, "message": message})
+    def event(self, t_s: float, kind: str, message: str, level: int = logging.INFO) -> None:
+        self._log(EVENTS, t_s, fx.log_line(self._ns(t_s), f"companion.{kind}", message, level))
+
+    def recipe(self, t_s: float, decision: Mapping[str, Any]) -> None:
+        """A recipe decision (before or during the flight): af_/pfm_<controller>, chosen, reason, anything else."""
+        self._log(RECIPE, t_s, {"t_s": t_s, **decision})
+
+    def reference_path(self, t_s: float, reference: Any) -> None:
+        """The whole mission path (a MissionReference), drawn now and republished about once a second."""
+        n = int(min(REFERENCE_PATH_MAX_POINTS, max(2, 20.0 * reference.duration_s)))
+        self._path_enu_m = np.asarray(reference.sample(np.linspace(0.0, reference.duration_s, n)).pos_enu_m)
+        self._publish_path(t_s)
+
+    def _publish_path(self, t_s: float) -> None:
+        assert self._path_enu_m is not None
+        self._t_path_s = t_s
+        self._log(REFERENCE_PATH, t_s, fx.line_strip(self._ns(t_s), "reference_path", self._path_enu_m, PATH_RGBA))
 
     def reference(self, t_s: float, mission_t_s: float, ref: Any) -> None:
-        self._log("/companion/reference", t_s, {
-            "t_s": t_s, "pos_enu_m": ref.pos_enu_m[0], "vel_enu_mps": ref.vel_enu_mps[0],
-            "acc_enu_mps2": ref.acc_enu_mps2[0], "yaw_rad": float(ref.yaw_rad[0]), "phase": str(ref.phase[0]),
+        pos, yaw = ref.pos_enu_m[0], float(ref.yaw_rad[0])
+        self._ref_pos_enu_m = np.asarray(pos, dtype=float)
+        self._log(REFERENCE, t_s, {
+            "t_s": t_s, "pos_enu_m": pos, "vel_enu_mps": ref.vel_enu_mps[0],
+            "acc_enu_mps2": ref.acc_enu_mps2[0], "yaw_rad": yaw, "phase": str(ref.phase[0]),
             "mission_t_s": mission_t_s,
         })  # fmt: skip
+        self._log(REFERENCE_POSE, t_s, fx.pose_in_frame(self._ns(t_s), pos, fx.yaw_quaternion_wxyz(yaw)))
+        if self._path_enu_m is not None and t_s - self._t_path_s >= REFERENCE_PATH_PERIOD_S:
+            self._publish_path(t_s)
 
     def control(self, t_s: float, out: ControlOutput, deadline_miss: bool, late_s: float) -> None:
-        self._log("/companion/control", t_s, {
+        self._log(CONTROL, t_s, {
             "t_s": t_s, "controller": out.controller, "status": out.status, "solve_time_s": out.solve_time_s,
             "iterations": out.solver_iterations, "fallback_level": out.fallback_level,
             "fallback_reason": out.fallback_reason, "deadline_miss": deadline_miss, "late_s": late_s,
             "thrust_n": out.thrust_n, "thrust_norm": out.thrust_norm, "att_cmd_rad": out.att_cmd_rad,
         })  # fmt: skip
         if out.predicted_pos_enu_m is not None:
-            self._log("/companion/prediction", t_s, {"t_s": t_s, "pos_enu_m": out.predicted_pos_enu_m})
+            self._log(PREDICTION, t_s, fx.line_strip(self._ns(t_s), "prediction", out.predicted_pos_enu_m,
+                                                     PREDICTION_RGBA, thickness_px=3.0))  # fmt: skip
 
     def estimate(self, t_s: float, ekf: Any) -> None:
-        self._log("/companion/estimate", t_s, {
-            "t_s": t_s, "pos_enu_m": ekf.pos_enu_m, "vel_enu_mps": ekf.vel_enu_mps, "att_rad": ekf.att_rad,
-            "dist_enu_n": ekf.dist_enu_n, "cov_diag": np.diag(ekf.P),
+        if not self._model_logged:
+            self._log_model(ekf.model)
+        pos, att = ekf.pos_enu_m, ekf.att_rad
+        p_mat = ekf.P
+        self._log(ESTIMATE, t_s, {
+            "t_s": t_s, "pos_enu_m": pos, "vel_enu_mps": ekf.vel_enu_mps, "att_rad": att,
+            "dist_enu_n": ekf.dist_enu_n, "cov_diag": np.diag(p_mat), "counters": vars(ekf.counters),
         })  # fmt: skip
+        q = wxyz_from_euler_zyx(float(att[0]), float(att[1]), float(att[2]))
+        self._log(TF, t_s, fx.frame_transforms(self._ns(t_s), pos, q, fx.ESTIMATE_FRAME))
+        self._log(ESTIMATE_POSE, t_s, fx.pose_in_frame(self._ns(t_s), pos, q))
+        if self._ref_pos_enu_m is not None:
+            err = np.asarray(pos, dtype=float) - self._ref_pos_enu_m
+            self._log(TRACKING_ERROR, t_s, {"t_s": t_s, "error_enu_m": err, "error_norm_m": float(np.linalg.norm(err))})
+        if t_s - self._t_cov_s >= COVARIANCE_PERIOD_S:
+            self._t_cov_s = t_s
+            self._log(COVARIANCE, t_s, {"t_s": t_s, "state": list(_EKF_STATES), "P": np.asarray(p_mat).ravel()})
+
+    def _log_model(self, model: Any) -> None:
+        """The identified model the EKF and MPC use, once: analysis needs its drag and mass."""
+        self._model_logged = True
+        self.runlog.add_metadata("vehicle_model", {
+            "name": str(model.name), "mass_kg": repr(float(model.mass_kg)),
+            "hover_thrust": repr(float(model.hover_thrust)),
+            "drag_lin_n_per_mps": json.dumps([float(d) for d in model.drag_lin_n_per_mps]),
+        })  # fmt: skip
+        self.runlog.attach("vehicle_model.json", model.model_dump_json(indent=2).encode(), "application/json")

@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +33,8 @@ class FlyOptions:
     keep_parts: bool = False
     python: str = sys.executable
     signing_key_file: Path | None = None  # MAVLink 2 signing on both processes' links
+    # called once both processes run: (plant, companion, the folder their log parts go to); tests use it
+    on_started: Callable[[subprocess.Popen, subprocess.Popen, Path], None] | None = None
 
 
 @dataclass
@@ -112,6 +115,8 @@ def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
     with open(parts / "plant_output.txt", "w") as plant_out:
         plant = subprocess.Popen(plant_cmd, env=_env(), stdout=plant_out, stderr=subprocess.STDOUT)
     companion = subprocess.Popen(companion_cmd, env=_env())
+    if opts.on_started is not None:
+        opts.on_started(plant, companion, parts)
     try:
         companion_rc = companion.wait()
     except KeyboardInterrupt:  # the companion got the same Ctrl-C: let it land the vehicle first

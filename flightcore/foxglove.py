@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
 from foxglove import messages as fm
 
 __all__ = [
@@ -56,7 +57,8 @@ class FoxgloveCodec:
 
     def encode(self, msg: Any) -> bytes:
         if not isinstance(msg, self.message_type):
-            raise TypeError(f"{self.schema_name} channel: expected {self.message_type.__name__}, got {type(msg).__name__}")
+            expected, got = self.message_type.__name__, type(msg).__name__
+            raise TypeError(f"{self.schema_name} channel: expected a {expected} message, got {got}")
         return msg.encode()
 
 
@@ -128,7 +130,8 @@ def line_strip(
         points=[fm.Point3(x=p[0], y=p[1], z=p[2]) for p in finite.tolist()],
         color=fm.Color(r=r, g=g, b=b, a=a),
     )
-    entity = fm.SceneEntity(timestamp=timestamp(t_ns), frame_id=frame, id=entity_id, lines=[line])
+    entity = fm.SceneEntity(timestamp=timestamp(t_ns), frame_id=frame, id=entity_id, lines=[line],
+                            lifetime=fm.Duration(sec=0, nsec=0), frame_locked=False)  # 0: until replaced
     return fm.SceneUpdate(entities=[entity])
 
 

@@ -1,6 +1,8 @@
 """Reading, inspecting and merging run logs (MCAP), including parts whose writer was killed.
 
-A killed writer leaves no summary or footer, and maybe half a record at the end. The mcap library's readers
+Messages decode to dicts: JSON as it is, protobuf (Foxglove's types) through the schema stored in the file, with
+Timestamp/Duration as ``{"sec", "nsec"}`` and enums as numbers. A killed writer leaves no summary or footer, and
+maybe half a record at the end. The mcap library's readers
 either need the summary (seeking) or raise at the first short read (streaming), so this module walks the
 record framing itself (opcode + length), parses each complete record with ``mcap.records`` and decompresses
 chunks with ``mcap.stream_reader``, stopping cleanly where the file is cut.
@@ -35,8 +37,11 @@ __all__ = [
     "TopicInfo",
     "inspect",
     "merge_logs",
+    "proto_to_dict",
+    "read_attachments",
     "read_messages",
     "register_decoder",
+    "register_decoder_factory",
 ]
 
 _log = logging.getLogger(__name__)
@@ -71,12 +76,54 @@ class LogMessage:
 
 
 Decoder = Callable[[bytes], Any]
+DecoderFactory = Callable[[Schema | None], Decoder]  # for encodings that need the channel's schema
 _DECODERS: dict[str, Decoder] = {"json": json.loads}
+_DECODER_FACTORIES: dict[str, DecoderFactory] = {}
 
 
 def register_decoder(message_encoding: str, decode: Decoder) -> None:
-    """Teach read_messages another message encoding (e.g. protobuf once Foxglove schemas arrive)."""
+    """Teach read_messages another message encoding whose messages decode without their schema."""
     _DECODERS[message_encoding] = decode
+
+
+def register_decoder_factory(message_encoding: str, factory: DecoderFactory) -> None:
+    """Teach read_messages an encoding that decodes through the channel's schema (as protobuf does)."""
+    _DECODER_FACTORIES[message_encoding] = factory
+
+
+_WELL_KNOWN_TIMES = ("google.protobuf.Timestamp", "google.protobuf.Duration")
+
+
+def _proto_value(value: Any) -> Any:
+    descriptor = getattr(value, "DESCRIPTOR", None)
+    if descriptor is None:
+        return value
+    if descriptor.full_name in _WELL_KNOWN_TIMES:
+        return {"sec": value.seconds, "nsec": value.nanos}
+    return proto_to_dict(value)
+
+
+def proto_to_dict(message: Any) -> dict[str, Any]:
+    """Every field (defaults included, so a plot finds 0.0 where proto3 wrote nothing), names as in the schema."""
+    out: dict[str, Any] = {}
+    for fd in message.DESCRIPTOR.fields:
+        value = getattr(message, fd.name)
+        out[fd.name] = [_proto_value(v) for v in value] if fd.is_repeated else _proto_value(value)
+    return out
+
+
+def _protobuf_factory(schema: Schema | None) -> Decoder:
+    from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+
+    if schema is None:
+        raise ValueError("a protobuf channel needs its schema")
+    decode = ProtobufDecoderFactory().decoder_for("protobuf", schema)
+    if decode is None:
+        raise ValueError(f"schema '{schema.name}' (encoding '{schema.encoding}') is not a protobuf schema")
+    return lambda data: proto_to_dict(decode(data))
+
+
+_DECODER_FACTORIES["protobuf"] = _protobuf_factory
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +133,8 @@ class TopicInfo:
     schema_name: str
     schema_encoding: str
     message_encoding: str
+    first_ns: int | None = None  # log time of the topic's first and last message
+    last_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -320,46 +369,90 @@ def _data_records(scanner: _Scanner) -> Iterator[tuple[_Frame, Any]]:
 # --------------------------------------------------------------------------------------------- reading
 
 
-def read_messages(path: Path | str, topics: set[str] | None = None) -> Iterator[LogMessage]:
-    """Messages in file order (time order for our writers and for merged logs), one chunk in memory."""
-    wanted = None if topics is None else set(topics)
+def read_messages(
+    path: Path | str, topics: set[str] | Callable[[str], bool] | None = None
+) -> Iterator[LogMessage]:
+    """Messages in file order (time order for our writers and for merged logs), one chunk in memory.
+
+    ``topics`` is a set of topic names or a predicate on the name; messages of other topics are not decoded."""
+    if topics is None or callable(topics):
+        wanted = topics
+    else:
+        names = set(topics)
+        wanted = names.__contains__
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
+    decoders: dict[int, tuple[Decoder, str, str] | None] = {}  # None: a channel nobody asked for
     with _Scanner(path) as scanner:
         for frame, record in _data_records(scanner):
             if isinstance(record, Message):
-                channel = channels.get(record.channel_id)
-                if channel is None:
-                    raise scanner.corrupt(frame.offset, f"message on unknown channel {record.channel_id}")
-                if wanted is not None and channel.topic not in wanted:
+                if record.channel_id in decoders:
+                    decoder = decoders[record.channel_id]
+                else:
+                    channel = channels.get(record.channel_id)
+                    if channel is None:
+                        raise scanner.corrupt(frame.offset, f"message on unknown channel {record.channel_id}")
+                    decoder = None
+                    if wanted is None or wanted(channel.topic):
+                        schema = schemas.get(channel.schema_id)
+                        decode = _decoder_for(scanner, channel, schemas)
+                        decoder = (decode, channel.topic, schema.name if schema is not None else "")
+                    decoders[record.channel_id] = decoder
+                if decoder is None:
                     continue
-                schema = schemas.get(channel.schema_id)
+                decode, topic, schema_name = decoder
                 yield LogMessage(
-                    topic=channel.topic,
+                    topic=topic,
                     log_time_ns=record.log_time,
-                    data=_decode(scanner, frame, channel, record.data),
-                    schema_name=schema.name if schema is not None else "",
+                    data=_decode(scanner, frame, topic, decode, record.data),
+                    schema_name=schema_name,
                 )
             elif isinstance(record, Channel):
                 channels[record.id] = record
+                decoders.pop(record.id, None)
             elif isinstance(record, Schema):
                 schemas[record.id] = record
 
 
-def _decode(scanner: _Scanner, frame: _Frame, channel: Channel, data: bytes) -> dict[str, Any]:
-    decoder = _DECODERS.get(channel.message_encoding)
-    if decoder is None:
+def _decoder_for(scanner: _Scanner, channel: Channel, schemas: dict[int, Schema]) -> Decoder:
+    encoding = channel.message_encoding
+    decode = _DECODERS.get(encoding)
+    if decode is None and encoding in _DECODER_FACTORIES:
+        try:
+            decode = _DECODER_FACTORIES[encoding](schemas.get(channel.schema_id))
+        except Exception as exc:
+            raise LogError(f"{scanner.path}: topic '{channel.topic}': cannot build a decoder ({exc})") from None
+    if decode is None:
         raise LogError(
-            f"{scanner.path}: topic '{channel.topic}' uses message encoding '{channel.message_encoding}', "
+            f"{scanner.path}: topic '{channel.topic}' uses message encoding '{encoding}', "
             "which has no decoder (see flightcore.logread.register_decoder)"
         )
+    return decode
+
+
+def _decode(scanner: _Scanner, frame: _Frame, topic: str, decode: Decoder, data: bytes) -> dict[str, Any]:
     try:
-        value = decoder(data)
+        value = decode(data)
     except Exception as exc:
-        raise scanner.corrupt(frame.offset, f"undecodable message on '{channel.topic}' ({exc})") from None
+        raise scanner.corrupt(frame.offset, f"undecodable message on '{topic}' ({exc})") from None
     if not isinstance(value, dict):
-        raise scanner.corrupt(frame.offset, f"message on '{channel.topic}' is not an object")
+        raise scanner.corrupt(frame.offset, f"message on '{topic}' is not an object")
     return value
+
+
+def read_attachments(path: Path | str, names: set[str] | None = None) -> dict[str, bytes]:
+    """Attachments by name (the first of a repeated name), read linearly: works on unfinished files too."""
+    out: dict[str, bytes] = {}
+    with _Scanner(path) as scanner:
+        for frame in scanner.frames():
+            if frame.opcode == Opcode.DATA_END:
+                break
+            if frame.opcode != Opcode.ATTACHMENT:
+                continue
+            att: Attachment = scanner.parse(frame, Attachment.read)
+            if (names is None or att.name in names) and att.name not in out:
+                out[att.name] = bytes(att.data)
+    return out
 
 
 def _unique_name(names: dict[str, Any], name: str) -> str:
@@ -374,6 +467,7 @@ def _unique_name(names: dict[str, Any], name: str) -> str:
 def inspect(path: Path | str) -> LogInfo:
     """What a log holds and whether it was finished; reads it linearly (works on killed writers' files)."""
     counts: dict[int, int] = {}
+    spans: dict[int, tuple[int, int]] = {}
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     metadata: dict[str, dict[str, str]] = {}
@@ -410,10 +504,13 @@ def inspect(path: Path | str) -> LogInfo:
                 continue
             for record in records:
                 if isinstance(record, Message):
-                    counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+                    cid = record.channel_id
+                    counts[cid] = counts.get(cid, 0) + 1
                     t = record.log_time
                     start_ns = t if start_ns is None else min(start_ns, t)
                     end_ns = t if end_ns is None else max(end_ns, t)
+                    span = spans.get(cid)
+                    spans[cid] = (t, t) if span is None else (min(span[0], t), max(span[1], t))
                 elif isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Schema):
@@ -423,12 +520,18 @@ def inspect(path: Path | str) -> LogInfo:
     for channel_id, channel in channels.items():
         schema = schemas.get(channel.schema_id)
         previous = topics.get(channel.topic)
+        span = spans.get(channel_id)
+        if previous is not None and previous.first_ns is not None and previous.last_ns is not None:
+            span = (previous.first_ns, previous.last_ns) if span is None else (
+                min(span[0], previous.first_ns), max(span[1], previous.last_ns))  # fmt: skip
         topics[channel.topic] = TopicInfo(
             topic=channel.topic,
             message_count=counts.get(channel_id, 0) + (previous.message_count if previous else 0),
             schema_name=schema.name if schema else "",
             schema_encoding=schema.encoding if schema else "",
             message_encoding=channel.message_encoding,
+            first_ns=span[0] if span else None,
+            last_ns=span[1] if span else None,
         )
     return LogInfo(
         path=scanner.path,
@@ -471,6 +574,8 @@ class _Part:
     size: int = 0
     valid_end: int = 0
     messages: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
 
 
 def _plan_part(index: int, path: Path) -> _Part:
@@ -522,7 +627,8 @@ def merge_logs(parts: list[Path], out: Path) -> Path:
     """One MCAP with every part's schemas, channels, metadata, attachments and messages in log-time order.
 
     Parts cut short are merged as far as they go; parts that cannot be read at all (missing, empty, not MCAP)
-    are skipped. Either is recorded in the ``merge`` metadata record. Memory holds about one chunk per part.
+    are skipped. Either is recorded in the ``merge`` metadata record, with each part's profile (which process
+    wrote it) and the times of its first and last message. Memory holds about one chunk per part.
     """
     out = Path(out)
     paths = [Path(p) for p in parts]
@@ -618,6 +724,9 @@ def _write_merged(plans: list[_Part], stream: BinaryIO) -> None:
             continue
         writer.add_message(new_channel, item.log_time, item.data, item.publish_time, item.sequence)
         plan.messages += 1
+        if plan.first_ns is None:
+            plan.first_ns = item.log_time
+        plan.last_ns = item.log_time
 
     writer.add_metadata(MERGE_METADATA, _merge_record(plans))
     writer.finish()
@@ -633,6 +742,11 @@ def _merge_record(plans: list[_Part]) -> dict[str, str]:
         record[f"{key}.path"] = str(plan.path)
         record[f"{key}.complete"] = str(plan.complete).lower()
         record[f"{key}.messages"] = str(plan.messages)
+        if plan.header is not None:
+            record[f"{key}.profile"] = plan.header.profile
+        if plan.first_ns is not None and plan.last_ns is not None:
+            record[f"{key}.start_ns"] = str(plan.first_ns)
+            record[f"{key}.end_ns"] = str(plan.last_ns)
         if plan.truncated_at is not None and not plan.complete:
             record[f"{key}.truncated_at_byte"] = str(plan.truncated_at)
             record[f"{key}.bytes_lost"] = str(plan.size - plan.valid_end)

@@ -1,12 +1,14 @@
 """The run log both processes write: one MCAP file per process, merged by ``fly`` (see flightcore.logread).
 
 Conventions: one channel per topic; message times are the run's clock (sim time in lockstep) in ns, with
-``log_time == publish_time``. Messages are JSON with a titled JSON Schema for now; a topic can instead be
-registered with any :class:`ChannelCodec` (the extension point for protobuf / Foxglove schemas later).
+``log_time == publish_time``. Messages are JSON with a titled JSON Schema (:func:`object_schema`), or anything
+a registered :class:`ChannelCodec` encodes (flightcore.foxglove's protobuf codec for Foxglove's own types).
 
 Crash safety: the chunk in progress is closed and the file flushed to the OS at least every
-``flush_interval_s`` of wall time by a small background thread, so a writer killed with SIGKILL loses about
-that much; normal exit (atexit) and SIGTERM/SIGINT (:func:`install_signal_handlers`) finish the file.
+``flush_interval_s`` of wall time (a small background thread) and of log time (inline, when a message's time
+has moved on that much since the last flush), so a writer killed with SIGKILL loses about that much on either
+clock, also in a lockstep run faster than real time; normal exit (atexit) and SIGTERM/SIGINT
+(:func:`install_signal_handlers`) finish the file.
 """
 
 from __future__ import annotations
@@ -37,6 +39,10 @@ __all__ = [
     "RunLog",
     "infer_schema",
     "install_signal_handlers",
+    "mavlink_payload",
+    "mavlink_schema",
+    "object_schema",
+    "software_versions",
     "to_json_bytes",
 ]
 
@@ -123,6 +129,92 @@ def infer_schema(title: str, example: Mapping[str, Any]) -> dict[str, Any]:
     schema = _infer(example)
     schema.setdefault("type", "object")
     return {"title": title, **schema}
+
+
+# JSON Schema shorthand for object_schema: a field is a type name, (type, n) for a fixed-length array, a list of
+# such for a tuple of them, or a ready JSON Schema dict.
+FieldSpec = str | tuple[str, int] | Mapping[str, Any]
+_NULLABLE = {"number": ["number", "null"]}  # NaN is logged as null (valid JSON): numbers may be null
+
+
+def _field_schema(spec: FieldSpec, where: str) -> dict[str, Any]:
+    if isinstance(spec, Mapping):
+        return dict(spec)
+    if isinstance(spec, str):
+        return {"type": _NULLABLE.get(spec, spec)}
+    if isinstance(spec, tuple) and len(spec) == 2 and isinstance(spec[0], str) and isinstance(spec[1], int):
+        item, n = spec
+        schema: dict[str, Any] = {"type": "array", "items": {"type": _NULLABLE.get(item, item)}}
+        if n > 0:
+            schema |= {"minItems": n, "maxItems": n}
+        return schema
+    raise TypeError(f"schema field '{where}': expected a type name, (type, length) or a dict, got {spec!r}")
+
+
+def object_schema(
+    title: str, fields: Mapping[str, FieldSpec], description: str = "", *, units: Mapping[str, str] | None = None
+) -> dict[str, Any]:
+    """A titled JSON Schema for one topic's messages: every field required, extra fields allowed."""
+    props = {name: _field_schema(spec, name) for name, spec in fields.items()}
+    for name, unit in (units or {}).items():
+        props[name]["description"] = unit
+    schema: dict[str, Any] = {"title": title, "type": "object", "properties": props, "required": list(fields)}
+    if description:
+        schema["description"] = description
+    return schema
+
+
+# --------------------------------------------------------------------------------------------- MAVLink
+
+_MAVLINK_FLOATS = ("float", "double")
+
+
+def mavlink_schema(msg: Any) -> dict[str, Any]:
+    """The JSON Schema of a pymavlink message's payload, from its own field table (types, array lengths, units)."""
+    lengths = dict(zip(msg.ordered_fieldnames, msg.array_lengths, strict=True))
+    units = getattr(msg, "fieldunits_by_name", {}) or {}
+    props: dict[str, Any] = {}
+    for name, ftype in zip(msg.fieldnames, msg.fieldtypes, strict=True):
+        n = lengths.get(name, 0)
+        if ftype == "char":
+            prop: dict[str, Any] = {"type": "string"}
+        else:
+            base = "number" if ftype in _MAVLINK_FLOATS else "integer"
+            prop = _field_schema((base, n) if n else base, name)
+        if name in units:
+            prop["description"] = units[name]
+        props[name] = prop
+    return {"title": f"mavlink.{msg.get_type()}", "type": "object", "properties": props,
+            "description": f"MAVLink {msg.get_type()} as decoded by pymavlink (NaN as null)"}  # fmt: skip
+
+
+def mavlink_payload(msg: Any) -> dict[str, Any]:
+    """A decoded MAVLink message's fields: char arrays as text, NaN as None (null in JSON)."""
+    out: dict[str, Any] = {}
+    for name in msg.fieldnames:
+        value = getattr(msg, name)
+        if isinstance(value, bytes | bytearray):
+            value = value.decode("ascii", "replace").rstrip("\x00")
+        elif isinstance(value, float) and not math.isfinite(value):
+            value = None  # here rather than in the encoder's slow path: unused MAVLink floats are often NaN
+        out[name] = value
+    return out
+
+
+_VERSIONED = ("mpcflight", "mcap", "foxglove-sdk", "pymavlink", "numpy", "osqp", "casadi")
+
+
+def software_versions() -> dict[str, str]:
+    """Versions that produced a log (run metadata), so a number in a report can be traced to its code."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": sys.version.split()[0]}
+    for name in _VERSIONED:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
 
 
 @runtime_checkable
@@ -222,6 +314,8 @@ class RunLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.flush_interval_s = float(flush_interval_s)
+        self._flush_interval_ns = round(self.flush_interval_s * 1e9)
+        self._flushed_at_ns: int | None = None  # log time of the last flush
         self._lock = threading.Lock()
         self._lock_owner: int | None = None
         self._after_unlock: Callable[[], None] | None = None
@@ -300,8 +394,9 @@ class RunLog:
         self._sequence[channel_id] = 0
         self._dirty = True
 
-    def log(self, topic: str, t_ns: int, msg: Mapping[str, Any]) -> None:
-        """Append one message stamped with the run's clock (ns); unknown topics get an inferred schema."""
+    def log(self, topic: str, t_ns: int, msg: Any) -> None:
+        """Append one message stamped with the run's clock (ns): a dict for JSON topics (unknown topics get an
+        inferred schema), or whatever the topic's registered codec encodes (e.g. a Foxglove message)."""
         codec = self._codecs.get(topic)
         if codec is None:
             if not isinstance(topic, str) or not topic:
@@ -324,6 +419,11 @@ class RunLog:
             self._writer.add_message(channel_id, log_time=t, data=data, publish_time=t, sequence=seq)
             self.message_count += 1
             self._dirty = True
+            since = self._flushed_at_ns
+            if since is None or t < since:
+                self._flushed_at_ns = t
+            elif t - since >= self._flush_interval_ns:
+                self._flush_locked()
         finally:
             self._release()
 
@@ -370,6 +470,7 @@ class RunLog:
             return
         self._writer.flush()
         self._dirty = False
+        self._flushed_at_ns = None  # the next message starts the log-time interval
 
     def close(self) -> None:
         """Finish the file (summary, footer). Idempotent; later log() calls are dropped."""

@@ -1,22 +1,36 @@
-"""`python -m plant.bench`: the plant's real-time factor free-running with no companion, and per-step costs.
+"""`python -m plant.bench`: the plant's real-time factor free-running with no companion, and where the time goes.
 
 The vehicle is armed and taken off by the emulated autopilot, then holds, so the attitude and position loops,
-the sensors and the MAVLink streams all do their full work (nobody listens on the ports).
+the sensors and the MAVLink streams all do their full work (nobody listens on the ports). Printed:
+
+* the real-time factor on the wall clock and on the process's CPU time (on a shared machine the CPU-time
+  figure is the steadier one; both are pessimistic while other work runs);
+* a second, instrumented run: CPU microseconds per 10 ms block spent in each component inside the loop (thread
+  CPU time, so time lost to other processes does not count; each timed call adds about half a clock read,
+  ~0.3-0.5 us, to its component), the rest being the loop itself, asyncio and the timers;
+* per-call costs of the main steps in isolation (median and p99).
+
+``--profile out.prof`` also writes a cProfile of an uninstrumented run (``python -m pstats out.prof``).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import cProfile
 import math
 import socket
 import statistics
 import time
+from collections import Counter, defaultdict
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from plant.config import plant_config_from_mapping
+from plant.link import mavlink_endpoint
 from plant.sim import AUTOPILOT_PERIOD_US, PlantSim, SimOptions
 
 
@@ -26,22 +40,91 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-async def _whole_plant(sim_seconds: float) -> tuple[float, PlantSim]:
+def _armed_sim(sim_seconds: float) -> PlantSim:
     opts = SimOptions(duration_s=sim_seconds, speed_factor=math.inf, offboard_port=_free_port(),
                       offboard_local_port=_free_port(), gcs_port=0)  # fmt: skip
-    sim = PlantSim(plant_config_from_mapping({}), opts)
+    return PlantSim(plant_config_from_mapping({}), opts)
+
+
+async def _fly(sim: PlantSim, before: Callable[[], None] | None = None) -> tuple[float, float]:
+    """Arm, take off, run the loop to the end; (wall s, CPU s) of the loop."""
     await sim.endpoint.open()
     assert sim.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), (1, 191))[0] == 0
     assert sim.command(mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, math.nan, math.nan, math.nan), (1, 191))[0] == 0
-    t0 = time.perf_counter()
+    if before is not None:
+        before()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     try:
         await sim._loop()
     finally:
         sim.endpoint.close()
-    return time.perf_counter() - t0, sim
+    return time.perf_counter() - wall0, time.process_time() - cpu0
 
 
-def _per_call_us(fn, n: int) -> tuple[float, float]:
+class _Timers:
+    """Wraps bound methods / module functions with timers that accumulate per label."""
+
+    def __init__(self) -> None:
+        self.total_s: dict[str, float] = defaultdict(float)
+        self.calls: Counter[str] = Counter()
+        self._restore: list[Callable[[], None]] = []
+
+    def wrap(self, owner: Any, name: str, label: str) -> None:
+        original = getattr(owner, name)
+        total, calls, clock = self.total_s, self.calls, time.thread_time
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = clock()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                total[label] += clock() - t0
+                calls[label] += 1
+
+        setattr(owner, name, timed)
+        if isinstance(owner, type) or hasattr(owner, "__file__"):  # a module: put the original back afterwards
+            self._restore.append(lambda: setattr(owner, name, original))
+
+    def restore(self) -> None:
+        for undo in self._restore:
+            undo()
+
+
+# (label, indent): top-level components sum to the loop's work; indented ones are parts of the one above.
+_COMPONENTS = [
+    ("autopilot tick (FlightStack.update)", 0),
+    ("land detector", 1),
+    ("commander", 1),
+    ("position loop", 1),
+    ("attitude cascade + mixer", 1),
+    ("physics (Multirotor.step)", 0),
+    ("sensors (SensorSuite.update)", 0),
+    ("telemetry snapshot (sim._refresh_snapshot)", 0),
+    ("MAVLink streams (publish_due)", 0),
+    ("stream schedule", 1),
+    ("build messages (telemetry.build)", 1),
+    ("pack + sendto (UdpLink.send)", 1),
+]
+
+
+def _instrument(sim: PlantSim, timers: _Timers) -> None:
+    stack = sim.stack
+    timers.wrap(stack, "update", "autopilot tick (FlightStack.update)")
+    timers.wrap(stack.land_detector, "update", "land detector")
+    timers.wrap(stack.commander, "update", "commander")
+    timers.wrap(stack.position, "update", "position loop")
+    timers.wrap(stack.attitude, "update", "attitude cascade + mixer")
+    timers.wrap(sim.vehicle, "step", "physics (Multirotor.step)")
+    timers.wrap(sim.sensors, "update", "sensors (SensorSuite.update)")
+    timers.wrap(sim, "_refresh_snapshot", "telemetry snapshot (sim._refresh_snapshot)")
+    timers.wrap(sim.endpoint, "publish_due", "MAVLink streams (publish_due)")
+    for link in sim.endpoint.links:
+        timers.wrap(link.streams, "due", "stream schedule")
+        timers.wrap(link, "send", "pack + sendto (UdpLink.send)")
+    timers.wrap(mavlink_endpoint.telemetry, "build", "build messages (telemetry.build)")
+
+
+def _per_call_us(fn: Callable[[], object], n: int) -> tuple[float, float]:
     samples = []
     for _ in range(n):
         t0 = time.perf_counter_ns()
@@ -51,27 +134,66 @@ def _per_call_us(fn, n: int) -> tuple[float, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m plant.bench", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m plant.bench", description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="simulated seconds for the whole-plant run")
+    p.add_argument("--profile", metavar="PATH", help="also write a cProfile of a whole-plant run to PATH")
     args = p.parse_args(argv)
+    blocks = args.seconds * 1e6 / AUTOPILOT_PERIOD_US
 
-    wall, sim = asyncio.run(_whole_plant(args.seconds))
+    sim = _armed_sim(args.seconds)
+    wall, cpu = asyncio.run(_fly(sim))
     alt = -sim.vehicle.state.pos_ned_m[2]
-    print(f"whole plant, free-running, no companion: {args.seconds:.0f} s simulated in {wall:.2f} s wall "
-          f"-> real-time factor {args.seconds / wall:.0f}x (one core); altitude at end {alt:.2f} m")  # fmt: skip
+    print(f"whole plant, free-running, no companion: {args.seconds:.0f} s simulated in {wall:.2f} s wall, "
+          f"{cpu:.2f} s CPU -> real-time factor {args.seconds / wall:.0f}x wall, {args.seconds / cpu:.0f}x CPU "
+          f"(one core; {wall / blocks * 1e6:.0f} us per 10 ms block); altitude at end {alt:.2f} m")  # fmt: skip
+
+    timed = _armed_sim(args.seconds)
+    timers = _Timers()
+    try:
+        _, cpu_t = asyncio.run(_fly(timed, lambda: _instrument(timed, timers)))
+    finally:
+        timers.restore()
+    print(
+        f"where the time goes (instrumented run, {cpu_t / blocks * 1e6:.0f} CPU us per block), CPU us per 10 ms block:"
+    )
+    top = 0.0
+    for label, indent in _COMPONENTS:
+        per_block = timers.total_s[label] / blocks * 1e6
+        top += per_block if indent == 0 else 0.0
+        print(f"  {'  ' * indent}{label:<48s} {per_block:7.1f}   ({timers.calls[label] / blocks:.2f} calls/block)")
+    print(f"  {'rest: loop, asyncio, timers':<48s} {cpu_t / blocks * 1e6 - top:7.1f}")
 
     state = sim.vehicle.state
     motor = sim.stack.internals.motor_cmd.copy()
     dt_s = AUTOPILOT_PERIOD_US * 1e-6
+    clock = {"t_us": sim.t_us}
+
+    def autopilot_tick() -> None:
+        clock["t_us"] += AUTOPILOT_PERIOD_US
+        sim.stack.update(clock["t_us"], state, False)
+
+    def sensors_block() -> None:
+        clock["t_us"] += AUTOPILOT_PERIOD_US
+        sim.sensors.update(clock["t_us"] * 1e-6, state, sim.vehicle.specific_force_frd_mps2)
+
     med, p99 = _per_call_us(lambda: sim.vehicle.step(motor, dt_s), 3000)
     print(f"physics, one 10 ms step (RK4 substeps at {1 / sim.vehicle.physics_dt_s:.0f} Hz): "
           f"median {med:.1f} us, p99 {p99:.1f} us")  # fmt: skip
-    med, p99 = _per_call_us(lambda: sim.stack.update(sim.t_us, state, False), 3000)
+    med, p99 = _per_call_us(autopilot_tick, 3000)
     print(f"autopilot tick (commander, land detector, position + attitude loop, mixer): "
           f"median {med:.1f} us, p99 {p99:.1f} us")  # fmt: skip
-    med, p99 = _per_call_us(lambda: sim.sensors.update(sim.t_us * 1e-6, state, sim.vehicle.specific_force_frd_mps2),
-                            3000)  # fmt: skip
-    print(f"sensors update: median {med:.1f} us, p99 {p99:.1f} us")
+    med, p99 = _per_call_us(sensors_block, 3000)
+    per_block = sum(getattr(sim.cfg.sensors, name).rate_hz for name in sim.sensors.names) / 100.0
+    print(f"sensors, one 10 ms block (~{per_block:.1f} samples): "
+          f"median {med:.1f} us, p99 {p99:.1f} us")  # fmt: skip
+
+    if args.profile:
+        prof_sim = _armed_sim(args.seconds)
+        profiler = cProfile.Profile()
+        asyncio.run(_fly(prof_sim, profiler.enable))
+        profiler.disable()
+        profiler.dump_stats(args.profile)
+        print(f"profile written to {args.profile} (python -m pstats {args.profile})")
     return 0
 
 

@@ -75,6 +75,8 @@ def load_plant_config(path: str | Path) -> PlantConfig:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise PlantConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except ValueError as exc:  # not UTF-8 text, a NUL in the name
+        raise PlantConfigError(f"{path}: cannot read: {exc}") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

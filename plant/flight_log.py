@@ -1,27 +1,66 @@
 """What the plant writes to its run log: one method per kind of record, so the log layout lives in one place.
 
 Time stamps are the plant clock (sim time in lockstep) in ns; ground truth is written only here, never on the
-companion's link.
+companion's link. The layout (topics, schemas, frames) is documented in docs/logs.md.
 """
 
 from __future__ import annotations
 
-import math
+import logging
 from pathlib import Path
 from typing import Any
 
-from flightcore.frames import rotate_wxyz
-from flightcore.runlog import RunLog
+import numpy as np
+
+from flightcore import foxglove as fx
+from flightcore.frames import ned_to_enu, quat_frd_ned_to_flu_enu, rotate_wxyz
+from flightcore.runlog import RunLog, mavlink_payload, mavlink_schema, object_schema, software_versions
+
+TRUTH = "/plant/truth"
+ATTITUDE_LOOP = "/plant/attitude_loop"
+SETPOINT = "/plant/setpoint"
+COMMANDS = "/plant/commands"
+EVENTS = "/plant/events"
+TF = "/plant/tf"
+MAVLINK_RX = "/plant/mavlink_rx/"  # + message name: what the plant decoded from its peers (companion, GCS)
+
+_SCHEMAS = {
+    TRUTH: object_schema("mpcflight.plant.Truth", {
+        "t_s": "number", "pos_ned_m": ("number", 3), "vel_ned_mps": ("number", 3), "q_frd_ned": ("number", 4),
+        "omega_frd_radps": ("number", 3), "rotor_speed_radps": ("number", 0), "wind_ned_mps": ("number", 3),
+        "aero_force_ned_n": ("number", 3), "thrust_n": "number", "on_ground": "boolean",
+    }, "Ground truth of the vehicle (world NED, body FRD); aero force = body and rotor drag in NED.",
+        units={"thrust_n": "total rotor thrust, N"}),
+    ATTITUDE_LOOP: object_schema("mpcflight.plant.AttitudeLoop", {
+        "t_s": "number", "source": "string", "q_sp_frd_ned": ("number", 4), "thrust_sp_norm": "number",
+        "rate_sp_frd_radps": ("number", 3), "torque_norm_frd": ("number", 3), "motor_cmd": ("number", 0),
+        "saturated": "boolean", "armed": "boolean", "custom_mode": "integer", "landed_state": "integer",
+    }, "The emulated autopilot's 100 Hz attitude loop: setpoint in force, rate setpoint, mixer output, mode."),
+    SETPOINT: object_schema("mpcflight.plant.Setpoint", {
+        "t_s": "number", "stamp_ms": "integer", "type_mask": "integer", "q_frd_ned": ("number", 4),
+        "thrust_norm": "number", "body_rates_frd_radps": ("number", 3),
+    }, "SET_ATTITUDE_TARGET as the plant received it (stamp_ms echoes the lockstep tick)."),
+    COMMANDS: object_schema("mpcflight.plant.Command", {
+        "t_s": "number", "command": "integer", "params": ("number", 0), "source": ("integer", 2),
+        "result": "integer", "text": "string",
+    }, "Every MAVLink command the plant answered, with its MAV_RESULT."),
+}  # fmt: skip
 
 
 class PlantLog:
     def __init__(self, path: Path, metadata: dict[str, dict[str, str]]) -> None:
-        self.runlog = RunLog(path, profile="mpcflight-plant", metadata=metadata)
+        software = {"plant_software": software_versions()}
+        self.runlog = RunLog(path, profile="mpcflight-plant", metadata={**metadata, **software})
+        for topic, schema in _SCHEMAS.items():
+            self.runlog.register(topic, schema)
+        self.runlog.register(TF, fx.FoxgloveCodec(fx.fm.FrameTransforms))
+        self.runlog.register(EVENTS, fx.FoxgloveCodec(fx.fm.Log))
+        self._mavlink_topics: set[str] = set()
 
     def close(self) -> None:
         self.runlog.close()
 
-    def _log(self, topic: str, t_us: int, payload: dict[str, Any]) -> None:
+    def _log(self, topic: str, t_us: int, payload: Any) -> None:
         self.runlog.log(topic, t_us * 1000, payload)
 
     def config(self, name: str, data: bytes, media_type: str = "application/json") -> None:
@@ -31,46 +70,43 @@ class PlantLog:
         st = vehicle.state
         internals = stack.internals
         t_s = t_us * 1e-6
-        self._log("/plant/truth", t_us, {
+        self._log(TRUTH, t_us, {
             "t_s": t_s, "pos_ned_m": st.pos_ned_m, "vel_ned_mps": st.vel_ned_mps, "q_frd_ned": st.q_frd_ned,
             "omega_frd_radps": st.omega_frd_radps, "rotor_speed_radps": st.rotor_speed_radps,
             "wind_ned_mps": vehicle.wind_ned_mps, "aero_force_ned_n": rotate_wxyz(st.q_frd_ned, vehicle.drag_frd_n),
-            "on_ground": bool(vehicle.on_ground),
+            "thrust_n": float(np.sum(vehicle.rotor_thrust_n)), "on_ground": bool(vehicle.on_ground),
         })  # fmt: skip
-        self._log("/plant/attitude_loop", t_us, {
+        self._log(TF, t_us, fx.frame_transforms(t_us * 1000, ned_to_enu(st.pos_ned_m),
+                                                quat_frd_ned_to_flu_enu(st.q_frd_ned), fx.BASE_FRAME))  # fmt: skip
+        self._log(ATTITUDE_LOOP, t_us, {
             "t_s": t_s, "source": internals.source, "q_sp_frd_ned": internals.q_sp_frd_ned,
             "thrust_sp_norm": internals.thrust_sp_norm, "rate_sp_frd_radps": internals.rate_sp_frd_radps,
             "torque_norm_frd": internals.torque_norm_frd, "motor_cmd": internals.motor_cmd,
-            "saturated": internals.saturated, "armed": stack.commander.armed,
-            "custom_mode": stack.commander.custom_mode, "landed_state": stack.landed_state,
+            "saturated": bool(internals.saturated), "armed": bool(stack.commander.armed),
+            "custom_mode": int(stack.commander.custom_mode), "landed_state": int(stack.landed_state),
         })  # fmt: skip
 
     def command(self, t_us: int, cmd: int, params: tuple[float, ...], source: tuple[int, int], result: int,
                 text: str) -> None:  # fmt: skip
-        self._log("/plant/commands", t_us, {"t_s": t_us * 1e-6, "command": cmd, "params": list(params),
-                                            "source": list(source), "result": result, "text": text})  # fmt: skip
+        self._log(COMMANDS, t_us, {"t_s": t_us * 1e-6, "command": cmd, "params": list(params),
+                                   "source": list(source), "result": result, "text": text})  # fmt: skip
 
     def setpoint(self, t_us: int, msg: Any) -> None:
-        self._log("/plant/setpoint", t_us, {
+        self._log(SETPOINT, t_us, {
             "t_s": t_us * 1e-6, "stamp_ms": int(msg.time_boot_ms), "type_mask": int(msg.type_mask),
             "q_frd_ned": list(msg.q), "thrust_norm": float(msg.thrust),
             "body_rates_frd_radps": [msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate],
         })  # fmt: skip
 
     def mavlink_rx(self, t_us: int, link: str, msg: Any) -> None:
-        self._log(f"/plant/mavlink_rx/{msg.get_type()}", t_us, mavlink_dict(msg) | {"link": link})
+        topic = MAVLINK_RX + msg.get_type()
+        if topic not in self._mavlink_topics:
+            schema = mavlink_schema(msg)
+            schema["properties"]["link"] = {"type": "string", "description": "which of the plant's links"}
+            self.runlog.register(topic, schema)
+            self._mavlink_topics.add(topic)
+        self._log(topic, t_us, mavlink_payload(msg) | {"link": link})
 
-    def event(self, t_us: int, kind: str, message: str) -> None:
-        self._log("/plant/events", t_us, {"t_s": t_us * 1e-6, "kind": kind, "message": message})
+    def event(self, t_us: int, kind: str, message: str, level: int = logging.INFO) -> None:
+        self._log(EVENTS, t_us, fx.log_line(t_us * 1000, f"plant.{kind}", message, level))
 
-
-def mavlink_dict(msg: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for name in msg.get_fieldnames():
-        value = getattr(msg, name)
-        if isinstance(value, bytes):
-            value = value.decode("ascii", "replace").rstrip("\x00")
-        elif isinstance(value, float) and not math.isfinite(value):
-            value = None
-        out[name] = value
-    return out

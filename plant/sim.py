@@ -37,6 +37,7 @@ AUTOPILOT_PERIOD_US = 10_000  # the 100 Hz attitude loop
 TRUTH_LOG_PERIOD_US = 10_000
 WALL_HEARTBEAT_S = 1.0
 FROZEN_PUBLISH_S = 0.02
+FREE_RUN_YIELD_S = 0.001  # free-running: let the receive path run about once per wall millisecond
 
 
 @dataclass
@@ -118,6 +119,7 @@ class PlantSim:
         self.lockstep_waits = 0
         self.lockstep_timeouts = 0
         self.wall_overruns = 0
+        self._next_yield_wall = 0.0
         self._stop = asyncio.Event()
         self._refresh_snapshot()
 
@@ -260,7 +262,10 @@ class PlantSim:
 
     async def _pace(self, wall0: float, sim_at_wall0: int) -> None:
         if math.isinf(self.opts.speed_factor):  # free-running (benchmarks): as fast as the CPU allows
-            await asyncio.sleep(0)
+            now = time.monotonic()
+            if now >= self._next_yield_wall:  # a yield costs several us, about a physics step: not per block
+                self._next_yield_wall = now + FREE_RUN_YIELD_S
+                await asyncio.sleep(0)
             return
         target = wall0 + (self.t_us - sim_at_wall0) * 1e-6 / self.opts.speed_factor
         delay = target - time.monotonic()

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "ErrorAccumulator",
     "ErrorStats",
     "SolveTimeStats",
     "StepMetrics",
@@ -210,3 +211,73 @@ def step_response(
         t_in = t[i] + (edge - s[i]) * (t[i + 1] - t[i]) / (s[i + 1] - s[i])
         settling = float(t_in) - t0
     return StepMetrics(rise_time_s=rise, overshoot_pct=overshoot, settling_time_s=settling, band=band)
+
+
+class ErrorAccumulator:
+    """error_stats() of a stream of error vectors in bounded memory: batches folded in with Chan's update.
+
+    ``stats()`` equals ``error_stats`` of the whole stream up to rounding; ``sum_norm_m`` is the sum of the
+    error norms (the "global trajectory error" of 003's metrics).
+    """
+
+    BATCH = 4096
+
+    def __init__(self, dim: int = 3) -> None:
+        self.dim = dim
+        self._count = 0
+        self._buf: list[np.ndarray] = []
+        self._sum_sq = np.zeros(dim)
+        self._mean = np.zeros(dim)
+        self._m2 = np.zeros(dim)
+        self._max_abs = np.zeros(dim)
+        self._norm_mean = 0.0
+        self._norm_m2 = 0.0
+        self._norm_max = 0.0
+        self.sum_norm_m = 0.0
+
+    @property
+    def count(self) -> int:
+        return self._count + len(self._buf)
+
+    def add(self, error: np.ndarray) -> None:
+        self._buf.append(error)
+        if len(self._buf) >= self.BATCH:
+            self._fold()
+
+    def _fold(self) -> None:
+        if not self._buf:
+            return
+        e = _errors(np.asarray(self._buf, dtype=float).reshape(len(self._buf), self.dim))
+        self._buf = []
+        n, total = len(e), self._count + len(e)
+        mean_b = e.mean(axis=0)
+        delta = mean_b - self._mean
+        self._m2 += np.sum((e - mean_b) ** 2, axis=0) + delta**2 * self._count * n / total
+        self._mean += delta * n / total
+        self._sum_sq += np.sum(e * e, axis=0)
+        self._max_abs = np.maximum(self._max_abs, np.abs(e).max(axis=0))
+        norm = np.linalg.norm(e, axis=1)
+        nmean_b = float(norm.mean())
+        ndelta = nmean_b - self._norm_mean
+        self._norm_m2 += float(np.sum((norm - nmean_b) ** 2)) + ndelta**2 * self._count * n / total
+        self._norm_mean += ndelta * n / total
+        self._norm_max = max(self._norm_max, float(norm.max()))
+        self.sum_norm_m += float(norm.sum())
+        self._count = total
+
+    def stats(self) -> ErrorStats | None:
+        self._fold()
+        n = self._count
+        if n == 0:
+            return None
+        return ErrorStats(
+            count=n,
+            rmse_m=float(np.sqrt(self._sum_sq.sum() / n)),
+            mean_m=self._norm_mean,
+            std_m=float(np.sqrt(max(self._norm_m2, 0.0) / n)),
+            max_m=self._norm_max,
+            axis_rmse_m=tuple(float(v) for v in np.sqrt(self._sum_sq / n)),
+            axis_mean_m=tuple(float(v) for v in self._mean),
+            axis_std_m=tuple(float(v) for v in np.sqrt(np.maximum(self._m2, 0.0) / n)),
+            axis_max_abs_m=tuple(float(v) for v in self._max_abs),
+        )

@@ -240,7 +240,8 @@ class ControlOutput:
     0..1 value from the model's thrust map. ``predicted_inputs`` (N, 3) is the plan in the heading-free,
     pre-compensation form [roll_cmd_hf, pitch_cmd_hf, thrust_z_n] that every controller fills the same way,
     so the fallback chain can replay it whatever produced it. ``solve_time_s`` is wall time around the
-    solver including its data update.
+    solver including its data update. ``info`` holds controller-specific diagnostics (the NMPC's SQP
+    iteration count and final KKT residual), empty when a controller has none.
     """
 
     att_cmd_rad: np.ndarray
@@ -254,6 +255,7 @@ class ControlOutput:
     fallback_level: int = 0
     fallback_reason: str = ""
     controller: str = ""
+    info: dict[str, float | int | str | bool] = field(default_factory=dict)
 
     @property
     def is_finite(self) -> bool:

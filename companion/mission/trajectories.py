@@ -199,6 +199,9 @@ def common_period_s(omega_radps: np.ndarray, max_denominator: int = 12) -> float
     ref = float(np.min(w))
     ratios = []
     for wi in w:
+        if not math.isfinite(wi / ref):
+            raise TrajectoryError(f"angular frequencies {w.tolist()} are too far apart to share a period: "
+                                  "give duration_s", ("omega_radps",))  # fmt: skip
         frac = Fraction(float(wi / ref)).limit_denominator(max_denominator)
         if abs(float(frac) - wi / ref) > 1e-6 * (wi / ref):
             raise TrajectoryError(

@@ -10,14 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 GRAVITY_MPS2 = 9.80665
 _PACKAGED = Path(__file__).resolve().parent.parent / "vehicle_models"
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class AttitudeAxis(_Strict):
@@ -32,6 +32,12 @@ class VehicleLimits(_Strict):
     min_thrust_n: float = Field(default=0.0, ge=0.0)
     max_thrust_n: float = Field(gt=0.0)
     max_speed_mps: float = Field(default=10.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _thrust_range(self) -> VehicleLimits:
+        if self.min_thrust_n >= self.max_thrust_n:
+            raise ValueError(f"min_thrust_n: must be below max_thrust_n ({self.max_thrust_n} N)")
+        return self
 
 
 class VehicleModel(_Strict):
@@ -76,16 +82,34 @@ class VehicleModel(_Strict):
         return np.asarray(self.drag_lin_n_per_mps, dtype=float)
 
 
+class VehicleModelError(ValueError):
+    """A vehicle model file that cannot be used; the message names the file and each bad field."""
+
+
 def load_vehicle_model(name_or_path: str | Path) -> VehicleModel:
-    """Load a vehicle model by packaged name (``default_quad``) or path; errors name the field."""
+    """Load a vehicle model by packaged name (``default_quad``) or path; errors name the file and the field."""
     path = Path(name_or_path)
     if not path.suffix:
         path = _PACKAGED / f"{name_or_path}.yaml"
-    with open(path, encoding="utf-8") as fh:
-        data = yaml.safe_load(fh)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise VehicleModelError(f"{path}: no such vehicle model file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise VehicleModelError(f"{path}: cannot read the vehicle model: {exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
+        raise VehicleModelError(f"{path}{where}: invalid YAML: {getattr(exc, 'problem', None) or exc}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: a vehicle model must be a YAML mapping")
-    return VehicleModel.model_validate(data)
+        raise VehicleModelError(f"{path}: a vehicle model must be a YAML mapping, got {type(data).__name__}")
+    try:
+        return VehicleModel.model_validate(data)
+    except ValidationError as exc:
+        problems = [f"{'.'.join(str(p) for p in e['loc']) or '(file)'}: {e['msg']}" for e in exc.errors()]
+        raise VehicleModelError(f"{path}: " + "; ".join(problems)) from None
 
 
 def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -104,7 +104,9 @@ def relative_margin(points: np.ndarray, feasible: ConvexOrRevolvedSet, shifts: n
     return np.where(inside, c, -c)
 
 
-def _meets(p: np.ndarray, s: np.ndarray, feasible: ConvexOrRevolvedSet, c: np.ndarray, inside: np.ndarray) -> np.ndarray:
+def _meets(
+    p: np.ndarray, s: np.ndarray, feasible: ConvexOrRevolvedSet, c: np.ndarray, inside: np.ndarray
+) -> np.ndarray:
     """Whether S_c(p) meets the boundary of Y_i = Y_0 + s_i (see relative_margin)."""
     norm_p = np.linalg.norm(p, axis=1)
     c = np.where(np.abs(c - 1.0) < 1e-12, 1.0 - 1e-12, c)  # the c = 1 half-space is the limit of both forms

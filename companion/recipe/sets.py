@@ -170,6 +170,19 @@ class VerticalCylinder(ConvexOrRevolvedSet):
         dz = np.maximum(np.abs(z - self.z_lo), np.abs(z - self.z_hi))
         return np.hypot(r + self.radius, dz)
 
+    def meridian(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance from the axis, z) of points: the coordinates of ``meridian_outline``."""
+        r, z, _ = _meridian(_points(points), self.axis_xy)
+        return r, z
+
+    def meridian_outline(self, n: int = 64) -> np.ndarray:
+        """Closed outline (m, 2) of the set's section in a meridian half-plane (r >= 0, z)."""
+        return np.array([[0.0, self.z_lo], [self.radius, self.z_lo], [self.radius, self.z_hi], [0.0, self.z_hi]])
+
+    def horizontal_section(self, z: float) -> tuple[float, float]:
+        """(r_in, r_out): the section at height z is the annulus r_in <= r <= r_out (empty: r_out < 0)."""
+        return (0.0, self.radius) if self.z_lo <= z <= self.z_hi else (0.0, -1.0)
+
     def describe(self) -> dict[str, float | list[float] | str]:
         return {"kind": "vertical_cylinder", "radius": float(self.radius), "z_lo": float(self.z_lo),
                 "z_hi": float(self.z_hi), "axis_xy": self.axis_xy.tolist()}  # fmt: skip
@@ -245,6 +258,27 @@ class TiltedThrustShell(ConvexOrRevolvedSet):
             far = np.hypot(r - rho_arc * np.sin(antipode), z - rho_arc * np.cos(antipode))
             best = np.where(on_arc, np.maximum(best, far), best)
         return best
+
+    def meridian(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance from the axis, z) of points: the coordinates of ``meridian_outline``."""
+        r, z, _ = _meridian(_points(points), self.apex[:2])
+        return r, z
+
+    def meridian_outline(self, n: int = 64) -> np.ndarray:
+        """Closed outline (m, 2) of the set's section in a meridian half-plane (r >= 0, z)."""
+        b = np.linspace(0.0, self.max_tilt_rad, n)
+        outer = np.column_stack([self.rho_max * np.sin(b), self.rho_max * np.cos(b)])
+        inner = np.column_stack([self.rho_min * np.sin(b), self.rho_min * np.cos(b)])[::-1]
+        return np.vstack([outer, inner]) + np.array([0.0, self.apex[2]])
+
+    def horizontal_section(self, z: float) -> tuple[float, float]:
+        """(r_in, r_out): the section at height z is the annulus r_in <= r <= r_out (empty: r_out < 0)."""
+        h = z - self.apex[2]
+        if h <= 0.0 or h > self.rho_max:
+            return 0.0, -1.0
+        r_out = min(h * np.tan(self.max_tilt_rad), float(np.sqrt(self.rho_max**2 - h * h)))
+        r_in = float(np.sqrt(self.rho_min**2 - h * h)) if h < self.rho_min else 0.0
+        return r_in, float(r_out) if r_out >= r_in else -1.0
 
     def describe(self) -> dict[str, float | list[float] | str]:
         return {"kind": "tilted_thrust_shell", "apex": self.apex.tolist(), "rho_min": float(self.rho_min),

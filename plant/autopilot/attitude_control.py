@@ -5,19 +5,25 @@ mc_rate_control (PID on body rates with the derivative on the measured angular a
 anti-windup from the allocator's per-axis saturation, an I term that fades for large errors). Everything runs
 in one call at the autopilot rate (100 Hz here). Frames: world NED, body FRD, quaternions ``[w, x, y, z]``
 rotating FRD vectors into NED (``q_frd_ned``).
+
+The numeric core of one step (attitude P, rate PID with its filter and integrator state, the mixer) is one
+CasADi expression compiled to C by ``plant.codegen``, with the loop's state as an explicit vector in and out;
+this class keeps the state, sanitises the inputs and wraps the result, so one step costs a few microseconds.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from typing import NamedTuple
 
+import casadi as ca
 import numpy as np
 
-from flightcore.frames import euler_zyx_from_wxyz, wxyz_from_euler_zyx
+from plant import codegen
+from plant.autopilot import mixer as mixer_mod
 from plant.autopilot import quat
-from plant.autopilot.mixer import Mixer, MixerOutput
+from plant.autopilot.mixer import Mixer, MixerOutput, output_from_vector
 from plant.autopilot.param_values import merged_params
 from plant.dynamics.airframe import Airframe
 
@@ -55,9 +61,17 @@ _AXES = ("ROLL", "PITCH", "YAW")
 _INT_LIM = ("MC_RR_INT_LIM", "MC_PR_INT_LIM", "MC_YR_INT_LIM")
 _ATT_P = ("MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P")
 
+# Layout of the compiled step's vectors.
+_N_U = 18  # q_sp (4), q (4), omega (3), rate_sp for rate mode (3), thrust, dt, landed, rate mode
+_N_STATE = 17  # rate integrator (3), previous omega (3), filtered angular acceleration (3), mixer sat +/- (3 + 3),
+# has a previous omega, last good thrust
+_N_P = 20  # attitude P (3, yaw already divided by the weight), rate max (3), yaw weight, rate P, I, D (9),
+# integrator limits (3), D-term cutoff (Hz)
+_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+_NAN4 = [math.nan] * 4
 
-@dataclass(frozen=True)
-class AttitudeOutput:
+
+class AttitudeOutput(NamedTuple):
     """One step of the cascade (rates in rad/s FRD, torque normalised as the mixer's input)."""
 
     rate_sp_frd_radps: np.ndarray
@@ -65,11 +79,102 @@ class AttitudeOutput:
     motor_cmd: np.ndarray
     saturated: bool
     thrust_norm: float
-    mixer: MixerOutput
+    mixer_outputs: np.ndarray  # the allocation, laid out as ``mixer.n_mixer_outputs``
+
+    @property
+    def mixer(self) -> MixerOutput:
+        return output_from_vector(self.mixer_outputs, mixer_mod.n_rotors_of_outputs(len(self.mixer_outputs)))
 
 
-def _finite(x: np.ndarray | float) -> bool:
-    return bool(np.all(np.isfinite(x)))
+def rate_setpoint_expression(q_sp: ca.SX, q: ca.SX, att_p: ca.SX, rate_max: ca.SX, yaw_weight: ca.SX) -> ca.SX:
+    """Body-rate setpoint (rad/s FRD, rate-limited) from the attitude error, as SX.
+
+    The desired attitude is first split into the tilt that aligns the thrust axis (full priority) and a
+    rotation about that axis (the yaw error), which is scaled by MC_YAW_WEIGHT; the error of the remixed
+    target is then used as 2 * imag(q_err), i.e. 2 sin(angle/2) times the axis.
+    """
+    q = quat.normalized(q)
+    q_sp = quat.normalized(q_sp)
+    # World-frame tilt taking the current thrust axis onto the desired one; if they are opposite the
+    # reduced attitude is undefined and the full desired attitude is used.
+    tilt, opposite = quat.tilt_between(quat.body_z(q), quat.body_z(q_sp))
+    q_red = quat.select(opposite, q_sp, quat.mul(tilt, q))
+    q_mix = quat.mul(quat.conj(q_red), q_sp)  # rotation about body z only: the heading error
+    q_mix = quat.select(q_mix[0] < 0.0, -q_mix, q_mix)
+    yaw_err_rad = 2.0 * ca.atan2(q_mix[3], q_mix[0])
+    q_target = quat.mul(q_red, quat.about_z(yaw_weight * yaw_err_rad))
+    q_err = quat.mul(quat.conj(q), q_target)
+    err = 2.0 * q_err[1:4] * quat.select(q_err[0] >= 0.0, 1.0, -1.0)
+    return ca.fmin(ca.fmax(att_p * err, -rate_max), rate_max)
+
+
+def _step_function_name(n_rotors: int) -> str:
+    return f"ap_att_n{n_rotors}"
+
+
+def build_step_function(n_rotors: int) -> ca.Function:
+    """(u, state, p, mixer p) -> (out, state_next): one 100 Hz step of attitude P -> rate PID -> mixer.
+
+    out = [rate setpoint (3), torque (3), the mixer's outputs (``mixer.n_mixer_outputs``), thrust used,
+    flags (3)]. Non-finite input never reaches the motors: a bad measurement (attitude, gyro, dt) gives a
+    zero-torque command and leaves the state alone, a bad attitude setpoint becomes level at the current
+    heading, a bad rate setpoint zero, a bad thrust the last good one; each raises its flag.
+    """
+    u = ca.SX.sym("u", _N_U)
+    x = ca.SX.sym("state", _N_STATE)
+    p = ca.SX.sym("p", _N_P)
+    pm = ca.SX.sym("pm", mixer_mod.n_mixer_params(n_rotors))
+    q_sp, q, omega, rate_sp_in = u[0:4], u[4:8], u[8:11], u[11:14]
+    thrust_in, dt, landed, rate_mode = u[14], u[15], u[16], u[17] > 0.5
+    rate_int, omega_prev, ang_acc, sat_pos, sat_neg = x[0:3], x[3:6], x[6:9], x[9:12], x[12:15]
+    has_prev, thrust_last = x[15], x[16]
+    att_p, rate_max, yaw_weight = p[0:3], p[3:6], p[6]
+    rate_p, rate_i, rate_d, int_lim, cutoff_hz = p[7:10], p[10:13], p[13:16], p[16:19], p[19]
+
+    measured = ca.logic_and(ca.logic_and(quat.all_finite(ca.vertcat(q, omega, dt)), ca.norm_2(q) > 1e-6), dt > 0.0)
+    setpoint_q_ok = ca.logic_and(quat.all_finite(q_sp), ca.norm_2(q_sp) >= 1e-6)
+    rates_ok = quat.all_finite(rate_sp_in)
+    thrust_ok = quat.all_finite(thrust_in)
+    thrust = ca.if_else(thrust_ok, ca.fmin(ca.fmax(thrust_in, 0.0), 1.0), thrust_last)
+
+    q_level = quat.about_z(quat.yaw_rad(q))  # a bad setpoint: level at the current heading
+    from_attitude = rate_setpoint_expression(ca.if_else(setpoint_q_ok, q_sp, q_level), q, att_p, rate_max, yaw_weight)
+    from_rates = ca.if_else(rates_ok, ca.fmin(ca.fmax(rate_sp_in, -rate_max), rate_max), 0.0)
+    rate_sp = ca.if_else(rate_mode, from_rates, from_attitude)
+    # Angular acceleration: differentiated gyro through a first-order low-pass (PX4 IMU_DGYRO_CUTOFF).
+    alpha = dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
+    ang_acc_next = ca.if_else(has_prev > 0.5, ang_acc + alpha * ((omega - omega_prev) / dt - ang_acc), ang_acc)
+    rate_err = rate_sp - omega
+    torque = rate_p * rate_err + rate_int - rate_d * ang_acc_next
+    # Integrator that never winds further into a saturation the mixer reported on the last step.
+    err = ca.if_else(sat_pos > 0.5, ca.fmin(rate_err, 0.0), rate_err)
+    err = ca.if_else(sat_neg > 0.5, ca.fmax(err, 0.0), err)
+    fade = ca.fmax(0.0, 1.0 - (err / _I_FADE_RADPS) ** 2)
+    new_int = rate_int + fade * rate_i * err * dt
+    keep = ca.logic_or(landed > 0.5, ca.logic_not(quat.all_finite(new_int)))
+    rate_int_next = ca.if_else(keep, rate_int, ca.fmin(ca.fmax(new_int, -int_lim), int_lim))
+
+    torque = ca.if_else(measured, torque, 0.0)
+    rate_sp = ca.if_else(measured, rate_sp, 0.0)
+    mixed = mixer_mod.mix_expression(thrust, torque, pm, n_rotors)
+    n = n_rotors
+    loop_next = ca.vertcat(rate_int_next, omega, ang_acc_next, mixed[2 * n + 4 : 2 * n + 10], 1.0)
+    x_next = ca.vertcat(ca.if_else(measured, loop_next, x[0:16]), thrust)
+    bad_setpoint = ca.logic_and(measured, ca.logic_not(ca.if_else(rate_mode, rates_ok, setpoint_q_ok)))
+    flags = ca.vertcat(ca.logic_not(measured), bad_setpoint, ca.logic_not(thrust_ok))
+    out = ca.vertcat(rate_sp, torque, mixed, thrust, flags)
+    return ca.Function(_step_function_name(n), [u, x, p, pm], [out, x_next], ["u", "state", "p", "pm"],
+                       ["out", "state_next"])  # fmt: skip
+
+
+def step_function(n_rotors: int) -> ca.Function:
+    """The compiled step for ``n_rotors`` (CasADi VM without a compiler)."""
+    return codegen.load_function(
+        _step_function_name(n_rotors),
+        lambda: build_step_function(n_rotors),
+        sources=[__file__, mixer_mod.__file__, quat.__file__],
+        extra=str(n_rotors),
+    )
 
 
 class AttitudeController:
@@ -77,8 +182,17 @@ class AttitudeController:
 
     def __init__(self, params: Mapping[str, float], airframe: Airframe, idle_thrust_frac: float | None = None) -> None:
         self.mixer = Mixer(airframe, idle_thrust_frac=idle_thrust_frac)
+        self._n = self.mixer.n_rotors
+        self._mix_end = 6 + mixer_mod.n_mixer_outputs(self._n)
         self._hover_thrust = float(airframe.hover_thrust_norm)  # held if a setpoint's thrust is not finite
         self.nonfinite_count = 0  # inputs replaced by a safe command since construction
+        self._p = np.zeros(_N_P)
+        self._state = np.zeros(_N_STATE)
+        fun = step_function(self._n)
+        self._fn = codegen.Bound(fun, [None, self._state, self._p, self.mixer.params_vector])
+        self._u, self._out, self._state_next = self._fn.args[0], self._fn.res[0], self._fn.res[1]
+        # A second binding for ``attitude_rate_setpoint``: same parameters, its own state, no side effects.
+        self._probe = codegen.Bound(fun, [None, None, self._p, self.mixer.params_vector])
         self.set_params(params)
         self.reset()
 
@@ -107,39 +221,33 @@ class AttitudeController:
         self.int_lim = np.array([p[n] for n in _INT_LIM])
         self.rate_max_radps = np.radians([p[f"MC_{a}RATE_MAX"] for a in _AXES])
         self.dgyro_cutoff_hz = p["IMU_DGYRO_CUTOFF"]
+        self._p[:] = np.concatenate([
+            att_p, self.rate_max_radps, [self.yaw_weight], self.rate_p, self.rate_i, self.rate_d, self.int_lim,
+            [self.dgyro_cutoff_hz],
+        ])  # fmt: skip
 
     def reset(self) -> None:
         """Forget integrators and filters (on arming, as PX4 does on takeoff)."""
-        self.rate_int = np.zeros(3)
-        self._omega_prev: np.ndarray | None = None
-        self._ang_acc_frd = np.zeros(3)
-        self._sat_pos = np.zeros(3, dtype=bool)
-        self._sat_neg = np.zeros(3, dtype=bool)
-        self._thrust_last = self._hover_thrust
+        self._state[:] = 0.0
+        self._state[16] = self._hover_thrust  # held if the first setpoint's thrust is not finite
+
+    @property
+    def rate_int(self) -> np.ndarray:
+        """The rate integrator (normalised torque per axis)."""
+        return self._state[0:3].copy()
 
     # -- attitude loop -------------------------------------------------------------------------------------
 
     def attitude_rate_setpoint(self, q_sp_frd_ned: np.ndarray, q_frd_ned: np.ndarray) -> np.ndarray:
-        """Body-rate setpoint (rad/s FRD, rate-limited) from the attitude error.
-
-        The desired attitude is first split into the tilt that aligns the thrust axis (full priority) and a
-        rotation about that axis (the yaw error), which is scaled by MC_YAW_WEIGHT; the error of the remixed
-        target is then used as 2 * imag(q_err), i.e. 2 sin(angle/2) times the axis.
-        """
-        q = quat.normalized(np.asarray(q_frd_ned, dtype=float))
-        q_sp = quat.normalized(np.asarray(q_sp_frd_ned, dtype=float))
-        # World-frame tilt taking the current thrust axis onto the desired one; if they are opposite the
-        # reduced attitude is undefined and the full desired attitude is used.
-        tilt = quat.from_two_vectors(quat.body_z(q), quat.body_z(q_sp))
-        q_red = q_sp if tilt is None else quat.mul(tilt, q)
-        q_mix = quat.mul(quat.conj(q_red), q_sp)  # rotation about body z only: the heading error
-        if q_mix[0] < 0.0:
-            q_mix = -q_mix
-        yaw_err_rad = 2.0 * math.atan2(q_mix[3], q_mix[0])
-        q_target = quat.mul(q_red, quat.about_z(self.yaw_weight * yaw_err_rad))
-        q_err = quat.mul(quat.conj(q), q_target)
-        err = 2.0 * q_err[1:] * (1.0 if q_err[0] >= 0.0 else -1.0)
-        return np.clip(self.att_p * err, -self.rate_max_radps, self.rate_max_radps)
+        """Body-rate setpoint (rad/s FRD, rate-limited) from the attitude error (see rate_setpoint_expression);
+        no state changes."""
+        q_sp, q = quat.floats(q_sp_frd_ned, 4), quat.floats(q_frd_ned, 4)
+        if q_sp is None or q is None:
+            raise ValueError("q_sp_frd_ned, q_frd_ned: need 4 components each")
+        u = self._probe.args[0]
+        u[:] = [*q_sp, *q, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.01, 0.0, 0.0]
+        self._probe.eval()
+        return self._probe.res[0][0:3].copy()
 
     def update(
         self,
@@ -153,30 +261,11 @@ class AttitudeController:
         """One 100 Hz step of the whole cascade. Non-finite input never reaches the motors: a bad setpoint
         becomes level at the current heading, a bad thrust holds the last good one, a bad measurement gives a
         zero-torque command; each such step is counted in ``nonfinite_count``."""
-        q = np.asarray(q_frd_ned, dtype=float).reshape(-1)
-        omega = np.asarray(omega_frd_radps, dtype=float).reshape(-1)
-        if not self._measurement_ok(q, omega, dt_s):
-            return self._zero_torque(thrust_norm)
-        q_sp = np.asarray(q_sp_frd_ned, dtype=float).reshape(-1)
-        if q_sp.shape != (4,) or not _finite(q_sp) or np.linalg.norm(q_sp) < 1e-6:
-            self.nonfinite_count += 1
-            q_sp = wxyz_from_euler_zyx(0.0, 0.0, float(euler_zyx_from_wxyz(q)[2]))
-        rate_sp = self.attitude_rate_setpoint(q_sp, q)
-        return self._rate_step(rate_sp, thrust_norm, omega, dt_s, landed)
-
-    def _measurement_ok(self, q: np.ndarray, omega: np.ndarray, dt_s: float) -> bool:
-        ok = (
-            q.shape == (4,)
-            and omega.shape == (3,)
-            and _finite(q)
-            and _finite(omega)
-            and np.linalg.norm(q) > 1e-6
-            and math.isfinite(dt_s)
-            and dt_s > 0.0
-        )
-        if not ok:
-            self.nonfinite_count += 1
-        return ok
+        tail = (0.0, 0.0, 0.0, quat.number(thrust_norm), quat.number(dt_s), 1.0 if landed else 0.0, 0.0)
+        if not self._fill(q_sp_frd_ned, q_frd_ned, omega_frd_radps, tail):
+            q_sp, q, omega = quat.floats(q_sp_frd_ned, 4), quat.floats(q_frd_ned, 4), quat.floats(omega_frd_radps, 3)
+            self._u[:] = [*(q_sp or _NAN4), *(q or _NAN4), *(omega or _NAN4[:3]), *tail]
+        return self._step()
 
     # -- rate loop ---------------------------------------------------------------------------------------
 
@@ -189,73 +278,28 @@ class AttitudeController:
         landed: bool = False,
     ) -> AttitudeOutput:
         """Rate loop + mixer only (PX4 ACRO / offboard body rates); rates are clipped to MC_*RATE_MAX."""
-        omega = np.asarray(omega_frd_radps, dtype=float).reshape(-1)
-        if omega.shape != (3,) or not _finite(omega) or not (math.isfinite(dt_s) and dt_s > 0.0):
-            self.nonfinite_count += 1
-            return self._zero_torque(thrust_norm)
-        rate_sp = np.asarray(rate_sp_frd_radps, dtype=float).reshape(-1)
-        if rate_sp.shape != (3,) or not _finite(rate_sp):
-            self.nonfinite_count += 1
-            rate_sp = np.zeros(3)
-        rate_sp = np.clip(rate_sp, -self.rate_max_radps, self.rate_max_radps)
-        return self._rate_step(rate_sp, thrust_norm, omega, dt_s, landed)
+        omega, rate_sp = quat.floats(omega_frd_radps, 3), quat.floats(rate_sp_frd_radps, 3)
+        self._u[:] = [*_IDENTITY_Q, *_IDENTITY_Q, *(omega or _NAN4[:3]), *(rate_sp or _NAN4[:3]),
+                      quat.number(thrust_norm), quat.number(dt_s), 1.0 if landed else 0.0, 1.0]  # fmt: skip
+        return self._step()
 
-    def _thrust(self, thrust_norm: float) -> float:
+    def _fill(self, q_sp: object, q: object, omega: object, tail: tuple[float, ...]) -> bool:
+        """Inputs straight into the native call's buffer when they are plain arrays (the 100 Hz case)."""
+        if not (type(q_sp) is np.ndarray and type(q) is np.ndarray and type(omega) is np.ndarray
+                and q_sp.shape == (4,) and q.shape == (4,) and omega.shape == (3,)):  # fmt: skip
+            return False
         try:
-            thrust = float(thrust_norm)
-        except (TypeError, ValueError):
-            thrust = math.nan
-        if not math.isfinite(thrust):
-            self.nonfinite_count += 1
-            return self._thrust_last
-        self._thrust_last = min(max(thrust, 0.0), 1.0)
-        return self._thrust_last
+            np.concatenate((q_sp, q, omega, tail), out=self._u)
+        except (TypeError, ValueError):  # e.g. complex or object arrays: the general path decides
+            return False
+        return True
 
-    def _rate_step(
-        self, rate_sp: np.ndarray, thrust_norm: float, omega: np.ndarray, dt_s: float, landed: bool
-    ) -> AttitudeOutput:
-        thrust = self._thrust(thrust_norm)
-        # Angular acceleration: differentiated gyro through a first-order low-pass (PX4 IMU_DGYRO_CUTOFF).
-        if self._omega_prev is not None:
-            raw = (omega - self._omega_prev) / dt_s
-            alpha = dt_s / (dt_s + 1.0 / (2.0 * math.pi * self.dgyro_cutoff_hz))
-            self._ang_acc_frd = self._ang_acc_frd + alpha * (raw - self._ang_acc_frd)
-        self._omega_prev = omega.copy()
-
-        rate_err = rate_sp - omega
-        torque = self.rate_p * rate_err + self.rate_int - self.rate_d * self._ang_acc_frd
-        if not landed:
-            self._integrate(rate_err, dt_s)
-        out = self.mixer.mix(thrust, torque)
-        self._sat_pos = out.sat_positive_frd
-        self._sat_neg = out.sat_negative_frd
-        return AttitudeOutput(
-            rate_sp_frd_radps=rate_sp,
-            torque_norm_frd=torque,
-            motor_cmd=out.motor_cmd,
-            saturated=out.saturated,
-            thrust_norm=thrust,
-            mixer=out,
-        )
-
-    def _integrate(self, rate_err: np.ndarray, dt_s: float) -> None:
-        """Integrator that never winds further into a saturation the mixer reported on the last step."""
-        err = rate_err.copy()
-        err[self._sat_pos] = np.minimum(err[self._sat_pos], 0.0)
-        err[self._sat_neg] = np.maximum(err[self._sat_neg], 0.0)
-        fade = np.maximum(0.0, 1.0 - (err / _I_FADE_RADPS) ** 2)
-        new_int = self.rate_int + fade * self.rate_i * err * dt_s
-        if _finite(new_int):
-            self.rate_int = np.clip(new_int, -self.int_lim, self.int_lim)
-
-    def _zero_torque(self, thrust_norm: float) -> AttitudeOutput:
-        thrust = self._thrust(thrust_norm)
-        out = self.mixer.mix(thrust, np.zeros(3))
-        return AttitudeOutput(
-            rate_sp_frd_radps=np.zeros(3),
-            torque_norm_frd=np.zeros(3),
-            motor_cmd=out.motor_cmd,
-            saturated=out.saturated,
-            thrust_norm=thrust,
-            mixer=out,
-        )
+    def _step(self) -> AttitudeOutput:
+        self._fn.eval()
+        self._state[:] = self._state_next
+        r = self._out.copy()
+        n, end = self._n, self._mix_end  # out: rate_sp, torque, mixer outputs (6 .. end), thrust used, 3 flags
+        flags = r[end + 1] + r[end + 2] + r[end + 3]
+        if flags:
+            self.nonfinite_count += round(flags)
+        return AttitudeOutput(r[0:3], r[3:6], r[6 + n : 6 + 2 * n], bool(r[end - 1] > 0.5), float(r[end]), r[6:end])

@@ -2,7 +2,9 @@
 
     python -m plant.autopilot.bench [--airframe default_quad] [--calls 5000]
 
-The 100 Hz loop budget is 10 ms of simulated time; in lockstep these costs add directly to each tick.
+The 100 Hz loop budget is 10 ms of simulated time; in lockstep these costs add directly to each tick. Each figure
+is the best of 30 short runs, so a shared machine's other work mostly drops out; the backend (compiled C or
+CasADi VM) is printed with it.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import timeit
 import numpy as np
 
 from flightcore.frames import wxyz_from_euler_zyx
+from plant import codegen
+from plant.autopilot import attitude_control
 from plant.autopilot.attitude_control import ATTITUDE_DEFAULTS, AttitudeController
 from plant.autopilot.position_control import POSITION_DEFAULTS, PositionController
 from plant.dynamics.airframe import load_airframe
@@ -37,9 +41,11 @@ def main(argv: list[str] | None = None) -> int:
         "Mixer.mix": lambda: att.mixer.mix(0.6, torque),
         "PositionController.update": lambda: pos.update(pos_sp, vel_sp, 0.0, here, vel, 0.01),
     }
+    backend = "compiled C" if codegen.is_compiled(attitude_control.step_function(att.mixer.n_rotors)) else "CasADi VM"
+    number = max(1, args.calls // 30)
     for name, fn in cases.items():
-        per_call_us = 1e6 * min(timeit.repeat(fn, number=args.calls, repeat=3)) / args.calls
-        print(f"{name:34s} {per_call_us:8.1f} us/call")
+        per_call_us = 1e6 * min(timeit.repeat(fn, number=number, repeat=30)) / number
+        print(f"{name:34s} {per_call_us:8.1f} us/call  ({backend})")
     return 0
 
 

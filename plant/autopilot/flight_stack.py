@@ -15,7 +15,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore import px4
-from flightcore.frames import euler_zyx_from_wxyz, wxyz_from_euler_zyx
+from flightcore.frames import wxyz_from_euler_zyx
+from plant.autopilot import quat
 from plant.autopilot.attitude_control import AttitudeController
 from plant.autopilot.commander import Commander, PreflightStatus, VehicleSnapshot
 from plant.autopilot.land_detector import LandDetector
@@ -160,7 +161,7 @@ class FlightStack:
         self.landed_state = self.land_detector.update(
             t_s, truth.vel_ned_mps, thrust_for_ld, self.commander.armed, on_ground
         )
-        yaw_now = float(euler_zyx_from_wxyz(truth.q_frd_ned)[2])
+        yaw_now = quat.yaw_rad(quat.floats(truth.q_frd_ned, 4))  # Z-Y-X yaw on floats, not an Euler triple
         snapshot = VehicleSnapshot(
             pos_ned_m=truth.pos_ned_m, vel_ned_mps=truth.vel_ned_mps, landed_state=self.landed_state,
             yaw_rad=yaw_now,

@@ -15,14 +15,21 @@ setpoint is ``u * omega_max`` and thrust grows with speed squared (PX4 ``THR_MDL
 Saturation follows the priority of PX4's sequential desaturation with roll/pitch air-mode: roll and pitch keep
 their authority first (scaled down only if the differential alone does not fit), the collective is shifted
 to make room for them, and yaw gets what headroom is left. Outputs never leave [idle, 1].
+
+The allocation is one CasADi expression (``mix_expression``) compiled to C by ``plant.codegen``; the attitude
+cascade inlines the same expression into its own function, so both allocate identically.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
+import casadi as ca
 import numpy as np
 
+from plant import codegen
 from plant.dynamics.airframe import Airframe
 
 _ROLL, _PITCH, _YAW, _THRUST = 0, 1, 2, 3
@@ -62,20 +69,95 @@ def effectiveness_matrix(airframe: Airframe) -> np.ndarray:
     return eff
 
 
-def _desaturation_gain(direction: np.ndarray, frac: np.ndarray, lo: float, hi: float) -> float:
+SAT_TOL = 1e-4  # shortfall below this is rounding, not saturation
+
+
+def n_mixer_params(n_rotors: int) -> int:
+    """Mixer parameter vector: normalised mix matrix (n x 4, row-major), its pseudo-inverse (4 x n), idle."""
+    return 8 * n_rotors + 1
+
+
+def n_mixer_outputs(n_rotors: int) -> int:
+    """[rotor thrust fractions (n), motor commands (n), achieved roll, pitch, yaw, thrust (4),
+    saturated positive (3), saturated negative (3), saturated (1)]."""
+    return 2 * n_rotors + 11
+
+
+def n_rotors_of_outputs(n_outputs: int) -> int:
+    return (n_outputs - 11) // 2
+
+
+def _desaturation_gain(direction: ca.SX, frac: ca.SX, lo: ca.SX, hi: ca.SX) -> ca.SX:
     """Signed multiple of ``direction`` that brings the outputs back inside [lo, hi] as far as it can.
 
     The largest corrections needed in each sense are summed, so a vector saturated on one side only moves
     fully back inside, and one saturated on both sides settles between the two (as PX4's desaturation gain).
     """
-    usable = np.abs(direction) > 1e-9
-    safe = np.where(usable, direction, 1.0)
-    k = np.where(usable & (frac < lo), (lo - frac) / safe, 0.0) + np.where(
-        usable & (frac > hi), (hi - frac) / safe, 0.0
+    usable = ca.fabs(direction) > 1e-9
+    safe = ca.if_else(usable, direction, 1.0)
+    k = ca.if_else(ca.logic_and(usable, frac < lo), (lo - frac) / safe, 0.0) + ca.if_else(
+        ca.logic_and(usable, frac > hi), (hi - frac) / safe, 0.0
     )
-    k_min = min(float(k.min()), 0.0)
-    k_max = max(float(k.max()), 0.0)
-    return k_min + k_max
+    return ca.fmin(ca.mmin(k), 0.0) + ca.fmax(ca.mmax(k), 0.0)
+
+
+def mix_expression(thrust_norm: Any, torque_norm_frd: ca.SX, p: ca.SX, n_rotors: int) -> ca.SX:
+    """The allocation as an SX column laid out as ``n_mixer_outputs``; ``p`` as ``n_mixer_params``."""
+    n = n_rotors
+    m = ca.reshape(p[0 : 4 * n], 4, n).T  # n x 4: roll, pitch, yaw, thrust columns
+    eff_norm = ca.reshape(p[4 * n : 8 * n], n, 4).T  # 4 x n
+    lo, hi = p[8 * n], 1.0
+    thrust = ca.fmin(ca.fmax(thrust_norm, 0.0), 1.0)
+    torque = torque_norm_frd
+
+    # 1. Roll/pitch differential; shrink it only if its spread alone exceeds the output range.
+    rp = m[:, _ROLL] * torque[_ROLL] + m[:, _PITCH] * torque[_PITCH]
+    spread = ca.mmax(rp) - ca.mmin(rp)
+    rp = ca.if_else(spread > hi - lo, rp * ((hi - lo) / ca.if_else(spread > 0.0, spread, 1.0)), rp)
+    # 2. Collective, shifted (up or down) to make room for roll/pitch.
+    frac = rp + m[:, _THRUST] * ca.fmax(thrust, lo)
+    for factor in (1.0, 0.5):
+        frac = frac + factor * _desaturation_gain(m[:, _THRUST], frac, lo, hi) * m[:, _THRUST]
+    # 3. Yaw, cut to the headroom that remains (never reversed, never beyond the request).
+    yaw = m[:, _YAW] * torque[_YAW]
+    with_yaw = frac + yaw
+    k = 1.0 + _desaturation_gain(yaw, with_yaw, lo, hi)
+    with_yaw = ca.if_else(k < 1.0, frac + ca.fmax(k, 0.0) * yaw, with_yaw)
+    frac = ca.fmin(ca.fmax(with_yaw, lo), hi)
+
+    achieved = ca.mtimes(eff_norm, frac)
+    shortfall = ca.vertcat(torque[_ROLL], torque[_PITCH], torque[_YAW], thrust) - achieved
+    sat_pos = shortfall[0:3] > SAT_TOL
+    sat_neg = shortfall[0:3] < -SAT_TOL
+    saturated = ca.logic_or(ca.mmax(ca.vertcat(sat_pos, sat_neg)) > 0.5, ca.fabs(shortfall[_THRUST]) > SAT_TOL)
+    return ca.vertcat(frac, ca.sqrt(frac), achieved, sat_pos, sat_neg, saturated)
+
+
+def _mix_function_name(n_rotors: int) -> str:
+    return f"ap_mix_n{n_rotors}"
+
+
+def build_mix_function(n_rotors: int) -> ca.Function:
+    """(u = [roll, pitch, yaw torque, thrust], p) -> allocation laid out as ``n_mixer_outputs``."""
+    u = ca.SX.sym("u", 4)
+    p = ca.SX.sym("p", n_mixer_params(n_rotors))
+    out = mix_expression(u[3], u[0:3], p, n_rotors)
+    return ca.Function(_mix_function_name(n_rotors), [u, p], [out], ["u", "p"], ["out"])
+
+
+def output_from_vector(r: np.ndarray, n_rotors: int) -> MixerOutput:
+    """A MixerOutput viewing ``r`` (a private copy laid out as ``n_mixer_outputs``)."""
+    n = n_rotors
+    flags = r[2 * n + 4 : 2 * n + 10] > 0.5
+    return MixerOutput(
+        motor_cmd=r[n : 2 * n],
+        saturated=bool(r[2 * n + 10] > 0.5),
+        rotor_thrust_frac=r[0:n],
+        torque_achieved_norm_frd=r[2 * n : 2 * n + 3],
+        thrust_achieved_norm=float(r[2 * n + 3]),
+        sat_positive_frd=flags[0:3],
+        sat_negative_frd=flags[3:6],
+    )
 
 
 class Mixer:
@@ -103,9 +185,15 @@ class Mixer:
         # Maps rotor thrust fractions back to the normalised [roll, pitch, yaw, thrust] they produce.
         self._eff_norm = np.linalg.pinv(self.mix_matrix)
         self.torque_scale_nm = (self.effectiveness[:3] @ self.mix_matrix[:, :3]).diagonal().copy()
+        # Parameters of the compiled allocation; the attitude cascade binds this same array.
+        self.params_vector = np.zeros(n_mixer_params(self.n_rotors))
+        self.params_vector[: 4 * self.n_rotors] = self.mix_matrix.ravel()
+        self.params_vector[4 * self.n_rotors : 8 * self.n_rotors] = self._eff_norm.ravel()
         if idle_thrust_frac is None:
             idle_thrust_frac = (airframe.rotor_speed_min_radps / airframe.rotor_speed_max_radps) ** 2
         self.idle_thrust_frac = idle_thrust_frac
+        self._fn = codegen.Bound(mix_function(self.n_rotors), [None, self.params_vector])
+        self._u, self._out = self._fn.args[0], self._fn.res[0]
 
     @property
     def idle_thrust_frac(self) -> float:
@@ -117,6 +205,7 @@ class Mixer:
         if not np.isfinite(value) or not 0.0 <= value < 1.0:
             raise ValueError(f"idle_thrust_frac must be in [0, 1), got {value}")
         self._idle = value
+        self.params_vector[8 * self.n_rotors] = value
 
     def torque_norm_to_nm(self, torque_norm_frd: np.ndarray) -> np.ndarray:
         """Newton-metres (FRD) that a normalised torque request produces when unsaturated."""
@@ -125,45 +214,20 @@ class Mixer:
     def mix(self, thrust_norm: float, torque_norm_frd: np.ndarray) -> MixerOutput:
         """Allocate; raises ValueError on non-finite input (the attitude controller sanitises it first)."""
         torque = np.asarray(torque_norm_frd, dtype=float).reshape(-1)
-        if torque.shape != (3,) or not np.all(np.isfinite(torque)):
+        if torque.shape != (3,) or not all(map(math.isfinite, torque.tolist())):
             raise ValueError(f"torque_norm_frd must be 3 finite numbers, got {torque_norm_frd!r}")
         thrust = float(thrust_norm)
-        if not np.isfinite(thrust):
+        if not math.isfinite(thrust):
             raise ValueError(f"thrust_norm must be finite, got {thrust_norm!r}")
-        thrust = min(max(thrust, 0.0), 1.0)
-        lo, hi = self._idle, 1.0
-        m = self.mix_matrix
+        u = self._u
+        u[0:3] = torque
+        u[3] = thrust
+        self._fn.eval()
+        return output_from_vector(self._out.copy(), self.n_rotors)
 
-        # 1. Roll/pitch differential; shrink it only if its spread alone exceeds the output range.
-        rp = m[:, _ROLL] * torque[_ROLL] + m[:, _PITCH] * torque[_PITCH]
-        spread = float(np.ptp(rp))
-        if spread > hi - lo:
-            rp *= (hi - lo) / spread
-        # 2. Collective, shifted (up or down) to make room for roll/pitch.
-        frac = rp + m[:, _THRUST] * max(thrust, lo)
-        for factor in (1.0, 0.5):
-            frac = frac + factor * _desaturation_gain(m[:, _THRUST], frac, lo, hi) * m[:, _THRUST]
-        # 3. Yaw, cut to the headroom that remains (never reversed, never beyond the request).
-        yaw = m[:, _YAW] * torque[_YAW]
-        with_yaw = frac + yaw
-        k = 1.0 + _desaturation_gain(yaw, with_yaw, lo, hi)
-        if k < 1.0:
-            with_yaw = frac + max(k, 0.0) * yaw
-        frac = np.clip(with_yaw, lo, hi)
 
-        achieved = self._eff_norm @ frac
-        requested = np.array([torque[_ROLL], torque[_PITCH], torque[_YAW], thrust])
-        shortfall = requested - achieved
-        tol = 1e-4
-        sat_pos = shortfall[:3] > tol
-        sat_neg = shortfall[:3] < -tol
-        saturated = bool(np.any(sat_pos) or np.any(sat_neg) or abs(shortfall[_THRUST]) > tol)
-        return MixerOutput(
-            motor_cmd=np.sqrt(frac),
-            saturated=saturated,
-            rotor_thrust_frac=frac,
-            torque_achieved_norm_frd=achieved[:3],
-            thrust_achieved_norm=float(achieved[_THRUST]),
-            sat_positive_frd=sat_pos,
-            sat_negative_frd=sat_neg,
-        )
+def mix_function(n_rotors: int) -> ca.Function:
+    """The compiled allocation for ``n_rotors`` (CasADi VM without a compiler)."""
+    return codegen.load_function(
+        _mix_function_name(n_rotors), lambda: build_mix_function(n_rotors), sources=[__file__], extra=str(n_rotors)
+    )

@@ -5,16 +5,24 @@ setpoint -> thrust vector (tilt limit, vertical priority) -> attitude quaternion
 World NED, body FRD, quaternion ``[w, x, y, z]`` FRD -> NED. Normalised thrust is the linear map of
 docs/architecture.md, so ``MPC_THR_HOVER`` converts accelerations to thrust. Setpoints follow PX4's
 trajectory-setpoint semantics: a NaN position component means "velocity control on that axis".
+
+The numeric law is one CasADi expression compiled to C by ``plant.codegen`` (state: velocity integrator,
+previous velocity, filtered velocity derivative and the last setpoints, as explicit vectors in and out); the
+sanitising of bad input happens there too. The helpers below are
+written once with ``plant.autopilot.quat``'s number-or-symbol operations, so the public ``attitude_from_thrust``
+and ``limit_tilt`` compute with numbers what the compiled loop computes.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
+import casadi as ca
 import numpy as np
 
+from plant import codegen
 from plant.autopilot import quat
 from plant.autopilot.param_values import merged_params
 from plant.dynamics.airframe import GRAVITY_MPS2
@@ -43,6 +51,17 @@ POSITION_DEFAULTS: dict[str, float] = {
 }
 
 
+_NAN3 = np.full(3, np.nan)  # "not set" on every axis (copied, never handed out)
+# Layout of the compiled step's vectors.
+_N_U = 17  # pos_sp (3, NaN = velocity control), vel feed-forward (3, NaN = none), pos (3), vel (3), yaw_sp
+# (NaN = keep), held yaw, dt, landed, up_max
+_N_STATE = 19  # velocity integrator (3), previous velocity (3), filtered velocity derivative (3), has previous,
+# last velocity setpoint (3), acceleration setpoint (3), thrust vector (3)
+_N_P = 20  # pos P (3), vel P, I, D (9), hover, thr min, thr max, tilt max (rad), xy vel max, z vel max down,
+# xy thrust margin, velocity-derivative cutoff (Hz)
+# out: q_sp (4), thrust (1), yaw used, flags: bad measurement, infinite setpoint
+
+
 class PositionOutput(NamedTuple):
     q_sp_frd_ned: np.ndarray
     thrust_norm: float
@@ -55,36 +74,157 @@ def _as_vec3(x: object, name: str) -> np.ndarray:
     return v
 
 
-def attitude_from_thrust(thrust_ned: np.ndarray, yaw_sp_rad: float) -> np.ndarray:
+def _floats3(x: object, name: str) -> list[float]:
+    v = quat.floats(x, 3)
+    return _as_vec3(x, name).tolist() if v is None else v  # _as_vec3 raises, naming the field
+
+
+def _plain3(v: object) -> bool:
+    """A float array of 3: goes straight into the native call's buffer."""
+    return type(v) is np.ndarray and v.shape == (3,) and v.dtype.kind == "f"
+
+
+def _safe(den: Any, small: float) -> Any:
+    """A denominator that is never zero where the branch using it is not taken (keeps both branches finite)."""
+    return quat.select(den < small, 1.0, den)
+
+
+def attitude_from_thrust(thrust_ned: Any, yaw_sp_rad: Any) -> quat.Vec:
     """Attitude whose body -z points along ``thrust_ned`` with the nose towards ``yaw_sp_rad``.
 
     Body x is the desired heading projected into the plane normal to the thrust (y_c x z_b), as PX4's
-    bodyzToAttitude; a zero thrust vector gives level.
+    bodyzToAttitude; a zero thrust vector gives level. Numbers or SX.
     """
-    body_z = -np.asarray(thrust_ned, dtype=float)
-    norm = float(np.linalg.norm(body_z))
-    body_z = np.array([0.0, 0.0, 1.0]) if norm < 1e-9 else body_z / norm
-    y_c = np.array([-math.sin(yaw_sp_rad), math.cos(yaw_sp_rad), 0.0])
+    if not quat.is_symbolic(thrust_ned, yaw_sp_rad):
+        thrust_ned = _as_vec3(thrust_ned, "thrust_ned")
+    body_z = -thrust_ned
+    norm = quat.norm3(body_z)
+    body_z = quat.select(norm < 1e-9, quat.vec(0.0, 0.0, 1.0), body_z / _safe(norm, 1e-9))
+    y_c = quat.vec(-quat.sin(yaw_sp_rad), quat.cos(yaw_sp_rad), 0.0)
     body_x = quat.cross(y_c, body_z)
-    if body_z[2] < 0.0:
-        body_x = -body_x  # keep the nose forward when upside down
-    if np.linalg.norm(body_x) < 1e-9:
-        body_x = np.array([0.0, 0.0, 1.0])  # thrust horizontal: heading undefined
-    body_x /= np.linalg.norm(body_x)
+    body_x = quat.select(body_z[2] < 0.0, -body_x, body_x)  # keep the nose forward when upside down
+    nx = quat.norm3(body_x)
+    body_x = quat.select(nx < 1e-9, quat.vec(0.0, 0.0, 1.0), body_x)  # thrust horizontal: heading undefined
+    body_x = body_x / quat.norm3(body_x)
     body_y = quat.cross(body_z, body_x)
-    return quat.from_matrix(np.column_stack([body_x, body_y, body_z]))
+    return quat.from_matrix((body_x, body_y, body_z))
 
 
-def limit_tilt(body_z: np.ndarray, max_tilt_rad: float) -> np.ndarray:
+def limit_tilt(body_z: Any, max_tilt_rad: Any) -> quat.Vec:
     """Rotate the unit vector ``body_z`` towards NED +z until it is within ``max_tilt_rad`` of it."""
-    down = np.array([0.0, 0.0, 1.0])
-    cos_t = float(np.clip(np.dot(body_z, down), -1.0, 1.0))
-    if math.acos(cos_t) <= max_tilt_rad:
-        return body_z
-    horiz = body_z - cos_t * down
-    h = float(np.linalg.norm(horiz))
-    horiz = np.array([1.0, 0.0, 0.0]) if h < 1e-9 else horiz / h
-    return math.cos(max_tilt_rad) * down + math.sin(max_tilt_rad) * horiz
+    if not quat.is_symbolic(body_z, max_tilt_rad):
+        body_z = _as_vec3(body_z, "body_z")
+    cos_t = quat.fmin(quat.fmax(body_z[2], -1.0), 1.0)  # body_z . down
+    horiz = quat.vec(body_z[0], body_z[1], body_z[2] - cos_t)
+    h = quat.norm3(horiz)
+    horiz = quat.select(h < 1e-9, quat.vec(1.0, 0.0, 0.0), horiz / _safe(h, 1e-9))
+    s, c = quat.sin(max_tilt_rad), quat.cos(max_tilt_rad)
+    limited = quat.vec(s * horiz[0], s * horiz[1], c + s * horiz[2])
+    return quat.select(quat.acos(cos_t) <= max_tilt_rad, body_z, limited)
+
+
+def _thrust_from_acceleration(acc_sp: ca.SX, p: dict[str, ca.SX]) -> ca.SX:
+    """Acceleration setpoint (NED) -> thrust vector (NED, normalised), tilt and thrust limited."""
+    body_z = quat.vec(-acc_sp[0], -acc_sp[1], GRAVITY_MPS2 - acc_sp[2])
+    n = quat.norm3(body_z)
+    body_z = quat.select(n < 1e-9, quat.vec(0.0, 0.0, 1.0), body_z / _safe(n, 1e-9))
+    body_z = limit_tilt(body_z, p["tilt_max"])
+    # Vertical thrust that gives acc_sp[2] under the linear thrust map, projected on the tilted axis.
+    hover = p["hover"]
+    thrust_z = acc_sp[2] * (hover / GRAVITY_MPS2) - hover
+    collective = ca.fmin(thrust_z / ca.fmax(body_z[2], 1e-3), -p["thr_min"])
+    thr = body_z * collective
+    # Vertical priority with a horizontal margin (MPC_THR_XY_MARG), then horizontal gets what is left.
+    xy_norm = ca.sqrt(thr[0] * thr[0] + thr[1] * thr[1])
+    margin = ca.fmin(xy_norm, p["xy_marg"])
+    thr_max = p["thr_max"]
+    thr_z = ca.fmax(thr[2], -ca.sqrt(ca.fmax(thr_max**2 - margin**2, 0.0)))
+    xy_max = ca.sqrt(ca.fmax(thr_max**2 - thr_z**2, 0.0))
+    scale = ca.if_else(xy_norm > xy_max, xy_max / _safe(xy_norm, 1e-300), 1.0)
+    return ca.vertcat(thr[0] * scale, thr[1] * scale, thr_z)
+
+
+def _step_function_name() -> str:
+    return "ap_pos"
+
+
+def build_step_function() -> ca.Function:
+    """(u, state, p) -> (out, state_next): one step of position P -> velocity PID -> thrust -> attitude.
+
+    A non-finite measurement (position, velocity, dt) gives level at hover thrust and leaves the state alone;
+    an infinite setpoint component is flagged (the caller refuses it) and also leaves the state alone.
+    """
+    u = ca.SX.sym("u", _N_U)
+    x = ca.SX.sym("state", _N_STATE)
+    pv = ca.SX.sym("p", _N_P)
+    pos_sp, ff, pos, vel = u[0:3], u[3:6], u[6:9], u[9:12]
+    yaw_in, yaw_held, dt, landed, up_max = u[12], u[13], u[14], u[15], u[16]
+    vel_int, vel_prev, vel_dot, has_prev = x[0:3], x[3:6], x[6:9], x[9]
+    pos_p, vel_p, vel_i, vel_d = pv[0:3], pv[3:6], pv[6:9], pv[9:12]
+    names = ("hover", "thr_min", "thr_max", "tilt_max", "xy_vel_max", "z_vel_max_dn", "xy_marg", "veld_lp")
+    p = {name: pv[12 + i] for i, name in enumerate(names)}
+
+    measured = ca.logic_and(quat.all_finite(ca.vertcat(pos, vel, dt)) > 0.5, dt > 0.0)
+    infinite_sp = ca.mmax(ca.fabs(ca.vertcat(pos_sp, ff)) > quat.FLOAT_MAX) > 0.5
+    yaw_sp = ca.if_else(ca.fabs(yaw_in) <= quat.FLOAT_MAX, yaw_in, yaw_held)
+    # Velocity setpoint: a NaN position axis is velocity control there, a NaN feed-forward is none; the
+    # horizontal limit favours the part that closes the position error over the feed-forward (PX4).
+    vel_from_pos = ca.if_else(quat.is_nan(pos_sp), 0.0, pos_p * (pos_sp - pos))
+    ff = ca.if_else(quat.is_nan(ff), 0.0, ff)
+    xy_max = p["xy_vel_max"]
+    p_xy, ff_xy = vel_from_pos[0:2], ff[0:2]
+    p_norm = ca.sqrt(p_xy[0] * p_xy[0] + p_xy[1] * p_xy[1])
+    # Largest s in [0, 1] with |p + s ff| <= xy_max.
+    a = ff_xy[0] * ff_xy[0] + ff_xy[1] * ff_xy[1]
+    sum_xy = p_xy + ff_xy
+    needs_s = ca.logic_and(a > 0.0, ca.sqrt(sum_xy[0] * sum_xy[0] + sum_xy[1] * sum_xy[1]) > xy_max)
+    b = p_xy[0] * ff_xy[0] + p_xy[1] * ff_xy[1]
+    c = p_norm**2 - xy_max**2
+    s = ca.if_else(needs_s, (-b + ca.sqrt(ca.fmax(b * b - a * c, 0.0))) / _safe(a, 1e-300), 1.0)
+    vel_xy = ca.if_else(p_norm >= xy_max, p_xy / _safe(p_norm, 1e-300) * xy_max, p_xy + s * ff_xy)
+    vel_z = ca.fmin(ca.fmax(vel_from_pos[2] + ff[2], -up_max), p["z_vel_max_dn"])
+    vel_sp = ca.vertcat(vel_xy, vel_z)
+
+    # Velocity derivative on the measurement, low-passed (PX4 MPC_VELD_LP).
+    alpha = dt / (dt + 1.0 / (2.0 * math.pi * p["veld_lp"]))
+    vel_dot = ca.if_else(has_prev > 0.5, vel_dot + alpha * ((vel - vel_prev) / dt - vel_dot), vel_dot)
+
+    vel_err = vel_sp - vel
+    acc_sp = vel_p * vel_err + vel_int - vel_d * vel_dot
+    thr = _thrust_from_acceleration(acc_sp, p)
+
+    # Integrator. Vertical: stop integrating into the thrust limit that is already hit.
+    err_z = vel_err[2]
+    at_limit = ca.logic_or(ca.logic_and(thr[2] >= -p["thr_min"], err_z >= 0.0),
+                           ca.logic_and(thr[2] <= -p["thr_max"], err_z <= 0.0))  # fmt: skip
+    err_z = ca.if_else(at_limit, 0.0, err_z)
+    # Horizontal: tracking anti-windup towards what the limited thrust actually produces (PX4, Rundqwist).
+    acc_xy_produced = thr[0:2] * (GRAVITY_MPS2 / p["hover"])
+    acc_xy = acc_sp[0:2]
+    produced_sq = acc_xy_produced[0] * acc_xy_produced[0] + acc_xy_produced[1] * acc_xy_produced[1]
+    limited = ca.if_else(acc_xy[0] * acc_xy[0] + acc_xy[1] * acc_xy[1] > produced_sq, acc_xy_produced, acc_xy)
+    err_xy = ca.if_else(vel_p[0] > 0.0, vel_err[0:2] - (2.0 / _safe(vel_p[0], 1e-300)) * (acc_xy - limited),
+                        vel_err[0:2])  # fmt: skip
+    err = ca.vertcat(err_xy, err_z)
+    err = ca.if_else(ca.fabs(err) <= quat.FLOAT_MAX, err, 0.0)
+    new_int = vel_int + vel_i * err * dt
+    new_int = ca.vertcat(new_int[0:2], ca.fmin(ca.fmax(new_int[2], -GRAVITY_MPS2), GRAVITY_MPS2))
+    vel_int_next = ca.if_else(landed > 0.5, vel_int, new_int)
+
+    use = ca.logic_and(measured, ca.logic_not(infinite_sp))
+    level = ca.vertcat(0.0, 0.0, -1.0)
+    q_sp = attitude_from_thrust(ca.if_else(use, thr, level), yaw_sp)
+    thrust = ca.if_else(use, ca.sqrt(thr[0] * thr[0] + thr[1] * thr[1] + thr[2] * thr[2]), p["hover"])
+    out = ca.vertcat(q_sp, thrust, yaw_sp, ca.logic_not(measured), infinite_sp)
+    x_next = ca.if_else(use, ca.vertcat(vel_int_next, vel, vel_dot, 1.0, vel_sp, acc_sp, thr), x)
+    return ca.Function(_step_function_name(), [u, x, pv], [out, x_next], ["u", "state", "p"], ["out", "state_next"])
+
+
+def step_function() -> ca.Function:
+    """The compiled position step (CasADi VM without a compiler)."""
+    return codegen.load_function(
+        _step_function_name(), build_step_function, sources=[__file__, quat.__file__], extra=repr(GRAVITY_MPS2)
+    )
 
 
 class PositionController:
@@ -92,6 +232,9 @@ class PositionController:
 
     def __init__(self, params: Mapping[str, float]) -> None:
         self.nonfinite_count = 0
+        self._fn = codegen.Bound(step_function())
+        self._u, self._state, self._p = self._fn.args
+        self._out, self._state_next = self._fn.res
         self.set_params(params)
         self.reset()
 
@@ -126,16 +269,35 @@ class PositionController:
         self.vel_p = np.array([p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"]])
         self.vel_i = np.array([p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"]])
         self.vel_d = np.array([p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"]])
+        self._up_max_default = p["MPC_Z_VEL_MAX_UP"]
+        self._p[:] = np.concatenate([
+            self.pos_p, self.vel_p, self.vel_i, self.vel_d,
+            [self.hover_thrust, self.thr_min, self.thr_max, self.tilt_max_rad, p["MPC_XY_VEL_MAX"],
+             p["MPC_Z_VEL_MAX_DN"], p["MPC_THR_XY_MARG"], p["MPC_VELD_LP"]],
+        ])  # fmt: skip
 
     def reset(self, yaw_rad: float = 0.0) -> None:
         """Forget integrators and filters (mode change); ``yaw_rad`` is held until a yaw setpoint comes."""
-        self.vel_int = np.zeros(3)
-        self._vel_prev: np.ndarray | None = None
-        self._vel_dot = np.zeros(3)
+        self._state[:] = 0.0
+        self._state[18] = -self.hover_thrust
         self._yaw_sp = float(yaw_rad) if math.isfinite(yaw_rad) else 0.0
-        self.vel_sp_ned_mps = np.zeros(3)
-        self.acc_sp_ned_mps2 = np.zeros(3)
-        self.thrust_sp_ned = np.array([0.0, 0.0, -self.hover_thrust])
+
+    # Last step's internals (NED; thrust normalised), for logs and tests.
+    @property
+    def vel_int(self) -> np.ndarray:
+        return self._state[0:3].copy()
+
+    @property
+    def vel_sp_ned_mps(self) -> np.ndarray:
+        return self._state[10:13].copy()
+
+    @property
+    def acc_sp_ned_mps2(self) -> np.ndarray:
+        return self._state[13:16].copy()
+
+    @property
+    def thrust_sp_ned(self) -> np.ndarray:
+        return self._state[16:19].copy()
 
     def update(
         self,
@@ -152,96 +314,30 @@ class PositionController:
         in ``vel_sp_ned_mps`` = no feed-forward, NaN yaw = keep the last yaw setpoint. ``vel_max_up_mps``
         overrides MPC_Z_VEL_MAX_UP for this call (takeoff climbs at MPC_TKO_SPEED). ``landed`` freezes the
         integrators. A non-finite measurement gives level at hover thrust and is counted."""
-        pos_sp = _as_vec3(pos_sp_ned_m, "pos_sp_ned_m")
-        vel_ff = _as_vec3(vel_sp_ned_mps, "vel_sp_ned_mps")
-        pos = _as_vec3(pos_ned_m, "pos_ned_m")
-        vel = _as_vec3(vel_ned_mps, "vel_ned_mps")
-        if np.any(np.isinf(pos_sp)) or np.any(np.isinf(vel_ff)):
+        up_max = self._up_max_default if vel_max_up_mps is None else float(vel_max_up_mps)
+        yaw_in = math.nan if yaw_sp_rad is None else quat.number(yaw_sp_rad)
+        tail = (yaw_in, self._yaw_sp, quat.number(dt_s), 1.0 if landed else 0.0, up_max)
+        u = self._u
+        vectors = (pos_sp_ned_m, vel_sp_ned_mps, pos_ned_m, vel_ned_mps)
+        if _plain3(pos_sp_ned_m) and _plain3(vel_sp_ned_mps) and _plain3(pos_ned_m) and _plain3(vel_ned_mps):
+            np.concatenate((*vectors, tail), out=u)
+        else:  # anything array-like with 3 numbers; the error names the field otherwise
+            names = ("pos_sp_ned_m", "vel_sp_ned_mps", "pos_ned_m", "vel_ned_mps")
+            u[:] = [c for v, name in zip(vectors, names, strict=True) for c in _floats3(v, name)] + list(tail)
+        self._fn.eval()
+        out = self._out
+        if out[7] > 0.5:
             raise ValueError("pos_sp_ned_m / vel_sp_ned_mps: infinite components (use NaN for 'not set')")
-        if yaw_sp_rad is not None and math.isfinite(yaw_sp_rad):
-            self._yaw_sp = float(yaw_sp_rad)
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and math.isfinite(dt_s) and dt_s > 0.0):
+        if out[6] > 0.5:
             self.nonfinite_count += 1
-            return PositionOutput(attitude_from_thrust(np.array([0.0, 0.0, -1.0]), self._yaw_sp), self.hover_thrust)
-
-        up_max = self.params["MPC_Z_VEL_MAX_UP"] if vel_max_up_mps is None else float(vel_max_up_mps)
-        vel_sp = self._velocity_setpoint(pos_sp, vel_ff, pos, up_max)
-        self.vel_sp_ned_mps = vel_sp
-
-        # Velocity derivative on the measurement, low-passed (PX4 MPC_VELD_LP).
-        if self._vel_prev is not None:
-            alpha = dt_s / (dt_s + 1.0 / (2.0 * math.pi * self.params["MPC_VELD_LP"]))
-            self._vel_dot += alpha * ((vel - self._vel_prev) / dt_s - self._vel_dot)
-        self._vel_prev = vel.copy()
-
-        vel_err = vel_sp - vel
-        acc_sp = self.vel_p * vel_err + self.vel_int - self.vel_d * self._vel_dot
-        self.acc_sp_ned_mps2 = acc_sp
-        thr = self._thrust_from_acceleration(acc_sp)
-        if not landed:
-            self._integrate(vel_err, acc_sp, thr, dt_s)
-        self.thrust_sp_ned = thr
-        return PositionOutput(attitude_from_thrust(thr, self._yaw_sp), float(np.linalg.norm(thr)))
-
-    def _velocity_setpoint(self, pos_sp: np.ndarray, vel_ff: np.ndarray, pos: np.ndarray, up_max: float) -> np.ndarray:
-        vel_from_pos = np.where(np.isnan(pos_sp), 0.0, self.pos_p * (pos_sp - pos))
-        ff = np.where(np.isnan(vel_ff), 0.0, vel_ff)
-        # Horizontal limit favours the part that closes the position error over the feed-forward (PX4).
-        xy_max = self.params["MPC_XY_VEL_MAX"]
-        p_xy, ff_xy = vel_from_pos[:2], ff[:2]
-        p_norm = float(np.linalg.norm(p_xy))
-        if p_norm >= xy_max:
-            vel_xy = p_xy / p_norm * xy_max
-        else:
-            # Largest s in [0, 1] with |p + s ff| <= xy_max.
-            a = float(ff_xy @ ff_xy)
-            s = 1.0
-            if a > 0.0 and float(np.linalg.norm(p_xy + ff_xy)) > xy_max:
-                b = float(p_xy @ ff_xy)
-                c = p_norm**2 - xy_max**2
-                s = (-b + math.sqrt(max(b * b - a * c, 0.0))) / a
-            vel_xy = p_xy + s * ff_xy
-        vel_z = float(np.clip(vel_from_pos[2] + ff[2], -up_max, self.params["MPC_Z_VEL_MAX_DN"]))
-        return np.array([vel_xy[0], vel_xy[1], vel_z])
-
-    def _thrust_from_acceleration(self, acc_sp: np.ndarray) -> np.ndarray:
-        """Acceleration setpoint (NED) -> thrust vector (NED, normalised), tilt and thrust limited."""
-        body_z = np.array([-acc_sp[0], -acc_sp[1], GRAVITY_MPS2 - acc_sp[2]])
-        n = float(np.linalg.norm(body_z))
-        body_z = np.array([0.0, 0.0, 1.0]) if n < 1e-9 else body_z / n
-        body_z = limit_tilt(body_z, self.tilt_max_rad)
-        # Vertical thrust that gives acc_sp[2] under the linear thrust map, projected on the tilted axis.
-        thrust_z = acc_sp[2] * (self.hover_thrust / GRAVITY_MPS2) - self.hover_thrust
-        collective = min(thrust_z / max(body_z[2], 1e-3), -self.thr_min)
-        thr = body_z * collective
-        # Vertical priority with a horizontal margin (MPC_THR_XY_MARG), then horizontal gets what is left.
-        xy_norm = float(np.linalg.norm(thr[:2]))
-        margin = min(xy_norm, self.params["MPC_THR_XY_MARG"])
-        thr[2] = max(thr[2], -math.sqrt(max(self.thr_max**2 - margin**2, 0.0)))
-        xy_max = math.sqrt(max(self.thr_max**2 - thr[2] ** 2, 0.0))
-        if xy_norm > xy_max:
-            thr[:2] *= xy_max / xy_norm
-        return thr
-
-    def _integrate(self, vel_err: np.ndarray, acc_sp: np.ndarray, thr: np.ndarray, dt_s: float) -> None:
-        err = vel_err.copy()
-        # Vertical: stop integrating into the thrust limit that is already hit.
-        if (thr[2] >= -self.thr_min and err[2] >= 0.0) or (thr[2] <= -self.thr_max and err[2] <= 0.0):
-            err[2] = 0.0
-        # Horizontal: tracking anti-windup towards what the limited thrust actually produces (PX4, Rundqwist).
-        acc_xy_produced = thr[:2] * (GRAVITY_MPS2 / self.hover_thrust)
-        acc_xy = acc_sp[:2]
-        limited = acc_xy_produced if acc_xy @ acc_xy > acc_xy_produced @ acc_xy_produced else acc_xy
-        if self.vel_p[0] > 0.0:
-            err[:2] -= (2.0 / self.vel_p[0]) * (acc_xy - limited)
-        err = np.where(np.isfinite(err), err, 0.0)
-        self.vel_int += self.vel_i * err * dt_s
-        self.vel_int[2] = float(np.clip(self.vel_int[2], -GRAVITY_MPS2, GRAVITY_MPS2))
+        self._yaw_sp = float(out[5])
+        self._state[:] = self._state_next
+        return PositionOutput(out[0:4].copy(), float(out[4]))
 
 
 def hold_setpoint(hold_pos_ned_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Hold: position control on all axes, no feed-forward."""
-    return _as_vec3(hold_pos_ned_m, "hold_pos_ned_m"), np.full(3, np.nan)
+    return _as_vec3(hold_pos_ned_m, "hold_pos_ned_m"), _NAN3.copy()
 
 
 def land_setpoint(hold_pos_ned_m: np.ndarray, params: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -259,4 +355,4 @@ def takeoff_setpoint(target_pos_ned_m: np.ndarray, params: Mapping[str, float]) 
     """
     target = _as_vec3(target_pos_ned_m, "target_pos_ned_m")
     speed = merged_params(POSITION_DEFAULTS, params)["MPC_TKO_SPEED"]
-    return target, np.full(3, np.nan), speed
+    return target, _NAN3.copy(), speed

@@ -12,6 +12,7 @@ If ``rotors`` is omitted a quad X of ``arm_length_m`` in PX4 motor order is gene
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -33,9 +34,24 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+MAX_ROTOR_DISTANCE_M = 10.0  # as arm_length_m: no multirotor is larger
+MIN_HOVER_THRUST_NORM = 0.05  # thrust-to-weight above 20 is no airframe
+MAX_TORQUE_THRUST_RATIO_M = 1.0
+MIN_MOTOR_TAU_S = 0.001
+MIN_GYRATION_M = 0.001
+MAX_BODY_DRAG = 100.0  # N/(m/s) linear, N/(m/s)^2 quadratic: the shipped airframes are below 0.5
+
+
 class Rotor(_Strict):
     position_frd_m: Vec3
     spin: int = Field(description="+1: CCW seen from above, yaw torque +k_m w^2 about body z; -1: CW")
+
+    @field_validator("position_frd_m")
+    @classmethod
+    def _within_reach(cls, v: Vec3) -> Vec3:
+        if math.hypot(*v) > MAX_ROTOR_DISTANCE_M:
+            raise ValueError(f"must be within {MAX_ROTOR_DISTANCE_M:g} m of the centre of mass")
+        return v
 
     @field_validator("spin", mode="before")
     @classmethod
@@ -65,12 +81,12 @@ class Airframe(_Strict):
     thrust_coeff_n_per_radps2: float = Field(gt=0.0, description="k_f: rotor thrust = k_f omega^2")
     torque_coeff_nm_per_radps2: float = Field(ge=0.0, description="k_m: reaction torque = k_m omega^2")
     motor_tau_s: float = Field(gt=0.0, le=1.0, description="first-order motor (rotor speed) time constant")
-    rotor_speed_max_radps: float = Field(gt=0.0)
+    rotor_speed_max_radps: float = Field(gt=0.0, le=1e4, description="10^4 rad/s is ~95,000 rpm")
     rotor_speed_min_radps: float = Field(ge=0.0, description="idle speed of a running motor")
     drag_lin_n_per_mps: Vec3 = Field(description="body drag linear in airspeed, per body FRD axis")
     drag_quad_n_per_mps2: Vec3 = Field(description="body drag quadratic in airspeed, per body FRD axis")
     rotor_drag_coeff: float = Field(
-        ge=0.0, description="rotor (induced) drag per rotor in the rotor plane: N per (rad/s * m/s)"
+        ge=0.0, le=0.01, description="rotor (induced) drag per rotor in the rotor plane: N per (rad/s * m/s)"
     )
 
     @model_validator(mode="before")
@@ -96,6 +112,20 @@ class Airframe(_Strict):
 
     @field_validator("drag_lin_n_per_mps", "drag_quad_n_per_mps2")
     @classmethod
+    def _drag_plausible(cls, v: Vec3) -> Vec3:
+        if max(v) > MAX_BODY_DRAG:  # beyond any airframe, and stiff enough to make the physics diverge
+            raise ValueError(f"components must be <= {MAX_BODY_DRAG:g}")
+        return v
+
+    @field_validator("motor_tau_s")
+    @classmethod
+    def _motor_integrable(cls, v: float) -> float:
+        if v < MIN_MOTOR_TAU_S:  # the 500 Hz physics (RK4) would diverge; real motors are 10..100 ms
+            raise ValueError(f"must be at least {MIN_MOTOR_TAU_S} s")
+        return v
+
+    @field_validator("drag_lin_n_per_mps", "drag_quad_n_per_mps2")
+    @classmethod
     def _drag_non_negative(cls, v: Vec3) -> Vec3:
         if any(c < 0.0 for c in v):
             raise ValueError("components must be >= 0")
@@ -103,12 +133,28 @@ class Airframe(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> Airframe:
+        gyration_m = [math.sqrt(i / self.mass_kg) for i in self.inertia_kgm2]
+        if not (min(gyration_m) >= MIN_GYRATION_M and max(gyration_m) <= MAX_ROTOR_DISTANCE_M):
+            raise ValueError(
+                f"inertia_kgm2: radii of gyration sqrt(I / m) must lie in {MIN_GYRATION_M * 1000:g} mm .. "
+                f"{MAX_ROTOR_DISTANCE_M:g} m for {self.mass_kg} kg"
+            )
         if self.rotor_speed_min_radps >= self.rotor_speed_max_radps:
             raise ValueError("rotor_speed_min_radps: must be below rotor_speed_max_radps")
         if self.hover_thrust_norm >= 0.95:
             raise ValueError(
                 f"thrust_coeff_n_per_radps2: max thrust {self.max_thrust_n:.2f} N cannot lift "
                 f"{self.mass_kg} kg with margin (hover thrust {self.hover_thrust_norm:.2f} of max)"
+            )
+        if not self.hover_thrust_norm >= MIN_HOVER_THRUST_NORM:
+            raise ValueError(
+                f"thrust_coeff_n_per_radps2: max thrust {self.max_thrust_n:.3g} N is over "
+                f"{1 / MIN_HOVER_THRUST_NORM:g} times the weight of {self.mass_kg} kg: not a multirotor"
+            )
+        if self.torque_coeff_nm_per_radps2 > MAX_TORQUE_THRUST_RATIO_M * self.thrust_coeff_n_per_radps2:
+            raise ValueError(
+                f"torque_coeff_nm_per_radps2: k_m / k_f above {MAX_TORQUE_THRUST_RATIO_M:g} m is not a propeller "
+                "(typically 0.01..0.05 m)"
             )
         idle_n = len(self.rotors) * self.thrust_coeff_n_per_radps2 * self.rotor_speed_min_radps**2
         if idle_n >= self.mass_kg * GRAVITY_MPS2:
@@ -207,7 +253,7 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
         raise AirframeError(
             f"{path}: no such airframe file (packaged airframes: {', '.join(available_airframes())})"
         ) from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: undecodable text, a NUL in the name
         raise AirframeError(f"{path}: cannot read: {exc}") from None
     try:
         data = yaml.safe_load(text)

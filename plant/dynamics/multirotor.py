@@ -7,9 +7,8 @@ The continuous dynamics are written once in CasADi SX; one ``casadi.Function`` p
 10 ms block (motor command and wind held) including the ground contact, so a ``step()`` costs one native call.
 Other durations run as single substeps, the last one shortened to fit (the substep length is an input).
 The function takes the airframe as a parameter vector, so its C code depends only on the rotor count and the
-block length: it is compiled once with the system C compiler into a user cache directory and loaded with
-``casadi.external``; without a compiler the same Function runs in CasADi's virtual machine (slower, same
-numbers). ``MPCFLIGHT_NO_CODEGEN=1`` forces the fallback, ``MPCFLIGHT_CACHE_DIR`` moves the cache.
+block length: ``plant.codegen`` compiles it once with the system C compiler into a user cache directory and
+loads it; without a compiler the same Function runs in CasADi's virtual machine (slower, same numbers).
 
 Ground model (simple, honest): while the centre of mass is on the plane a normal force cancels any net
 downward force (the vehicle lifts off only when thrust exceeds weight), Coulomb friction (smoothed near zero
@@ -19,25 +18,18 @@ they carry. Reaching the plane from above zeroes the vertical velocity and recor
 
 from __future__ import annotations
 
-import hashlib
-import logging
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from flightcore.frames import wxyz_from_euler_zyx
+from plant import codegen
+from plant.codegen import is_compiled  # noqa: F401  (re-exported: tests, bench)
 from plant.dynamics.airframe import GRAVITY_MPS2, Airframe
 from plant.dynamics.wind import WindModel
-
-log = logging.getLogger(__name__)
 
 BLOCK_S = 0.01  # the autopilot's period: one native call per block
 MAX_PHYSICS_DT_S = 1.0 / 500.0
@@ -256,71 +248,15 @@ def build_step_function(n_rotors: int, n_substeps: int) -> ca.Function:
     return ca.Function(name, [x, u, wind, p], [xs, aux], ["x", "u", "wind_ned", "p"], ["x_next", "aux"])
 
 
-def _cache_dir() -> Path:
-    env = os.environ.get("MPCFLIGHT_CACHE_DIR")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "mpcflight"
-
-
-def _code_key(n_rotors: int, n_substeps: int) -> str:
-    """Cache key: everything the generated code depends on (this file, CasADi, the function's shape)."""
-    digest = hashlib.sha256(Path(__file__).read_bytes())
-    digest.update(f"{ca.__version__}|{GRAVITY_MPS2!r}|{n_rotors}|{n_substeps}".encode())
-    return digest.hexdigest()[:16]
-
-
-def _compiled_library(n_rotors: int, n_substeps: int) -> Path | None:
-    """Path of the compiled step function, generating and compiling it on first use; None if impossible."""
-    if os.environ.get("MPCFLIGHT_NO_CODEGEN"):
-        return None
-    name = _function_name(n_rotors, n_substeps)
-    so_path = _cache_dir() / f"{name}_{_code_key(n_rotors, n_substeps)}.so"
-    if so_path.exists():
-        return so_path
-    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    if compiler is None:
-        return None
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            c_name = f"{name}.c"
-            cg = ca.CodeGenerator(c_name, {"with_header": False})
-            cg.add(build_step_function(n_rotors, n_substeps))
-            cg.generate(tmp + os.sep)
-            tmp_so = Path(tmp) / "out.so"
-            cmd = [compiler, "-O1", "-ffp-contract=off", "-fPIC", "-shared", "-o", str(tmp_so), c_name, "-lm"]
-            subprocess.run(cmd, cwd=tmp, check=True, capture_output=True, timeout=300)
-            so_path.parent.mkdir(parents=True, exist_ok=True)
-            part = so_path.parent / f".{so_path.name}.{os.getpid()}"
-            shutil.copyfile(tmp_so, part)
-            os.replace(part, so_path)  # atomic: a concurrent process never loads a half-written file
-    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
-        log.warning("physics code generation failed, using the CasADi virtual machine: %s", exc)
-        return None
-    return so_path
-
-
-_FUNCTIONS: dict[tuple[int, int, bool], ca.Function] = {}
-
-
 def step_function(n_rotors: int, n_substeps: int, compiled: bool = True) -> ca.Function:
     """The (per-process cached) step function: native code when possible, else CasADi's VM."""
-    key = (n_rotors, n_substeps, compiled)
-    if key not in _FUNCTIONS:
-        fun = None
-        library = _compiled_library(n_rotors, n_substeps) if compiled else None
-        if library is not None:
-            try:
-                fun = ca.external(_function_name(n_rotors, n_substeps), str(library))
-            except RuntimeError as exc:
-                log.warning("cannot load %s, using the CasADi virtual machine: %s", library, exc)
-        _FUNCTIONS[key] = fun if fun is not None else build_step_function(n_rotors, n_substeps)
-    return _FUNCTIONS[key]
-
-
-def is_compiled(fun: ca.Function) -> bool:
-    return fun.class_name() != "SXFunction"
+    return codegen.load_function(
+        _function_name(n_rotors, n_substeps),
+        lambda: build_step_function(n_rotors, n_substeps),
+        sources=[__file__],
+        extra=f"{GRAVITY_MPS2!r}|{n_rotors}|{n_substeps}",
+        compiled=compiled,
+    )
 
 
 def _vec(value: object, size: int, name: str) -> np.ndarray:
@@ -358,7 +294,7 @@ class Multirotor:
         self._wind = np.zeros(3)
         self._aux = np.zeros(self._n + 7)
         self._compiled = compiled
-        self._evals: dict[int, tuple[object, Callable[[], None]]] = {}
+        self._evals: dict[int, codegen.Bound] = {}
         self._eval_block: Callable[[], None] | None = None  # bound on the first full block
         self._time_ns = 0  # integer: a long run's clock never drifts off the autopilot's microseconds
         self._last_touchdown_mps = 0.0
@@ -504,13 +440,10 @@ class Multirotor:
         """
         if n_substeps not in self._evals:
             fun = step_function(self._n, n_substeps, self._compiled and n_substeps > 0)
-            buf, ev = fun.buffer()
-            for i, arr in enumerate((self._x, self._u, self._wind, self._params)):
-                buf.set_arg(i, memoryview(arr))
-            buf.set_res(0, memoryview(self._x_out))
-            buf.set_res(1, memoryview(self._aux))
-            self._evals[n_substeps] = (buf, ev)  # the buffer must outlive its evaluator
-        return self._evals[n_substeps][1]
+            self._evals[n_substeps] = codegen.Bound(
+                fun, [self._x, self._u, self._wind, self._params], [self._x_out, self._aux]
+            )
+        return self._evals[n_substeps].eval
 
     def _wind_at(self, t_s: float) -> np.ndarray:
         return self.wind.velocity_ned_mps(t_s) if self.wind is not None else np.zeros(3)

@@ -36,6 +36,9 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+MAX_GUST_CORRELATION_S = 1000.0
+
+
 class DrydenConfig(_Strict):
     sigma_uvw_mps: Vec3 = Field(description="turbulence intensity: longitudinal, lateral, vertical (m/s)")
     length_uvw_m: Vec3 = Field(description="turbulence length scales L_u, L_v, L_w (m)")
@@ -54,6 +57,18 @@ class DrydenConfig(_Strict):
         if min(v) <= 0.0:
             raise ValueError("components must be > 0")
         return v
+
+    @model_validator(mode="after")
+    def _filterable(self) -> DrydenConfig:
+        # The gust filters' poles sit at exp(-dt V / L): past this correlation time they round to 1 and the
+        # discrete filter is singular. MIL-HDBK-1797 scales (L <= ~300 m below 1000 ft) at 5 m/s give ~60 s.
+        tau_s = max(self.length_uvw_m) / self.airspeed_mps
+        if not tau_s <= MAX_GUST_CORRELATION_S:
+            raise ValueError(
+                f"length_uvw_m / airspeed_mps: correlation time L/V = {tau_s:.3g} s exceeds "
+                f"{MAX_GUST_CORRELATION_S:g} s"
+            )
+        return self
 
     @classmethod
     def low_altitude(

@@ -1,9 +1,18 @@
-"""Telemetry messages built from what the emulated autopilot knows (its sensors), never from ground truth."""
+"""Telemetry messages built from what the emulated autopilot knows (its sensors), never from ground truth.
+
+A plant streams a few hundred messages per simulated second, so framing is on the hot path: the messages built
+here are pymavlink's own classes with a faster MAVLink 2 framing (``_fast_pack``: the same bytes, one struct
+call and one CRC call instead of pymavlink's header object, bytearray growth and CRC object). Signed links,
+MAVLink 1 and a missing ``fastcrc`` use pymavlink's framing unchanged. Euler angles are computed once per
+attitude sample, not once per message.
+"""
 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -74,6 +83,58 @@ class TelemetrySnapshot:
     home: HomeLocation = field(default_factory=HomeLocation)
     unix_epoch_us: int = 0
     cpu_load: float = 0.0
+    _euler_key: tuple[float, ...] = field(default=(), init=False, repr=False, compare=False)
+    _euler: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0), init=False, repr=False, compare=False)
+
+    def euler_zyx_rad(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw of ``q_frd_ned``, recomputed only when the attitude changed."""
+        key = tuple(self.q_frd_ned.tolist()) if isinstance(self.q_frd_ned, np.ndarray) else tuple(self.q_frd_ned)
+        if key != self._euler_key:
+            self._euler_key = key
+            self._euler = tuple(euler_zyx_from_wxyz(self.q_frd_ned).tolist())
+        return self._euler
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def _fast_pack(self: mavlink.MAVLink_message, mav: mavlink.MAVLink, crc_extra: int, payload: bytes,
+               force_mavlink1: bool = False) -> bytes:  # fmt: skip
+    """MAVLink_message._pack for unsigned MAVLink 2 (the bytes pymavlink produces, tested against it)."""
+    if force_mavlink1 or mav.signing.sign_outgoing or mavlink.mcrf4xx is None:
+        return mavlink.MAVLink_message._pack(self, mav, crc_extra, payload, force_mavlink1=force_mavlink1)
+    body = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 drops trailing zeros, keeps at least one byte
+    msg_id = self._header.msgId
+    frame = _HEADER_V2.pack(253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
+                            msg_id >> 16) + body  # fmt: skip
+    crc = mavlink.mcrf4xx(frame[1:] + bytes((crc_extra,)))
+    frame += _CRC.pack(crc)
+    self._payload, self._crc, self._msgbuf = body, crc, bytearray(frame)
+    return frame
+
+
+def _fast(cls: type) -> Any:
+    """``cls`` (a pymavlink message class) with the fast framing."""
+    return type(cls.__name__, (cls,), {"_pack": _fast_pack})
+
+
+_Heartbeat = _fast(mavlink.MAVLink_heartbeat_message)
+_Attitude = _fast(mavlink.MAVLink_attitude_message)
+_AttitudeQuaternion = _fast(mavlink.MAVLink_attitude_quaternion_message)
+_LocalPositionNed = _fast(mavlink.MAVLink_local_position_ned_message)
+_HighresImu = _fast(mavlink.MAVLink_highres_imu_message)
+_GlobalPositionInt = _fast(mavlink.MAVLink_global_position_int_message)
+_GpsRawInt = _fast(mavlink.MAVLink_gps_raw_int_message)
+_SysStatus = _fast(mavlink.MAVLink_sys_status_message)
+_ExtendedSysState = _fast(mavlink.MAVLink_extended_sys_state_message)
+_BatteryStatus = _fast(mavlink.MAVLink_battery_status_message)
+_HomePosition = _fast(mavlink.MAVLink_home_position_message)
+_SystemTime = _fast(mavlink.MAVLink_system_time_message)
+_Timesync = _fast(mavlink.MAVLink_timesync_message)
+_Altitude = _fast(mavlink.MAVLink_altitude_message)
+_VfrHud = _fast(mavlink.MAVLink_vfr_hud_message)
+_AttitudeTarget = _fast(mavlink.MAVLink_attitude_target_message)
 
 
 def heartbeat(mav: mavlink.MAVLink, s: TelemetrySnapshot) -> mavlink.MAVLink_message:
@@ -81,96 +142,96 @@ def heartbeat(mav: mavlink.MAVLink, s: TelemetrySnapshot) -> mavlink.MAVLink_mes
     if s.armed:
         base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-    return mav.heartbeat_encode(
-        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, s.custom_mode, s.system_status, 3
-    )
+    return _Heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, s.custom_mode, s.system_status, 3)
 
 
 def build(mav: mavlink.MAVLink, msg_id: int, s: TelemetrySnapshot) -> mavlink.MAVLink_message | None:
-    """One telemetry message, or None for ids this autopilot does not stream."""
+    """One telemetry message, or None for ids this autopilot does not stream (``mav`` is the link's)."""
     t_ms = s.time_us // 1000
     if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-        roll, pitch, yaw = euler_zyx_from_wxyz(s.q_frd_ned)
+        roll, pitch, yaw = s.euler_zyx_rad()
         w = s.omega_frd_radps
-        return mav.attitude_encode(s.att_time_us // 1000, roll, pitch, yaw, w[0], w[1], w[2])
+        return _Attitude(s.att_time_us // 1000, roll, pitch, yaw, w[0], w[1], w[2])
     if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
         q, w = s.q_frd_ned, s.omega_frd_radps
-        return mav.attitude_quaternion_encode(
-            s.att_time_us // 1000, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0]
-        )
+        return _AttitudeQuaternion(s.att_time_us // 1000, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0] * 4)
     if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
         p, v = s.pos_ned_m, s.vel_ned_mps
-        return mav.local_position_ned_encode(s.pos_time_us // 1000, p[0], p[1], p[2], v[0], v[1], v[2])
+        return _LocalPositionNed(s.pos_time_us // 1000, p[0], p[1], p[2], v[0], v[1], v[2])
     if msg_id == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
         a, g = s.acc_frd_mps2, s.gyro_frd_radps
-        alt = s.home.alt_amsl_m - s.pos_ned_m[2]
+        alt = s.home.alt_amsl_m - _floats(s.pos_ned_m)[2]
         pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-        return mav.highres_imu_encode(
+        return _HighresImu(
             s.imu_time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.21, 0.0, 0.42,
             pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0,
         )  # fmt: skip
     if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-        lat, lon, alt = s.home.ned_to_global(s.pos_ned_m)
-        v = s.vel_ned_mps
-        _, _, yaw = euler_zyx_from_wxyz(s.q_frd_ned)
+        p, v = _floats(s.pos_ned_m), _floats(s.vel_ned_mps)
+        lat, lon, alt = s.home.ned_to_global(p)
+        yaw = s.euler_zyx_rad()[2]
         hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
-        return mav.global_position_int_encode(
-            t_ms, lat, lon, alt, round(-s.pos_ned_m[2] * 1e3),
+        return _GlobalPositionInt(
+            t_ms, lat, lon, alt, round(-p[2] * 1e3),
             _cms(v[0]), _cms(v[1]), _cms(v[2]), hdg,
         )  # fmt: skip
     if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
-        lat, lon, alt = s.home.ned_to_global(s.pos_ned_m)
-        speed = float(np.hypot(s.vel_ned_mps[0], s.vel_ned_mps[1]))
-        cog = int(math.degrees(math.atan2(s.vel_ned_mps[1], s.vel_ned_mps[0])) % 360.0 * 100) % 36000
-        return mav.gps_raw_int_encode(
+        v = _floats(s.vel_ned_mps)
+        lat, lon, alt = s.home.ned_to_global(_floats(s.pos_ned_m))
+        speed = math.hypot(v[0], v[1])
+        cog = int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000
+        return _GpsRawInt(
             s.time_us, mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 70, 90, int(speed * 100), cog, 12,
             alt, 500, 800, 200, 0, 0,
         )  # fmt: skip
     if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
         health = SENSOR_BITS if s.sensors_healthy else SENSOR_BITS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        return mav.sys_status_encode(
+        return _SysStatus(
             SENSOR_BITS, SENSOR_BITS, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
             -1, s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
         )  # fmt: skip
     if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-        return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state)
+        return _ExtendedSysState(mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state)
     if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
         cell_mv = int(s.battery_voltage_v * 1000 / 4)
         voltages = [cell_mv] * 4 + [65535] * 6
-        return mav.battery_status_encode(
+        return _BatteryStatus(
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, voltages, -1, -1, -1,
             s.battery_remaining_pct, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
         )  # fmt: skip
     if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
         h = s.home
-        return mav.home_position_encode(
+        return _HomePosition(
             round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_amsl_m * 1e3),
             0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.time_us,
         )  # fmt: skip
     if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
-        return mav.system_time_encode(s.unix_epoch_us + s.time_us, t_ms)
+        return _SystemTime(s.unix_epoch_us + s.time_us, t_ms)
     if msg_id == mavlink.MAVLINK_MSG_ID_TIMESYNC:
-        return mav.timesync_encode(0, s.time_us * 1000)
+        return _Timesync(0, s.time_us * 1000)
     if msg_id == mavlink.MAVLINK_MSG_ID_ALTITUDE:
-        alt_rel = -float(s.pos_ned_m[2])
-        return mav.altitude_encode(
-            s.time_us, alt_rel, s.home.alt_amsl_m + alt_rel, alt_rel, alt_rel, float("nan"), float("nan")
-        )
+        alt_rel = -_floats(s.pos_ned_m)[2]
+        return _Altitude(s.time_us, alt_rel, s.home.alt_amsl_m + alt_rel, alt_rel, alt_rel, float("nan"), float("nan"))
     if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
-        _, _, yaw = euler_zyx_from_wxyz(s.q_frd_ned)
-        speed = float(np.hypot(s.vel_ned_mps[0], s.vel_ned_mps[1]))
-        return mav.vfr_hud_encode(
-            speed, speed, int(math.degrees(yaw) % 360.0), int(s.thrust_sp_norm * 100),
-            s.home.alt_amsl_m - s.pos_ned_m[2], -s.vel_ned_mps[2],
+        yaw = s.euler_zyx_rad()[2]
+        p, v = _floats(s.pos_ned_m), _floats(s.vel_ned_mps)
+        speed = math.hypot(v[0], v[1])
+        return _VfrHud(
+            speed, speed, int(math.degrees(yaw) % 360.0), int(s.thrust_sp_norm * 100), s.home.alt_amsl_m - p[2], -v[2],
         )  # fmt: skip
     if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET:
         q = s.q_sp_frd_ned
-        return mav.attitude_target_encode(t_ms, 0b00000111, list(q), 0.0, 0.0, 0.0, s.thrust_sp_norm)
+        return _AttitudeTarget(t_ms, 0b00000111, list(q), 0.0, 0.0, 0.0, s.thrust_sp_norm)
     return None
 
 
+def _floats(x: Any) -> list[float]:
+    """Python floats (numpy scalars make ``round`` and ``math`` ten times slower)."""
+    return x.tolist() if isinstance(x, np.ndarray) else [float(c) for c in x]
+
+
 def _cms(v_mps: float) -> int:
-    return int(np.clip(round(v_mps * 100.0), -32768, 32767))
+    return int(min(max(round(v_mps * 100.0), -32768), 32767))
 
 
 AUTOPILOT_CAPABILITIES = (

@@ -13,9 +13,13 @@ Sensors (names used by ``SensorSuite.latest``):
 Sampling: sensor k samples at t0 + k / rate_hz (t0 = first update), whatever the caller's update period; a
 sample due between two updates uses the truth interpolated between them (linear, quaternion nlerp), so a
 250 Hz IMU fed by 10 ms physics blocks still has 250 Hz stamps. A sample becomes available at
-t_sample + latency_s. Each sensor draws from its own numpy Generator seeded by (seed, sensor index), and draws
-the same numbers whether or not a sample is dropped, so a run is reproducible and changing one sensor's
-dropout leaves every other draw alone.
+t_sample + latency_s. Each sensor draws from its own numpy Generators, seeded by (seed, sensor index): one for
+its noise, one for its dropout decisions, each drawn in blocks (a seed gives the same numbers whatever the block
+length), and it draws the same numbers whether or not a sample is dropped, so a run is reproducible and changing
+one sensor's dropout leaves every other draw alone.
+
+The per-sample path works on Python floats (a 3-vector numpy operation costs about as much as the whole
+sample); only the delivered values become arrays.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -147,119 +151,118 @@ class SensorsConfig(_Strict):
     noise_scale: float = Field(default=1.0, ge=0.0, le=100.0, description="multiplies every noise std")
 
 
-@dataclass(frozen=True)
-class Sample:
+class Sample(NamedTuple):
     t_sample_s: float
     t_available_s: float
     values: dict[str, np.ndarray]
     seq: int  # index of the sample slot (dropped samples leave gaps)
 
 
-@dataclass(frozen=True)
-class _Truth:
-    pos_ned_m: np.ndarray
-    vel_ned_mps: np.ndarray
-    q_frd_ned: np.ndarray
-    omega_frd_radps: np.ndarray
-    specific_force_frd_mps2: np.ndarray
+_F64 = np.dtype(np.float64)
+
+
+def _truth_floats(raw: Any, n: int, name: str) -> list[float]:
+    if type(raw) is np.ndarray and raw.dtype is _F64 and raw.shape == (n,):
+        v = raw.tolist()
+    else:
+        arr = np.array(raw, dtype=float).reshape(-1)
+        v = arr.tolist() if arr.shape == (n,) else []
+    isf = math.isfinite
+    if len(v) != n or not (isf(v[0]) and isf(v[1]) and isf(v[2]) and (n == 3 or isf(v[3]))):
+        raise ValueError(f"sensors: truth {name} needs {n} finite values, got {np.ravel(raw).tolist()}")
+    return v
+
+
+class _Truth(NamedTuple):
+    """The truth at one update as float lists (q normalised)."""
+
+    pos_ned_m: list[float]
+    vel_ned_mps: list[float]
+    q_frd_ned: list[float]
+    omega_frd_radps: list[float]
+    specific_force_frd_mps2: list[float]
 
     @staticmethod
     def of(truth: Any, specific_force_frd_mps2: np.ndarray) -> _Truth:
-        fields = {
-            "pos_ned_m": (truth.pos_ned_m, 3),
-            "vel_ned_mps": (truth.vel_ned_mps, 3),
-            "q_frd_ned": (truth.q_frd_ned, 4),
-            "omega_frd_radps": (truth.omega_frd_radps, 3),
-            "specific_force_frd_mps2": (specific_force_frd_mps2, 3),
-        }
-        out = {}
-        for name, (raw, n) in fields.items():
-            v = np.array(raw, dtype=float).reshape(-1)
-            if v.shape != (n,) or not np.isfinite(v).all():
-                raise ValueError(f"sensors: truth {name} needs {n} finite values, got {v.tolist()}")
-            out[name] = v
-        norm = np.linalg.norm(out["q_frd_ned"])
+        q = _truth_floats(truth.q_frd_ned, 4, "q_frd_ned")
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if norm < 0.5:
-            raise ValueError(f"sensors: truth q_frd_ned is not a rotation, got {out['q_frd_ned'].tolist()}")
-        out["q_frd_ned"] /= norm
-        return _Truth(**out)
+            raise ValueError(f"sensors: truth q_frd_ned is not a rotation, got {q}")
+        return _Truth(
+            _truth_floats(truth.pos_ned_m, 3, "pos_ned_m"),
+            _truth_floats(truth.vel_ned_mps, 3, "vel_ned_mps"),
+            [q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm],
+            _truth_floats(truth.omega_frd_radps, 3, "omega_frd_radps"),
+            _truth_floats(specific_force_frd_mps2, 3, "specific_force_frd_mps2"),
+        )
 
 
-class _At:
-    """The truth at fraction ``a`` between two updates, each field interpolated only if a sensor asks."""
-
-    __slots__ = ("_a", "_now", "_prev")
-
-    def __init__(self, prev: _Truth, now: _Truth, a: float) -> None:
-        self._prev, self._now, self._a = prev, now, a
-
-    def _mix(self, name: str) -> np.ndarray:
-        b = getattr(self._now, name)
-        if self._a >= 1.0:
-            return b
-        return b + (1.0 - self._a) * (getattr(self._prev, name) - b)
-
-    def pos_ned_m(self) -> np.ndarray:
-        return self._mix("pos_ned_m")
-
-    def vel_ned_mps(self) -> np.ndarray:
-        return self._mix("vel_ned_mps")
-
-    def omega_frd_radps(self) -> np.ndarray:
-        return self._mix("omega_frd_radps")
-
-    def specific_force_frd_mps2(self) -> np.ndarray:
-        return self._mix("specific_force_frd_mps2")
-
-    def q_frd_ned(self) -> np.ndarray:
-        """nlerp: over one physics block the rotation is small, so this is slerp to far below the noise."""
-        q1 = self._now.q_frd_ned
-        if self._a >= 1.0:
-            return q1
-        q0 = self._prev.q_frd_ned
-        if float(q0 @ q1) < 0.0:
-            q0 = -q0
-        q = q1 + (1.0 - self._a) * (q0 - q1)
-        return q / math.sqrt(float(q @ q))
+def _lerp3(b: list[float], p: list[float], w: float) -> list[float]:
+    """``b`` moved the fraction ``w`` back towards ``p`` (the truth between two updates; w = 0 is ``b``)."""
+    if w <= 0.0:
+        return b
+    return [b[0] + w * (p[0] - b[0]), b[1] + w * (p[1] - b[1]), b[2] + w * (p[2] - b[2])]
 
 
-# Hand-written quaternion pieces for the per-sample hot path: a scipy Rotation round trip costs ~0.1-0.2 ms
-# in scipy 1.17 and the suite takes ~6 samples per 10 ms physics block. Tests pin them to scipy.
-def _quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+def _nlerp(q1: list[float], q0: list[float], w: float) -> list[float]:
+    """nlerp: over one physics block the rotation is small, so this is slerp to far below the noise."""
+    if w <= 0.0:
+        return q1
+    a0, a1, a2, a3 = q0
+    b0, b1, b2, b3 = q1
+    if a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3 < 0.0:  # the same rotation from the other hemisphere
+        a0, a1, a2, a3 = -a0, -a1, -a2, -a3
+    q = (b0 + w * (a0 - b0), b1 + w * (a1 - b1), b2 + w * (a2 - b2), b3 + w * (a3 - b3))
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+
+
+# Hand-written quaternion pieces for the per-sample hot path, on floats (a scipy Rotation round trip costs
+# ~0.1-0.2 ms, a numpy 3-vector operation ~1 us). Tests pin them to scipy through the array wrappers below.
+def _qmul(p: list[float], q: list[float]) -> list[float]:
     """Hamilton product of [w, x, y, z] quaternions (p then q applied in p's frame: body-frame q)."""
     pw, px, py, pz = p
     qw, qx, qy, qz = q
-    return np.array(
-        [
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ]
+    return [
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    ]
+
+
+def _qrotvec(rotvec: list[float]) -> list[float]:
+    angle = math.sqrt(rotvec[0] * rotvec[0] + rotvec[1] * rotvec[1] + rotvec[2] * rotvec[2])
+    if angle < 1e-12:
+        return [1.0, 0.5 * rotvec[0], 0.5 * rotvec[1], 0.5 * rotvec[2]]
+    s = math.sin(0.5 * angle) / angle
+    return [math.cos(0.5 * angle), s * rotvec[0], s * rotvec[1], s * rotvec[2]]
+
+
+def _rows(q: list[float]) -> tuple[tuple[float, float, float], ...]:
+    """Body -> world rotation matrix of a unit [w, x, y, z] quaternion, as rows."""
+    w, x, y, z = q
+    return (
+        (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
+        (2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)),
+        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)),
     )
+
+
+def _quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return np.array(_qmul(list(map(float, p)), list(map(float, q))))
 
 
 def _quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
-    angle = math.sqrt(float(rotvec @ rotvec))
-    if angle < 1e-12:
-        return np.array([1.0, 0.5 * rotvec[0], 0.5 * rotvec[1], 0.5 * rotvec[2]])
-    s = math.sin(0.5 * angle) / angle
-    return np.array([math.cos(0.5 * angle), s * rotvec[0], s * rotvec[1], s * rotvec[2]])
+    return np.array(_qrotvec(list(map(float, rotvec))))
 
 
 def _rot_matrix(q: np.ndarray) -> np.ndarray:
-    """Body -> world rotation matrix of a unit [w, x, y, z] quaternion."""
-    w, x, y, z = q
-    return np.array(
-        [
-            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-            [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-            [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-        ]
-    )
+    return np.array(_rows(list(map(float, q))))
 
 
-Measure = Callable[["_Sensor", _At], dict[str, np.ndarray]]
+# (sensor, truth at the previous update, truth now, fraction back towards the previous) -> values
+Measure = Callable[["_Sensor", _Truth, _Truth, float], dict[str, np.ndarray]]
 
 
 @dataclass
@@ -268,65 +271,78 @@ class _Sensor:
     rate_hz: float
     latency_s: float
     dropout_prob: float
-    rng: np.random.Generator
+    rng: np.random.Generator  # noise
+    rng_dropout: np.random.Generator
     measure: Measure
-    noise_std: dict[str, np.ndarray]  # per channel, already multiplied by noise_scale
-    bias: dict[str, np.ndarray]  # per channel
+    noise_std: dict[str, tuple[float, float, float]]  # per channel, already multiplied by noise_scale
+    bias: dict[str, tuple[float, float, float]]  # per channel
     buffer: deque[Sample] = field(default_factory=deque)
     t0_s: float | None = None
     k: int = 0
     taken: int = 0
     dropped: int = 0
-    # Random numbers are drawn in blocks (one Generator call per _DRAW_BLOCK samples, not per sample).
-    _normals: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
-    _uniforms: np.ndarray = field(default_factory=lambda: np.empty(0))
+    # Random numbers come in blocks (one Generator call per _DRAW_BLOCK samples, not per sample); a noise draw
+    # takes exactly 3 normals, so the sequence does not depend on the block length.
+    _normals: list[float] = field(default_factory=list)
+    _uniforms: list[float] = field(default_factory=list)
     _ni: int = 0
     _ui: int = 0
 
-    def noise(self, channel: str) -> np.ndarray:
-        if self._ni >= len(self._normals):
-            self._normals, self._ni = self.rng.standard_normal((_DRAW_BLOCK, 3)), 0
-        self._ni += 1
-        return self._normals[self._ni - 1] * self.noise_std[channel]
+    def noise(self, channel: str) -> tuple[float, float, float]:
+        i = self._ni
+        if i >= len(self._normals):
+            self._normals, i = self.rng.standard_normal(3 * _DRAW_BLOCK).tolist(), 0
+        self._ni = i + 3
+        n, std = self._normals, self.noise_std[channel]
+        return n[i] * std[0], n[i + 1] * std[1], n[i + 2] * std[2]
 
     def uniform(self) -> float:
         if self._ui >= len(self._uniforms):
-            self._uniforms, self._ui = self.rng.random(_DRAW_BLOCK), 0
+            self._uniforms, self._ui = self.rng_dropout.random(_DRAW_BLOCK).tolist(), 0
         self._ui += 1
-        return float(self._uniforms[self._ui - 1])
-
-    def next_due_s(self) -> float:
-        assert self.t0_s is not None
-        return self.t0_s + self.k / self.rate_hz
+        return self._uniforms[self._ui - 1]
 
 
-def _measure_mocap(s: _Sensor, x: _At) -> dict[str, np.ndarray]:
-    return {"pos_ned_m": x.pos_ned_m() + s.bias["main"] + s.noise("main")}
+def _measure_mocap(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+    p, b, n = _lerp3(now.pos_ned_m, prev.pos_ned_m, w), s.bias["main"], s.noise("main")
+    return {"pos_ned_m": np.array([p[0] + b[0] + n[0], p[1] + b[1] + n[1], p[2] + b[2] + n[2]])}
 
 
-def _measure_flow(s: _Sensor, x: _At) -> dict[str, np.ndarray]:
-    r_frd_to_ned = _rot_matrix(x.q_frd_ned())
-    vel_frd = r_frd_to_ned.T @ x.vel_ned_mps() + s.bias["main"] + s.noise("main")
-    return {"vel_frd_mps": vel_frd, "vel_ned_mps": r_frd_to_ned @ vel_frd}
+def _measure_flow(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _rows(_nlerp(now.q_frd_ned, prev.q_frd_ned, w))
+    (v0, v1, v2), b, n = _lerp3(now.vel_ned_mps, prev.vel_ned_mps, w), s.bias["main"], s.noise("main")
+    f0 = r00 * v0 + r10 * v1 + r20 * v2 + b[0] + n[0]
+    f1 = r01 * v0 + r11 * v1 + r21 * v2 + b[1] + n[1]
+    f2 = r02 * v0 + r12 * v1 + r22 * v2 + b[2] + n[2]
+    ned = [r00 * f0 + r01 * f1 + r02 * f2, r10 * f0 + r11 * f1 + r12 * f2, r20 * f0 + r21 * f1 + r22 * f2]
+    return {"vel_frd_mps": np.array([f0, f1, f2]), "vel_ned_mps": np.array(ned)}
 
 
-def _measure_imu(s: _Sensor, x: _At) -> dict[str, np.ndarray]:
-    gyro = x.omega_frd_radps() + s.bias["gyro"] + s.noise("gyro")
-    accel = x.specific_force_frd_mps2() + s.bias["accel"] + s.noise("accel")
-    return {"gyro_frd_radps": gyro, "accel_frd_mps2": accel}
+def _measure_imu(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+    g, bg, ng = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), s.bias["gyro"], s.noise("gyro")
+    f, ba, na = _lerp3(now.specific_force_frd_mps2, prev.specific_force_frd_mps2, w), s.bias["accel"], s.noise("accel")
+    return {
+        "gyro_frd_radps": np.array([g[0] + bg[0] + ng[0], g[1] + bg[1] + ng[1], g[2] + bg[2] + ng[2]]),
+        "accel_frd_mps2": np.array([f[0] + ba[0] + na[0], f[1] + ba[1] + na[1], f[2] + ba[2] + na[2]]),
+    }
 
 
-def _measure_attitude(s: _Sensor, x: _At) -> dict[str, np.ndarray]:
-    q_err = _quat_from_rotvec(s.bias["main"] + s.noise("main"))  # small rotation in the body frame
-    q = _quat_mul(x.q_frd_ned(), q_err)
-    q /= math.sqrt(float(q @ q))
+def _measure_attitude(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+    b, n = s.bias["main"], s.noise("main")
+    q_err = _qrotvec([b[0] + n[0], b[1] + n[1], b[2] + n[2]])  # small rotation in the body frame
+    q = _qmul(_nlerp(now.q_frd_ned, prev.q_frd_ned, w), q_err)
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if q[0] < 0.0:
-        q = -q
-    return {"q_frd_ned": q, "omega_frd_radps": x.omega_frd_radps() + s.noise("rate")}
+        norm = -norm
+    r, nr = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), s.noise("rate")
+    return {
+        "q_frd_ned": np.array([q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm]),
+        "omega_frd_radps": np.array([r[0] + nr[0], r[1] + nr[1], r[2] + nr[2]]),
+    }
 
 
-def _measure_baro(s: _Sensor, x: _At) -> dict[str, np.ndarray]:
-    alt = -x.pos_ned_m()[2] + s.bias["main"][0] + s.noise("main")[0]
+def _measure_baro(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+    alt = -_lerp3(now.pos_ned_m, prev.pos_ned_m, w)[2] + s.bias["main"][0] + s.noise("main")[0]
     return {"alt_m": np.array([alt])}
 
 
@@ -359,15 +375,17 @@ class SensorSuite:
             spec, measure, stds, biases = specs[name]
             if not spec.enabled:
                 continue
+            noise_seq, dropout_seq = np.random.SeedSequence([self.seed, index]).spawn(2)
             self._sensors[name] = _Sensor(
                 name=name,
                 rate_hz=spec.rate_hz,
                 latency_s=spec.latency_s,
                 dropout_prob=spec.dropout_prob,
-                rng=np.random.default_rng([self.seed, index]),
+                rng=np.random.default_rng(noise_seq),
+                rng_dropout=np.random.default_rng(dropout_seq),
                 measure=measure,
-                noise_std={c: k * np.array(_vec3(v, non_negative=True)) for c, v in stds.items()},
-                bias={c: np.array(_vec3(v, non_negative=False)) for c, v in biases.items()},
+                noise_std={c: tuple(k * x for x in _vec3(v, non_negative=True)) for c, v in stds.items()},
+                bias={c: _vec3(v, non_negative=False) for c, v in biases.items()},
             )
         self._t_last_s: float | None = None
         self._truth_last: _Truth | None = None
@@ -386,30 +404,33 @@ class SensorSuite:
             raise ValueError(f"sensors: t_s went backwards: {t_s} s after {self._t_last_s} s")
         now = _Truth.of(truth, specific_force_frd_mps2)
         prev_t, prev = self._t_last_s, self._truth_last
+        if prev is None or prev_t is None:
+            prev_t, prev = t_s, now
+        span = t_s - prev_t
+        horizon = t_s + 1e-9
         for s in self._sensors.values():
             if s.t0_s is None:
                 s.t0_s = t_s
-            while s.next_due_s() <= t_s + 1e-9:
-                t_k = s.next_due_s()
-                if prev is None or prev_t is None or t_s - prev_t <= 1e-12 or t_k >= t_s:
-                    x = _At(now, now, 1.0)
+            t0, rate = s.t0_s, s.rate_hz
+            t_k = t0 + s.k / rate
+            if t_k > horizon:
+                continue
+            buffer, latency, measure, p_drop = s.buffer, s.latency_s, s.measure, s.dropout_prob
+            while t_k <= horizon:
+                # Fraction of the block back from now to the previous update (0: the truth at this update).
+                w = 1.0 - min(max((t_k - prev_t) / span, 0.0), 1.0) if span > 1e-12 and t_k < t_s else 0.0
+                lost = s.uniform() < p_drop  # drawn first, and the noise is drawn either way
+                values = measure(s, prev, now, w)
+                if lost:
+                    s.dropped += 1
                 else:
-                    x = _At(prev, now, min(max((t_k - prev_t) / (t_s - prev_t), 0.0), 1.0))
-                self._take(s, t_k, x)
+                    s.taken += 1
+                    buffer.append(Sample(t_k, t_k + latency, values, s.k))
+                    while buffer[0].t_available_s < t_k - _BUFFER_S:
+                        buffer.popleft()
+                s.k += 1
+                t_k = t0 + s.k / rate
         self._t_last_s, self._truth_last = t_s, now
-
-    def _take(self, s: _Sensor, t_k: float, x: _At) -> None:
-        lost = s.uniform() < s.dropout_prob  # drawn first, and the noise is drawn either way
-        values = s.measure(s, x)
-        seq = s.k
-        s.k += 1
-        if lost:
-            s.dropped += 1
-            return
-        s.taken += 1
-        s.buffer.append(Sample(t_k, t_k + s.latency_s, values, seq))
-        while s.buffer and s.buffer[0].t_available_s < t_k - _BUFFER_S:
-            s.buffer.popleft()
 
     def _sensor(self, name: str) -> _Sensor | None:
         if name not in SENSOR_NAMES:
@@ -459,6 +480,6 @@ class SensorSuite:
         if channel not in s.bias:
             raise ValueError(f"sensors: {name} has bias channels {sorted(s.bias)}, not {channel!r}")
         try:
-            s.bias[channel] = np.array(_vec3(bias, non_negative=False))
+            s.bias[channel] = _vec3(bias, non_negative=False)
         except ValueError as exc:
             raise ValueError(f"sensors: bias of {name}: {exc}") from None

@@ -1,0 +1,152 @@
+"""Native code for the plant's CasADi functions: generate C once per machine, compile, cache, load.
+
+The physics (``plant.dynamics.multirotor``) and the emulated autopilot's 100 Hz laws (attitude cascade, mixer,
+position loop) are written once as CasADi SX expressions. Evaluated by CasADi's virtual machine they already
+beat small-array numpy; compiled with the system C compiler they cost about a microsecond per call. A library
+is keyed by everything its C code depends on (the source files that build the expression, this file, the CasADi
+version, the compiler flags and the function's shape), stored in a user cache directory and loaded with
+``casadi.external``. Without a compiler, or when that fails, the same Function runs in the VM: slower, same
+numbers (``-ffp-contract=off`` keeps the C arithmetic the VM's). ``MPCFLIGHT_NO_CODEGEN=1`` forces the VM,
+``MPCFLIGHT_CACHE_DIR`` moves the cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+# -O3 halves the physics step against -O1; -ffp-contract=off (no fused multiply-add) and no -ffast-math keep the
+# arithmetic IEEE, so the C code computes bit for bit what the VM computes (tests/test_plant_codegen.py).
+DEFAULT_CFLAGS = ("-O3", "-ffp-contract=off")
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("MPCFLIGHT_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "mpcflight"
+
+
+def code_key(sources: Sequence[str | Path], extra: str = "", cflags: Sequence[str] = DEFAULT_CFLAGS) -> str:
+    """Cache key: the sources that build the expression, this file, CasADi, the flags, ``extra`` (the shape)."""
+    digest = hashlib.sha256()
+    for path in (*sources, __file__):
+        digest.update(Path(path).read_bytes())
+    digest.update(f"{ca.__version__}|{' '.join(cflags)}|{extra}".encode())
+    return digest.hexdigest()[:16]
+
+
+def compiled_library(
+    name: str, build: Callable[[], ca.Function], key: str, cflags: Sequence[str] = DEFAULT_CFLAGS
+) -> Path | None:
+    """Path of the compiled ``build()`` (a Function called ``name``), made on first use; None if impossible."""
+    if os.environ.get("MPCFLIGHT_NO_CODEGEN"):
+        return None
+    so_path = cache_dir() / f"{name}_{key}.so"
+    if so_path.exists():
+        return so_path
+    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if compiler is None:
+        return None
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            c_name = f"{name}.c"
+            cg = ca.CodeGenerator(c_name, {"with_header": False})
+            fun = build()
+            if fun.name() != name:
+                raise RuntimeError(f"built function is called {fun.name()!r}, expected {name!r}")
+            cg.add(fun)
+            cg.generate(tmp + os.sep)
+            tmp_so = Path(tmp) / "out.so"
+            cmd = [compiler, *cflags, "-fPIC", "-shared", "-o", str(tmp_so), c_name, "-lm"]
+            subprocess.run(cmd, cwd=tmp, check=True, capture_output=True, timeout=300)
+            so_path.parent.mkdir(parents=True, exist_ok=True)
+            part = so_path.parent / f".{so_path.name}.{os.getpid()}"
+            shutil.copyfile(tmp_so, part)
+            os.replace(part, so_path)  # atomic: a concurrent process never loads a half-written file
+    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+        log.warning("code generation for %s failed, using the CasADi virtual machine: %s", name, exc)
+        return None
+    return so_path
+
+
+_FUNCTIONS: dict[tuple[str, str, bool], ca.Function] = {}
+
+
+def load_function(
+    name: str,
+    build: Callable[[], ca.Function],
+    sources: Sequence[str | Path],
+    extra: str = "",
+    compiled: bool = True,
+    cflags: Sequence[str] = DEFAULT_CFLAGS,
+) -> ca.Function:
+    """The (per-process cached) Function ``name``: native code when possible, else ``build()`` in the VM.
+
+    ``name`` must be unique per shape (e.g. carry the rotor count); ``extra`` names that shape in the key.
+    """
+    key = code_key(sources, extra, cflags)
+    cache_key = (name, key, compiled)
+    if cache_key not in _FUNCTIONS:
+        fun = None
+        library = compiled_library(name, build, key, cflags) if compiled else None
+        if library is not None:
+            try:
+                fun = ca.external(name, str(library))
+            except RuntimeError as exc:
+                log.warning("cannot load %s, using the CasADi virtual machine: %s", library, exc)
+        _FUNCTIONS[cache_key] = fun if fun is not None else build()
+    return _FUNCTIONS[cache_key]
+
+
+def is_compiled(fun: ca.Function) -> bool:
+    return fun.class_name() != "SXFunction"
+
+
+class Bound:
+    """A Function bound to fixed float arrays: ``eval()`` reads ``args`` and writes ``res`` in place.
+
+    No allocation and no conversion per call (``Function.buffer()`` over memoryviews), which is what makes a
+    native call from Python cost about a microsecond. Arrays passed in are used as they are (they must be
+    contiguous float64 of the input's / output's size); missing ones are allocated as zeros.
+    """
+
+    __slots__ = ("args", "buffer", "eval", "res")
+
+    def __init__(
+        self,
+        fun: ca.Function,
+        args: Sequence[np.ndarray | None] | None = None,
+        res: Sequence[np.ndarray | None] | None = None,
+    ) -> None:
+        given_args = list(args or [])
+        given_res = list(res or [])
+        self.args = [_array(fun.nnz_in(i), given_args[i] if i < len(given_args) else None, f"{fun.name()} input {i}")
+                     for i in range(fun.n_in())]  # fmt: skip
+        self.res = [_array(fun.nnz_out(i), given_res[i] if i < len(given_res) else None, f"{fun.name()} output {i}")
+                    for i in range(fun.n_out())]  # fmt: skip
+        self.buffer, self.eval = fun.buffer()  # the buffer must outlive its evaluator: both kept here
+        for i, arr in enumerate(self.args):
+            self.buffer.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self.res):
+            self.buffer.set_res(i, memoryview(arr))
+
+
+def _array(size: int, arr: np.ndarray | None, what: str) -> np.ndarray:
+    if arr is None:
+        return np.zeros(size)
+    if arr.dtype != np.float64 or arr.size != size or not arr.flags.c_contiguous:
+        raise ValueError(f"{what}: need a contiguous float64 array of {size}, got {arr.dtype} {arr.shape}")
+    return arr

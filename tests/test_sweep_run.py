@@ -1,0 +1,126 @@
+"""A tiny sweep of real lockstep flights: killed and resumed, then again on a Dask LocalCluster.
+
+2 x 2 grid (20 / 60 Hz x 20 / 60 steps), one trial, 2 s of the Table I Lissajous with the position-only
+references of the paper. The sweep runs in a subprocess that is killed (SIGTERM) once its first run has
+finished, while its second flight is in the air; the same sweep then finishes the three missing runs. The
+same sweep on a Dask LocalCluster must give identical results (lockstep, same seeds).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+import yaml
+
+from companion.sweep import load_sweep, run_sweep
+from companion.sweep.store import ResultStore
+
+pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parent.parent
+BASE = ROOT / "sweeps" / "missions" / "lissajous_table1.yaml"
+TINY = {
+    "name": "tiny",
+    "mission": str(BASE),
+    "trials": 1,
+    "set": {"controller.type": "lmpc", "controller.reference_mode": "position", "trajectory.duration_s": 2.0,
+            "start_hold_s": 0.3},
+    "grid": {"controller.rate_hz": [20, 60], "controller.horizon_steps": [20, 60]},
+}  # fmt: skip
+DETERMINISTIC = ("rmse_m", "mean_m", "max_m", "track_samples", "control_ticks", "sim_duration_s", "fallback_ticks")
+
+
+def _processes_using(path: Path) -> list[psutil.Process]:
+    out = []
+    for proc in psutil.process_iter(["cmdline"]):
+        if any(str(path) in part for part in proc.info["cmdline"] or ()):
+            out.append(proc)
+    return out
+
+
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("sweep") / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY, sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="module")
+def resumed(sweep_file):
+    out = sweep_file.parent / "local"
+    cmd = [sys.executable, "-m", "companion", "sweep", str(sweep_file), "--out", str(out), "--workers", "1",
+           "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    store = ResultStore(out)
+    deadline = time.monotonic() + 240.0
+    while not store.records():
+        assert proc.poll() is None, f"the sweep ended before a run finished:\n{proc.stdout.read()}"
+        assert time.monotonic() < deadline, "no run finished in 240 s"
+        time.sleep(0.2)
+    time.sleep(1.0)  # the worker is on its second flight now
+    proc.send_signal(signal.SIGTERM)
+    text, _ = proc.communicate(timeout=60)
+    first = store.records()
+    time.sleep(2.0)
+    left = _processes_using(out)
+    lines: list[str] = []
+    outcome = run_sweep(load_sweep(sweep_file), out, workers=2, progress=False, echo=lines.append)
+    return {"rc": proc.returncode, "text": text, "first": first, "left": left, "outcome": outcome, "lines": lines,
+            "out": out}  # fmt: skip
+
+
+def test_killed_sweep_resumes_with_only_the_missing_runs(resumed, sweep_file):
+    assert resumed["rc"] == 130, resumed["text"]
+    assert "interrupted" in resumed["text"]
+    assert resumed["left"] == [], f"processes of the killed sweep still running: {resumed['left']}"
+    first = resumed["first"]
+    assert len(first) == 1
+    outcome = resumed["outcome"]
+    assert outcome.complete and outcome.already_done == 1 and outcome.flown == 3, outcome.report
+    assert outcome.failed == 0, [c.errors for c in outcome.cells]
+    assert "1 already finished" in resumed["lines"][0] and "3 to fly" in resumed["lines"][0]
+    out = resumed["out"]
+    lines = (out / "runs.jsonl").read_text().splitlines()
+    recs = [json.loads(line) for line in lines]
+    assert sorted(r["run_id"] for r in recs) == sorted(r.run_id for r in load_sweep(sweep_file).runs())
+    (run_id, rec), = first.items()  # fmt: skip
+    assert next(r for r in recs if r["run_id"] == run_id) == rec  # flown once, never again
+    for r in recs:
+        assert (out / "missions" / f"{r['run_id']}.yaml").exists()
+        assert Path(r["log"]).exists() and Path(r["log"]).parent == out / "logs"
+    for name in ("runs.csv", "table.csv", "heatmap.png", "report.txt"):
+        assert (out / name).exists(), name
+    again = subprocess.run([sys.executable, "-m", "companion", "sweep", str(sweep_file), "--out", str(out),
+                            "--dry-run"], cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert "4 runs, 4 finished, 0 to fly" in again.stdout, again.stdout + again.stderr
+
+
+def test_short_horizon_at_high_frequency_is_the_worst_cell(resumed):
+    cells = {(c.rate_hz, c.horizon_steps): c.rmse_cm_mean for c in resumed["outcome"].cells}
+    assert set(cells) == {(20.0, 20), (20.0, 60), (60.0, 20), (60.0, 60)}
+    # 60 Hz x 20 steps looks 0.33 s ahead: with position-only references it lags far behind the others
+    assert cells[(60.0, 20)] == max(cells.values())
+    assert cells[(60.0, 20)] > 1.5 * cells[(20.0, 60)]
+    assert cells[(60.0, 20)] > 1.5 * cells[(60.0, 60)]
+
+
+def test_dask_local_cluster_gives_identical_results(resumed, sweep_file):
+    out = sweep_file.parent / "dask"
+    outcome = run_sweep(load_sweep(sweep_file), out, cluster="local", workers=2, progress=False,
+                        echo=lambda _: None)  # fmt: skip
+    assert outcome.complete and outcome.flown == 4, outcome.report
+    assert outcome.failed == 0, [c.errors for c in outcome.cells]
+    assert outcome.backend.startswith("dask LocalCluster")
+    local, dask = ResultStore(resumed["out"]).records(), ResultStore(out).records()
+    assert set(local) == set(dask)
+    for run_id, rec in local.items():
+        assert dask[run_id]["fingerprint"] == rec["fingerprint"]
+        got, want = ({k: r.get(k) for k in DETERMINISTIC} for r in (dask[run_id], rec))
+        assert got == want, (run_id, got, want, dask[run_id].get("output"), rec.get("output"))
+        assert dask[run_id]["worker"] != rec["worker"]
