@@ -109,7 +109,7 @@ def test_heatmap_and_text_table_beside_the_paper(tmp_path):
     recs.append(_record(60.0, 70, 9, 0.0, 0.0, status="failed"))
     for r in recs:
         if r["rate_hz"] == 60.0 and r["horizon_steps"] == 70 and r["status"] == "ok":
-            r["solve_p99_s"] = 0.05  # over 60 % of 1/60 s
+            r["solve_mean_s"] = r["solve_p99_s"] = 0.05  # over 60 % of 1/60 s
     cells = aggregate(recs, BudgetConfig())
     path = write_heatmap(cells, "controller.rate_hz", "controller.horizon_steps", tmp_path / "h.png", "t", "table1")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

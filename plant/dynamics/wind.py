@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
-from scipy import linalg, signal
 
 Vec3 = tuple[float, float, float]
 _BLOCK_SAMPLES = 1024  # gusts are filtered in blocks; the sequence does not depend on the query pattern
@@ -187,6 +186,8 @@ def load_series_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def dryden_filters(cfg: DrydenConfig, sample_rate_hz: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """Discrete (b, a) per gust axis u, v, w, scaled to a stationary std of sigma for unit white input."""
+    from scipy import linalg, signal  # only gusty conditions pay for scipy.signal's import (~1.4 s)
+
     dt = 1.0 / sample_rate_hz
     v = cfg.airspeed_mps
     filters = []
@@ -235,6 +236,8 @@ class WindModel:
             self._next_block()
 
     def _next_block(self) -> None:
+        from scipy import signal
+
         noise = self._rng.standard_normal((3, _BLOCK_SAMPLES))
         uvw = np.empty((3, _BLOCK_SAMPLES))
         for i, (b, a) in enumerate(self._filters):
