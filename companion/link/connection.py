@@ -31,11 +31,12 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from flightcore import signing
 from flightcore.px4 import COMPANION_COMPID
 
 log = logging.getLogger(__name__)
 
-DEFAULT_URL = "udpin:0.0.0.0:14540"
+DEFAULT_URL = "udpin:127.0.0.1:14540"  # loopback unless told otherwise (a vehicle link: udpin:0.0.0.0:14540)
 ALL_MESSAGES = "*"
 
 # SET_ATTITUDE_TARGET: body roll, pitch and yaw rates ignored (attitude + thrust only).
@@ -290,14 +291,18 @@ class MavlinkLink:
             raise LinkError(f"{self.url!r} is a log file, not a live MAVLink link")
         # Speak MAVLink 2 from the first byte, whatever pymavlink's process-wide dialect is, and never let
         # pymavlink swap this parser for another on the first received byte.
-        conn.mav = mavlink2.MAVLink(conn, srcSystem=self.source_system, srcComponent=self.source_component)
+        # With signing, a guarded parser: pymavlink alone stores a stream's timestamp before checking the
+        # signature, so one forged frame with a huge timestamp would make every genuine frame look replayed.
+        parser = signing.guarded(mavlink2.MAVLink) if self._signing_key is not None else mavlink2.MAVLink
+        conn.mav = parser(conn, srcSystem=self.source_system, srcComponent=self.source_component)
         conn.mav.robust_parsing = True
         conn.robust_parsing = True
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         conn.first_byte = False
         conn.mav.set_send_callback(self._on_sent)
         if self._signing_key is not None:
-            conn.setup_signing(self._signing_key, sign_outgoing=True)
+            signing.enable_signing(conn.mav, self._signing_key,
+                                   on_reject=lambda reason: self.stats.rx_bad_reasons.update([reason]))  # fmt: skip
         self._conn = conn
         self._param_lock = asyncio.Lock()
         self._info, self._last_hb_mono, self._link_lost = None, None, False  # rediscover after a reopen
