@@ -32,7 +32,7 @@ from companion.control.linear_model import (
     HoverLinearModel,
     dare_terminal,
 )
-from companion.control.types import ControlOutput, MpcConfig, ReferenceWindow, ResolvedLimits
+from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow, ResolvedLimits
 from companion.control.yaw import YawCommander, hf_from_world
 from companion.model.vehicle_model import VehicleModel, dynamics_enu
 
@@ -285,7 +285,7 @@ class _CondensedQp(_QpBase):
         return du_flat.reshape(n, NU), dxi, osqp_status(res.info.status_val), int(res.info.iter)
 
 
-class LinearMpc:
+class LinearMpc(PlanReplay):
     """The paper's LMPC (Controller protocol). ``x0`` ENU [p, v, roll, pitch, yaw], ``dist_enu_n`` in N."""
 
     name = "lmpc"
@@ -401,19 +401,6 @@ class LinearMpc:
         forcing = (d_eff[:-1] + self.lin.gravity_force_n()) @ self.lin.bd.T
         return xi_ref[:-1] @ self.lin.a.T + u_ref @ self.lin.b.T + forcing - xi_ref[1:]
 
-    def update_qp_settings(self, **osqp_settings: float | int | bool) -> None:
-        """Change OSQP settings in place (e.g. ``max_iter``, ``time_limit``) without rebuilding the QP."""
-        self._qp.prob.update_settings(**osqp_settings)
-
-    def shifted_plan(self, ticks_since: int | None = None) -> np.ndarray | None:
-        """Remaining inputs [roll_cmd_hf, pitch_cmd_hf, thrust_z_n] of the last accepted plan, advanced by the
-        ticks since it was computed (default: the solves since then); None once it has run out."""
-        if self._plan is None:
-            return None
-        k = self._tick - self._plan_tick if ticks_since is None else int(ticks_since)
-        if k < 0 or k >= self._plan.shape[0]:
-            return None
-        return self._plan[k:]
 
     def _check_reference(self, ref: ReferenceWindow) -> None:
         if not isinstance(ref, ReferenceWindow):

@@ -34,7 +34,7 @@ from companion.control.linear_model import HoverLinearModel, dare_terminal
 from companion.control.lmpc import LinearMpc, _check_vector
 from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NU, NX, PredictionModel
 from companion.control.nmpc_qp import RtiQp
-from companion.control.types import ControlOutput, MpcConfig, ReferenceWindow
+from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
 from companion.model.vehicle_model import VehicleModel
 
@@ -63,7 +63,7 @@ class _Guess:
     duals: np.ndarray
 
 
-class NonlinearMpc:
+class NonlinearMpc(PlanReplay):
     """The paper's NMPC (Controller protocol). ``x0`` ENU [p, v, roll, pitch, yaw], ``dist_enu_n`` in N."""
 
     name = "nmpc"
@@ -306,19 +306,6 @@ class NonlinearMpc:
                 states[k + 1] = self.prediction.step(states[k], inputs[k], dist, yaw)
         return states, inputs
 
-    def update_qp_settings(self, **osqp_settings: float | int | bool) -> None:
-        """Change OSQP settings in place (e.g. ``max_iter``, ``time_limit``) without rebuilding the QP."""
-        self._qp.prob.update_settings(**osqp_settings)
-
-    def shifted_plan(self, ticks_since: int | None = None) -> np.ndarray | None:
-        """Remaining inputs [roll_cmd_hf, pitch_cmd_hf, thrust_z_n] of the last accepted plan, advanced by the
-        ticks since it was computed (default: the solves since then); None once it has run out."""
-        if self._plan is None:
-            return None
-        k = self._tick - self._plan_tick if ticks_since is None else int(ticks_since)
-        if k < 0 or k >= self._plan.shape[0]:
-            return None
-        return self._plan[k:]
 
     # --- internals ---------------------------------------------------------------------------------------
 

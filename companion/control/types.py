@@ -278,3 +278,27 @@ class Controller(Protocol):
     def reset(self) -> None:
         """Forget warm starts and held yaw (after a mode change or a long gap)."""
         ...
+
+
+class PlanReplay:
+    """What the LMPC and the NMPC share: their last accepted plan (for the fallback's shifted-plan replay and
+    for warm starts) and in-place OSQP settings. Needs ``_plan``, ``_tick``, ``_plan_tick`` and ``_qp``."""
+
+    _plan: np.ndarray | None
+    _tick: int
+    _plan_tick: int
+    _qp: object
+
+    def update_qp_settings(self, **osqp_settings: float | int | bool) -> None:
+        """Change OSQP settings in place (e.g. ``max_iter``, ``time_limit``) without rebuilding the QP."""
+        self._qp.prob.update_settings(**osqp_settings)
+
+    def shifted_plan(self, ticks_since: int | None = None) -> np.ndarray | None:
+        """Remaining inputs [roll_cmd_hf, pitch_cmd_hf, thrust_z_n] of the last accepted plan, advanced by the
+        ticks since it was computed (default: the solves since then); None once it has run out."""
+        if self._plan is None:
+            return None
+        k = self._tick - self._plan_tick if ticks_since is None else int(ticks_since)
+        if k < 0 or k >= self._plan.shape[0]:
+            return None
+        return self._plan[k:]
