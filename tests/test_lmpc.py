@@ -345,3 +345,21 @@ def test_bad_inputs_name_the_field() -> None:
         MpcWeights(r_att=(0.0, 1.0))
     with pytest.raises(ValueError, match="horizon_steps"):
         MpcConfig(horizon_steps=0)
+
+
+def test_ctrl_c_caught_by_osqp_is_handed_back_to_the_process():
+    """OSQP swallows a Ctrl-C that lands mid-solve; the status must re-raise it for our own handler."""
+    import signal
+
+    import osqp
+
+    from companion.control.lmpc import osqp_status
+
+    seen: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: seen.append(signum))
+    try:
+        assert osqp_status(int(osqp.SolverStatus.OSQP_SIGINT)) == "interrupted"
+        assert osqp_status(int(osqp.SolverStatus.OSQP_SOLVED)) == "solved"
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert seen == [signal.SIGINT]

@@ -15,6 +15,7 @@ update the vectors, solve warm-started, apply eq. 3 back-rotation, eq. 9 compens
 
 from __future__ import annotations
 
+import signal
 import time
 from typing import Literal
 
@@ -53,11 +54,19 @@ _STATUS = {
 
 
 def osqp_status(status_val: int) -> str:
-    """OSQP's status as one of our short names ("solved", "max_iter", "infeasible", ...)."""
+    """OSQP's status as one of our short names ("solved", "max_iter", "infeasible", ...).
+
+    OSQP catches Ctrl-C itself while it solves, so the process's own SIGINT handler never sees a Ctrl-C
+    that lands mid-solve; hand it on, so "interrupt" still means hold and land, not one failed tick.
+    """
     try:
-        return _STATUS.get(osqp.SolverStatus(status_val), "error")
+        status = osqp.SolverStatus(status_val)
     except ValueError:
         return "error"
+    if status == osqp.SolverStatus.OSQP_SIGINT:
+        signal.raise_signal(signal.SIGINT)
+        return "interrupted"
+    return _STATUS.get(status, "error")
 
 
 def _check_vector(name: str, value: np.ndarray, size: int) -> np.ndarray:
