@@ -24,9 +24,14 @@ install: $(STAMP)
 fly: $(STAMP)
 	$(BIN)/mpcflight fly missions/default.yaml
 
+# Two passes (tests/conftest.py): everything not judged on the wall clock on every core, then the real-time
+# tests alone. TEST_WORKERS=1 runs the first pass in one process too.
+TEST_WORKERS ?= auto
+
 test: $(STAMP) $(MCAP_READER)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -p xdist -n $(TEST_WORKERS) -m "not serial"
+	$(BIN)/python -m pytest -q -m serial
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -142,8 +142,9 @@ def breakdown(args: argparse.Namespace) -> None:
         nm._prepare_guess = _timed(samples, "shift the guess", nm._prepare_guess)
         pm.linearise = _timed(samples, "linearise (per call)", pm.linearise)
         qp.assemble = _timed(samples, "assemble QP (per call)", qp.assemble)
-        qp.prob.update = _timed(samples, "OSQP update q,l,u,P,A", qp.prob.update)
-        qp.prob.solve = _timed(samples, "OSQP solve", qp.prob.solve)
+        qp.solver.update_vectors = _timed(samples, "OSQP update q,l,u", qp.solver.update_vectors)
+        qp.solver.update_matrices = _timed(samples, "OSQP update P,A (rescale, refactor)", qp.solver.update_matrices)
+        qp.solver.solve = _timed(samples, "OSQP solve", qp.solver.solve)
         qp.kkt_residual = _timed(samples, "KKT residual", qp.kkt_residual)
         nm._output = _timed(samples, "output + plan", nm._output)
         res = run(nm, ref_fn, (args.solves + 1) / 20.0, args.physics_dt)
@@ -152,7 +153,7 @@ def breakdown(args: argparse.Namespace) -> None:
         print(f"# N=30 {kind}: whole step median {np.median(total) * 1e6:7.1f} us; pieces (median per call, calls "
               "per step):")  # fmt: skip
         for name, vals in samples.items():
-            print(f"#   {name:<24} {np.median(vals[1:]) * 1e6:7.1f} us  x{len(vals) / len(res.outputs):.0f}")
+            print(f"#   {name:<36} {np.median(vals[1:]) * 1e6:7.1f} us  x{len(vals) / len(res.outputs):.0f}")
 
 
 def aggressive(args: argparse.Namespace) -> None:

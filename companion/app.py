@@ -2,7 +2,32 @@
 
 One asyncio task owns the control tick. In real time it ticks on the wall clock at the controller rate; in
 lockstep it ticks on the autopilot's tick markers (SYSTEM_TIME stamped with the control instant) and answers
-each with the setpoint stamped with it (docs/architecture.md). Measurements reach the EKF as they arrive.
+each with the setpoint stamped with it (docs/architecture.md), always: a safe or idle setpoint if nothing
+else, so the plant's clock never falls back to its wall-clock timeout. Measurements reach the EKF as they
+arrive.
+
+Faults in flight (docs/missions.md, ``faults``), all timed on the autopilot's clock:
+
+* Stale state (no position or attitude for ``stale_after_s``) or a lost link: the EKF is no longer trusted
+  and no MPC setpoint goes out. For ``hold_s`` the companion holds the safe setpoint (level, held yaw, the
+  thrust that hovered: ``control.fallback.SafeHover``), then commands the autopilot's Hold and stops flying
+  the mission; if that command cannot get through the companion stops streaming (real time) and PX4's
+  offboard-loss failsafe (COM_OF_LOSS_T) holds. The mission clock stops at the fault.
+* EKF divergence (innovation tests, ``estimation.health.InnovationMonitor``): the EKF restarts at the
+  latest measurements with the last sane disturbance estimate; counted and logged, the flight goes on.
+* The fault clears (fresh measurements, link up, EKF restarted on them and healthy for
+  ``RECOVER_CONFIRM_S``): with ``faults.resume`` the companion streams setpoints again, asks for Offboard and
+  continues the mission from where its clock stopped. Without it the vehicle stays the autopilot's: Hold for
+  ``HOLD_BEFORE_LAND_S`` (PX4's COM_FAIL_ACT_T default, what its own offboard-loss failsafe does), then Land
+  (or, with ``land: false``, the companion ends and leaves it in Hold).
+* The autopilot restarted (``TIME_RESET``): everything it said before is stale; the EKF is discarded, no
+  setpoint goes out again and the companion ends (a rebooted autopilot is on the ground, disarmed: flying
+  again is the operator's decision).
+
+Started while the vehicle is already armed and airborne (a companion restarted after the previous one died),
+the companion does not arm or take off: it streams a safe hover, switches to Offboard and flies the mission
+from where the vehicle is. It does not take over a landing (autopilot in Land) below
+``LAND_TAKEOVER_MIN_ALT_M``.
 """
 
 from __future__ import annotations
@@ -10,6 +35,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import signal
 import statistics
 import sys
@@ -23,10 +49,12 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.control.fallback import SafeHover, bound_setpoint
 from companion.control.lmpc import predict_forward
 from companion.control.selection import ControllerSelection
 from companion.control.types import MpcConfig, ReferenceWindow
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig
+from companion.estimation.health import Freshness, HealthVerdict, InnovationMonitor
 from companion.flight_log import CompanionLog
 from companion.link.autopilot import CommandSpec, configure_autopilot, select_profile
 from companion.link.connection import DEFAULT_URL, LinkEvent, LinkEventKind, MavlinkLink
@@ -41,6 +69,7 @@ from companion.mission.reference import MissionReference, mission_reference
 from companion.mission.schema import Mission
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model
 from companion.progress import MissionProgress
+from flightcore.heap import frozen_heap
 
 log = logging.getLogger("companion")
 
@@ -54,6 +83,32 @@ LINK_GIVE_UP_S = 30.0  # a lost link that has not come back by then ends the com
 # A faster random walk than the estimator's default follows that (Lissajous (2) in 1.2 m/s wind: RMSE 0.8 cm
 # with 0.07 N/sqrt(s), 0.4 cm with 0.3) at the price of a noisier estimate (~0.04 N rms in hover).
 FLIGHT_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3)
+RECOVER_CONFIRM_S = 0.5  # a cleared fault must stay cleared this long before the companion re-engages
+RESUME_STREAM_S = 0.5  # setpoints streamed before asking for Offboard again (PX4 wants > 2 Hz for 1 s... of
+# which the stream kept up during the fault already counts)
+HOLD_BEFORE_LAND_S = 5.0  # without `resume`: Hold this long, then Land (PX4's COM_FAIL_ACT_T default)
+COMMAND_RETRY_S = 1.0  # a Hold that did not take is asked again this often
+# A landing is not taken over below this height: at PX4's 0.7 m/s landing speed the vehicle touches down in
+# about 2 s, less than the setpoint stream + switch + settling a takeover needs, and the land detector may
+# disarm mid-switch; ground effect is strongest there too. Let the landing finish.
+LAND_TAKEOVER_MIN_ALT_M = 1.5
+PREARM_STATE_WAIT_S = 10.0  # a state that does not become fresh by then ends the companion before take-off
+SANE_DIST_FRACTION = 0.5  # a disturbance estimate above this fraction of the weight is not "sane"
+
+
+class FaultState(StrEnum):
+    NONE = "none"
+    SAFE_HOLD = "safe_hold"  # level, hover thrust, for hold_s: the EKF is not trusted
+    HANDED_OVER = "handed_over"  # the autopilot flies (Hold commanded, or its failsafe)
+    REENGAGE = "reengage"  # cleared and `resume`: streaming before asking for Offboard again
+
+
+def takeover_refusal(armed: bool, alt_m: float, landing: bool) -> str:
+    """Why a companion starting now must not take the vehicle over ("" if it may)."""
+    if armed and landing and alt_m < LAND_TAKEOVER_MIN_ALT_M:
+        return (f"the autopilot is landing at {alt_m:.2f} m (< {LAND_TAKEOVER_MIN_ALT_M} m): "
+                "not taking over, the landing finishes")  # fmt: skip
+    return ""
 
 
 class Phase(StrEnum):
@@ -83,6 +138,8 @@ class FlightOutcome:
     ticks: int = 0
     deadline_misses: int = 0
     fallbacks: dict[int, int] = field(default_factory=dict)
+    faults: int = 0  # stale-state / link faults in flight
+    ekf_resets: int = 0  # divergence resets and restarts after a fault
 
 
 class Companion:
@@ -113,6 +170,7 @@ class Companion:
         self._offboard = False
         self._custom_mode = 0
         self._landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
+        self._landing = False  # the autopilot is in its Land mode
         self._stop_requested = False
         self._link_lost = False
         self._link_lost_mono = 0.0
@@ -121,6 +179,33 @@ class Companion:
         self._t_land_s = 0.0
         self.progress: MissionProgress | None = None
         self._end_reason = ""
+        self.freshness = Freshness(mission.faults.stale_after_s)
+        self.innovations = InnovationMonitor()
+        self.safe = SafeHover(self.model, self.cfg.limits(self.model))
+        self._latest_vel: VelocityMeasurement | None = None
+        self._fault = FaultState.NONE
+        self._fault_reason = ""
+        self._fault_t0_s = 0.0
+        self._tau_paused_s = 0.0
+        self._t_handover_s = 0.0
+        self._t_last_hold_cmd_s = -math.inf
+        self._t_healthy_since_s: float | None = None
+        self._t_reengage_s = 0.0
+        self._hold_taken = False  # the autopilot acknowledged our Hold (or is seen out of Offboard)
+        self._offboard_task: asyncio.Task[int] | None = None
+        self._hold_task: asyncio.Task[int] | None = None
+        self._bg_tasks: set[asyncio.Task[int]] = set()
+        self._ekf_trusted = True
+        self._sane_dist = np.zeros(3)
+        self.fault_count = 0
+        self.ekf_resets = 0
+        self._autopilot_restarted = False
+        self._answered = False
+        self._fault_landing = False
+        self._taken_over = False  # the autopilot left Offboard mid-mission (pilot or failsafe)
+        self.setpoints_bounded = 0
+        self._prearm_wait_logged = False
+        self._t_bounded_logged_s = -math.inf
 
     # ---- events and measurements ----------------------------------------------------------------------
     def _event(self, kind: str, message: str, level: int = logging.INFO) -> None:
@@ -133,6 +218,10 @@ class Companion:
         if self.opts.lockstep or self._latest_stamp_mono == 0.0:
             return self._latest_stamp_ms * 1e-3
         return self._latest_stamp_ms * 1e-3 + (time.monotonic() - self._latest_stamp_mono)
+
+    @property
+    def _airborne(self) -> bool:
+        return self.ekf.initialized and float(self.ekf.pos_enu_m[2]) > AIRBORNE_ALT_M
 
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
@@ -150,6 +239,7 @@ class Companion:
                 if msg.custom_mode != self._custom_mode:
                     self._event("mode", f"autopilot mode {self.profile.mode_name(msg)}")
                 self._offboard = offboard
+                self._landing = self.profile.is_landing(msg)
             self._custom_mode = msg.custom_mode
             return
         if kind == "EXTENDED_SYS_STATE":
@@ -171,20 +261,53 @@ class Companion:
     def _ingest(self, m: Any) -> None:
         if isinstance(m, PositionMeasurement):
             self._latest_pos = m
+            self.freshness.note_position(m.t_s)
             if not self.ekf.initialized:
                 if self._latest_att is None:
                     return
                 self.ekf.initialize(m.t_s, m.pos_enu_m, att_rad=self._latest_att.att_rad)
+                self.innovations.clear()
                 self._event("ekf", f"EKF initialised at {np.round(m.pos_enu_m, 3).tolist()} m (ENU)")
                 return
-            self.ekf.update_position(m.t_s, m.pos_enu_m)
+            result = self.ekf.update_position(m.t_s, m.pos_enu_m)
+            if not (self.phase == Phase.FLY and self._airborne):
+                # The ground's reaction is outside eq. 1: lift-off and touch-down are not divergence.
+                self.innovations.clear()
+                return
+            self.innovations.note(result.nis, result.reason)
+            verdict = self.innovations.verdict()
+            if not verdict.ok and self._ekf_trusted:
+                self._reset_ekf(f"EKF diverged ({verdict.reason})")
         elif isinstance(m, VelocityMeasurement):
+            self._latest_vel = m
             if self.ekf.initialized:
                 self.ekf.update_velocity(m.t_s, m.vel_enu_mps)
         elif isinstance(m, AttitudeMeasurement):
             self._latest_att = m
+            self.freshness.note_attitude(m.t_s)
             if self.ekf.initialized:
                 self.ekf.update_attitude(m.t_s, m.att_rad)
+
+    def _reset_ekf(self, why: str) -> bool:
+        """Restart the EKF at the latest measurements with the last sane disturbance; False if there are none.
+
+        The disturbance restarts at the last value seen while the filter was healthy (not zero): it is the
+        slowest state to re-converge (seconds) and what it models (wind, mass and thrust-map error) does not
+        change when the filter goes wrong, while zero would drop the vehicle by the weight error at once. It
+        restarts with its initial uncertainty, so a wrong value is corrected as fast as a fresh start would.
+        """
+        pos, att = self._latest_pos, self._latest_att
+        if pos is None or att is None:
+            return False
+        vel = None
+        if self._latest_vel is not None and abs(self._latest_vel.t_s - pos.t_s) < 0.1:
+            vel = self._latest_vel.vel_enu_mps
+        self.ekf.reset(pos.t_s, pos.pos_enu_m, vel, att.att_rad, dist_enu_n=self._sane_dist)
+        self.innovations.clear()
+        self.ekf_resets += 1
+        self._event("ekf", f"{why}: EKF reset #{self.ekf_resets} at {np.round(pos.pos_enu_m, 3).tolist()} m, "
+                           f"disturbance {np.round(self._sane_dist, 3).tolist()} N", logging.WARNING)  # fmt: skip
+        return True
 
     def _on_link_event(self, ev: LinkEvent) -> None:
         if ev.kind == LinkEventKind.LINK_LOST:
@@ -198,8 +321,14 @@ class Companion:
             self._event("link", f"autopilot restarted ({ev.detail}): state is stale", logging.ERROR)
             self.ekf = DisturbanceEKF(self.model, FLIGHT_EKF)
             self.decoder.reset()
+            self.freshness.reset()
+            self.innovations.clear()
+            self._latest_pos = self._latest_att = self._latest_vel = None
+            self._latest_stamp_ms, self._latest_stamp_mono, self._last_tick_ms = 0, 0.0, -1
             if self.phase in (Phase.FLY, Phase.LAND):
+                self._autopilot_restarted = True  # nothing goes out again: no setpoint may rest on old state
                 self._end("autopilot restarted mid-flight")
+                self._ticks_q.put_nowait(-1)  # wake a lockstep loop waiting for a tick that will never come
 
     # ---- lifecycle ------------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -234,6 +363,11 @@ class Companion:
     async def _fly(self) -> FlightOutcome:
         info = await self.link.wait_heartbeat(self.opts.connect_timeout_s)
         self.profile = select_profile(info)
+        # What the vehicle is doing now (a companion restarted mid-flight finds it armed, airborne, in Hold):
+        self._armed = self.profile.armed(info)
+        self._offboard = self.profile.is_offboard(info)
+        self._landing = self.profile.is_landing(info)
+        self._custom_mode = info.custom_mode
         self._event("connect", f"connected to {self.profile.name} (system {info.system_id}) at {self.opts.url}")
         self.link.subscribe("*", self._on_message)
         self.link.on_event(self._on_link_event)
@@ -244,13 +378,17 @@ class Companion:
         self.phase = Phase.PREARM
         await self._wait_for_state(wall_timeout_s=10.0)
         await self._prepare_flight()
-        if self.opts.lockstep:
-            self._send_idle(0)  # the first setpoint starts the plant's clock
-            await self._run_lockstep()
-        else:
-            await self._run_realtime()
+        with frozen_heap():
+            if self.opts.lockstep:
+                self._send_default(0)  # the first setpoint starts the plant's clock (a safe hover if airborne)
+                await self._run_lockstep()
+            else:
+                await self._run_realtime()
+        for task in list(self._bg_tasks):
+            task.cancel()
         ok = self._end_reason in ("mission complete", "landed and disarmed")
-        return FlightOutcome(ok, self._end_reason, self.ticks, self.deadline_misses, dict(self.fallbacks))
+        return FlightOutcome(ok, self._end_reason, self.ticks, self.deadline_misses, dict(self.fallbacks),
+                             self.fault_count, self.ekf_resets)  # fmt: skip
 
     async def _prepare_flight(self) -> None:
         """The reference from where the vehicle sits, and the recipe's plan: done before the setpoint stream
@@ -274,10 +412,14 @@ class Companion:
         while self.phase != Phase.DONE:
             try:
                 stamp_ms = await asyncio.wait_for(self._ticks_q.get(), LOCKSTEP_TICK_TIMEOUT_S)
+                if self.phase == Phase.DONE:
+                    return
             except TimeoutError:
                 self._event("link", "no lockstep tick from the autopilot", logging.ERROR)
                 self._end("autopilot stopped ticking")
                 return
+            while not self._ticks_q.empty():  # markers that queued up meanwhile: only the newest is waited on
+                stamp_ms = max(stamp_ms, self._ticks_q.get_nowait())
             if stamp_ms <= self._last_tick_ms:
                 continue
             self._last_tick_ms = stamp_ms
@@ -300,60 +442,254 @@ class Companion:
 
     # ---- the tick -------------------------------------------------------------------------------------
     async def _tick(self, t_s: float, stamp_ms: int, late_s: float) -> None:
+        """One control instant. In lockstep it always ends with one setpoint answering the tick marker."""
         self.ticks += 1
+        self._answered = False
+        try:
+            await self._tick_body(t_s, stamp_ms, late_s)
+        finally:
+            if self.opts.lockstep and not self._answered:
+                self._send_default(stamp_ms)
+
+    async def _tick_body(self, t_s: float, stamp_ms: int, late_s: float) -> None:
+        if self.phase == Phase.FLY:
+            await self._fly_step(t_s, stamp_ms, late_s)
+            return
         if self._link_lost:
-            # The autopilot's failsafe flies now; nothing we send would arrive. Wait a while for the link to
-            # come back, but a stop request, or a link gone for good, ends the companion.
+            # Nothing we send would arrive. Wait a while for the link to come back, but a stop request, or a
+            # link gone for good, ends the companion (the autopilot's failsafe has the vehicle).
             if self._stop_requested or time.monotonic() - self._link_lost_mono > LINK_GIVE_UP_S:
                 self._end("link lost: the autopilot's failsafe has the vehicle")
             return
         if self.phase == Phase.PREARM:
             await self._prearm_step(t_s, stamp_ms)
             return
-        if self.phase == Phase.FLY:
-            if not self._offboard or not self._armed:
-                self._event("mode", "the autopilot left Offboard: the companion stops flying", logging.WARNING)
-                self._end("autopilot took over")
-                self._send_idle(stamp_ms)
-                return
-            if self._stop_requested:
-                await self._command(self.profile.hold_mode_command())
+        if self.phase == Phase.LAND:
+            if self._taken_over:
+                # Not a setpoint: a stream would keep the autopilot's offboard signal alive and cancel the
+                # failsafe's landing. In lockstep the tick is answered all the same (SYSTEM_TIME echo).
+                if self.opts.lockstep:
+                    self._answer_tick(stamp_ms)
+            else:
+                self._send_default(stamp_ms)  # keeps a lockstep plant ticking; ignored outside Offboard
+            if not self._armed:
+                self._event("land", "landed and disarmed")
+                if self._stop_requested:
+                    self._end("stopped: landed and disarmed")
+                elif self._fault_landing:
+                    self._end(f"fault ({self._fault_reason}): landed and disarmed, mission abandoned")
+                elif self._taken_over:
+                    self._end("autopilot took over: landed and disarmed")
+                else:
+                    self._end("landed and disarmed")
+            elif t_s - self._t_land_s > LANDING_TIMEOUT_S:
+                self._end("autopilot took over" if self._taken_over else "landing did not finish in time")
+
+    async def _fly_step(self, t_s: float, stamp_ms: int, late_s: float) -> None:
+        if self._fault is not FaultState.NONE:
+            await self._fault_step(t_s, stamp_ms)
+            return
+        if self._stop_requested:
+            await self._hold_and_land(t_s, "stop requested")
+            return
+        verdict = self._state_verdict(t_s)
+        if not verdict.ok:
+            self._enter_fault(t_s, verdict.reason)
+            await self._fault_step(t_s, stamp_ms)
+            return
+        if not self._offboard or not self._armed:
+            # A pilot or a failsafe has the vehicle: stop flying, but watch it down (and keep a lockstep clock
+            # ticking) rather than leave while it is in the air; never take it back.
+            self._event("mode", "the autopilot left Offboard: the companion stops flying", logging.WARNING)
+            self._taken_over = True
+            self.phase, self._t_land_s = Phase.LAND, t_s
+            if self.opts.lockstep:
+                self._answer_tick(stamp_ms)
+            return
+        if t_s - self.t_fly0_s > self.reference.duration_s:
+            if self.mission.land:
+                self._event("land", "mission complete: landing")
                 await self._command(self.profile.land_command())
                 self.phase = Phase.LAND
                 self._t_land_s = t_s
-                self._send_idle(stamp_ms)
-                return
-            if t_s - self.t_fly0_s > self.reference.duration_s:
-                if self.mission.land:
-                    self._event("land", "mission complete: landing")
-                    await self._command(self.profile.land_command())
-                    self.phase = Phase.LAND
-                    self._t_land_s = t_s
-                else:
-                    self._end("mission complete")
-                self._send_last(stamp_ms)
-                return
-            wanted = self.selection.wanted_at(t_s - self.t_fly0_s)
-            if wanted != self.selection.active:
-                await self._switch_to(wanted)
-            self._control_step(t_s, stamp_ms, late_s)
+            else:
+                self._end("mission complete")
+            self._send_last(stamp_ms)
             return
-        if self.phase == Phase.LAND:
-            self._send_idle(stamp_ms)  # keeps a lockstep plant ticking; ignored outside Offboard
-            if not self._armed:
-                self._event("land", "landed and disarmed")
-                self._end("landed and disarmed" if not self._stop_requested else "stopped: landed and disarmed")
-            elif t_s - self._t_land_s > LANDING_TIMEOUT_S:
-                self._end("landing did not finish in time")
+        wanted = self.selection.wanted_at(t_s - self.t_fly0_s)
+        if wanted != self.selection.active:
+            await self._switch_to(wanted)
+        self._control_step(t_s, stamp_ms, late_s)
+
+    async def _hold_and_land(self, t_s: float, why: str) -> None:
+        """Hold, then Land (commands first, so in lockstep they act at this instant); the LAND phase follows."""
+        await self._command(self.profile.hold_mode_command())
+        result = await self._command(self.profile.land_command())
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            self._offboard = False
+        self._event("land", f"{why}: landing")
+        self.phase = Phase.LAND
+        self._t_land_s = t_s
+
+    # ---- faults ---------------------------------------------------------------------------------------
+    def _state_verdict(self, t_s: float) -> HealthVerdict:
+        """Can a setpoint be based on the estimate now? (link, measurement age, EKF running)"""
+        if self._link_lost:
+            return HealthVerdict(False, "link lost")
+        if not self.ekf.initialized:
+            return HealthVerdict(False, "EKF not running")
+        return self.freshness.verdict(t_s)
+
+    def _enter_fault(self, t_s: float, reason: str) -> None:
+        self.fault_count += 1
+        self._fault_reason = reason
+        self._fault_t0_s = t_s
+        self._tau_paused_s = t_s - self.t_fly0_s
+        self._ekf_trusted = False
+        self._t_healthy_since_s = None
+        self._hold_taken = False
+        if self._link_lost and not self.opts.lockstep:
+            # Nothing we send arrives: the autopilot's offboard-loss failsafe is already flying it.
+            self._fault = FaultState.HANDED_OVER
+            self._t_handover_s = t_s
+            self._event("fault", f"fault: {reason}: the autopilot's failsafe has the vehicle; mission paused at "
+                                 f"{self._tau_paused_s:.2f} s", logging.ERROR)  # fmt: skip
+            return
+        self._fault = FaultState.SAFE_HOLD
+        yaw, thrust_n, _ = self.safe.command()
+        self._event("fault", f"fault: {reason}: EKF not trusted; safe hover (level, yaw {yaw[2]:.2f} rad, "
+                             f"{thrust_n:.2f} N) for {self.mission.faults.hold_s:g} s; mission paused at "
+                             f"{self._tau_paused_s:.2f} s", logging.ERROR)  # fmt: skip
+
+    def _command_in_background(self, spec: CommandSpec) -> asyncio.Task[int]:
+        """A command whose answer must not hold up the ticks (in lockstep, the plant waits on our setpoint)."""
+        task = asyncio.create_task(self._command(spec))
+        self._bg_tasks.add(task)
+        task.add_done_callback(self._bg_tasks.discard)
+        return task
+
+    async def _fault_step(self, t_s: float, stamp_ms: int) -> None:
+        faults = self.mission.faults
+        if self._stop_requested:
+            await self._hold_and_land(t_s, f"stop requested during a fault ({self._fault_reason})")
+            return
+        if self._link_lost and not self.opts.lockstep:
+            if time.monotonic() - self._link_lost_mono > LINK_GIVE_UP_S:
+                self._end("link lost: the autopilot's failsafe has the vehicle")
+            return  # nothing arrives; sending on would only keep a half-broken link's offboard alive
+        if not self._armed:
+            self._end(f"fault ({self._fault_reason}): the autopilot landed and disarmed the vehicle")
+            return
+        if self._fault is FaultState.SAFE_HOLD:
+            self._send_safe(stamp_ms)
+            if t_s - self._fault_t0_s >= faults.hold_s:
+                self._fault = FaultState.HANDED_OVER
+                self._t_handover_s = t_s
+                self._event("fault", f"handing over to the autopilot: Hold ({self._fault_reason})", logging.ERROR)
+                await self._ask_hold(t_s)
+            return
+        healthy = self._recovery_check(t_s)
+        if self._fault is FaultState.HANDED_OVER:
+            await self._handed_over_step(t_s, stamp_ms, healthy)
+            return
+        # REENGAGE: the stream runs; then Offboard; when it is granted the mission goes on
+        self._send_safe(stamp_ms)
+        if not healthy.ok:
+            self._fault, self._offboard_task = FaultState.HANDED_OVER, None
+            self._event("fault", f"re-engagement abandoned: {healthy.reason}", logging.WARNING)
+            return
+        if self._offboard_task is None and t_s - self._t_reengage_s >= RESUME_STREAM_S:
+            self._offboard_task = self._command_in_background(self.profile.offboard_mode_command())
+            await asyncio.sleep(0)  # the command leaves before this tick's setpoint
+        elif self._offboard_task is not None and self._offboard_task.done():
+            result = self._offboard_task.result()
+            self._offboard_task = None
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                self._resume(t_s)
+            else:
+                self._t_reengage_s = t_s  # stream on and ask again
+
+    async def _ask_hold(self, t_s: float) -> None:
+        self._t_last_hold_cmd_s = t_s
+        if self._hold_task is not None and not self._hold_task.done():
+            return  # still retrying the last one
+        task = self._hold_task = self._command_in_background(self.profile.hold_mode_command())
+
+        def taken(done: asyncio.Task[int]) -> None:
+            if not done.cancelled() and done.result() == mavlink.MAV_RESULT_ACCEPTED:
+                self._hold_taken = True
+                self._offboard = False
+
+        task.add_done_callback(taken)
+        await asyncio.sleep(0)  # the command leaves before this tick's setpoint
+
+    async def _handed_over_step(self, t_s: float, stamp_ms: int, healthy: HealthVerdict) -> None:
+        faults = self.mission.faults
+        if self._offboard and not self._hold_taken:
+            # Hold did not take (yet). Real time: stop streaming, PX4's offboard-loss failsafe holds within
+            # COM_OF_LOSS_T. Lockstep: every tick must be answered; answer with the safe hover and ask again.
+            if self.opts.lockstep:
+                self._send_safe(stamp_ms)
+            if t_s - self._t_last_hold_cmd_s >= COMMAND_RETRY_S:
+                await self._ask_hold(t_s)
+            return
+        self._send_safe(stamp_ms)  # ignored in Hold; keeps the stream alive for a re-engagement
+        if self._landing:
+            alt = float(self._latest_pos.pos_enu_m[2]) if self._latest_pos is not None else 0.0
+            if not faults.resume or takeover_refusal(True, alt, True):
+                self._event("fault", "the autopilot is landing: the companion follows the landing")
+                self._fault_landing = True
+                self.phase, self._t_land_s = Phase.LAND, t_s
+                return
+        if faults.resume:
+            since = self._t_healthy_since_s
+            if healthy.ok and since is not None and t_s - since >= RECOVER_CONFIRM_S:
+                self._fault = FaultState.REENGAGE
+                self._t_reengage_s = t_s
+                self._event("fault", f"fault cleared for {RECOVER_CONFIRM_S:g} s: re-engaging Offboard")
+            return
+        if t_s - self._t_handover_s >= HOLD_BEFORE_LAND_S:
+            if not self.mission.land:
+                self._end(f"fault ({self._fault_reason}): the vehicle is left to the autopilot in Hold")
+                return
+            self._event("fault", f"no resume: landing after {HOLD_BEFORE_LAND_S:g} s of Hold")
+            self._command_in_background(self.profile.land_command())
+            await asyncio.sleep(0)
+            self._fault_landing = True
+            self.phase, self._t_land_s = Phase.LAND, t_s
+
+    def _recovery_check(self, t_s: float) -> HealthVerdict:
+        """Fresh measurements and a link: restart the EKF on them once, then it must stay healthy."""
+        verdict = self._state_verdict(t_s) if not self._link_lost else HealthVerdict(False, "link lost")
+        if verdict.ok and not self._ekf_trusted and self._reset_ekf(f"fault cleared ({self._fault_reason})"):
+            self._ekf_trusted = True
+            self._t_healthy_since_s = t_s
+        if verdict.ok and self._ekf_trusted:
+            verdict = self.innovations.verdict()
+        if not verdict.ok:
+            self._t_healthy_since_s = None
+            self._ekf_trusted = False
+        elif self._t_healthy_since_s is None:
+            self._t_healthy_since_s = t_s
+        return verdict
+
+    def _resume(self, t_s: float) -> None:
+        self._offboard = True
+        self._fault = FaultState.NONE
+        self.t_fly0_s = t_s - self._tau_paused_s  # the mission clock continues from the fault
+        self.selection.chain.reset()  # no plan from before the fault is replayed
+        self._event("fault", f"Offboard again: mission resumed at {self._tau_paused_s:.2f} s after "
+                             f"{t_s - self._fault_t0_s:.2f} s ({self._fault_reason})", logging.WARNING)  # fmt: skip
 
     async def _prearm_step(self, t_s: float, stamp_ms: int) -> None:
         """Commands go out before this tick's setpoint, so in lockstep they act at this very instant."""
         try:
-            await self._prearm_commands(t_s)
+            await self._prearm_commands(t_s, stamp_ms)
         finally:
-            self._send_idle(stamp_ms)
+            if not self._answered:  # an airborne takeover flew this tick already
+                self._send_default(stamp_ms)
 
-    async def _prearm_commands(self, t_s: float) -> None:
+    async def _prearm_commands(self, t_s: float, stamp_ms: int) -> None:
         if self._t_stream_start_s is None:
             self._t_stream_start_s = t_s
         if self._stop_requested:
@@ -361,6 +697,26 @@ class Companion:
             return
         if t_s - self._t_stream_start_s < STREAM_BEFORE_OFFBOARD_S:
             return
+        verdict = self._state_verdict(t_s)
+        if not verdict.ok:  # never arm, take off or take over on a state that is not fresh
+            if not self._prearm_wait_logged:
+                self._prearm_wait_logged = True
+                self._event("prearm", f"waiting for a fresh state before arming or taking over: {verdict.reason}",
+                            logging.WARNING)  # fmt: skip
+            if t_s - self._t_stream_start_s > STREAM_BEFORE_OFFBOARD_S + PREARM_STATE_WAIT_S:
+                self._end(f"no fresh state: {verdict.reason}")
+            return
+        alt_m = float(self.ekf.pos_enu_m[2]) if self.ekf.initialized else 0.0
+        refusal = takeover_refusal(self._armed, alt_m, self._landing)
+        if refusal:
+            self._event("takeover", refusal, logging.WARNING)
+            self._end("not taking over a landing")
+            return
+        if self._armed and self._airborne:
+            where = np.round(self.ekf.pos_enu_m, 2).tolist()
+            self._event("takeover", f"the vehicle is armed and airborne at {where} m "
+                                    f"({self.profile.mode_name(self.link.autopilot)}): taking over without arming or "
+                                    "taking off, the mission starts from here")  # fmt: skip
         if not self._armed:
             result = await self._command(self.profile.arm_command(True))
             if result != mavlink.MAV_RESULT_ACCEPTED:
@@ -380,6 +736,8 @@ class Companion:
         self.phase = Phase.FLY
         self.progress = MissionProgress(self.reference.duration_s, self.mission.name, self.opts.progress)
         self._event("offboard", f"Offboard: flying '{self.mission.name}' ({self.reference.duration_s:.1f} s)")
+        if self._airborne:  # taken over in the air: fly this tick already, a level idle would drop it
+            self._control_step(t_s, stamp_ms, 0.0)
 
     @property
     def cfg(self) -> MpcConfig:
@@ -417,11 +775,15 @@ class Companion:
         if delay_s > 0.0:
             x0 = predict_forward(self.model, x0, self._last_cmd[0], self._last_cmd[1], dist, delay_s)
         t_window = tau + dt * np.arange(self.cfg.horizon_steps + 1)
-        ref = self.reference.sample(t_window)
+        ref = self.reference.window(t_window)  # a goal change (way-point step) is not seen before it happens
         window = ReferenceWindow(t_s=t_window, pos_enu_m=ref.pos_enu_m, vel_enu_mps=ref.vel_enu_mps,
                                  acc_enu_mps2=ref.acc_enu_mps2, yaw_rad=ref.yaw_rad)  # fmt: skip
         out = self.selection.chain.solve(x0, dist, window)
         self.solve_times.append(out.solve_time_s)
+        if self._airborne and self.innovations.verdict().ok:
+            if float(np.linalg.norm(dist)) < SANE_DIST_FRACTION * self.safe.weight_n:
+                self._sane_dist = dist
+            self.safe.note_trusted(t_s, out.att_cmd_rad, out.thrust_n)
         if self.selection.note_solve(self.selection.active, out.solve_time_s):
             self._event("controller", f"{self.selection.nmpc_disabled}: the LMPC takes over", logging.WARNING)
         # Missed: the setpoint for this instant left after the next instant was due.
@@ -441,28 +803,62 @@ class Companion:
 
     # ---- setpoints out --------------------------------------------------------------------------------
     def _send(self, stamp_ms: int, att_cmd_rad: np.ndarray, thrust_norm: float, thrust_n: float, t_s: float) -> None:
-        q, thrust = attitude_target_from_enu(att_cmd_rad, thrust_norm)
-        try:
-            self.link.send_attitude_target(stamp_ms, q, thrust)
-        except ValueError as exc:  # never a NaN on the wire: send level hover instead, and say so
-            self._event("setpoint", f"refused to send {exc}; level hover instead", logging.ERROR)
-            yaw = float(self.ekf.att_rad[2]) if self.ekf.initialized else 0.0
-            q, thrust = attitude_target_from_enu([0.0, 0.0, yaw], self.model.hover_thrust)
-            self.link.send_attitude_target(stamp_ms, q, thrust)
-            att_cmd_rad, thrust_n = np.array([0.0, 0.0, yaw]), self.model.thrust_norm_to_n(thrust)
+        """The one way out: bounded (finite, tilt and thrust within limits), never after the autopilot restarted."""
+        if self._autopilot_restarted or self.link.autopilot is None:
+            return
+        yaw_hold = float(self.ekf.att_rad[2]) if self.ekf.initialized else 0.0
+        bounded = bound_setpoint(att_cmd_rad, thrust_norm, self.model.limits.max_tilt_rad, yaw_hold,
+                                 self.model.hover_thrust)  # fmt: skip
+        if bounded.clipped:
+            self.setpoints_bounded += 1
+            if t_s - self._t_bounded_logged_s >= 1.0:  # counted always, logged at most once a second
+                self._t_bounded_logged_s = t_s
+                self._event("setpoint", f"setpoint bounded on the way out ({self.setpoints_bounded} so far): "
+                                        f"{bounded.clipped}", logging.ERROR)  # fmt: skip
+            att_cmd_rad, thrust_n = bounded.att_cmd_rad, self.model.thrust_norm_to_n(bounded.thrust_norm)
+        q, thrust = attitude_target_from_enu(bounded.att_cmd_rad, bounded.thrust_norm)
+        self.link.send_attitude_target(stamp_ms, q, thrust)
+        self._answered = True
         self._last_cmd = (np.asarray(att_cmd_rad, dtype=float), float(thrust_n))
-        airborne = self.ekf.initialized and self.ekf.pos_enu_m[2] > AIRBORNE_ALT_M
-        if self.ekf.initialized:
+        if not self.ekf.initialized:
+            return
+        if self._airborne and not self._offboard and self._latest_att is not None:
+            # The autopilot flies (Hold, Land, before a takeover): our setpoint is ignored, so eq. 1 is driven by
+            # what the vehicle does, its measured attitude with the thrust that holds its height, so the
+            # disturbance estimate does not absorb the difference.
+            att = self._latest_att.att_rad
+            tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), 0.5)
+            self.ekf.set_input(t_s, att / self.model.gain, self.model.mass_kg * GRAVITY_MPS2 / tilt_cos)
+        elif self._airborne or thrust_n > self.model.mass_kg * GRAVITY_MPS2:
+            self.ekf.set_input(t_s, np.asarray(att_cmd_rad, dtype=float), float(thrust_n))
+        else:
             # On the ground the ground carries the weight: feed eq. 1 a hover input so the disturbance
             # estimate does not swallow the ground reaction.
-            if airborne or thrust_n > self.model.mass_kg * GRAVITY_MPS2:
-                self.ekf.set_input(t_s, np.asarray(att_cmd_rad, dtype=float), float(thrust_n))
-            else:
-                self.ekf.set_input(t_s, np.array([0.0, 0.0, att_cmd_rad[2]]), self.model.mass_kg * GRAVITY_MPS2)
+            self.ekf.set_input(t_s, np.array([0.0, 0.0, att_cmd_rad[2]]), self.model.mass_kg * GRAVITY_MPS2)
 
     def _send_idle(self, stamp_ms: int) -> None:
         yaw = float(self.ekf.att_rad[2]) if self.ekf.initialized else 0.0
         self._send(stamp_ms, np.array([0.0, 0.0, yaw]), 0.0, 0.0, stamp_ms * 1e-3)
+
+    def _send_safe(self, stamp_ms: int) -> None:
+        att, thrust_n, thrust_norm = self.safe.command()
+        self._send(stamp_ms, att, thrust_norm, thrust_n, stamp_ms * 1e-3)
+
+    def _send_default(self, stamp_ms: int) -> None:
+        """What answers a tick when nothing else did: the safe hover if the vehicle may be flying on it
+        (armed and airborne, in or possibly in Offboard), else idle (level, zero thrust)."""
+        if self._armed and (self._airborne or self.phase == Phase.FLY):
+            if self.phase == Phase.PREARM and self.ekf.initialized:
+                self.safe.yaw_rad = float(self.ekf.att_rad[2])  # taking over: hold the yaw the vehicle has
+            self._send_safe(stamp_ms)
+        else:
+            self._send_idle(stamp_ms)
+
+    def _answer_tick(self, stamp_ms: int) -> None:
+        """Release a lockstep instant without a setpoint (docs/architecture.md, "Lockstep")."""
+        mav = self.link.mav
+        self.link.send_message(mav.system_time_encode(int(time.time() * 1e6), int(stamp_ms)))
+        self._answered = True
 
     def _send_last(self, stamp_ms: int) -> None:
         att, thrust_n = self._last_cmd
@@ -484,4 +880,3 @@ async def run_companion(mission: Mission, opts: CompanionOptions) -> FlightOutco
     except TimeoutError as exc:
         print(f"companion: {exc}", file=sys.stderr)
         return FlightOutcome(False, str(exc))
-

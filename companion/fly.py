@@ -2,10 +2,19 @@
 
 Lockstep by default (deterministic for the mission's seeds, as fast as both can compute); ``realtime`` runs on
 the wall clock. Each process writes its own MCAP part; they are merged into ``logs/<mission>-<stamp>.mcap``.
+
+``fly_in_process`` is the same lockstep flight for sweeps: the plant and the companion as two asyncio tasks on
+one event loop in the calling process, still two MAVLink endpoints on their own loopback UDP sockets, the same
+log and the same numbers for the same seeds, without two interpreter start-ups per run and without the two
+processes waking each other for every datagram (a 15 s Table I flight: about 5 s instead of 12 s of wall time).
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import json
+import logging
 import os
 import shutil
 import signal
@@ -13,13 +22,20 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+import traceback
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 
 from companion.mission.schema import Mission
+
+if TYPE_CHECKING:
+    from companion.analysis.summary import FlightSummary
+    from companion.app import CompanionOptions
+    from plant.sim import PlantSim
 
 PLANT_START_TIMEOUT_S = 60.0  # a first run on a machine compiles the physics
 
@@ -43,6 +59,7 @@ class FlyResult:
     log_path: Path | None
     companion_rc: int
     plant_rc: int
+    summary: FlightSummary | None = None  # the merged log's numbers, as printed (None: no log, or unreadable)
 
 
 def free_udp_port() -> int:
@@ -51,12 +68,16 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _check_plant_conditions(mission: Mission, conditions: Path, opts: FlyOptions) -> str | None:
-    proc = subprocess.run([opts.python, "-m", "plant", "--conditions", str(conditions), "--check"],
-                          capture_output=True, text=True, env=_env())  # fmt: skip
-    if proc.returncode != 0:
-        text = (proc.stderr or proc.stdout).strip().replace(str(conditions), f"{mission.source_path}: plant")
-        return text
+def check_plant_conditions(mission: Mission, conditions: Path) -> str | None:
+    """What ``python -m plant --conditions FILE --check`` says of the conditions (schema, airframe, mismatch),
+    in this process instead of an interpreter start-up; the message names the mission's plant block."""
+    from plant.config import PlantConfigError, load_plant_config
+    from plant.sim import build_airframe
+
+    try:
+        build_airframe(load_plant_config(conditions))
+    except (PlantConfigError, ValueError, OSError) as exc:
+        return f"plant: {exc}".replace(str(conditions), f"{mission.source_path}: plant")
     return None
 
 
@@ -79,10 +100,8 @@ def _env() -> dict[str, str]:
     return env
 
 
-def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
-    from companion.analysis.summary import format_summary, summarize
-    from flightcore.logread import LogError, merge_logs
-
+def _prepare(mission: Mission, opts: FlyOptions) -> tuple[str, Path, Path] | None:
+    """The run's name, its parts folder and the plant conditions file; None after printing why it cannot fly."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
     opts.log_dir.mkdir(parents=True, exist_ok=True)
     run_name = f"{mission.name}-{stamp}-{os.getpid()}"
@@ -90,10 +109,18 @@ def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
     parts.mkdir(parents=True, exist_ok=True)
     conditions = parts / "plant_conditions.yaml"
     conditions.write_text(yaml.safe_dump(mission.plant or {}, sort_keys=False))
-    problem = _check_signing_key(opts) or _check_plant_conditions(mission, conditions, opts)
+    problem = _check_signing_key(opts) or check_plant_conditions(mission, conditions)
     if problem:
         print(problem, file=sys.stderr)
+        return None
+    return run_name, parts, conditions
+
+
+def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
+    prepared = _prepare(mission, opts)
+    if prepared is None:
         return FlyResult(2, None, 2, 2)
+    run_name, parts, conditions = prepared
 
     client_port, plant_port = free_udp_port(), free_udp_port()
     rate = mission.controller.pair("lmpc" if mission.controller.type == "auto" else mission.controller.type)[0]
@@ -123,20 +150,134 @@ def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
         companion_rc = _wait_after_interrupt(companion)
     finally:
         plant_rc = _stop(plant)
+    return _finish(run_name, parts, opts, companion_rc, plant_rc)
+
+
+def _finish(run_name: str, parts: Path, opts: FlyOptions, companion_rc: int, plant_rc: int) -> FlyResult:
+    """Merge the two parts into the run's log, print its summary (kept in the result: read the log once)."""
+    from companion.analysis.summary import format_summary, summarize
+    from flightcore.logread import LogError, merge_logs
+
     out = opts.log_dir / f"{run_name}.mcap"
     try:
         merge_logs([parts / "plant.mcap", parts / "companion.mcap"], out)
     except LogError as exc:
         print(f"fly: could not merge the run's logs ({exc}); parts kept in {parts}", file=sys.stderr)
         return FlyResult(1, None, companion_rc, plant_rc)
+    summary = None
     try:
-        print(format_summary(summarize(out)))
+        summary = summarize(out)
+        print(format_summary(summary))
     except (LogError, ValueError) as exc:
         print(f"fly: could not summarise {out}: {exc}", file=sys.stderr)
     print(f"log: {out}")
     if not opts.keep_parts and companion_rc == 0:
         shutil.rmtree(parts, ignore_errors=True)
-    return FlyResult(0 if companion_rc == 0 else 1, out, companion_rc, plant_rc)
+    return FlyResult(0 if companion_rc == 0 else 1, out, companion_rc, plant_rc, summary)
+
+
+def fly_in_process(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
+    """A lockstep flight with the plant and the companion as two tasks on one event loop in this process.
+
+    Each side is the code its process runs (``plant.sim.PlantSim``, ``companion.app.Companion``) on its own
+    MAVLink endpoint and loopback UDP sockets on fresh ports, so the log and the numbers are those of ``fly``
+    for the same seeds. For sweeps: a worker process imports everything once and flies run after run. No
+    signal handlers are installed (any thread may call this; there is no vehicle to land), ``on_started`` is
+    not called, and a real-time flight needs ``fly``'s two processes.
+    """
+    if opts.realtime:
+        raise ValueError("fly_in_process flies lockstep only: a real-time flight needs fly()'s two processes")
+    prepared = _prepare(mission, opts)
+    if prepared is None:
+        return FlyResult(2, None, 2, 2)
+    run_name, parts, conditions = prepared
+    with _flight_logging():
+        companion_rc, plant_rc = asyncio.run(_fly_tasks(mission_path, conditions, parts, opts))
+    return _finish(run_name, parts, opts, companion_rc, plant_rc)
+
+
+@contextlib.contextmanager
+def _flight_logging() -> Iterator[None]:
+    """The two processes' logging set-up (plant at INFO, the companion at WARNING) to this process's stderr."""
+    saved = []
+    for name, level, fmt in (("plant", logging.INFO, "plant %(levelname)s %(message)s"),
+                             ("companion", logging.WARNING, "%(name)s %(levelname)s %(message)s"),
+                             ("pymavlink", logging.WARNING, "%(name)s %(levelname)s %(message)s")):  # fmt: skip
+        logger = logging.getLogger(name)
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter(fmt))
+        saved.append((logger, handler, logger.level, logger.propagate))
+        logger.addHandler(handler)
+        logger.setLevel(level)
+        logger.propagate = False
+    try:
+        yield
+    finally:
+        for logger, handler, level, propagate in saved:
+            logger.removeHandler(handler)
+            logger.setLevel(level)
+            logger.propagate = propagate
+
+
+async def _fly_tasks(mission_path: Path, conditions: Path, parts: Path, opts: FlyOptions) -> tuple[int, int]:
+    """Plant and companion as ``python -m plant --lockstep`` and ``mpcflight run --lockstep`` would run them;
+    their return codes."""
+    from companion.app import CompanionOptions
+    from companion.commands.common import load_mission_or_report
+    from flightcore import px4
+    from flightcore.signing import load_signing_key
+    from plant.config import load_plant_config
+    from plant.sim import PlantSim, SimOptions
+
+    mission = load_mission_or_report(mission_path)  # as the companion process reads it
+    if mission is None:
+        return 2, 0
+    key = load_signing_key(opts.signing_key_file) if opts.signing_key_file is not None else None
+    client_port, plant_port = free_udp_port(), free_udp_port()
+    rate = mission.controller.pair("lmpc" if mission.controller.type == "auto" else mission.controller.type)[0]
+    sim = PlantSim(load_plant_config(conditions), SimOptions(
+        lockstep=True, lockstep_period_us=round(1e6 / rate), offboard_port=client_port, offboard_local_port=plant_port,
+        gcs_port=px4.GCS_PORT if opts.gcs else 0, log_path=parts / "plant.mcap", signing_key=key))  # fmt: skip
+    plant_task = asyncio.create_task(_plant_rc(sim, parts / "plant_stats.json"), name="plant")
+    companion_task = asyncio.create_task(_companion_rc(mission, CompanionOptions(
+        url=f"udpin:127.0.0.1:{client_port}", lockstep=True, log_path=parts / "companion.mcap",
+        progress=opts.progress, signing_key=key)), name="companion")  # fmt: skip
+    await asyncio.wait({plant_task, companion_task}, return_when=asyncio.FIRST_COMPLETED)
+    if not companion_task.done():  # the plant ended first (its sockets): the companion has no one to fly
+        companion_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await companion_task
+        print("companion: the plant stopped before the flight ended", file=sys.stderr)
+        return 1, plant_task.result()
+    sim.stop()
+    return companion_task.result(), await plant_task
+
+
+async def _plant_rc(sim: PlantSim, stats_path: Path) -> int:
+    """The plant's run to its stop, as ``plant.cli`` (an unusable socket is rc 2), with its stats file."""
+    try:
+        await sim.run()
+    except OSError as exc:
+        print(f"plant: {exc}", file=sys.stderr)
+        return 2
+    stats_path.write_text(json.dumps(sim.stats(), default=str, indent=2))
+    return 0
+
+
+async def _companion_rc(mission: Mission, copts: CompanionOptions) -> int:
+    """The companion's flight and its return code, as ``mpcflight run`` (an exception is a crash: rc 1)."""
+    from companion.app import Companion, FlightOutcome
+    from companion.commands.run import report_outcome
+
+    try:
+        outcome = await Companion(mission, copts).run()
+    except TimeoutError as exc:
+        print(f"companion: {exc}", file=sys.stderr)
+        outcome = FlightOutcome(False, str(exc))
+    except Exception:
+        traceback.print_exc()
+        return 1
+    return report_outcome(outcome)
 
 
 def _wait_after_interrupt(proc: subprocess.Popen) -> int:

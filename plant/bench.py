@@ -137,15 +137,24 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m plant.bench", description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="simulated seconds for the whole-plant run")
     p.add_argument("--profile", metavar="PATH", help="also write a cProfile of a whole-plant run to PATH")
+    p.add_argument("--repeat", type=int, default=1, metavar="N",
+                   help="whole-plant runs; the fastest is reported (other work on the machine only slows runs down)")
     args = p.parse_args(argv)
+    if args.repeat < 1:
+        p.error("--repeat must be at least 1")
     blocks = args.seconds * 1e6 / AUTOPILOT_PERIOD_US
 
-    sim = _armed_sim(args.seconds)
-    wall, cpu = asyncio.run(_fly(sim))
+    runs = []
+    for _ in range(args.repeat):
+        sim = _armed_sim(args.seconds)
+        runs.append(asyncio.run(_fly(sim)))
+    wall, cpu = min(w for w, _ in runs), min(c for _, c in runs)
     alt = -sim.vehicle.state.pos_ned_m[2]
-    print(f"whole plant, free-running, no companion: {args.seconds:.0f} s simulated in {wall:.2f} s wall, "
+    best = f"best of {args.repeat}: " if args.repeat > 1 else ""
+    print(f"whole plant, free-running, no companion: {args.seconds:.0f} s simulated in {best}{wall:.2f} s wall, "
           f"{cpu:.2f} s CPU -> real-time factor {args.seconds / wall:.0f}x wall, {args.seconds / cpu:.0f}x CPU "
-          f"(one core; {wall / blocks * 1e6:.0f} us per 10 ms block); altitude at end {alt:.2f} m")  # fmt: skip
+          f"(one core; {wall / blocks * 1e6:.0f} us wall, {cpu / blocks * 1e6:.0f} us CPU per 10 ms block); "
+          f"altitude at end {alt:.2f} m")  # fmt: skip
 
     timed = _armed_sim(args.seconds)
     timers = _Timers()

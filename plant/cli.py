@@ -39,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing key file (32 raw bytes or 64 hex): sign all, accept only signed")
     p.add_argument("--allow-source", type=parse_source, action="append", default=[], metavar="SYS:COMP",
                    help="obey commands and setpoints only from this system:component (repeatable; default: any)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@START+DURATION[:key=value,...]",
+                   help="inject a fault (repeatable; added to the conditions' faults, docs/faults.md), "
+                        "e.g. packet_loss@2+3:loss_pct=30")  # fmt: skip
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -62,9 +65,20 @@ def resolve_config(args: argparse.Namespace) -> PlantConfig:
         overrides["airframe"] = args.airframe
     if args.seed is not None:
         overrides["seed"] = args.seed
+    if args.fault:  # merged after the file's own list: "#i" in errors and events counts across both
+        overrides["faults"] = [*cfg.model_dump()["faults"], *args.fault]
     if overrides:
         cfg = plant_config_from_mapping(cfg.model_dump() | overrides, "command line")
     return cfg
+
+
+def check_faults(cfg: PlantConfig, airframe) -> None:
+    """Faults that need the airframe or the sensors to be judged (a rotor index, a disabled sensor)."""
+    from plant.faults.injector import FaultInjector
+    from plant.sensors.sensors import SensorSuite
+
+    injector = FaultInjector(cfg.faults, n_rotors=len(airframe.rotors), seed=cfg.seed, sensors_cfg=cfg.sensors)
+    injector.wrap_sensors(SensorSuite(cfg.sensors, seed=cfg.seed))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,13 +91,15 @@ def main(argv: list[str] | None = None) -> int:
         cfg = resolve_config(args)
         from plant.sim import SimOptions, build_airframe
 
-        build_airframe(cfg)  # airframe errors surface here, before any socket opens
+        airframe = build_airframe(cfg)  # airframe errors surface here, before any socket opens
+        check_faults(cfg, airframe)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
     except (PlantConfigError, SigningKeyError, ValueError, OSError) as exc:
         print(f"plant: {exc}", file=sys.stderr)
         return 2
     if args.check:
-        print(f"plant: conditions OK (airframe {cfg.airframe}, seed {cfg.seed})")
+        faults = f", {len(cfg.faults)} fault(s)" if cfg.faults else ""
+        print(f"plant: conditions OK (airframe {cfg.airframe}, seed {cfg.seed}{faults})")
         return 0
     opts = SimOptions(
         lockstep=args.lockstep, lockstep_timeout_s=args.lockstep_timeout, duration_s=args.duration,

@@ -9,9 +9,10 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from plant.dynamics.wind import WindConfig
+from plant.faults.config import FaultConfig, validate_faults
 from plant.sensors.sensors import SensorsConfig
 
 
@@ -51,6 +52,13 @@ class PlantConfig(_Strict):
     home: HomeConfig = Field(default_factory=HomeConfig)
     initial: InitialState = Field(default_factory=InitialState)
     params: dict[str, float] = Field(default_factory=dict, description="autopilot parameter overrides")
+    faults: list[FaultConfig] = Field(default_factory=list, description="injected faults (docs/faults.md)")
+
+    @field_validator("faults", mode="before")
+    @classmethod
+    def _faults(cls, v: Any) -> list[Any]:
+        """Mappings or ``KIND@START+DURATION:k=v`` strings; errors name the fault and its field."""
+        return validate_faults(v)
 
 
 def plant_config_from_mapping(data: Any, source: str = "plant conditions", base_dir: Path | None = None) -> PlantConfig:
@@ -64,7 +72,8 @@ def plant_config_from_mapping(data: Any, source: str = "plant conditions", base_
         return PlantConfig.model_validate(data, context=context)
     except ValidationError as exc:
         problems = "; ".join(
-            f"{'.'.join(str(p) for p in err['loc']) or '<root>'}: {err['msg']}" for err in exc.errors()
+            f"{'.'.join(str(p) for p in err['loc']) or '<root>'}: {err['msg'].removeprefix('Value error, ')}"
+            for err in exc.errors()
         )
         raise PlantConfigError(f"{source}: {problems}") from None
 

@@ -19,6 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore import px4
+from flightcore.heap import frozen_heap
 from plant.autopilot.commander import PreflightStatus
 from plant.autopilot.flight_stack import FlightStack
 from plant.autopilot.params import ParamTable
@@ -26,6 +27,7 @@ from plant.config import PlantConfig
 from plant.dynamics.airframe import Airframe, load_airframe
 from plant.dynamics.multirotor import Multirotor
 from plant.dynamics.wind import WindModel
+from plant.faults.injector import SKIP, FaultInjector
 from plant.flight_log import PlantLog
 from plant.link.mavlink_endpoint import MavlinkEndpoint
 from plant.link.telemetry import HomeLocation, TelemetrySnapshot
@@ -86,12 +88,15 @@ class PlantSim:
             self.params.set(name, value)
         if opts.lockstep_period_us:
             self.params.set("SIM_LKS_PER_US", opts.lockstep_period_us)
+        self.faults = FaultInjector(cfg.faults, n_rotors=len(self.airframe.rotors), seed=cfg.seed,
+                                    sensors_cfg=cfg.sensors)  # fmt: skip
         self.wind = WindModel(cfg.wind, seed=cfg.seed)
         self.vehicle = Multirotor(
-            self.airframe, self.wind, pos_ned_m=cfg.initial.pos_ned_m, yaw_rad=cfg.initial.yaw_rad
+            self.airframe, self.faults.wrap_wind(self.wind), pos_ned_m=cfg.initial.pos_ned_m,
+            yaw_rad=cfg.initial.yaw_rad,
         )
         self.vehicle.prepare()  # a first-time compile must not stall the running loop
-        self.sensors = SensorSuite(cfg.sensors, seed=cfg.seed)
+        self.sensors = self.faults.wrap_sensors(SensorSuite(cfg.sensors, seed=cfg.seed))
         self.stack = FlightStack(self.airframe, self.params, home_alt_amsl_m=cfg.home.alt_amsl_m)
         self.snapshot = TelemetrySnapshot(home=HomeLocation(**cfg.home.model_dump()))
         self.snapshot.unix_epoch_us = int(time.time() * 1e6)
@@ -109,6 +114,7 @@ class PlantSim:
             signing_key=opts.signing_key,
             allowed_sources=opts.allowed_sources,
         )
+        self.faults.attach(self.endpoint)
         if opts.lockstep:  # the tick markers replace the periodic SYSTEM_TIME on the offboard link
             self.endpoint.links[0].streams.set_rate(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 0.0, 0)
         self.runlog: PlantLog | None = None
@@ -144,6 +150,18 @@ class PlantSim:
         if self.runlog is not None:
             self.runlog.setpoint(self.t_us, msg)
 
+    def setpoint_withheld(self, stamp_ms: int) -> None:
+        """A link fault dropped or delayed a setpoint: the lockstep instant it answers is released all the same
+        (the companion did send it), its effect is not (docs/faults.md)."""
+        self._last_setpoint_ms = max(self._last_setpoint_ms, int(stamp_ms))
+        self._first_setpoint = True
+        self._setpoint_event.set()
+
+    def lockstep_answer(self, stamp_ms: int) -> None:
+        """SYSTEM_TIME from the companion: the lockstep instant ``stamp_ms`` is answered, with no setpoint."""
+        self._last_setpoint_ms = max(self._last_setpoint_ms, int(stamp_ms))
+        self._setpoint_event.set()
+
     def position_target(self, msg: Any, source: tuple[int, int]) -> None:
         self.stack.position_target(msg, self.t_us, 0)
         self._first_setpoint = True
@@ -169,7 +187,8 @@ class PlantSim:
                 "airframe": self.cfg.airframe, "seed": str(self.cfg.seed), "lockstep": str(self.opts.lockstep)}})
             self.runlog.config("plant_config.json", self.cfg.model_dump_json(indent=2).encode())
         try:
-            await self._loop()
+            with frozen_heap():
+                await self._loop()
         finally:
             self.endpoint.close()
             if self.runlog is not None:
@@ -207,14 +226,18 @@ class PlantSim:
                 break
             # One autopilot tick, then physics up to the next event (autopilot tick or lockstep instant).
             if self.t_us >= next_autopilot:
-                motor_cmd = self.stack.update(self.t_us, self.vehicle.state, self.vehicle.on_ground)
+                # a stuck attitude loop skips every tick, a slow one all but 1 in k: the motor commands hold
+                if not self.faults.enabled or self.faults.attitude_mode() != SKIP:
+                    motor_cmd = self.stack.update(self.t_us, self.vehicle.state, self.vehicle.on_ground)
                 self._drain_events()
                 next_autopilot += AUTOPILOT_PERIOD_US
             t_next = next_autopilot
             if self._lockstep_engaged:
                 t_next = min(t_next, next_sync)
-            self.vehicle.step(motor_cmd, (t_next - self.t_us) * 1e-6)
+            self.vehicle.step(self.faults.motors(motor_cmd), (t_next - self.t_us) * 1e-6)
             self.t_us = t_next
+            if self.faults.enabled:
+                self._faults_step()
             self.sensors.update(self.t_us * 1e-6, self.vehicle.state, self.vehicle.specific_force_frd_mps2)
             self._refresh_snapshot()
             self.endpoint.publish_due(self.t_us)
@@ -307,6 +330,14 @@ class PlantSim:
         if self.runlog is not None:
             self.runlog.event(self.t_us, kind, message)
 
+    def _faults_step(self) -> None:
+        """Fault edges up to now: each start and end is a log event and a STATUSTEXT."""
+        c = self.stack.commander
+        for text in self.faults.update(self.t_us, c.armed and c.custom_mode == px4.OFFBOARD_MODE):
+            log.info("%s (t=%.3f s)", text, self.t_us * 1e-6)
+            self._event("fault", text)
+            self.endpoint.status_text(text, mavlink.MAV_SEVERITY_WARNING)
+
     def _drain_events(self) -> None:
         for ev in self.stack.events:
             self._event(ev.kind, ev.message)
@@ -321,6 +352,7 @@ class PlantSim:
             "wall_overruns": self.wall_overruns,
             "signing": self.opts.signing_key is not None,
             "links": {link.name: vars(link.stats) for link in self.endpoint.links},
+            "faults": self.faults.stats(),
         }
 
 

@@ -15,6 +15,7 @@ import pytest
 from pydantic import ValidationError
 
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig, UpdateResult
+from companion.estimation.health import MAX_GATED, InnovationMonitor
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu
 from flightcore.frames import wrap_pi
 
@@ -505,3 +506,45 @@ def test_reset_disturbance_forgets_the_ground_reaction() -> None:
     assert ekf.std[11] == pytest.approx(ekf.cfg.init_std_dist_n)
     np.testing.assert_array_equal(ekf.P[9:12, 0:9], 0.0)
     _assert_spd(ekf.P)
+
+
+# ------------------------------------------------------------------------------------------- divergence
+def _monitor_over(flight: Flight, after_s: float = 0.0) -> tuple[InnovationMonitor, list[bool]]:
+    monitor, verdicts = InnovationMonitor(), []
+    for t, kind, r in flight.results:
+        if kind == "pos" and t >= after_s:
+            monitor.note(r.nis, r.reason)
+            verdicts.append(monitor.verdict().ok)
+    return monitor, verdicts
+
+
+def test_innovation_monitor_never_flags_a_consistent_flight() -> None:
+    flight = fly(DisturbanceEKF(MODEL), _quad(mass_kg=1.7), 8.0, dist_true=lambda t: np.array([0.3, -0.2, 0.0]),
+                 ref=_circle, seed=11)  # fmt: skip
+    monitor, verdicts = _monitor_over(flight, after_s=0.5)
+    assert all(verdicts), "model mismatch and a disturbance are what the filter is for, not divergence"
+    assert monitor.mean_nis < 6.0
+
+
+def test_divergence_is_detected_before_the_block_reinit_and_reset_keeps_the_given_disturbance() -> None:
+    """A mocap re-origin by 0.3 m: flagged after MAX_GATED refusals (the EKF alone would wait 25), then the
+    reset at the latest measurement with a remembered disturbance brings the innovations back in the gate."""
+    ekf = DisturbanceEKF(MODEL)
+    offset = np.array([0.3, 0.0, 0.0])
+    flight = fly(ekf, MODEL, 2.0, tamper=lambda t, kind, z: z + offset if kind == "pos" and t >= 1.5 else z, seed=3)
+    _, verdicts = _monitor_over(flight)
+    jumped = [ok for (t, kind, _), ok in zip([r for r in flight.results if r[1] == "pos"], verdicts, strict=True)
+              if t >= 1.5]  # fmt: skip
+    assert all(jumped[: MAX_GATED - 1]) and not jumped[MAX_GATED - 1]
+    assert ekf.cfg.max_consecutive_rejects > MAX_GATED
+    # what the app does on that verdict (companion.app.Companion._reset_ekf): latest measurements, sane d
+    t_last, _, _ = flight.results[-1]
+    last_pos = flight.truth[-1][:3] + offset
+    resets = ekf.counters.resets
+    ekf.reset(t_last, last_pos, flight.truth[-1][3:6], flight.truth[-1][6:9], dist_enu_n=np.array([0.1, 0.0, -0.2]))
+    assert ekf.counters.resets == resets + 1
+    np.testing.assert_allclose(ekf.dist_enu_n, [0.1, 0.0, -0.2])
+    np.testing.assert_allclose(ekf.pos_enu_m, last_pos)
+    assert ekf.update_position(t_last + 0.01, last_pos).reason == "ok"
+    with pytest.raises(ValueError, match="dist_enu_n"):
+        ekf.reset(dist_enu_n=np.array([math.nan, 0.0, 0.0]))

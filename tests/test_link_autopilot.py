@@ -142,3 +142,17 @@ def test_unsupported_autopilots_named(autopilot: int, mav_type: int, needle: str
 def test_hexacopter_supported_by_both() -> None:
     assert isinstance(select_profile(_hb(PX4, mav2.MAV_TYPE_HEXAROTOR)), PX4Profile)
     assert isinstance(select_profile(_hb(ARDUPILOT, mav2.MAV_TYPE_HEXAROTOR)), ArduCopterProfile)
+
+
+def test_is_landing_recognises_each_autopilots_land_mode() -> None:
+    """What a companion started mid-flight reads to decide whether it may take over (companion.app)."""
+    from flightcore import px4
+
+    px4_profile = PX4Profile()
+    assert px4_profile.is_landing(_hb(PX4, base_mode=CUSTOM, custom_mode=px4.LAND_MODE))
+    for mode in (px4.HOLD_MODE, px4.OFFBOARD_MODE, px4.TAKEOFF_MODE):
+        assert not px4_profile.is_landing(_hb(PX4, base_mode=CUSTOM, custom_mode=mode))
+    assert not px4_profile.is_landing(_hb(PX4, base_mode=0, custom_mode=px4.LAND_MODE)), "custom mode not enabled"
+    copter = ArduCopterProfile()
+    assert copter.is_landing(_hb(ARDUPILOT, base_mode=CUSTOM, custom_mode=9))
+    assert not copter.is_landing(_hb(ARDUPILOT, base_mode=CUSTOM, custom_mode=5))

@@ -255,7 +255,9 @@ def test_exact_trim_produces_the_demanded_force_and_matches_the_linear_trim() ->
 
 
 def test_limits_hold_for_an_infeasible_far_reference() -> None:
-    cfg = MpcConfig(horizon_steps=40, max_speed_mps=2.0)
+    """Saturated for seconds, ADMM needs up to ~3000 iterations: with the default cap (QpSettings.max_iter) a
+    tenth of these solves stop early and the fallback flies instead, here the QP's own limits are tested."""
+    cfg = MpcConfig(horizon_steps=40, max_speed_mps=2.0, qp=QpSettings(max_iter=4000))
     mpc = LinearMpc(MODEL, cfg)
     far = np.array([100.0, -80.0, 30.0])
 
@@ -363,3 +365,30 @@ def test_ctrl_c_caught_by_osqp_is_handed_back_to_the_process():
     finally:
         signal.signal(signal.SIGINT, previous)
     assert seen == [signal.SIGINT]
+
+
+def test_time_limit_follows_the_budget_and_spares_the_first_solve() -> None:
+    """``time_limit_s="budget"`` is the solve budget in real time and nothing in lockstep (infinite budget);
+    OSQP counts its set-up into the first solve, so the limit starts with the second."""
+    assert "time_limit" not in MpcConfig().osqp_kwargs()  # default: off, a direct controller ignores the clock
+    budget = QpSettings(time_limit_s="budget")
+    assert MpcConfig(qp=budget).osqp_kwargs()["time_limit"] == pytest.approx(0.015)
+    assert "time_limit" not in MpcConfig(qp=budget, solve_budget_fraction=math.inf).osqp_kwargs()
+    with pytest.raises(ValueError, match="time_limit_s"):
+        QpSettings(time_limit_s=-1.0)
+    cfg = MpcConfig(horizon_steps=20, solve_budget_fraction=1e-6 * 40.0, qp=QpSettings(time_limit_s="budget"))
+    mpc = LinearMpc(MODEL, cfg)  # a 1 us budget: no ADMM iteration fits
+    ref = window(LISSAJOUS, 0.0, cfg.dt_s, 20)
+    assert mpc.solve(hover_state(), np.zeros(3), ref).status == "solved"
+    ref = window(LISSAJOUS, cfg.dt_s, cfg.dt_s, 20)
+    assert mpc.solve(hover_state(), np.zeros(3), ref).status == "time_limit"
+
+
+def test_shift_stages_advances_every_block() -> None:
+    from companion.control.mpc_common import shift_stages
+
+    vec = np.concatenate([np.arange(6.0), 10.0 + np.arange(4.0)])  # blocks (3 stages x 2) and (2 stages x 2)
+    out = shift_stages(vec, ((3, 2), (2, 2)), 1, np.empty_like(vec))
+    np.testing.assert_array_equal(out, [2, 3, 4, 5, 4, 5, 12, 13, 12, 13])
+    out = shift_stages(vec, ((3, 2), (2, 2)), 5, np.empty_like(vec))  # beyond the horizon: the last stage held
+    np.testing.assert_array_equal(out, [4, 5, 4, 5, 4, 5, 12, 13, 12, 13])

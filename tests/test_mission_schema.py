@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from companion.mission.schema import Mission, MissionError, load_mission, parse_mission
+from companion.mission.trajectories import Trajectory
 
 VALID = textwrap.dedent(
     """\
@@ -267,6 +268,14 @@ def test_inconsistent_step_and_geometry(tmp_path: Path) -> None:
     )
     p = the_problem(step, tmp_path)
     assert (p.line, p.field) == (line_of(step, "back_at_s"), "trajectory.back_at_s")
+    fine = step.replace("step_at_s: 3.0", "step_at_s: 1.0")
+    assert Trajectory.from_config(parse_mission(fine).trajectory).goal_changes_s().tolist() == [1.0, 2.0]
+    previewed = fine.replace("  duration_s: 5.0", "  duration_s: 5.0\n  preview: true")
+    assert parse_mission(previewed).trajectory.preview is True
+    assert Trajectory.from_config(parse_mission(previewed).trajectory).goal_changes_s().size == 0
+    typo = fine.replace("  duration_s: 5.0", "  duration_s: 5.0\n  preview: \"true\"")
+    p = the_problem(typo, tmp_path)
+    assert (p.line, p.field) == (line_of(typo, "preview"), "trajectory.preview") and "true or false" in p.message
     short = textwrap.dedent(
         """\
         name: short

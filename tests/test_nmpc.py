@@ -337,8 +337,9 @@ def test_limits_hold_for_an_infeasible_far_reference() -> None:
     has been re-linearised, i.e. over the first half of the horizon; the far end, new each step, is held by
     the fixed octagon (within 1 / cos(pi / 8) of the limit).
     Speed bounds are never tighter than the measured speed (as the LMPC's), so they are checked against that.
+    The default QpSettings.max_iter (the bounded worst case the fallback takes over from) is lifted here.
     """
-    cfg = MpcConfig(rate_hz=20.0, horizon_steps=30, max_speed_mps=2.0)
+    cfg = MpcConfig(rate_hz=20.0, horizon_steps=30, max_speed_mps=2.0, qp=QpSettings(max_iter=4000))
     rec = _Recorder(NonlinearMpc(MODEL, cfg, cold_iterations=1))  # the first QP alone takes ~4000 iterations
     far = np.array([10.0, -8.0, 3.0])
     x0 = np.array([0, 0, 1.5, 0, 0, 0, 0, 0, 0.3])

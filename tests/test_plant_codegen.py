@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from flightcore import codegen
 from flightcore.frames import wxyz_from_euler_zyx
-from plant import codegen
 from plant.autopilot import attitude_control, mixer, position_control, quat
 from plant.autopilot.attitude_control import ATTITUDE_DEFAULTS, AttitudeController
 from plant.autopilot.mixer import Mixer

@@ -11,9 +11,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore.frames import euler_zyx_from_wxyz, wxyz_from_euler_zyx
+from plant.autopilot.commander import VehicleSnapshot
+from plant.autopilot.land_detector import LandDetector
+from plant.autopilot.params import ParamTable
 from plant.dynamics.multirotor import VehicleState
 from plant.link import telemetry
-from plant.link.streams import GCS_RATES_HZ, ONBOARD_RATES_HZ
+from plant.link.streams import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamTable
 from plant.sensors import sensors as sensors_mod
 from plant.sensors.sensors import SensorsConfig, SensorSuite
 
@@ -113,3 +116,92 @@ def test_attitude_angles_follow_the_attitude() -> None:
     snap.q_frd_ned = wxyz_from_euler_zyx(0.0, 0.0, 0.7)  # a new array
     att = telemetry.build(mav, mavlink.MAVLINK_MSG_ID_ATTITUDE, snap)
     assert att.yaw == pytest.approx(0.7, abs=1e-6)
+
+
+def _reference_due(rates_hz: dict[int, float], next_due_us: dict[int, int], now_us: int) -> list[int]:
+    """StreamTable.due written out without its shortcut: every stream looked at every time."""
+    out = []
+    for msg_id, rate in rates_hz.items():
+        nxt = next_due_us.get(msg_id, now_us)
+        if now_us >= nxt:
+            out.append(msg_id)
+            period = round(1e6 / rate)
+            nxt = nxt + period if nxt + period > now_us else now_us + period
+            next_due_us[msg_id] = nxt
+    return out
+
+
+def test_stream_schedule_shortcut_matches_a_full_scan() -> None:
+    """The 'nothing due before the earliest stream' shortcut gives the same schedule as looking at every stream,
+    through rate changes, a stopped stream, a cleared schedule and a stream added straight into the table."""
+    table = StreamTable(dict(ONBOARD_RATES_HZ))
+    ref_rates, ref_next = dict(ONBOARD_RATES_HZ), {}
+    rng = np.random.default_rng(5)
+    now = 0
+    for step in range(3000):
+        now += int(rng.integers(500, 12_000))
+        if step == 500:
+            table.set_rate(mavlink.MAVLINK_MSG_ID_ATTITUDE, 7.0, now)
+            ref_rates[mavlink.MAVLINK_MSG_ID_ATTITUDE], ref_next[mavlink.MAVLINK_MSG_ID_ATTITUDE] = 7.0, now
+        if step == 900:
+            table.set_rate(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0, now)
+            del ref_rates[mavlink.MAVLINK_MSG_ID_HIGHRES_IMU], ref_next[mavlink.MAVLINK_MSG_ID_HIGHRES_IMU]
+        if step == 1400:  # what the lockstep sim does when the clock starts
+            table.next_due_us.clear()
+            ref_next.clear()
+        if step == 2000:  # the public dict edited directly
+            table.rates_hz[mavlink.MAVLINK_MSG_ID_VFR_HUD] = 40.0
+            ref_rates[mavlink.MAVLINK_MSG_ID_VFR_HUD] = 40.0
+        assert table.due(now) == _reference_due(ref_rates, ref_next, now), step
+        assert table.next_due_us == ref_next
+
+
+def test_vehicle_snapshot_fast_constructor_checks_like_the_constructor() -> None:
+    pos, vel = np.array([1.0, -2.0, -3.0]), np.array([0.1, 0.2, -0.3])
+    fast = VehicleSnapshot.of_state(pos, vel, mavlink.MAV_LANDED_STATE_IN_AIR, 0.4)
+    slow = VehicleSnapshot(pos_ned_m=pos, vel_ned_mps=vel, landed_state=mavlink.MAV_LANDED_STATE_IN_AIR, yaw_rad=0.4)
+    for name in ("pos_ned_m", "vel_ned_mps", "landed_state", "yaw_rad", "battery_remaining_frac"):
+        assert np.array_equal(getattr(fast, name), getattr(slow, name)), name
+    for bad in (dict(pos=np.array([0.0, math.nan, 0.0])), dict(vel=np.array([math.inf, 0.0, 0.0])),
+                dict(yaw=math.nan), dict(state=99), dict(pos=np.zeros(2)), dict(vel=[0, 0, 0, 0])):  # fmt: skip
+        args = (bad.get("pos", pos), bad.get("vel", vel), bad.get("state", 1), bad.get("yaw", 0.0))
+        with pytest.raises(ValueError, match="VehicleSnapshot"):
+            VehicleSnapshot.of_state(*args)
+    lists = VehicleSnapshot.of_state([1.0, 2.0, 3.0], (0, 0, 0), 1, 0.0)  # not arrays: the constructor's path
+    assert lists.pos_ned_m.tolist() == [1.0, 2.0, 3.0]
+
+
+def test_land_detector_reads_a_parameter_change_at_once() -> None:
+    """Parameters are cached per change: a PARAM_SET between two ticks is used by the second one."""
+    params = ParamTable()
+    ld = LandDetector(params)
+    ld.update(0.0, np.zeros(3), 0.0, armed=False)
+    vel, thrust, t = np.array([0.0, 0.0, 0.2]), 0.3, 0.0  # slow descent (below LNDMC_Z_VEL_MAX 0.25 m/s)
+    for _ in range(50):
+        t += 0.01
+        ld.update(t, vel, thrust, armed=True)
+    assert not ld.ground_contact.state  # 0.3 is above the low-thrust bar 0.12 + 0.3 * (0.5 - 0.12)
+    params.set("LNDMC_LOW_T_THR", 0.9)  # the bar moves to 0.462: contact starts at the next tick
+    t += 0.01
+    ld.update(t, vel, thrust, armed=True)
+    assert ld.ground_contact._since_s == pytest.approx(t)
+    params.set("LNDMC_Z_VEL_MAX", 0.1)  # 0.2 m/s down is now movement: contact drops at once
+    t += 0.01
+    ld.update(t, vel, thrust, armed=True)
+    assert not ld.ground_contact.state and ld.ground_contact._since_s is None
+
+
+def test_sensor_samples_build_their_arrays_once_and_replace_like_a_named_tuple() -> None:
+    suite = SensorSuite(SensorsConfig(), seed=2)
+    state = VehicleState(np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(4))
+    for k in range(5):
+        suite.update(0.01 * k, state, G_FRD)
+    sample = suite.latest("imu", 0.04)
+    assert sample.values is sample.values and set(sample.values) == {"gyro_frd_radps", "accel_frd_mps2"}
+    assert all(type(v) is np.ndarray and v.shape == (3,) for v in sample.values.values())
+    moved = sample._replace(values={**sample.values, "gyro_frd_radps": np.ones(3)})
+    t_sample, t_available, values, seq = moved
+    assert (t_sample, t_available, seq) == (sample.t_sample_s, sample.t_available_s, sample.seq)
+    assert values["gyro_frd_radps"].tolist() == [1.0, 1.0, 1.0] and values["accel_frd_mps2"] is not None
+    with pytest.raises(ValueError, match="no field"):
+        sample._replace(value={})

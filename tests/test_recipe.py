@@ -170,3 +170,40 @@ def test_recipe_config_errors_name_the_field() -> None:
         RecipeConfig(lmpc_small_angle_rad=-0.1)
     with pytest.raises(ValidationError, match="solves"):
         RecipeConfig(solves=-3)
+
+
+def test_drag_frame_demand_counts_the_drag_of_a_cruise() -> None:
+    """Cruising east at 1.1 m/s (a = 0): the demand is D v / m inside the LMPC's cylinder of radius g theta_L.
+
+    Demand frame: AF = PFM = (R - |D v| / m) / R (the nearest boundary straight ahead, measured from hover);
+    shifted frame: the ratio |0 - q| / |q| is 1 for every q, so AF = 100 % whatever the drag. FM is the same.
+    """
+    from companion.recipe.recipe import ReferenceAccelerations, evaluate, mission_sets
+
+    n, v = 50, 1.1
+    ref = ReferenceAccelerations(np.linspace(0.0, 1.0, n), np.zeros((n, 3)), np.tile([v, 0.0, 0.0], (n, 1)),
+                                 np.full(n, 1.0 / n))  # fmt: skip
+    sets = mission_sets(_mission("lissajous_1"), MODEL, CFG)
+    radius = sets.lmpc.radius
+    drag = MODEL.drag[0] * v / MODEL.mass_kg
+    demand = evaluate(sets, MODEL, ref, "demand")["lmpc"]
+    shifted = evaluate(sets, MODEL, ref, "shifted")["lmpc"]
+    assert demand.af == pytest.approx((radius - drag) / radius, rel=1e-6)
+    assert demand.pfm == pytest.approx((radius - drag) / radius, rel=1e-6)
+    assert shifted.af == pytest.approx(1.0, rel=1e-6)
+    assert demand.fm_mps2 == pytest.approx(shifted.fm_mps2) == pytest.approx(radius - drag)
+    # p* and q* are accelerations in both frames: p* = 0 here, q* on the shifted set's boundary
+    np.testing.assert_allclose(demand.worst_acc_enu_mps2, 0.0, atol=1e-12)
+    np.testing.assert_allclose(demand.worst_boundary_enu_mps2, shifted.worst_boundary_enu_mps2, atol=1e-9)
+    with pytest.raises(ValueError, match="drag_frame"):
+        evaluate(sets, MODEL, ref, "sideways")
+    with pytest.raises(ValidationError, match="drag_frame"):
+        RecipeConfig(drag_frame="sideways")
+
+
+def test_polygon_agile_af_lmpc_in_the_demand_frame() -> None:
+    """docs/recipe.md's polygon (agile) analysis: the demand frame lowers AF_LMPC from 87 % to 71 %."""
+    mission = _mission("polygon_agile")
+    demand = choose(mission, MODEL, CFG, _both()).metrics["lmpc"].af
+    shifted = choose(mission, MODEL, RecipeConfig(solves=0, drag_frame="shifted"), _both()).metrics["lmpc"].af
+    assert demand == pytest.approx(0.714, abs=0.005) and shifted == pytest.approx(0.872, abs=0.005)

@@ -125,6 +125,10 @@ def test_relative_vehicle_model_is_resolved_for_the_variant(tmp_path):
          ["table.rows", "not a grid axis"]),
         ({"trial_seeds": ["description"]}, ["trial_seeds", "not an integer seed"]),
         ({"set": {"trajectory.type.x": 1}}, ["trajectory.type", "not a mapping"]),
+        # the plant's conditions, checked as the plant checks them (the mission schema does not look inside)
+        ({"grid": {"plant.mismatch.mass_scale": [1.0, -1]}}, ["mass_scale--1", "plant: mismatch.mass_scale"]),
+        ({"set": {"plant.wind.bogus": 1}}, ["every run", "plant: wind.bogus", "Extra inputs"]),
+        ({"set": {"plant.airframe": "nope"}}, ["plant: ", "no such airframe"]),
     ],
 )  # fmt: skip
 def test_bad_sweeps_fail_before_flying_naming_file_and_field(tmp_path, fields, needles):

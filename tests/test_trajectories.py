@@ -320,6 +320,58 @@ def test_step_jumps_at_the_given_times() -> None:
     assert traj.sample(6.5).pos_enu_m[0, 0] == 1.0  # second repeat
 
 
+def test_goal_tracking_step_window_holds_the_goal_until_it_changes() -> None:
+    """A way-point step (preview false, the default): the controller's horizon does not see the next jump.
+
+    Every horizon sample holds the goal active at the window's first instant, at rest; from the instant of the
+    jump the window holds the new goal. ``preview: true`` shows the jump ahead like any other reference.
+    """
+    assert build("step").goal_changes_s().tolist() == [1.0, 3.0, 6.0, 8.0, 11.0, 13.0]
+    text = ("name: s\ntakeoff_altitude_m: 1.0\nstart_hold_s: 1.0\nend_hold_s: 1.0\ntrajectory: {type: step, "
+            "from_enu_m: [0, 0, 1], to_enu_m: [1, 0, 1], step_at_s: 1.0, back_at_s: 3.0, duration_s: 5.0}\n")
+    mission = parse_mission(text, check_vehicle_model=False)
+    ref = mission_reference(mission, home_enu_m=(0.0, 0.0, 1.0))  # already at altitude: hold, then the track
+    t_step = ref.track_start_s + 1.0
+    np.testing.assert_allclose(ref.goal_changes_s(), [t_step, t_step + 2.0])
+    horizon = 0.025 * np.arange(71)  # the LMPC's 70 steps at 40 Hz: 1.75 s, past the jump
+    before = ref.window(t_step - 0.5 + horizon)
+    np.testing.assert_array_equal(before.pos_enu_m, np.tile([0.0, 0.0, 1.0], (71, 1)))
+    assert not before.vel_enu_mps.any() and not before.acc_enu_mps2.any()
+    assert ref.sample(t_step - 0.5 + horizon).pos_enu_m[-1, 0] == 1.0  # the full reference does show it
+    at = ref.window(t_step + horizon)  # the jump's own instant: the new goal, not yet the jump back
+    np.testing.assert_array_equal(at.pos_enu_m[:, 0], np.ones(71))
+    after = ref.window(t_step + 1.9 + horizon)  # the jump back is 0.1 s ahead: hidden
+    np.testing.assert_array_equal(after.pos_enu_m[:, 0], np.ones(71))
+    last = ref.window(t_step + 3.0 + horizon)  # no change left: the reference itself, into the end hold
+    np.testing.assert_array_equal(last.pos_enu_m[:, 0], np.zeros(71))
+    assert list(last.phase[[0, -1]]) == ["track", "end_hold"]
+    with pytest.raises(ValueError, match="ascending"):
+        ref.window(t_step - horizon)
+    # preview: true shows the jump over the horizon, as sample() does
+    previewed = parse_mission(text.replace("type: step,", "type: step, preview: true,"), check_vehicle_model=False)
+    ref_p = mission_reference(previewed, home_enu_m=(0.0, 0.0, 1.0))
+    assert ref_p.goal_changes_s().size == 0
+    t = t_step - 0.5 + horizon
+    np.testing.assert_array_equal(ref_p.window(t).pos_enu_m, ref_p.sample(t).pos_enu_m)
+
+
+def test_goal_tracking_window_keeps_a_moving_reference_up_to_the_goal_change() -> None:
+    """Before a goal change the window is the reference itself (a takeoff leg still moves); after, held at rest."""
+    mission = parse_mission("name: s\ntakeoff_altitude_m: 1.0\nstart_hold_s: 0.5\n"
+                            "trajectory: {type: step, from_enu_m: [0, 0, 1], to_enu_m: [1, 0, 1], step_at_s: 0.5,"
+                            " duration_s: 2.0}\n", check_vehicle_model=False)  # fmt: skip
+    ref = mission_reference(mission)  # from the ground: a climb to 1 m, then the hold, then the step
+    change = float(ref.goal_changes_s()[0])
+    t = np.linspace(change - 1.2, change + 1.0, 45)
+    w, s = ref.window(t), ref.sample(t)
+    known = t < change
+    np.testing.assert_array_equal(w.pos_enu_m[known], s.pos_enu_m[known])
+    np.testing.assert_array_equal(w.vel_enu_mps[known], s.vel_enu_mps[known])
+    last = int(np.flatnonzero(known)[-1])
+    np.testing.assert_array_equal(w.pos_enu_m[~known], np.tile(s.pos_enu_m[last], ((~known).sum(), 1)))
+    assert not w.vel_enu_mps[~known].any()
+
+
 def test_figure_eight_is_paper_002_reference() -> None:
     traj = Trajectory.from_config(
         {"type": "figure_eight", "centre_enu_m": [0, 0, 4], "size_m": 4.0, "period_s": 2 * math.pi}

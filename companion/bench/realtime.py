@@ -1,9 +1,9 @@
 """The closed-loop real-time factor of lockstep flights: simulated seconds per wall second and per CPU second.
 
-A lockstep flight is two processes taking turns (the plant waits for each setpoint, the companion for each
-tick), so it keeps about one core busy: sim s per CPU s of both processes is the flights-per-core throughput a
-sweep gets. Flown through the sweep's own worker (companion/sweep/worker.py), so these are the numbers a sweep
-sees, interpreter start-up and the log merge included.
+A lockstep flight is the plant and the companion taking turns (the plant waits for each setpoint, the companion
+for each tick), so it keeps one core busy: sim s per CPU s is the flights-per-core throughput a sweep gets.
+Flown through the sweep's own worker (companion/sweep/worker.py: both sides on one event loop in the worker,
+over loopback UDP), so these are the numbers a sweep sees, the log merge and summary included.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ class RealtimeResult:
     ok: bool
     sim_s: float
     wall_s: float
-    cpu_s: float  # both flight processes (and the plant's conditions check)
+    cpu_s: float  # the flight in the worker (plant, companion, log merge and summary)
     rtf: float  # sim s per wall s
     rtf_per_core: float  # sim s per CPU s
     rmse_cm: float | None

@@ -4,7 +4,8 @@ Three parts, each printing its numbers (and all of them to ``--json``):
 
 1. solver timing: each of our controllers over a list of horizons at its paper rate, median / p99 / max over
    ``solves`` warm-started solves along the closed loop;
-2. lockstep real-time factor: one lockstep flight per controller (two processes over UDP, as ``fly``);
+2. lockstep real-time factor: one lockstep flight per controller through the sweep's worker (plant and
+   companion over loopback UDP in one process, as a sweep flies them);
 3. peers: our controllers and do-mpc / CasADi Opti on the same OCP in the same closed loop, with the ratios
    peer / ours of the median solve time and of the RMSE.
 
@@ -176,7 +177,8 @@ def _solver_table(title: str, rows: list[SolverResult]) -> str:
 
 
 def _realtime_table(rows: list[RealtimeResult]) -> str:
-    t = Table(title="lockstep flights (plant + companion over UDP): real-time factor", title_justify="left")
+    t = Table(title="lockstep flights (plant + companion over UDP, as a sweep flies them): real-time factor",
+              title_justify="left")  # fmt: skip
     for col in ("controller", "flew", "Hz", "steps", "sim s", "wall s", "CPU s", "RTF", "RTF per core", "RMSE cm"):
         t.add_column(col, justify="left" if col in ("controller", "flew") else "right")
     for r in rows:

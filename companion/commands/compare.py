@@ -9,14 +9,21 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from companion.commands.common import load_mission_or_report
 
 PAIRS = {"lmpc": (40, 70), "nmpc": (20, 30)}
+# Table VI of the paper (way-point step, five trials in physical reality): mean, std.
+PAPER_TABLE_VI: dict[str, dict[str, tuple[float, float]]] = {
+    "nmpc": {"rise_s": (1.2, 0.1), "overshoot_pct": (2.5, 0.7), "settling_s": (4.1, 0.5)},
+    "lmpc": {"rise_s": (1.3, 0.1), "overshoot_pct": (13.0, 6.2), "settling_s": (5.4, 0.5)},
+}
+STEP_KEYS = (("rise_s", "Rise time [s]"), ("overshoot_pct", "Overshoot [%]"), ("settling_s", "Settling time [s]"))
 
 
 @dataclass
@@ -28,6 +35,13 @@ class Row:
     solve_ms: float | None
     fallbacks: int
     log: Path | None
+    # step response over the flight's steps (Table VI): key -> one value per step (None: never rose / settled)
+    steps: dict[str, list[float | None]] = field(default_factory=dict)
+
+    def step_stat(self, key: str) -> tuple[float, float, int] | None:
+        """(mean, std, count of steps that reached it) of one step metric; None without a value."""
+        values = [v for v in self.steps.get(key, []) if v is not None]
+        return (float(np.mean(values)), float(np.std(values)), len(values)) if values else None
 
 
 def variant(mission_path: Path, controller: str, out_dir: Path) -> Path:
@@ -55,9 +69,34 @@ def fly_row(path: Path, controller: str, log_dir: Path) -> Row:
         return Row(mission.name, controller, None, None, None, 0, None)
     s = summarize(result.log_path)
     track = s.track
+    m = [st.metrics for st in s.steps]
+    steps = {"rise_s": [x.rise_time_s for x in m], "overshoot_pct": [x.overshoot_pct for x in m],
+             "settling_s": [x.settling_time_s for x in m]} if m else {}  # fmt: skip
     return Row(mission.name, controller, None if track is None else 100 * track.rmse_m,
                None if track is None else 100 * track.max_m, None if s.solve is None else 1e3 * s.solve.p50_s,
-               sum(s.fallbacks.values()), result.log_path)  # fmt: skip
+               sum(s.fallbacks.values()), result.log_path, steps)  # fmt: skip
+
+
+def step_table(rows: list[Row]) -> list[str]:
+    """Table VI beside the paper's: per mission with steps, each metric as mean ± std per controller."""
+    lines: list[str] = []
+    for r in rows:
+        if not r.steps:
+            continue
+        n = len(r.steps["rise_s"])
+        paper = PAPER_TABLE_VI.get(r.controller, {})
+        cells = []
+        for key, label in STEP_KEYS:
+            stat = r.step_stat(key)
+            ours = "never" if stat is None else f"{stat[0]:.2f} ± {stat[1]:.2f}"
+            if stat is not None and stat[2] < n:
+                ours += f" ({stat[2]}/{n})"  # some steps never rose / settled
+            ref = f"{paper[key][0]:.1f} ± {paper[key][1]:.1f}" if key in paper else "-"
+            cells.append(f"{label.split(' [')[0]:>9s} {ours:>16s} / {ref:<11s}")
+        lines.append(f"{r.mission:28s} {r.controller:5s} {n:5d}  " + "  ".join(cells))
+    if lines:
+        lines.insert(0, "step response (Table VI), ours / paper, mean ± std over the steps:")
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
             return "   fail" if v is None else f"{v:8.2f}"
 
         print(f"{r.mission:28s} {r.controller:5s} {f(r.rmse_cm)} {f(r.max_cm)} {f(r.solve_ms):>13s} {r.fallbacks:9d}")
+    for line in step_table(rows):
+        print(line)
     return 0
 
 

@@ -220,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = RecipeConfig(solves=args.solves, lmpc_small_angle_rad=args.lmpc_small_angle_rad,
-                              budget_percentile=args.budget_percentile)  # fmt: skip
+                              budget_percentile=args.budget_percentile, drag_frame=args.drag_frame)  # fmt: skip
     except ValidationError as exc:
         err = exc.errors()[0]
         print(f"plan: --{str(err['loc'][0]).replace('_', '-')}: {err['msg']}", file=sys.stderr)
@@ -263,4 +263,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lmpc-small-angle-rad", type=float, default=None,
                    help="the LMPC set's small-angle tilt bound (default: 1 %% linearisation error, 0.1415 "
                         "rad)")  # fmt: skip
+    p.add_argument("--drag-frame", choices=("demand", "shifted"), default="demand",
+                   help="judge the demand a + D v / m against the set at rest (default), or a against the "
+                        "drag-shifted set (docs/recipe.md)")  # fmt: skip
     p.set_defaults(func=run)

@@ -6,10 +6,14 @@ import argparse
 import asyncio
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.commands.common import load_mission_or_report
 from companion.link.connection import DEFAULT_URL
 from flightcore.signing import SigningKeyError, load_signing_key
+
+if TYPE_CHECKING:
+    from companion.app import FlightOutcome
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,7 +30,11 @@ def run(args: argparse.Namespace) -> int:
     opts = CompanionOptions(url=args.url, lockstep=args.lockstep, log_path=args.log, progress=not args.no_progress,
                             source_system=args.sysid, source_component=args.compid,
                             signing_key=signing_key)  # fmt: skip
-    outcome = asyncio.run(run_companion(mission, opts))
+    return report_outcome(asyncio.run(run_companion(mission, opts)))
+
+
+def report_outcome(outcome: FlightOutcome) -> int:
+    """Print how the flight ended; the return code (also ``companion.fly.fly_in_process``'s companion rc)."""
     print(f"companion: {outcome.reason} ({outcome.ticks} ticks, {outcome.deadline_misses} deadline misses, "
           f"fallbacks {outcome.fallbacks or 'none'})", file=sys.stderr)  # fmt: skip
     if outcome.reason == "stopped: landed and disarmed":

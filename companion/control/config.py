@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from companion.control.types import MpcConfig, MpcWeights
+from companion.control.types import MpcConfig, MpcWeights, QpSettings
 from companion.mission.schema import PAPER_PAIRS, Mission
 from companion.recipe.achievable import small_angle_tilt_rad
 
@@ -26,7 +26,8 @@ def controller_config(mission: Mission, kind: str, *, lockstep: bool = False) ->
     rate, steps = ctrl.pair(kind) if ctrl.type in (kind, "auto") else PAPER_PAIRS[kind]
     given = {k: v for k, v in ctrl.weights.model_dump().items() if v is not None}
     weights = MpcWeights(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
-    extra: dict = {"solve_budget_fraction": math.inf} if lockstep else {}
+    # real time: OSQP stops at the budget, where the fallback would reject the solve anyway
+    extra: dict = {"solve_budget_fraction": math.inf} if lockstep else {"qp": QpSettings(time_limit_s="budget")}
     if kind == "lmpc":
         extra["max_tilt_rad"] = small_angle_tilt_rad()
     return MpcConfig(rate_hz=float(rate), horizon_steps=int(steps), weights=weights,

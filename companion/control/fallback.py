@@ -16,13 +16,15 @@ keeps the primary's status, iterations and (if finite) prediction for the log, e
 
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from companion.control.commands import command_from_plan_input, within_limits
 from companion.control.linear_model import HoverLinearModel, lqr_gain
-from companion.control.types import Controller, ControlOutput, MpcConfig, ReferenceWindow
+from companion.control.types import Controller, ControlOutput, MpcConfig, ReferenceWindow, ResolvedLimits
 from companion.control.yaw import hf_from_world
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 
@@ -172,3 +174,90 @@ class FallbackChain:
         self.counts[level] += 1
         self.last_reason = reason
         return out
+
+
+# --- the last gate before the wire, and the setpoint held when the state cannot be trusted ----------------
+
+HOVER_THRUST_TAU_S = 2.0  # averaging time of the thrust that hovered (longer than a manoeuvre's climb)
+_HOVER_THRUST_BAND = (0.5, 1.5)  # the remembered hover thrust stays within this fraction of the model's m g
+
+
+@dataclass(frozen=True)
+class BoundedSetpoint:
+    att_cmd_rad: np.ndarray  # [roll, pitch, yaw] FLU -> ENU, tilt within the limit, yaw finite
+    thrust_norm: float  # in [0, 1]
+    clipped: str  # "" if it went out as asked, else what was changed (for the event log)
+
+
+def bound_setpoint(att_cmd_rad: object, thrust_norm: object, max_tilt_rad: float, yaw_fallback_rad: float = 0.0,
+                   thrust_fallback_norm: float = 0.0) -> BoundedSetpoint:  # fmt: skip
+    """What may go on the wire: finite, tilt (|roll, pitch|) within ``max_tilt_rad``, thrust in [0, 1].
+
+    Whatever produced the command (an MPC, a fallback, the safe hold), this is applied on the way out, so a bug
+    upstream can at worst send a bounded command: a non-finite roll/pitch becomes level, a non-finite yaw the
+    fallback yaw, a non-finite thrust the fallback thrust; a tilt beyond the limit is scaled back along its
+    direction, a thrust outside [0, 1] clipped.
+    """
+    notes: list[str] = []
+    try:
+        att = np.array(att_cmd_rad, dtype=float).reshape(3)
+    except (TypeError, ValueError):
+        att, notes = np.array([0.0, 0.0, np.nan]), ["attitude not 3 numbers"]
+    if not np.all(np.isfinite(att[:2])):
+        att[:2] = 0.0
+        notes.append("non-finite roll/pitch -> level")
+    if not math.isfinite(att[2]):
+        att[2] = yaw_fallback_rad if math.isfinite(yaw_fallback_rad) else 0.0
+        notes.append("non-finite yaw -> held yaw")
+    with np.errstate(over="ignore"):
+        tilt = float(np.hypot(att[0], att[1]))  # inf for absurd angles: scaled to level below
+    if tilt > max_tilt_rad * (1.0 + 1e-9):  # the tolerance of within_limits: rounding is not clipping
+        att[:2] *= max_tilt_rad / tilt
+        notes.append(f"tilt {math.degrees(tilt):.1f} deg -> {math.degrees(max_tilt_rad):.1f} deg")
+    try:
+        thrust = float(thrust_norm)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        thrust = math.nan
+    if not math.isfinite(thrust):
+        thrust = float(np.clip(thrust_fallback_norm, 0.0, 1.0)) if math.isfinite(thrust_fallback_norm) else 0.0
+        notes.append("non-finite thrust -> fallback thrust")
+    elif not 0.0 <= thrust <= 1.0:
+        notes.append(f"thrust {thrust:.3f} -> [0, 1]")
+        thrust = float(np.clip(thrust, 0.0, 1.0))
+    return BoundedSetpoint(att, thrust, "; ".join(notes))
+
+
+class SafeHover:
+    """The setpoint held while the state is not trusted: level, at the held yaw, with the thrust that hovered.
+
+    "The thrust that hovered" is the vertical component of the commanded thrust (``T cos(roll) cos(pitch)``)
+    averaged over the last ``HOVER_THRUST_TAU_S`` of trusted flight: what actually held the vehicle up, wind,
+    mass and thrust-map errors included, without asking the (now untrusted) EKF. Never the last command, which
+    may have been an aggressive manoeuvre. Bounded to a band around the model's m g.
+    """
+
+    def __init__(self, model: VehicleModel, limits: ResolvedLimits) -> None:
+        self.model = model
+        self.limits = limits
+        self.weight_n = model.mass_kg * GRAVITY_MPS2
+        self.hover_thrust_n = self.weight_n
+        self.yaw_rad = 0.0
+        self._t_last_s: float | None = None
+
+    def note_trusted(self, t_s: float, att_cmd_rad: np.ndarray, thrust_n: float) -> None:
+        """A command sent while the state was trusted and the vehicle airborne."""
+        att = np.asarray(att_cmd_rad, dtype=float)
+        if not (math.isfinite(t_s) and np.all(np.isfinite(att)) and math.isfinite(thrust_n)):
+            return
+        vertical_n = float(thrust_n) * math.cos(att[0]) * math.cos(att[1])
+        dt = 0.0 if self._t_last_s is None else max(0.0, t_s - self._t_last_s)
+        alpha = 1.0 - math.exp(-dt / HOVER_THRUST_TAU_S)  # starts from m g: the first command may be a climb
+        lo, hi = (f * self.weight_n for f in _HOVER_THRUST_BAND)
+        self.hover_thrust_n = float(np.clip(self.hover_thrust_n + alpha * (vertical_n - self.hover_thrust_n), lo, hi))
+        self.yaw_rad = float(att[2])
+        self._t_last_s = t_s
+
+    def command(self) -> tuple[np.ndarray, float, float]:
+        """(att_cmd_rad, thrust_n, thrust_norm) of the safe hover, within the limits."""
+        thrust_n = float(np.clip(self.hover_thrust_n, self.limits.min_thrust_n, self.limits.max_thrust_n))
+        return np.array([0.0, 0.0, self.yaw_rad]), thrust_n, self.model.thrust_n_to_norm(thrust_n)

@@ -15,12 +15,10 @@ update the vectors, solve warm-started, apply eq. 3 back-rotation, eq. 9 compens
 
 from __future__ import annotations
 
-import signal
 import time
 from typing import Literal
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
 from companion.control.commands import command_from_plan_input
@@ -31,51 +29,22 @@ from companion.control.linear_model import (
     NU,
     NX,
     HoverLinearModel,
-    dare_terminal,
+)
+from companion.control.mpc_common import (
+    QpSolver,
+    check_reference,
+    check_vector,
+    osqp_status,
+    terminal_cost,
 )
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow, ResolvedLimits
 from companion.control.yaw import YawCommander, hf_from_world
 from companion.model.vehicle_model import VehicleModel, dynamics_enu
 
+__all__ = ["DEFAULT_FORMULATION", "Formulation", "LinearMpc", "osqp_status", "predict_forward"]
+
 Formulation = Literal["condensed", "sparse"]
 DEFAULT_FORMULATION: Formulation = "sparse"
-
-_STATUS = {
-    osqp.SolverStatus.OSQP_SOLVED: "solved",
-    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: "solved_inaccurate",
-    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: "infeasible",
-    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: "infeasible",
-    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE: "infeasible",
-    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE: "infeasible",
-    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: "max_iter",
-    osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: "time_limit",
-    osqp.SolverStatus.OSQP_NON_CVX: "non_convex",
-}
-
-
-def osqp_status(status_val: int) -> str:
-    """OSQP's status as one of our short names ("solved", "max_iter", "infeasible", ...).
-
-    OSQP catches Ctrl-C itself while it solves, so the process's own SIGINT handler never sees a Ctrl-C
-    that lands mid-solve; hand it on, so "interrupt" still means hold and land, not one failed tick.
-    """
-    try:
-        status = osqp.SolverStatus(status_val)
-    except ValueError:
-        return "error"
-    if status == osqp.SolverStatus.OSQP_SIGINT:
-        signal.raise_signal(signal.SIGINT)
-        return "interrupted"
-    return _STATUS.get(status, "error")
-
-
-def _check_vector(name: str, value: np.ndarray, size: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (size,):
-        raise ValueError(f"{name}: expected shape ({size},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains non-finite values {arr}")
-    return arr
 
 
 def predict_forward(
@@ -91,9 +60,9 @@ def predict_forward(
 
     Compensates the computation delay: the command computed now acts when the vehicle has moved on.
     """
-    x = _check_vector("x0", x0, 9).copy()
-    att_cmd = _check_vector("att_cmd_prev_rad", att_cmd_prev_rad, 3)
-    dist = _check_vector("dist_enu_n", dist_enu_n, 3)
+    x = check_vector("x0", x0, 9).copy()
+    att_cmd = check_vector("att_cmd_prev_rad", att_cmd_prev_rad, 3)
+    dist = check_vector("dist_enu_n", dist_enu_n, 3)
     if not np.isfinite(thrust_prev_n):
         raise ValueError(f"thrust_prev_n: must be finite, got {thrust_prev_n}")
     if not np.isfinite(delay_s) or delay_s < 0.0:
@@ -125,13 +94,14 @@ def _polygon_rows(max_tilt_rad: float) -> tuple[np.ndarray, float]:
 class _Constraints:
     """Per-step rows on absolute states (k = 1..N) and inputs (k = 0..N-1), shared by both forms."""
 
-    def __init__(self, limits: ResolvedLimits) -> None:
+    def __init__(self, limits: ResolvedLimits, n: int) -> None:
         poly, bound = _polygon_rows(limits.max_tilt_rad)
         # states: speed box on v, tilt octagon on (roll_hf, pitch_hf)
         cx = np.zeros((3 + 4, NX))
         cx[0:3, 3:6] = np.eye(3)
         cx[3:7, IX_ATT] = poly
         self.cx = cx
+        self.cx_t = np.ascontiguousarray(cx.T)
         self.ux = np.concatenate([np.full(3, limits.max_speed_mps), np.full(4, bound)])
         self.lx = -self.ux
         # inputs: tilt octagon on the commands, thrust range
@@ -139,23 +109,51 @@ class _Constraints:
         cu[0:4, IU_ATT] = poly
         cu[4, 2] = 1.0
         self.cu = cu
+        self.cu_t = np.ascontiguousarray(cu.T)
         self.uu = np.concatenate([np.full(4, bound), [limits.max_thrust_n]])
         self.lu = np.concatenate([np.full(4, -bound), [limits.min_thrust_n]])
-        self._tiled: np.ndarray | None = None
+        self.ux_tiled = np.tile(self.ux, (n, 1))
+        self.uu_tiled = np.tile(self.uu, (n, 1))
+        self.lu_tiled = np.tile(self.lu, (n, 1))
 
-    def state_bounds(self, xi0: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 7) bounds; never tighter than the measured state, so a gust above the limit stays feasible."""
+    def state_upper(self, xi0: np.ndarray) -> np.ndarray:
+        """(N, 7) upper bounds (lower = -upper); never tighter than the measured state, so a gust above the
+        limit stays feasible. The usual case returns the precomputed tiled limits (do not modify)."""
         now = np.abs(self.cx @ xi0)
-        if np.all(now <= self.ux):
-            if self._tiled is None or self._tiled.shape[0] != n:
-                self._tiled = np.tile(self.ux, (n, 1))
-            return -self._tiled, self._tiled
-        upper = np.tile(np.maximum(self.ux, now), (n, 1))
-        return -upper, upper
+        if (now <= self.ux).all():
+            return self.ux_tiled
+        return np.tile(np.maximum(self.ux, now), (self.ux_tiled.shape[0], 1))
+
+    def fill_bounds(
+        self,
+        xi0: np.ndarray,
+        xi_ref: np.ndarray,
+        u_ref: np.ndarray,
+        state_lo: np.ndarray,
+        state_hi: np.ndarray,
+        input_lo: np.ndarray,
+        input_hi: np.ndarray,
+        scratch_x: np.ndarray,
+        scratch_u: np.ndarray,
+    ) -> None:
+        """Bounds of the deviation rows in place: limits minus the reference's row values."""
+        ref_x = np.matmul(xi_ref[1:], self.cx_t, out=scratch_x)
+        upper = self.state_upper(xi0)
+        np.subtract(upper, ref_x, out=state_hi)
+        np.negative(upper, out=state_lo)
+        state_lo -= ref_x
+        ref_u = np.matmul(u_ref, self.cu_t, out=scratch_u)
+        np.subtract(self.uu_tiled, ref_u, out=input_hi)
+        np.subtract(self.lu_tiled, ref_u, out=input_lo)
 
 
 class _QpBase:
-    """Common data: prediction matrices, weights, constraint rows, the OSQP instance."""
+    """Common data: prediction matrices, weights, constraint rows, the OSQP problem.
+
+    Warm start: OSQP's own, the last solution. (The last solution shifted by one stage was tried: one
+    iteration fewer along a Lissajous, but hundreds more when the limits saturate, its shifted multipliers
+    being far off there; bench/bench_lmpc.py.)
+    """
 
     def __init__(self, lin: HoverLinearModel, cfg: MpcConfig, cons: _Constraints, p_term: np.ndarray) -> None:
         self.n = cfg.horizon_steps
@@ -164,8 +162,9 @@ class _QpBase:
         self.r = np.diag(cfg.weights.r_diag)
         self.p_term = p_term
         self.cons = cons
-        self.settings = cfg.qp.osqp_kwargs()
-        self.prob = osqp.OSQP()
+        self.settings = cfg.osqp_kwargs()
+        self.solver = QpSolver()
+        self.prob = self.solver.prob  # PlanReplay.update_qp_settings changes settings in place through it
 
     def solve(
         self, dxi0: np.ndarray, r: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
@@ -174,7 +173,7 @@ class _QpBase:
         raise NotImplementedError
 
     def reset(self) -> None:
-        self.prob.warm_start(x=np.zeros(self.prob.n), y=np.zeros(self.prob.m))
+        self.solver.reset()
 
 
 class _SparseQp(_QpBase):
@@ -188,45 +187,40 @@ class _SparseQp(_QpBase):
         ax = sp.kron(sp.eye(n + 1), -sp.eye(NX)) + sp.kron(sp.eye(n + 1, k=-1), self.a)
         bu = sp.kron(sp.vstack([sp.csc_matrix((1, n)), sp.eye(n)]), self.b)
         a_eq = -sp.hstack([ax, bu])  # rows: dxi_0 ... ; sign so that row k+1 = dxi_{k+1} - A dxi_k - B du_k
+        nrx, nru = cons.cx.shape[0], cons.cu.shape[0]
         cx_blk = sp.hstack(
-            [
-                sp.csc_matrix((n * cons.cx.shape[0], NX)),
-                sp.kron(sp.eye(n), cons.cx),
-                sp.csc_matrix((n * cons.cx.shape[0], NU * n)),
-            ]
+            [sp.csc_matrix((n * nrx, NX)), sp.kron(sp.eye(n), cons.cx), sp.csc_matrix((n * nrx, NU * n))]
         )
-        cu_blk = sp.hstack([sp.csc_matrix((n * cons.cu.shape[0], nxs)), sp.kron(sp.eye(n), cons.cu)])
+        cu_blk = sp.hstack([sp.csc_matrix((n * nru, nxs)), sp.kron(sp.eye(n), cons.cu)])
         a_mat = sp.vstack([a_eq, cx_blk, cu_blk], format="csc")
         self.m_eq = nxs
-        self.m_x = n * cons.cx.shape[0]
+        self.m_x = n * nrx
         m = a_mat.shape[0]
-        self.prob.setup(p, np.zeros(p.shape[0]), a_mat, -np.ones(m), np.ones(m), **self.settings)
+        self.solver.setup(p, np.zeros(p.shape[0]), a_mat, -np.ones(m), np.ones(m), self.settings)
+        # bounds, updated in place through views of the row blocks
         self._l = np.zeros(m)
         self._u = np.zeros(m)
+        lo, hi, m_eq, m_x = self._l, self._u, self.m_eq, self.m_x
+        self._lo_eq, self._hi_eq = lo[:m_eq], hi[:m_eq]
+        self._lo_r = lo[NX:m_eq].reshape(n, NX)
+        self._lo_x, self._hi_x = lo[m_eq : m_eq + m_x].reshape(n, nrx), hi[m_eq : m_eq + m_x].reshape(n, nrx)
+        self._lo_u, self._hi_u = lo[m_eq + m_x :].reshape(n, nru), hi[m_eq + m_x :].reshape(n, nru)
+        self._scratch_x, self._scratch_u = np.empty((n, nrx)), np.empty((n, nru))
 
     def solve(
         self, dxi0: np.ndarray, r: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, str, int]:
-        n, cons = self.n, self.cons
-        eq = np.concatenate([dxi0, r.ravel()])
-        lx, ux = cons.state_bounds(xi0, n)
-        cx_ref = xi_ref[1:] @ cons.cx.T
-        cu_ref = u_ref @ cons.cu.T
-        lo, hi = self._l, self._u
-        lo[: self.m_eq] = eq
-        hi[: self.m_eq] = eq
-        s = slice(self.m_eq, self.m_eq + self.m_x)
-        lo[s] = (lx - cx_ref).ravel()
-        hi[s] = (ux - cx_ref).ravel()
-        s = slice(self.m_eq + self.m_x, None)
-        lo[s] = (cons.lu - cu_ref).ravel()
-        hi[s] = (cons.uu - cu_ref).ravel()
-        self.prob.update(l=lo, u=hi)
-        res = self.prob.solve(raise_error=False)
-        z = res.x
-        dxi = z[: self.nxs].reshape(n + 1, NX)
-        du = z[self.nxs :].reshape(n, NU)
-        return du, dxi, osqp_status(res.info.status_val), int(res.info.iter)
+        self._l[:NX] = dxi0
+        self._lo_r[:] = r
+        self._hi_eq[:] = self._lo_eq
+        self.cons.fill_bounds(
+            xi0, xi_ref, u_ref, self._lo_x, self._hi_x, self._lo_u, self._hi_u, self._scratch_x, self._scratch_u
+        )
+        self.solver.update_vectors(lo=self._l, hi=self._u)
+        z, _, status, iters = self.solver.solve()
+        dxi = z[: self.nxs].reshape(self.n + 1, NX)
+        du = z[self.nxs :].reshape(self.n, NU)
+        return du, dxi, status, iters
 
 
 class _CondensedQp(_QpBase):
@@ -260,38 +254,34 @@ class _CondensedQp(_QpBase):
         a_state = (cx_n @ gamma_s).toarray()
         a_state[np.abs(a_state) < 1e-14] = 0.0
         a_mat = sp.vstack([sp.csc_matrix(a_state), sp.kron(sp.eye(n), cons.cu)], format="csc")
+        nrx, nru = cons.cx.shape[0], cons.cu.shape[0]
         self.m_x = a_state.shape[0]
         m = a_mat.shape[0]
-        self.prob.setup(
-            sp.triu(sp.csc_matrix(hess), format="csc"),
-            np.zeros(NU * n),
-            a_mat,
-            -np.ones(m),
-            np.ones(m),
-            **self.settings,
-        )
+        p_upper = sp.triu(sp.csc_matrix(hess), format="csc")
+        self.solver.setup(p_upper, np.zeros(NU * n), a_mat, -np.ones(m), np.ones(m), self.settings)
         self._l = np.zeros(m)
         self._u = np.zeros(m)
+        lo, hi, m_x = self._l, self._u, self.m_x
+        self._lo_x, self._hi_x = lo[:m_x].reshape(n, nrx), hi[:m_x].reshape(n, nrx)
+        self._lo_u, self._hi_u = lo[m_x:].reshape(n, nru), hi[m_x:].reshape(n, nru)
+        self._scratch_x, self._scratch_u = np.empty((n, nrx)), np.empty((n, nru))
 
     def solve(
         self, dxi0: np.ndarray, r: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, str, int]:
-        n, cons = self.n, self.cons
+        n = self.n
         w = self.phi @ dxi0 + self.lam @ r.ravel()  # free response of the deviations
         q = self.g_q @ w
-        lx, ux = cons.state_bounds(xi0, n)
-        cw = (self.cx_n @ w).reshape(n, -1) + xi_ref[1:] @ cons.cx.T
-        cu_ref = u_ref @ cons.cu.T
-        lo, hi = self._l, self._u
-        lo[: self.m_x] = (lx - cw).ravel()
-        hi[: self.m_x] = (ux - cw).ravel()
-        lo[self.m_x :] = (cons.lu - cu_ref).ravel()
-        hi[self.m_x :] = (cons.uu - cu_ref).ravel()
-        self.prob.update(q=q, l=lo, u=hi)
-        res = self.prob.solve(raise_error=False)
-        du_flat = res.x
+        self.cons.fill_bounds(
+            xi0, xi_ref, u_ref, self._lo_x, self._hi_x, self._lo_u, self._hi_u, self._scratch_x, self._scratch_u
+        )
+        cw = (self.cx_n @ w).reshape(n, -1)  # the free response's share of the state rows
+        self._lo_x -= cw
+        self._hi_x -= cw
+        self.solver.update_vectors(q=q, lo=self._l, hi=self._u)
+        du_flat, _, status, iters = self.solver.solve()
         dxi = np.vstack([dxi0, (w + self.gamma @ du_flat).reshape(n, NX)])
-        return du_flat.reshape(n, NU), dxi, osqp_status(res.info.status_val), int(res.info.iter)
+        return du_flat.reshape(n, NU), dxi, status, iters
 
 
 class LinearMpc(PlanReplay):
@@ -311,22 +301,20 @@ class LinearMpc(PlanReplay):
             raise ValueError(f"formulation: expected 'condensed' or 'sparse', got {formulation!r}")
         self.formulation = formulation
         self.dt_s = self.cfg.dt_s
-        self.horizon_steps = self.cfg.horizon_steps
+        self.horizon_steps = n = self.cfg.horizon_steps
         self.limits = self.cfg.limits(model)
         self.lin = HoverLinearModel.build(model, self.dt_s)
-        w = self.cfg.weights
-        if w.terminal == "dare":
-            try:
-                self.p_term = dare_terminal(self.lin.a, self.lin.b, w.q_diag, w.r_diag)
-            except (np.linalg.LinAlgError, ValueError) as exc:
-                raise ValueError(f"weights.terminal: DARE has no stabilising solution ({exc})") from exc
-        else:
-            self.p_term = float(w.terminal) * np.diag(w.q_diag)
-        self._cons = _Constraints(self.limits)
+        self.p_term = terminal_cost(self.lin, self.cfg.weights)
+        self._cons = _Constraints(self.limits, n)
         qp_cls = _SparseQp if formulation == "sparse" else _CondensedQp
         self._qp = qp_cls(self.lin, self.cfg, self._cons, self.p_term)
         self._yaw = YawCommander(self.cfg.yaw_rate_max_radps, self.dt_s)
-        self._grid_s = self.dt_s * np.arange(self.horizon_steps + 1)
+        self._grid_s = self.dt_s * np.arange(n + 1)
+        # eq. 8's r_k = [A B Bd] [xi_ref_k; u_ref_k; d_k] + Bd m g - xi_ref_{k+1}, as one product per tick
+        lin = self.lin
+        self._abd_t = np.ascontiguousarray(np.vstack([lin.a.T, lin.b.T, lin.bd.T]))
+        self._gravity_r = lin.bd @ lin.gravity_force_n()
+        self._stack = np.empty((n, NX + NU + 3))
         self._plan: np.ndarray | None = None
         self._plan_tick = 0
         self._tick = 0
@@ -340,19 +328,19 @@ class LinearMpc(PlanReplay):
 
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
         self._tick += 1  # a tick elapses even when the input is rejected, so shifted plans stay aligned
-        x0 = _check_vector("x0", x0, 9)
-        dist = _check_vector("dist_enu_n", dist_enu_n, 3)
-        self._check_reference(ref)
+        x0 = check_vector("x0", x0, 9)
+        dist = check_vector("dist_enu_n", dist_enu_n, 3)
+        check_reference(ref, self.horizon_steps, self.dt_s, self._grid_s)
         t_start = time.perf_counter()
-        roll_hf, pitch_hf = hf_from_world(x0[6], x0[7], x0[8])
-        xi0 = np.array([*x0[:6], roll_hf, pitch_hf])
+        xi0 = np.empty(NX)
+        xi0[:6] = x0[:6]
+        xi0[6], xi0[7] = hf_from_world(x0[6], x0[7], x0[8])
         xi_ref, u_ref, d_eff = self.reference(ref, dist, float(x0[8]))
         r = self._affine_terms(xi_ref, u_ref, d_eff)
         du, dxi, status, iters = self._qp.solve(xi0 - xi_ref[0], r, xi_ref, u_ref, xi0)
         solve_time = time.perf_counter() - t_start
 
         u_plan = du + u_ref
-        predicted = dxi + xi_ref
         if status in self.cfg.accepted_statuses:
             self._plan = u_plan
             self._plan_tick = self._tick
@@ -363,7 +351,7 @@ class LinearMpc(PlanReplay):
             att_cmd_rad=att_cmd,
             thrust_n=thrust_n,
             thrust_norm=thrust_norm,
-            predicted_pos_enu_m=predicted[:, IX_POS],
+            predicted_pos_enu_m=dxi[:, IX_POS] + xi_ref[:, IX_POS],
             predicted_inputs=u_plan,
             status=status,
             solver_iterations=iters,
@@ -395,10 +383,11 @@ class LinearMpc(PlanReplay):
         xi_ref[:, 3:6] = vel
         if self.cfg.trim_correction:
             att_hf, thrust_z, residual = lin.exact_trim(vel, acc, dist_enu_n, yaw_rad)
-            d_eff = dist_enu_n + residual
+            d_eff = residual
+            d_eff += dist_enu_n
         else:
             att_hf, thrust_z = lin.trim(vel, acc, dist_enu_n)
-            d_eff = np.broadcast_to(dist_enu_n, vel.shape)
+            d_eff = dist_enu_n
         xi_ref[:, IX_ATT] = att_hf
         u_ref = np.empty((n, NU))
         u_ref[:, IU_ATT] = lin.attitude_command_for(xi_ref[:-1, IX_ATT], xi_ref[1:, IX_ATT])
@@ -407,18 +396,11 @@ class LinearMpc(PlanReplay):
 
     def _affine_terms(self, xi_ref: np.ndarray, u_ref: np.ndarray, d_eff: np.ndarray) -> np.ndarray:
         """Eq. 8: r_k = A xi_ref_k + B u_ref_k + Bd d_k - xi_ref_{k+1} (gravity folded into the Bd term)."""
-        forcing = (d_eff[:-1] + self.lin.gravity_force_n()) @ self.lin.bd.T
-        return xi_ref[:-1] @ self.lin.a.T + u_ref @ self.lin.b.T + forcing - xi_ref[1:]
-
-
-    def _check_reference(self, ref: ReferenceWindow) -> None:
-        if not isinstance(ref, ReferenceWindow):
-            raise TypeError(f"ref: expected a ReferenceWindow, got {type(ref).__name__}")
-        if ref.steps < self.horizon_steps:
-            raise ValueError(f"ReferenceWindow.t_s: {ref.steps + 1} points, the horizon needs {self.horizon_steps + 1}")
-        offsets = ref.t_s[: self.horizon_steps + 1] - ref.t_s[0]
-        if np.max(np.abs(offsets - self._grid_s)) > 1e-6 + 1e-3 * self.dt_s:
-            raise ValueError(
-                f"ReferenceWindow.t_s: not sampled at the controller's dt {self.dt_s:.6f} s "
-                f"(first spacing {ref.t_s[1] - ref.t_s[0]:.6f} s)"
-            )
+        stack = self._stack
+        stack[:, :NX] = xi_ref[:-1]
+        stack[:, NX : NX + NU] = u_ref
+        stack[:, NX + NU :] = d_eff[:-1]
+        r = stack @ self._abd_t
+        r += self._gravity_r
+        r -= xi_ref[1:]
+        return r

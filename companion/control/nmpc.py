@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.commands import clip_tilt, compensate_thrust
-from companion.control.linear_model import HoverLinearModel, dare_terminal
-from companion.control.lmpc import LinearMpc, _check_vector
+from companion.control.linear_model import HoverLinearModel
+from companion.control.mpc_common import check_reference, check_vector, terminal_cost
 from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NU, NX, PredictionModel
 from companion.control.nmpc_qp import RtiQp
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow
@@ -96,14 +96,7 @@ class NonlinearMpc(PlanReplay):
         self.limits = self.cfg.limits(model)
         self.lin = HoverLinearModel.build(model, self.dt_s)  # for the trim and the LMPC's terminal cost
         w = self.cfg.weights
-        if w.terminal == "dare":
-            try:
-                p_term = dare_terminal(self.lin.a, self.lin.b, w.q_diag, w.r_diag)
-            except (np.linalg.LinAlgError, ValueError) as exc:
-                raise ValueError(f"weights.terminal: DARE has no stabilising solution ({exc})") from exc
-        else:
-            p_term = float(w.terminal) * np.diag(w.q_diag)
-        self.p_term = p_term
+        self.p_term = p_term = terminal_cost(self.lin, w)  # the LMPC's
         self.prediction = PredictionModel(model, self.dt_s, n, substeps, compiled)
         pm = self.prediction
         self._qp = RtiQp(n, self.limits, w.q_diag, w.r_diag, p_term, pm.a_pattern, pm.b_pattern)
@@ -124,7 +117,7 @@ class NonlinearMpc(PlanReplay):
         xi_next, a_nz, b_nz = self.prediction.linearise(xi_ref, u_ref, np.zeros(3), 0.0)
         qp = self._qp
         qp.assemble(xi_ref[0], xi_ref, u_ref, xi_next, a_nz, b_nz, xi_ref, u_ref, 0.0, qp.bounds(xi_ref[0]), qp.y)
-        self._qp.setup(self.cfg.qp.osqp_kwargs())
+        self._qp.setup(self.cfg.osqp_kwargs())
 
     # --- Controller protocol -------------------------------------------------------------------------
 
@@ -138,9 +131,9 @@ class NonlinearMpc(PlanReplay):
 
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
         self._tick += 1  # a tick elapses even when the input is rejected, so shifted plans stay aligned
-        x0 = _check_vector("x0", x0, 9)
-        dist = _check_vector("dist_enu_n", dist_enu_n, 3)
-        LinearMpc._check_reference(self, ref)  # same grid contract as the LMPC  # type: ignore[arg-type]
+        x0 = check_vector("x0", x0, 9)
+        dist = check_vector("dist_enu_n", dist_enu_n, 3)
+        check_reference(ref, self.horizon_steps, self.dt_s, self._grid_s)  # the LMPC's grid contract
         t_start = time.perf_counter()
         yaw_ref = None if ref.yaw_rad is None else float(ref.yaw_rad[0])
         yaw = self._yaw.update(float(x0[8]), yaw_ref)

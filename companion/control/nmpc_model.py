@@ -7,7 +7,7 @@ angles, thrust along body z). The disturbance d (N, ENU) is held over the horizo
 
 One CasADi function linearises the whole horizon (Algorithm 2 step 2): for every stage it returns the next
 state and the structural non-zeros of A = d xi+/d xi and B = d xi+/d u, in the order the QP's matrix needs.
-It runs as native code compiled once into the cache (``symbolic.compile_functions``), or in CasADi's
+It runs as native code compiled once into the cache (``flightcore.codegen.compile_functions``), or in CasADi's
 virtual machine without a compiler; ``bench/bench_nmpc.py`` compares the two.
 """
 
@@ -18,6 +18,11 @@ import numpy as np
 
 from companion.model import symbolic
 from companion.model.vehicle_model import VehicleModel
+from flightcore import codegen
+
+# The horizon function unrolls N RK4 steps: -O1 compiles it in seconds where -O3 takes far longer, for little
+# speed; no fused multiply-add keeps it the VM's arithmetic.
+NMPC_CFLAGS = ("-O1", "-ffp-contract=off")
 
 NX = 8
 NU = 3
@@ -57,7 +62,9 @@ class PredictionModel:
         lin1 = ca.Function("nmpc_lin1", [xi, u, d, yaw], [xi_next, nz], ["xi", "u", "d", "yaw"], ["xi_next", "jac_nz"])
         horizon = lin1.map(f"nmpc_lin_n{horizon_steps}", "serial", horizon_steps, [2, 3], [])
         self.horizon_steps = horizon_steps
-        native = symbolic.compile_functions([stage, horizon], f"nmpc_{horizon_steps}") if compiled else None
+        native = None
+        if compiled:
+            native = codegen.compile_functions([stage, horizon], f"nmpc_{horizon_steps}", NMPC_CFLAGS)
         self.compiled = native is not None
         if native is not None:
             stage, horizon = native[stage.name()], native[horizon.name()]

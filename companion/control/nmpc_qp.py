@@ -24,10 +24,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
-from companion.control.lmpc import osqp_status
+from companion.control.mpc_common import OSQP_INFTY, QpSolver, shift_stages
 from companion.control.nmpc_model import IU_THRUST, IX_ATT, IX_VEL, NU, NX
 from companion.control.types import ResolvedLimits
 
@@ -133,12 +132,14 @@ class RtiQp:
         self.lo = np.zeros(self.m)
         self.hi = np.zeros(self.m)
         self.y = np.zeros(self.m)
-        self.prob = osqp.OSQP()
+        self.solver = QpSolver()
+        self.prob = self.solver.prob  # PlanReplay.update_qp_settings changes settings in place through it
         self._p_dirty = False
+        self._y_blocks = ((n + 1, NX), (n, N_STATE_ROWS), (n, N_INPUT_ROWS))
 
     def setup(self, osqp_settings: dict) -> None:
         """Create the OSQP instance from the data assembled once (so its scaling sees realistic values)."""
-        self.prob.setup(self.p_mat, self.q, self.a_mat, self.lo, self.hi, **osqp_settings)
+        self.solver.setup(self.p_mat, self.q, self.a_mat, self.lo, self.hi, osqp_settings)
         self._p_dirty = False
 
     # --- pattern ----------------------------------------------------------------------------------------
@@ -285,7 +286,7 @@ class RtiQp:
         proj = xi_ref[1:, IX_ATT] @ OCTAGON_NORMALS.T
         lo_x[:, 3:7] = -bounds.state_support - proj
         hi_x[:, 3:7] = bounds.state_support - proj
-        lo_x[:, 7] = -np.inf
+        lo_x[:, 7] = -OSQP_INFTY  # one-sided: OSQP's infinity
         tilt_fn = (1.0 - cos_r * cos_p) / self._sin_tilt
         hi_x[:, 7] = bounds.state_tilt_max - tilt_fn + np.sum(grad_s * dev_x[1:, IX_ATT], axis=1)
         lo_u = lo[self.m_eq + self.m_x :].reshape(n, N_INPUT_ROWS)
@@ -326,15 +327,12 @@ class RtiQp:
 
         -> (deviation from the reference (nz,), y, status, iterations).
         """
-        if self._p_dirty:
-            self.prob.update(q=self.q, l=self.lo, u=self.hi, Px=self.p_mat.data, Ax=self.a_mat.data)
-            self._p_dirty = False
-        else:
-            self.prob.update(q=self.q, l=self.lo, u=self.hi, Ax=self.a_mat.data)
-        self.prob.warm_start(x=self.dev, y=y_warm)
-        res = self.prob.solve(raise_error=False)
-        z, y = np.asarray(res.x, dtype=float), np.asarray(res.y, dtype=float)
-        return z, y, osqp_status(res.info.status_val), int(res.info.iter)
+        solver = self.solver
+        solver.update_vectors(q=self.q, lo=self.lo, hi=self.hi)
+        solver.update_matrices(px=self.p_mat.data if self._p_dirty else None, ax=self.a_mat.data)
+        self._p_dirty = False
+        solver.warm_start(self.dev, y_warm)
+        return solver.solve()
 
     def kkt_residual(self, y: np.ndarray) -> float:
         """Max-norm KKT residual of the NLP at the assembled guess with multipliers ``y``.
@@ -348,8 +346,9 @@ class RtiQp:
         eq = np.max(np.abs(lo[: self.m_eq]))
         lo, hi, y_in = lo[self.m_eq :], hi[self.m_eq :], y[self.m_eq :]
         viol = max(0.0, float(np.max(lo)), float(np.max(-hi)))
-        upper = np.where(y_in > 0.0, y_in * np.where(np.isfinite(hi), hi, 0.0), 0.0)
-        lower = np.where(y_in < 0.0, -y_in * np.where(np.isfinite(lo), -lo, 0.0), 0.0)
+        big = 0.5 * OSQP_INFTY  # a one-sided row's absent bound has no complementarity
+        upper = np.where(y_in > 0.0, y_in * np.where(hi < big, hi, 0.0), 0.0)
+        lower = np.where(y_in < 0.0, -y_in * np.where(lo > -big, -lo, 0.0), 0.0)
         comp = float(np.max(np.abs(upper) + np.abs(lower)))
         return float(max(stat, eq, viol, comp))
 
@@ -357,18 +356,8 @@ class RtiQp:
         """Multipliers of the shifted guess: every stage block moves ``steps`` forward, the last repeated."""
         if steps == 0:
             return y.copy()
-        n = self.n
-        parts = (
-            y[: self.m_eq].reshape(n + 1, NX),
-            y[self.m_eq : self.m_eq + self.m_x].reshape(n, N_STATE_ROWS),
-            y[self.m_eq + self.m_x :].reshape(n, N_INPUT_ROWS),
-        )
-        out = []
-        for blk in parts:
-            s = min(steps, blk.shape[0] - 1)
-            out.append(np.concatenate([blk[s:], np.repeat(blk[-1:], s, axis=0)]).ravel())
-        return np.concatenate(out)
+        return shift_stages(y, self._y_blocks, steps, np.empty_like(y))
 
     def reset(self) -> None:
         self.y = np.zeros(self.m)
-        self.prob.warm_start(x=np.zeros(self.nz), y=np.zeros(self.m))
+        self.solver.reset()

@@ -8,6 +8,7 @@ Config types are pydantic dataclasses so that a YAML block or a typo'd value fai
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -78,22 +79,44 @@ class QpSettings:
     """OSQP settings; the same object configures the LMPC and the NMPC's RTI QP so they compare fairly.
 
     Defaults were tuned on the warm-started LMPC along a Lissajous and a 4 m step (bench/bench_lmpc.py):
-    with rho 0.2, little over-relaxation (alpha 1.2) and a termination check every iteration, the
-    warm-started QP needs a median of 5-7 iterations at eps 1e-4 (with OSQP's alpha 1.6, ~18).
+    with rho 0.2 and little over-relaxation (alpha 1.2) the warm-started QP converges in a median of 5
+    iterations at eps 1e-4 (with OSQP's alpha 1.6, ~18). OSQP's termination test (residual and duality-gap
+    norms over every vector) costs about twice an ADMM step of these QPs, so it runs every 5th iteration
+    (``check_termination``): the median LMPC solve stops at the same 5th iteration for ~20 % less time, the
+    NMPC's runs 10 iterations instead of 6 in the same time, and a later check only ever iterates more
+    (never a looser answer: the stopping test and eps are the same).
+
+    Worst case (an infeasible LMPC QP ran 4000 iterations, ~200 ms): ``max_iter`` is the deterministic cap,
+    about twice the worst iteration count of feasible solves along the benchmarks' step with the tilt limit
+    active (~450). In real time ``time_limit_s="budget"`` (what ``control.config`` flies with) also stops
+    OSQP at the controller's solve budget (``MpcConfig.solve_budget_s``): a solve that long is rejected by
+    the fallback chain anyway, iterating on only delays the fallback. Off by default, so that a controller
+    built directly (tests, benchmarks, lockstep) computes the same whatever else loads the machine.
     """
 
     eps_abs: float = Field(default=1e-4, gt=0.0)
     eps_rel: float = Field(default=1e-4, gt=0.0)
-    max_iter: int = Field(default=4000, ge=1)
+    max_iter: int = Field(default=1000, ge=1)
     warm_start: bool = True
     polish: bool = False
-    check_termination: int = Field(default=1, ge=1)
+    check_termination: int = Field(default=5, ge=1)
+    check_dualgap: bool = Field(default=True, description="OSQP 1.x's duality-gap test on top of the residuals")
     adaptive_rho: bool = True
     rho: float = Field(default=0.2, gt=0.0)
     alpha: float = Field(default=1.2, gt=0.0, lt=2.0, description="ADMM over-relaxation")
-    time_limit_s: float = Field(default=0.0, ge=0.0, description="0 = no OSQP wall time limit")
+    time_limit_s: float | Literal["budget"] = Field(
+        default=0.0, description='OSQP wall time limit (s); "budget" = the solve budget, 0 = none'
+    )
 
-    def osqp_kwargs(self) -> dict:
+    @field_validator("time_limit_s")
+    @classmethod
+    def _time_limit_ok(cls, v: float | str) -> float | str:
+        if not isinstance(v, str) and (not np.isfinite(v) or v < 0.0):
+            raise ValueError(f'time_limit_s: must be "budget" or a finite time >= 0 s, got {v}')
+        return v
+
+    def osqp_kwargs(self, budget_s: float = 0.0) -> dict:
+        """OSQP's keyword settings; ``budget_s`` resolves a "budget" time limit (0 or inf = none)."""
         kw: dict = {
             "eps_abs": self.eps_abs,
             "eps_rel": self.eps_rel,
@@ -101,13 +124,15 @@ class QpSettings:
             "warm_starting": self.warm_start,
             "polishing": self.polish,
             "check_termination": self.check_termination,
+            "check_dualgap": self.check_dualgap,
             "adaptive_rho": self.adaptive_rho,
             "rho": self.rho,
             "alpha": self.alpha,
             "verbose": False,
         }
-        if self.time_limit_s > 0.0:
-            kw["time_limit"] = self.time_limit_s
+        limit = budget_s if self.time_limit_s == "budget" else float(self.time_limit_s)
+        if 0.0 < limit < math.inf:  # lockstep's budget is infinite: max_iter bounds the solve there
+            kw["time_limit"] = limit
         return kw
 
 
@@ -152,6 +177,10 @@ class MpcConfig:
     @property
     def solve_budget_s(self) -> float:
         return self.solve_budget_fraction * self.dt_s
+
+    def osqp_kwargs(self) -> dict:
+        """This controller's OSQP settings (``qp``, its "budget" time limit resolved to ``solve_budget_s``)."""
+        return self.qp.osqp_kwargs(self.solve_budget_s)
 
     def limits(self, model: VehicleModel) -> ResolvedLimits:
         """Merge with the model's limits; a config limit looser than the vehicle's is an error."""

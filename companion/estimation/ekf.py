@@ -284,15 +284,24 @@ class DisturbanceEKF:
         vel_enu_mps: np.ndarray | None = None,
         att_rad: np.ndarray | None = None,
         keep_disturbance: bool = False,
+        dist_enu_n: np.ndarray | None = None,
     ) -> None:
-        """Divergence recovery: restart from the given values, else from the current estimate, with P0."""
+        """Divergence recovery: restart from the given values, else from the current estimate, with P0.
+
+        The disturbance restarts at ``dist_enu_n`` if given (a value remembered from a healthy moment), else
+        the current one with ``keep_disturbance``, else zero.
+        """
         x = self._kf.x
+        if dist_enu_n is not None:
+            dist = _as_vector3(dist_enu_n, "dist_enu_n")
+        else:
+            dist = x[DIST].copy() if keep_disturbance else None
         self.initialize(
             self._t_s if t_s is None else t_s,
             x[POS] if pos_enu_m is None else pos_enu_m,
             x[VEL] if vel_enu_mps is None else vel_enu_mps,
             x[ATT] if att_rad is None else att_rad,
-            x[DIST] if keep_disturbance else None,
+            dist,
         )
         self.counters.resets += 1
 

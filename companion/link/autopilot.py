@@ -130,6 +130,7 @@ class AutopilotProfile(Protocol):
     def land_command(self) -> CommandSpec: ...
     def arm_command(self, arm: bool, *, force: bool = False) -> CommandSpec: ...
     def is_offboard(self, heartbeat: HeartbeatLike) -> bool: ...
+    def is_landing(self, heartbeat: HeartbeatLike) -> bool: ...
     def mode_name(self, heartbeat: HeartbeatLike) -> str: ...
     def armed(self, heartbeat: HeartbeatLike) -> bool: ...
     def stream_requests(self) -> tuple[StreamRequest, ...]: ...
@@ -207,6 +208,13 @@ class PX4Profile(_Common):
             main == px4.MainMode.OFFBOARD
         )
 
+    def is_landing(self, heartbeat: HeartbeatLike) -> bool:
+        """AUTO.LAND (a commanded or failsafe landing): the companion does not take over low down."""
+        main, sub = px4.decode_custom_mode(heartbeat.custom_mode)
+        return bool(heartbeat.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and (
+            main == px4.MainMode.AUTO and sub == px4.AutoSubMode.LAND
+        )
+
     def mode_name(self, heartbeat: HeartbeatLike) -> str:
         return px4.mode_name(heartbeat.custom_mode)
 
@@ -250,6 +258,11 @@ class ArduCopterProfile(_Common):
     def is_offboard(self, heartbeat: HeartbeatLike) -> bool:
         return bool(heartbeat.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and (
             heartbeat.custom_mode in (COPTER_GUIDED, COPTER_GUIDED_NOGPS)
+        )
+
+    def is_landing(self, heartbeat: HeartbeatLike) -> bool:
+        return bool(heartbeat.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and (
+            heartbeat.custom_mode == COPTER_LAND
         )
 
     def mode_name(self, heartbeat: HeartbeatLike) -> str:

@@ -44,6 +44,7 @@ class MissionReference(Concatenation):
         for label, t0, t1 in zip(labels, self.starts_s[:-1], self.starts_s[1:], strict=True):
             lo, hi = self.phase_spans_s.get(label, (float(t0), float(t1)))
             self.phase_spans_s[label] = (min(lo, float(t0)), max(hi, float(t1)))
+        self._goal_changes_s = self.goal_changes_s()
 
     @property
     def track_start_s(self) -> float:
@@ -62,6 +63,28 @@ class MissionReference(Concatenation):
     def sample(self, t_s: float | np.ndarray) -> ReferenceSample:
         s = super().sample(t_s)
         return ReferenceSample(s.pos_enu_m, s.vel_enu_mps, s.acc_enu_mps2, s.yaw_rad, self.phase_at(t_s))
+
+    def window(self, t_s: float | np.ndarray) -> ReferenceSample:
+        """The reference a controller may know over its horizon ``t_s`` (ascending, ``t_s[0]`` = now).
+
+        Up to the next goal change after now (an un-previewed way-point step, ``goal_changes_s``) it is the
+        reference itself; from that instant on every sample holds the last one before it, at rest (zero
+        velocity and acceleration): the goal active now. Without goal changes it equals ``sample``.
+        """
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        s = self.sample(t)
+        if t.size > 1 and np.any(np.diff(t) < 0.0):
+            raise ValueError("window times must be ascending (t_s[0] is now)")
+        k = int(np.searchsorted(self._goal_changes_s, t[0], side="right"))
+        if k == self._goal_changes_s.size:
+            return s
+        hidden = t >= self._goal_changes_s[k]  # t[0] is before the change, so sample 0 is always known
+        if not np.any(hidden):
+            return s
+        last = int(np.flatnonzero(~hidden)[-1])
+        pos, vel, acc, yaw = s.pos_enu_m.copy(), s.vel_enu_mps.copy(), s.acc_enu_mps2.copy(), s.yaw_rad.copy()
+        pos[hidden], vel[hidden], acc[hidden], yaw[hidden] = pos[last], 0.0, 0.0, yaw[last]
+        return ReferenceSample(pos, vel, acc, yaw, s.phase)
 
 
 def _leg(a: np.ndarray, b: np.ndarray, speed_mps: float, acc_mps2: float, yaw_rad: float) -> Trajectory:

@@ -256,6 +256,7 @@ class StepConfig(_TrajBase):
     step_at_s: Annotated[float, Strict(), Field(ge=0.0, le=MAX_TRACK_S)] = 1.0
     back_at_s: Duration | None = None
     duration_s: Duration
+    preview: Bool = False  # False: a goal change the controller sees when it happens (the paper's way-point)
 
     @model_validator(mode="after")
     def _order(self) -> StepConfig:
@@ -292,6 +293,15 @@ def validate_trajectory_config(data: dict[str, Any]) -> Any:
     return _TRAJECTORY_ADAPTER.validate_python(data)
 
 
+# ---------------------------------------------------------------------------------------------- faults
+class FaultsConfig(_Strict):
+    """What the companion does when its state cannot be trusted (docs/missions.md, `faults`)."""
+
+    resume: Bool = False  # re-engage Offboard and continue the mission when the fault clears
+    stale_after_s: Annotated[float, Strict(), Field(ge=0.05, le=5.0)] = 0.5  # no position/attitude this long
+    hold_s: Annotated[float, Strict(), Field(ge=0.0, le=10.0)] = 1.0  # safe setpoint, then the autopilot's Hold
+
+
 # ---------------------------------------------------------------------------------------------- mission
 class Mission(_Strict):
     name: Annotated[str, Strict(), Field(min_length=1, max_length=100, pattern=r"^[^/\\]+$")]
@@ -304,6 +314,7 @@ class Mission(_Strict):
     end_hold_s: Annotated[float, Strict(), Field(ge=0.0, le=600.0)] = 2.0
     land: Bool = True
     time_critical: Bool = False
+    faults: FaultsConfig = Field(default_factory=FaultsConfig)
     plant: dict[str, Any] = Field(default_factory=dict)
     seed: Annotated[int, Strict(), Field(ge=0)] = 0
     _trajectory: Trajectory | None = PrivateAttr(default=None)

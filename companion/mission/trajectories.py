@@ -83,6 +83,14 @@ class Trajectory(ABC):
         """Times where velocity or acceleration may be non-smooth (corners, blend edges, steps)."""
         return np.array([0.0, self.duration_s])
 
+    def goal_changes_s(self) -> np.ndarray:
+        """Instants where the goal changes unannounced (an un-previewed way-point step), ascending.
+
+        A controller's horizon must not see past the next one: before it, the window holds the goal it has.
+        Trajectories that are known in advance (every shape but a goal-tracking step) have none.
+        """
+        return np.empty(0)
+
     def sample(self, t_s: float | np.ndarray) -> TrajectorySample:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         if t.ndim != 1:
@@ -174,6 +182,10 @@ class Repeated(Trajectory):
 
     def breakpoints_s(self) -> np.ndarray:
         base = self.base.breakpoints_s()
+        return np.unique(np.concatenate([base + k * self.base.duration_s for k in range(self.repeats)]))
+
+    def goal_changes_s(self) -> np.ndarray:
+        base = self.base.goal_changes_s()
         return np.unique(np.concatenate([base + k * self.base.duration_s for k in range(self.repeats)]))
 
 
@@ -591,7 +603,12 @@ def gates(
 
 
 class Step(Trajectory):
-    """Reference jumps from A to B at ``step_at_s`` (and back at ``back_at_s``): a step-response test."""
+    """Reference jumps from A to B at ``step_at_s`` (and back at ``back_at_s``): a step-response test.
+
+    ``preview=False`` (the paper's way-point step, Fig. 9 / Table VI) makes every jump a goal change: the
+    controller learns of it only when it happens (``goal_changes_s``). ``preview=True`` shows the jump over
+    the horizon ahead of time, like any other reference.
+    """
 
     def __init__(
         self,
@@ -601,7 +618,9 @@ class Step(Trajectory):
         duration_s: float,
         back_at_s: float | None = None,
         yaw_rad: float = 0.0,
+        preview: bool = False,
     ):
+        self.preview = bool(preview)
         self.from_enu_m = _vec3(from_enu_m, "from_enu_m")
         self.to_enu_m = _vec3(to_enu_m, "to_enu_m")
         if not (math.isfinite(step_at_s) and step_at_s >= 0.0):
@@ -634,6 +653,12 @@ class Step(Trajectory):
         if self.back_at_s is not None:
             pts.append(self.back_at_s)
         return np.unique(pts)
+
+    def goal_changes_s(self) -> np.ndarray:
+        if self.preview:
+            return np.empty(0)
+        jumps = [self.step_at_s] if self.back_at_s is None else [self.step_at_s, self.back_at_s]
+        return np.array([t for t in jumps if t > 0.0])  # a jump at 0 is the start point itself
 
 
 # Builders from validated config objects (companion.mission.schema); one per `type`.
@@ -670,7 +695,9 @@ _BUILDERS: dict[str, Callable[[Any], Trajectory]] = {
     "gates": lambda c: gates(
         c.start_enu_m, _gate_list(c), c.end_enu_m, c.max_speed_mps, c.max_acc_mps2, c.yaw_rad
     ),
-    "step": lambda c: Step(c.from_enu_m, c.to_enu_m, c.step_at_s, c.duration_s, c.back_at_s, c.yaw_rad),
+    "step": lambda c: Step(
+        c.from_enu_m, c.to_enu_m, c.step_at_s, c.duration_s, c.back_at_s, c.yaw_rad, c.preview
+    ),
 }
 _BUILDERS["screw"] = _BUILDERS["helix"]
 
@@ -717,4 +744,8 @@ class Concatenation(Trajectory):
 
     def breakpoints_s(self) -> np.ndarray:
         parts = [p.breakpoints_s() + s for p, s in zip(self.pieces, self.starts_s[:-1], strict=True)]
+        return np.unique(np.concatenate(parts))
+
+    def goal_changes_s(self) -> np.ndarray:
+        parts = [p.goal_changes_s() + s for p, s in zip(self.pieces, self.starts_s[:-1], strict=True)]
         return np.unique(np.concatenate(parts))

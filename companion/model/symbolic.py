@@ -10,21 +10,10 @@ thrust_n] (4), d = disturbance force ENU in N (3), held constant over a step.
 
 from __future__ import annotations
 
-import hashlib
-import logging
-import os
-import shutil
-import subprocess
-import tempfile
-from collections.abc import Sequence
-from pathlib import Path
-
 import casadi as ca
 import numpy as np
 
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
-
-log = logging.getLogger(__name__)
 
 STATE_DIM = 9
 INPUT_DIM = 4
@@ -196,55 +185,3 @@ def dense(fn: ca.Function) -> ca.Function:
     sx_in = fn.sx_in()
     outs = [ca.densify(o) for o in fn.call(sx_in)]
     return ca.Function(fn.name(), sx_in, outs, fn.name_in(), fn.name_out())
-
-
-# --- native code for hot CasADi functions -------------------------------------------------------------------
-
-_CODEGEN_FLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
-
-
-def codegen_cache_dir() -> Path:
-    """Where compiled functions live: ``MPCFLIGHT_CACHE_DIR``, else the user cache (as the plant's physics)."""
-    env = os.environ.get("MPCFLIGHT_CACHE_DIR")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "mpcflight"
-
-
-def compile_functions(functions: Sequence[ca.Function], stem: str) -> dict[str, ca.Function] | None:
-    """The functions as native code (one shared library, cached by a hash of its C source), or None.
-
-    Generates C with CasADi, compiles it once with the system compiler and loads it with ``casadi.external``;
-    the key is the generated source itself, so a changed model, step or horizon never reuses stale code.
-    None when ``MPCFLIGHT_NO_CODEGEN`` is set, no compiler exists or compilation fails: callers then keep the
-    CasADi virtual machine (same numbers, slower). Mirrors ``plant/dynamics/multirotor.py``'s approach.
-    """
-    if os.environ.get("MPCFLIGHT_NO_CODEGEN"):
-        return None
-    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    if compiler is None:
-        return None
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            c_name = f"{stem}.c"
-            cg = ca.CodeGenerator(c_name, {"with_header": False})
-            for fn in functions:
-                cg.add(fn)
-            cg.generate(tmp + os.sep)
-            source = (Path(tmp) / c_name).read_bytes()
-            digest = hashlib.sha256(source)
-            digest.update(f"{ca.__version__}|{_CODEGEN_FLAGS}".encode())
-            so_path = codegen_cache_dir() / f"{stem}_{digest.hexdigest()[:16]}.so"
-            if not so_path.exists():
-                tmp_so = Path(tmp) / "out.so"
-                cmd = [compiler, *_CODEGEN_FLAGS, "-o", str(tmp_so), c_name, "-lm"]
-                subprocess.run(cmd, cwd=tmp, check=True, capture_output=True, timeout=300)
-                so_path.parent.mkdir(parents=True, exist_ok=True)
-                part = so_path.parent / f".{so_path.name}.{os.getpid()}"
-                shutil.copyfile(tmp_so, part)
-                os.replace(part, so_path)  # atomic: a concurrent process never loads a half-written file
-        return {fn.name(): ca.external(fn.name(), str(so_path)) for fn in functions}
-    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
-        log.warning("code generation for %s failed, using the CasADi virtual machine: %s", stem, exc)
-        return None

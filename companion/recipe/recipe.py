@@ -16,6 +16,7 @@ Long missions are judged per segment (``segments``) so the companion can switch 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 import math
@@ -51,6 +52,7 @@ class RecipeConfig:
     pfm_threshold: float = Field(default=0.3, le=1.0)
     sample_dt_s: float = Field(default=0.005, gt=0.0, le=0.1)
     weighting: Literal["time", "arc"] = "time"
+    drag_frame: Literal["demand", "shifted"] = "demand"
     solves: int = Field(default=300, ge=0, le=100_000)
     budget_percentile: float = Field(default=99.0, gt=0.0, le=100.0)
     max_segment_s: float = Field(default=60.0, gt=0.0)
@@ -150,13 +152,29 @@ def measure_budget(
 
 
 def evaluate(
-    sets: AccelerationSets, model: VehicleModel, ref: ReferenceAccelerations
+    sets: AccelerationSets, model: VehicleModel, ref: ReferenceAccelerations, drag_frame: str = "demand"
 ) -> dict[str, Feasibility]:
+    """Eq. 15-17 for both controllers, the linear drag at each sample's reference velocity included.
+
+    ``"demand"`` (default): the demand a + D v / m is judged against the set at rest Y_0, so the ratios of
+    PFM and AF are measured from hover (the controller's trim, docs/recipe.md). ``"shifted"``: a against
+    Y_0 - D v / m, ratios measured from zero acceleration; there a sample with a = 0 scores 100 % at any
+    cruise speed. FM is the same in both. p* and q* are returned as accelerations (a, not demand) either way.
+    """
     shift = drag_shift(model, ref.vel_enu_mps)
-    return {
-        "lmpc": feasibility(ref.acc_enu_mps2, sets.lmpc, shift, ref.weights),
-        "nmpc": feasibility(ref.acc_enu_mps2, sets.nmpc, shift, ref.weights),
-    }
+    out = {}
+    for kind in ("lmpc", "nmpc"):
+        feasible = getattr(sets, kind)
+        if drag_frame == "shifted":
+            out[kind] = feasibility(ref.acc_enu_mps2, feasible, shift, ref.weights)
+        elif drag_frame == "demand":
+            f = feasibility(ref.acc_enu_mps2 - shift, feasible, None, ref.weights)
+            k = f.worst_index
+            out[kind] = dataclasses.replace(f, worst_acc_enu_mps2=f.worst_acc_enu_mps2 + shift[k],
+                                            worst_boundary_enu_mps2=f.worst_boundary_enu_mps2 + shift[k])  # fmt: skip
+        else:
+            raise ValueError(f"drag_frame: expected 'demand' or 'shifted', got {drag_frame!r}")
+    return out
 
 
 def _pct(x: float) -> str:
@@ -201,7 +219,7 @@ def decide(
     config: RecipeConfig,
 ) -> Decision:
     """Apply the rules to already computed reference samples, sets and timings."""
-    metrics = evaluate(sets, model, ref)
+    metrics = evaluate(sets, model, ref, config.drag_frame)
     choice, rule, reason = _feasibility_rule(mission, metrics, config)
     lm_ok, nm_ok = _eligible(timings["lmpc"]), _eligible(timings["nmpc"])
     controller = choice

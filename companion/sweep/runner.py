@@ -147,6 +147,8 @@ def run_sweep(
         finally:
             bar.close()
             backend.close(cancel=interrupted)
+            if interrupted:  # a worker the pool was starting while we killed the others must not fly on
+                kill_descendants(os.getpid(), spare=before)
         if interrupted:
             echo(f"sweep {sweep.name} interrupted: {flown} runs finished this time, "
                  f"{len(plan.pending) - flown} left; run the same command again to continue")  # fmt: skip
@@ -195,7 +197,7 @@ def report_sweep(sweep: Sweep, out_dir: Path, echo: Callable[[str], None] = prin
         parts.append(
             f"{len(ok)} runs ok, {outcome.failed} failed; per run: wall {sum(walls) / len(walls):.1f} s, "
             f"lockstep real-time factor {sum(rtf) / max(len(rtf), 1):.2f} (sim s per wall s), "
-            f"{sum(per_core) / max(len(per_core), 1):.2f} per core (sim s per CPU s of both processes)"
+            f"{sum(per_core) / max(len(per_core), 1):.2f} per core (sim s per CPU s of the flight)"
         )
     flown = sorted({c for cell in cells for c in cell.controllers_flown})
     asked = sorted({cell.controller for cell in cells})

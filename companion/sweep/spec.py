@@ -3,8 +3,9 @@
 A sweep file (YAML) names a base mission and changes it by dotted paths into the mission document
 (``controller.rate_hz``, ``plant.wind.mean_ned_mps``, ``trajectory``); every combination of the grid's values is
 a cell, flown ``trials`` times with the seeds in ``trial_seeds`` advanced by the trial number. The special axis
-``mission`` takes mission files instead (a sweep over trajectories). Every variant is validated as a mission
-before anything flies, so a typo fails at once with the sweep file, the run and the field named.
+``mission`` takes mission files instead (a sweep over trajectories). Every variant is validated as a mission,
+and each distinct ``plant:`` block as the plant validates its conditions (schema, airframe, mismatch), before
+anything flies, so a typo fails at once with the sweep file, the run and the field named.
 """
 
 from __future__ import annotations
@@ -188,6 +189,7 @@ class Sweep:
         cells = list(itertools.product(*(spec.grid[a] for a in axes))) if axes else [()]
         ids = _cell_ids(axes, cells)
         bases: dict[str, tuple[dict[str, Any], Path]] = {}
+        plants_ok: set[str] = set()  # plant blocks already validated (a grid has few distinct ones)
         runs: list[RunSpec] = []
         for trial in range(spec.trials):
             for index, values in enumerate(cells):
@@ -197,11 +199,12 @@ class Sweep:
                 if key not in bases:
                     bases[key] = self._base_mission(mission_ref)
                 data, base_path = bases[key]
-                runs.append(self._variant(copy.deepcopy(data), base_path, params, trial, ids[index]))
+                runs.append(self._variant(copy.deepcopy(data), base_path, params, trial, ids[index], plants_ok))
         return runs
 
     def _variant(
-        self, data: dict[str, Any], base_path: Path, params: dict[str, Any], trial: int, cell_id: str
+        self, data: dict[str, Any], base_path: Path, params: dict[str, Any], trial: int, cell_id: str,
+        plants_ok: set[str],
     ) -> RunSpec:
         spec = self.spec
         for key, value in {**spec.set, **params}.items():
@@ -224,6 +227,10 @@ class Sweep:
             data, sort_keys=False
         )
         mission = _validate(text, self.source, run_id, params)
+        plant_key = json.dumps(mission.plant or {}, sort_keys=True, default=str)
+        if plant_key not in plants_ok:
+            _validate_plant(mission.plant or {}, self.source, run_id, params)
+            plants_ok.add(plant_key)
         kind = mission.controller.type
         rate, steps = mission.controller.pair("lmpc" if kind == "auto" else kind)
         fingerprint = hashlib.sha256(yaml.safe_dump(data, sort_keys=True).encode()).hexdigest()[:16]
@@ -238,6 +245,19 @@ def _validate(text: str, source: str, run_id: str, params: dict[str, Any]) -> Mi
         lines = [f"{source}: run {run_id} ({where}): {p.field + ': ' if p.field else ''}{p.message}"
                  for p in exc.problems]  # fmt: skip
         raise SweepError("\n".join(lines)) from None
+
+
+def _validate_plant(plant: dict[str, Any], source: str, run_id: str, params: dict[str, Any]) -> None:
+    """The plant's own check of a variant's conditions (``python -m plant --check``), once per distinct block."""
+    from plant.config import PlantConfigError, plant_config_from_mapping
+    from plant.sim import build_airframe
+
+    try:
+        build_airframe(plant_config_from_mapping(plant, "plant"))
+    except (PlantConfigError, ValueError, OSError) as exc:
+        where = ", ".join(f"{k}={_short_value(v)}" for k, v in params.items()) or "every run"
+        problem = str(exc) if isinstance(exc, PlantConfigError) else f"plant: {exc}"  # schema errors name "plant"
+        raise SweepError(f"{source}: run {run_id} ({where}): {problem}") from None
 
 
 def _get_path(data: dict[str, Any], key: str) -> Any:

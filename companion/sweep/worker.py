@@ -2,8 +2,11 @@
 
 The job is plain data (the variant's YAML text and the output folder), so it pickles to any worker that has
 the project installed. The variant is written to ``<out>/missions/<run_id>.yaml`` and flown by
-``companion.fly.fly`` with its own log under ``<out>/logs``; what the two flight processes print goes to
-``<out>/output/<run_id>.txt``. A worker flies one run at a time (a lockstep flight keeps about one core busy).
+``companion.fly.fly_in_process`` with its own log under ``<out>/logs``: the plant and the companion as two
+tasks on one event loop in the worker, over their own loopback UDP sockets, so a worker process imports
+everything once and flies run after run (``fly``'s two processes cost two interpreter start-ups and a
+wake-up of the other process per datagram). What the flight prints goes to ``<out>/output/<run_id>.txt``.
+A worker flies one run at a time: a lockstep flight keeps one core busy.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["fly_run", "init_worker", "kill_descendants"]
+__all__ = ["fly_run", "init_worker", "kill_descendants", "preload"]
 
 _ONE_FLIGHT = threading.Lock()  # fd redirection is per process: one flight at a time per worker process
 RECORD_VERSION = 1
@@ -54,8 +57,17 @@ def _on_term(signum: int, frame: Any) -> None:
     os._exit(128 + signum)
 
 
+def preload() -> None:
+    """Import what a flight needs before the first run (a few seconds, once per worker process)."""
+    import companion.analysis.summary
+    import companion.app
+    import companion.fly  # noqa: F401
+    import plant.sim  # noqa: F401
+
+
 def init_worker() -> None:
-    """Local worker start-up: die with the sweep (Linux parent-death signal) and take the flight with it."""
+    """Local worker start-up: die with the sweep (Linux parent-death signal) and take the flight with it;
+    then import the flight's modules once."""
     signal.signal(signal.SIGTERM, _on_term)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to handle, not each worker's
     if sys.platform.startswith("linux"):
@@ -66,6 +78,7 @@ def init_worker() -> None:
             libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
             if os.getppid() == 1:  # the sweep died before we got here
                 os._exit(1)
+    preload()
 
 
 @contextlib.contextmanager
@@ -88,9 +101,10 @@ def _output_to(path: Path) -> Iterator[None]:
             os.close(saved[1])
 
 
-def _children_cpu_s() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
+def _cpu_s() -> float:
+    """CPU seconds of this process and its waited-for children: the in-process flight's cost."""
+    usages = (resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return sum(u.ru_utime + u.ru_stime for u in usages)
 
 
 def fly_run(job: dict[str, Any]) -> dict[str, Any]:
@@ -123,8 +137,8 @@ def fly_run(job: dict[str, Any]) -> dict[str, Any]:
 
 
 def _fly(job: dict[str, Any], out_dir: Path) -> dict[str, Any]:
-    from companion.analysis.summary import CONTROL_TOPIC, summarize
-    from companion.fly import FlyOptions, fly
+    from companion.analysis.summary import CONTROL_TOPIC
+    from companion.fly import FlyOptions, fly_in_process
     from companion.mission.schema import parse_mission
     from flightcore.logread import inspect
 
@@ -135,16 +149,19 @@ def _fly(job: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     mission_path.write_text(job["mission_yaml"], encoding="utf-8")
     mission = parse_mission(job["mission_yaml"], str(mission_path))
     output = out_dir / "output" / f"{run_id}.txt"
-    cpu0, t0 = _children_cpu_s(), time.perf_counter()
+    cpu0, t0 = _cpu_s(), time.perf_counter()
     with _output_to(output):
-        result = fly(mission, mission_path, FlyOptions(log_dir=out_dir / "logs", progress=False))
-    wall, cpu = time.perf_counter() - t0, _children_cpu_s() - cpu0
+        result = fly_in_process(mission, mission_path, FlyOptions(log_dir=out_dir / "logs", progress=False))
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
     out: dict[str, Any] = {"wall_s": wall, "cpu_s": cpu, "output": str(output)}
     if result.log_path is None:
         out["error"] = f"the flight left no log (companion rc {result.companion_rc}); see {output}"
         return out
     out["log"] = str(result.log_path)
-    s = summarize(result.log_path)
+    if result.summary is None:
+        out["error"] = f"the flight's log could not be summarised; see {output}"
+        return out
+    s = result.summary
     # Lockstep lasts until the companion's last control tick: after the companion exits the plant paces itself
     # on the wall clock until it is stopped, so the log's own span is not a property of the flight.
     control = inspect(result.log_path).topics.get(CONTROL_TOPIC)

@@ -7,7 +7,7 @@ in one call at the autopilot rate (100 Hz here). Frames: world NED, body FRD, qu
 rotating FRD vectors into NED (``q_frd_ned``).
 
 The numeric core of one step (attitude P, rate PID with its filter and integrator state, the mixer) is one
-CasADi expression compiled to C by ``plant.codegen``, with the loop's state as an explicit vector in and out;
+CasADi expression compiled to C by ``flightcore.codegen``, with the loop's state as an explicit vector in and out;
 this class keeps the state, sanitises the inputs and wraps the result, so one step costs a few microseconds.
 """
 
@@ -20,7 +20,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from plant import codegen
+from flightcore import codegen
 from plant.autopilot import mixer as mixer_mod
 from plant.autopilot import quat
 from plant.autopilot.mixer import Mixer, MixerOutput, output_from_vector

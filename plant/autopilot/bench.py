@@ -14,8 +14,8 @@ import timeit
 
 import numpy as np
 
+from flightcore import codegen
 from flightcore.frames import wxyz_from_euler_zyx
-from plant import codegen
 from plant.autopilot import attitude_control
 from plant.autopilot.attitude_control import ATTITUDE_DEFAULTS, AttitudeController
 from plant.autopilot.position_control import POSITION_DEFAULTS, PositionController

@@ -88,6 +88,7 @@ _SOURCE_OF_MODE = {
     px4.TAKEOFF_MODE: "takeoff",
 }
 _SEVERITY_OF_ACTION = {"hold": 1, "position": 1, "land": 2, "disarm": 3, "terminate": 3}
+_F64 = np.dtype(np.float64)
 
 
 def mode_label(custom_mode: int) -> str:
@@ -150,6 +151,24 @@ class VehicleSnapshot:
         frac = self.battery_remaining_frac
         if frac is not None and not (math.isfinite(frac) and 0.0 <= frac <= 1.0):
             raise ValueError(f"VehicleSnapshot.battery_remaining_frac: must be in [0, 1], got {frac!r}")
+
+    @classmethod
+    def of_state(cls, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, landed_state: int,
+                 yaw_rad: float) -> VehicleSnapshot:  # fmt: skip
+        """The autopilot's per-tick snapshot: the same checks as the constructor, made on floats for the plain
+        float64 arrays the physics hands over (anything else goes through the constructor and its errors)."""
+        if (type(pos_ned_m) is np.ndarray and type(vel_ned_mps) is np.ndarray and pos_ned_m.dtype is _F64
+                and vel_ned_mps.dtype is _F64 and pos_ned_m.shape == (3,) and vel_ned_mps.shape == (3,)
+                and landed_state in _LANDED_STATES and type(yaw_rad) is float):  # fmt: skip
+            isf = math.isfinite
+            p0, p1, p2 = pos_ned_m.tolist()
+            v0, v1, v2 = vel_ned_mps.tolist()
+            if isf(p0) and isf(p1) and isf(p2) and isf(v0) and isf(v1) and isf(v2) and isf(yaw_rad):
+                snap = object.__new__(cls)
+                snap.__dict__.update(pos_ned_m=pos_ned_m, vel_ned_mps=vel_ned_mps, landed_state=landed_state,
+                                     yaw_rad=yaw_rad, battery_remaining_frac=None)  # fmt: skip
+                return snap
+        return cls(pos_ned_m=pos_ned_m, vel_ned_mps=vel_ned_mps, landed_state=landed_state, yaw_rad=yaw_rad)
 
 
 @dataclass

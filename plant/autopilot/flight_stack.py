@@ -162,10 +162,7 @@ class FlightStack:
             t_s, truth.vel_ned_mps, thrust_for_ld, self.commander.armed, on_ground
         )
         yaw_now = quat.yaw_rad(quat.floats(truth.q_frd_ned, 4))  # Z-Y-X yaw on floats, not an Euler triple
-        snapshot = VehicleSnapshot(
-            pos_ned_m=truth.pos_ned_m, vel_ned_mps=truth.vel_ned_mps, landed_state=self.landed_state,
-            yaw_rad=yaw_now,
-        )
+        snapshot = VehicleSnapshot.of_state(truth.pos_ned_m, truth.vel_ned_mps, self.landed_state, yaw_now)
         self.events.extend(self.commander.update(t_s, snapshot))
         source = self.commander.active_setpoint
         if source != self._last_source:

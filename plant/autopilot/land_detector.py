@@ -34,6 +34,9 @@ LANDING = mavlink.MAV_LANDED_STATE_LANDING
 MINIMAL_THRUST_FRAC = 0.1  # PX4: "minimal thrust" is 10 % of the way from MPC_THR_MIN to hover
 HOVERISH_FRAC = 0.9  # thrust this close to hover counts as trying to fly
 HIT_GROUND_DESCENT_FRAC = 0.5  # descent setpoint beyond this fraction of MPC_LAND_SPEED = "in descend"
+_PARAM_NAMES = ("LNDMC_TRIG_TIME", "MPC_THR_MIN", "MPC_THR_HOVER", "LNDMC_LOW_T_THR", "LNDMC_Z_VEL_MAX",
+                "LNDMC_XY_VEL_MAX", "MPC_LAND_SPEED")  # fmt: skip
+_F64 = np.dtype(np.float64)
 
 
 class _Params(Protocol):
@@ -65,6 +68,12 @@ class _Hysteresis:
 class LandDetector:
     def __init__(self, params: _Params | Mapping[str, float]) -> None:
         self.params = params
+        # A ParamTable tells us when a value changes, so its values are read once per change, not per tick;
+        # anything else (a plain mapping) is read on every call.
+        self._cache: dict[str, float] | None = None
+        self._cacheable = callable(getattr(params, "on_change", None))
+        if self._cacheable:
+            params.on_change(self._params_changed)  # type: ignore[union-attr]
         self.landed_state = ON_GROUND
         self.ground_contact = _Hysteresis()
         self.maybe_landed = _Hysteresis()
@@ -75,6 +84,18 @@ class LandDetector:
 
     def _p(self, name: str) -> float:
         return float(self.params.get(name))  # type: ignore[arg-type]
+
+    def _params_changed(self, *_: object) -> None:
+        self._cache = None
+
+    def _values(self) -> dict[str, float]:
+        """The parameters this detector reads (cached while a ParamTable reports no change)."""
+        cache = self._cache
+        if cache is None:
+            cache = {name: self._p(name) for name in _PARAM_NAMES}
+            if self._cacheable:
+                self._cache = cache
+        return cache
 
     def update(
         self,
@@ -88,9 +109,14 @@ class LandDetector:
     ) -> int:
         """One step; ``thrust_norm`` is the collective thrust setpoint in [0, 1] (0 when disarmed)."""
         t_s = self._check_time(t_s)
-        vel = np.asarray(vel_ned_mps, dtype=float).reshape(-1)
-        if vel.shape != (3,) or not np.isfinite(vel).all():
-            raise ValueError(f"vel_ned_mps: need 3 finite values, got {vel.tolist()}")
+        if type(vel_ned_mps) is np.ndarray and vel_ned_mps.dtype is _F64 and vel_ned_mps.shape == (3,):
+            vel = vel_ned_mps.tolist()  # the 100 Hz case: floats are much cheaper to compute on
+        else:
+            arr = np.asarray(vel_ned_mps, dtype=float).reshape(-1)
+            vel = arr.tolist() if arr.shape == (3,) else []
+        isf = math.isfinite
+        if len(vel) != 3 or not (isf(vel[0]) and isf(vel[1]) and isf(vel[2])):
+            raise ValueError(f"vel_ned_mps: need 3 finite values, got {np.ravel(vel_ned_mps).tolist()}")
         thrust = float(thrust_norm)
         if not math.isfinite(thrust):
             raise ValueError(f"thrust_norm: must be finite, got {thrust_norm!r}")
@@ -107,16 +133,18 @@ class LandDetector:
             self.landed_state = IN_AIR if airborne else ON_GROUND
             return self.landed_state
 
-        stage_s = self._p("LNDMC_TRIG_TIME") / 3.0
-        thr_min, hover = self._p("MPC_THR_MIN"), self._p("MPC_THR_HOVER")
-        low_thrust = thrust <= thr_min + self._p("LNDMC_LOW_T_THR") * (hover - thr_min)
+        p = self._values()
+        trig_s = p["LNDMC_TRIG_TIME"]
+        stage_s = trig_s / 3.0
+        thr_min, hover = p["MPC_THR_MIN"], p["MPC_THR_HOVER"]
+        low_thrust = thrust <= thr_min + p["LNDMC_LOW_T_THR"] * (hover - thr_min)
         minimal_thrust = thrust <= thr_min + MINIMAL_THRUST_FRAC * (hover - thr_min)
-        vertical_movement = abs(vel[2]) > self._p("LNDMC_Z_VEL_MAX")
-        horizontal_movement = math.hypot(vel[0], vel[1]) > self._p("LNDMC_XY_VEL_MAX")
+        vertical_movement = abs(vel[2]) > p["LNDMC_Z_VEL_MAX"]
+        horizontal_movement = math.hypot(vel[0], vel[1]) > p["LNDMC_XY_VEL_MAX"]
         in_descend = (
             vel_sp_down_mps is not None
             and math.isfinite(vel_sp_down_mps)
-            and vel_sp_down_mps > HIT_GROUND_DESCENT_FRAC * self._p("MPC_LAND_SPEED")
+            and vel_sp_down_mps > HIT_GROUND_DESCENT_FRAC * p["MPC_LAND_SPEED"]
         )
         hit_ground = (in_descend or ground_contact_hint is True) and not vertical_movement
         contact = (
@@ -134,12 +162,12 @@ class LandDetector:
         if self.landed.state:
             state = ON_GROUND
         elif previous == ON_GROUND:
-            climbing = vel[2] < -0.5 * self._p("LNDMC_Z_VEL_MAX")
+            climbing = vel[2] < -0.5 * p["LNDMC_Z_VEL_MAX"]
             leaving = ground_contact_hint is False or climbing or thrust >= HOVERISH_FRAC * hover
             state = TAKEOFF if leaving else ON_GROUND
         elif previous == TAKEOFF:
             off_ground_s = t_s - (self._t_takeoff_s if self._t_takeoff_s is not None else t_s)
-            state = IN_AIR if off_ground_s >= self._p("LNDMC_TRIG_TIME") - 1e-9 else TAKEOFF
+            state = IN_AIR if off_ground_s >= trig_s - 1e-9 else TAKEOFF
         else:
             state = LANDING if (self.ground_contact.state or self.maybe_landed.state) else IN_AIR
         if state == TAKEOFF and previous != TAKEOFF:

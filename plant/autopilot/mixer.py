@@ -16,7 +16,7 @@ Saturation follows the priority of PX4's sequential desaturation with roll/pitch
 their authority first (scaled down only if the differential alone does not fit), the collective is shifted
 to make room for them, and yaw gets what headroom is left. Outputs never leave [idle, 1].
 
-The allocation is one CasADi expression (``mix_expression``) compiled to C by ``plant.codegen``; the attitude
+The allocation is one CasADi expression (``mix_expression``) compiled to C by ``flightcore.codegen``; the attitude
 cascade inlines the same expression into its own function, so both allocate identically.
 """
 
@@ -29,7 +29,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from plant import codegen
+from flightcore import codegen
 from plant.dynamics.airframe import Airframe
 
 _ROLL, _PITCH, _YAW, _THRUST = 0, 1, 2, 3

@@ -387,8 +387,10 @@ class ParamTable:
         return self.spec(name).param_type
 
     def get(self, name: str) -> ParamValue:
-        self.spec(name)
-        return self._values[name]
+        try:  # one lookup on the hot path (the autopilot reads ~10 values per 10 ms tick)
+            return self._values[name]
+        except (KeyError, TypeError):
+            raise ParamError(f"unknown parameter {name!r}") from None
 
     def as_mapping(self) -> Mapping[str, ParamValue]:
         """Live read-only view (name -> value); writes go through ``set`` so they are checked."""

@@ -6,7 +6,7 @@ World NED, body FRD, quaternion ``[w, x, y, z]`` FRD -> NED. Normalised thrust i
 docs/architecture.md, so ``MPC_THR_HOVER`` converts accelerations to thrust. Setpoints follow PX4's
 trajectory-setpoint semantics: a NaN position component means "velocity control on that axis".
 
-The numeric law is one CasADi expression compiled to C by ``plant.codegen`` (state: velocity integrator,
+The numeric law is one CasADi expression compiled to C by ``flightcore.codegen`` (state: velocity integrator,
 previous velocity, filtered velocity derivative and the last setpoints, as explicit vectors in and out); the
 sanitising of bad input happens there too. The helpers below are
 written once with ``plant.autopilot.quat``'s number-or-symbol operations, so the public ``attitude_from_thrust``
@@ -22,7 +22,7 @@ from typing import Any, NamedTuple
 import casadi as ca
 import numpy as np
 
-from plant import codegen
+from flightcore import codegen
 from plant.autopilot import quat
 from plant.autopilot.param_values import merged_params
 from plant.dynamics.airframe import GRAVITY_MPS2

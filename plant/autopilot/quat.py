@@ -1,6 +1,6 @@
 """The few quaternion (and scalar) operations the 100 Hz loops need, written once for numbers and CasADi SX.
 
-The attitude and position laws are CasADi expressions compiled to C (``plant.codegen``), so these helpers
+The attitude and position laws are CasADi expressions compiled to C (``flightcore.codegen``), so these helpers
 build SX graphs there; called with numpy arrays (tests, one-off conversions) they compute numbers, and the
 tests pin them to scipy's Rotation. A branch is ``_select(cond, a, b)``: a Python ``if`` on numbers, an
 ``if_else`` node on symbols. Hamilton convention, ``[w, x, y, z]``, ``q`` rotates body vectors into the world
@@ -48,8 +48,14 @@ def floats(x: Any, n: int) -> list[float] | None:
     return v.tolist() if v.shape == (n,) else None
 
 
+_SYMBOLIC = (ca.SX, ca.MX)
+
+
 def is_symbolic(*xs: Any) -> bool:
-    return any(isinstance(x, ca.SX | ca.MX) for x in xs)
+    for x in xs:  # noqa: SIM110  (a loop: any(<generator>) costs more, and this runs per scalar operation)
+        if type(x) is not float and isinstance(x, _SYMBOLIC):
+            return True
+    return False
 
 
 def vec(*xs: Any) -> Vec:

@@ -7,7 +7,7 @@ The continuous dynamics are written once in CasADi SX; one ``casadi.Function`` p
 10 ms block (motor command and wind held) including the ground contact, so a ``step()`` costs one native call.
 Other durations run as single substeps, the last one shortened to fit (the substep length is an input).
 The function takes the airframe as a parameter vector, so its C code depends only on the rotor count and the
-block length: ``plant.codegen`` compiles it once with the system C compiler into a user cache directory and
+block length: ``flightcore.codegen`` compiles it once with the system C compiler into a user cache directory and
 loads it; without a compiler the same Function runs in CasADi's virtual machine (slower, same numbers).
 
 Ground model (simple, honest): while the centre of mass is on the plane a normal force cancels any net
@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from flightcore import codegen
+from flightcore.codegen import is_compiled  # noqa: F401  (re-exported: tests, bench)
 from flightcore.frames import wxyz_from_euler_zyx
-from plant import codegen
-from plant.codegen import is_compiled  # noqa: F401  (re-exported: tests, bench)
 from plant.dynamics.airframe import GRAVITY_MPS2, Airframe
 from plant.dynamics.wind import WindModel
 
@@ -314,10 +314,9 @@ class Multirotor:
     # --- state ---------------------------------------------------------------------------------------------
     @property
     def state(self) -> VehicleState:
-        x = self._x
-        return VehicleState(
-            x[0:3].copy(), x[3:6].copy(), x[6:10].copy(), x[10:13].copy(), x[13 : 13 + self._n].copy()
-        )
+        """A copy of the state (read twice per 10 ms block): one copy of the vector, the fields views of it."""
+        x = self._x.copy()
+        return VehicleState(x[0:3], x[3:6], x[6:10], x[10:13], x[13 : 13 + self._n])
 
     def set_state(self, state: VehicleState) -> None:
         """Replace the state (tests, resets); refreshes the logged forces for the new state."""

@@ -20,6 +20,7 @@ from typing import Any, ClassVar, Protocol
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore import px4, signing
+from plant.faults.link import lockstep_stamps_ms
 from plant.link import telemetry
 from plant.link.streams import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamTable
 
@@ -121,6 +122,7 @@ class UdpLink:
         self.streams = StreamTable(dict(rates_hz))
         self.transport: asyncio.DatagramTransport | None = None
         self.stats = LinkStats()
+        self.shim: Any = None  # plant.faults.link.LinkShim when link faults are configured
         if signing_key is not None:
             signing.enable_signing(self.mav, signing_key, link_id=link_id, on_reject=self._signature_rejected)
 
@@ -141,18 +143,48 @@ class UdpLink:
             self.transport.close()
             self.transport = None
 
-    def send(self, msg: mavlink.MAVLink_message) -> None:
+    def send(self, msg: mavlink.MAVLink_message, *, fault_exempt: bool = False) -> None:
+        """Frame and send ``msg``; link faults (plant.faults) act on it unless ``fault_exempt``."""
         if self.transport is None:
             return
         try:
-            self.transport.sendto(msg.pack(self.mav), self.remote)
+            frame = msg.pack(self.mav)
             self.mav.seq = (self.mav.seq + 1) % 256  # pack() stamps the sequence; moving it on is the sender's job
             self.stats.tx_messages += 1
+            shim = self.shim
+            if shim is None or fault_exempt or not shim.dirs["out"].faults:
+                self.transport.sendto(frame, self.remote)
+            else:
+                for data, addr in shim.outbound(frame, self.remote, self.endpoint.vehicle.now_us()):
+                    self.transport.sendto(data, addr)
         except (OSError, ValueError, TypeError, struct.error) as exc:  # a bad field must not stop the vehicle
             log.warning("%s: could not send %s: %s", self.name, msg.get_type(), exc)
 
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         self.stats.rx_datagrams += 1
+        shim = self.shim
+        if shim is not None and shim.dirs["in"].faults:
+            delivered = shim.inbound(data, addr, self.endpoint.vehicle.now_us())
+            if not delivered:  # dropped or held: the lockstep instants its setpoints answer are released anyway
+                self.endpoint.setpoints_withheld(data)
+            for copy, copy_addr in delivered:
+                self.receive(copy, copy_addr)
+            return
+        self.receive(data, addr)
+
+    def release_due(self, now_us: int) -> None:
+        """Datagrams a link fault held back whose plant time has come: delivered in, or sent out."""
+        for direction, data, addr in self.shim.due(now_us):
+            if direction == "in":
+                self.receive(data, addr)
+            elif self.transport is not None:
+                try:
+                    self.transport.sendto(data, addr)
+                except OSError as exc:
+                    log.debug("%s: could not send a held datagram: %s", self.name, exc)
+
+    def receive(self, data: bytes, addr: tuple[str, int]) -> None:
+        """Parse one datagram and hand its messages to the endpoint."""
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises on some malformed input even when robust
@@ -223,6 +255,9 @@ class MavlinkEndpoint:
         self._next_heartbeat_wall = 0.0
         self._param_tx: list[tuple[UdpLink, int]] = []
         self._after_ack: list[mavlink.MAVLink_message] = []
+        # Set by plant.faults while a sensor drops out: streams that stop, SYS_STATUS health bits cleared.
+        self.suppressed_msg_ids: frozenset[int] = frozenset()
+        self.unhealthy_sensor_bits = 0
 
     async def open(self) -> None:
         for link in self.links:
@@ -244,10 +279,17 @@ class MavlinkEndpoint:
     def publish_due(self, now_us: int) -> None:
         """Streams due at ``now_us`` on every link (HEARTBEAT is paced on the wall clock by the caller)."""
         snap = self.vehicle.snapshot
+        suppressed, unhealthy = self.suppressed_msg_ids, self.unhealthy_sensor_bits
         for link in self.links:
+            if link.shim is not None:
+                link.release_due(now_us)
             for msg_id in link.streams.due(now_us):
+                if suppressed and msg_id in suppressed:  # a sensor dropout: its messages stop
+                    continue
                 msg = telemetry.build(link.mav, msg_id, snap)
                 if msg is not None:
+                    if unhealthy and msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+                        msg.onboard_control_sensors_health &= ~unhealthy
                     link.send(msg)
         self._drain_param_list()
 
@@ -255,13 +297,22 @@ class MavlinkEndpoint:
         """Lockstep tick marker: SYSTEM_TIME stamped with the control instant, on the offboard link."""
         snap = self.vehicle.snapshot
         link = self.links[0]
-        link.send(link.mav.system_time_encode(snap.unix_epoch_us + now_us, now_us // 1000))
+        # The lockstep clock channel is a simulation artifact, not telemetry: link faults never touch it.
+        link.send(link.mav.system_time_encode(snap.unix_epoch_us + now_us, now_us // 1000), fault_exempt=True)
 
     def status_text(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         data = text.encode("ascii", "replace")[:50]
         self.send_all(lambda mav: mav.statustext_encode(severity, data, 0, 0))
 
     # ---- incoming -------------------------------------------------------------------------------------
+    def setpoints_withheld(self, data: bytes) -> None:
+        """A link fault dropped or delayed ``data``: tell the vehicle the stamps of its setpoints (lockstep)."""
+        withheld = getattr(self.vehicle, "setpoint_withheld", None)
+        if withheld is None:
+            return
+        for stamp_ms in lockstep_stamps_ms(data):
+            withheld(stamp_ms)
+
     def source_allowed(self, source: tuple[int, int]) -> bool:
         return not self.allowed_sources or source in self.allowed_sources
 
@@ -315,6 +366,13 @@ class MavlinkEndpoint:
             if self._for_us(msg, link):
                 link.send(link.mav.mission_ack_encode(source[0], source[1], mavlink.MAV_MISSION_ACCEPTED,
                                                       msg.mission_type))  # fmt: skip
+        elif kind == "SYSTEM_TIME" and link is self.links[0]:
+            # The companion answering a lockstep tick without flying (the autopilot has the vehicle): releases
+            # the instant like a setpoint would, but is not one, so it does not keep an offboard signal alive.
+            if self.source_allowed(source):
+                answer = getattr(self.vehicle, "lockstep_answer", None)
+                if answer is not None:
+                    answer(int(msg.time_boot_ms))
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:  # a request: answer with our clock in ns, echoing theirs
                 link.send(link.mav.timesync_encode(self.vehicle.now_us() * 1000, msg.ts1))

@@ -51,9 +51,13 @@ class StreamTable:
 
     rates_hz: dict[int, float]
     next_due_us: dict[int, int] = field(default_factory=dict)
+    # Earliest next-due time over all streams, so a block with nothing due costs one comparison. Cleared (None)
+    # whenever the schedule may have changed from outside (set_rate, or next_due_us edited by its owner).
+    _earliest_us: int | None = field(default=None, init=False, repr=False, compare=False)
 
     def set_rate(self, msg_id: int, rate_hz: float, now_us: int) -> None:
         """rate <= 0 stops the stream (MAVLink: interval -1 disables)."""
+        self._earliest_us = None
         if rate_hz <= 0.0:
             self.rates_hz.pop(msg_id, None)
             self.next_due_us.pop(msg_id, None)
@@ -67,14 +71,23 @@ class StreamTable:
 
     def due(self, now_us: int) -> list[int]:
         """Message ids due at ``now_us``; advances their schedule on a fixed grid (no drift)."""
+        earliest = self._earliest_us
+        next_due = self.next_due_us
+        # The shortcut holds only while every stream has a due time (a cleared or new entry is due at once).
+        if earliest is not None and now_us < earliest and len(next_due) == len(self.rates_hz):
+            return []
         out = []
+        earliest = None
         for msg_id, rate in self.rates_hz.items():
-            nxt = self.next_due_us.get(msg_id, now_us)
+            nxt = next_due.get(msg_id, now_us)
             if now_us >= nxt:
                 out.append(msg_id)
                 period = round(1e6 / rate)
                 nxt += period
                 if nxt <= now_us:  # fell behind (e.g. frozen clock): resynchronise instead of bursting
                     nxt = now_us + period
-                self.next_due_us[msg_id] = nxt
+                next_due[msg_id] = nxt
+            if earliest is None or nxt < earliest:
+                earliest = nxt
+        self._earliest_us = earliest
         return out

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -147,82 +148,131 @@ def heartbeat(mav: mavlink.MAVLink, s: TelemetrySnapshot) -> mavlink.MAVLink_mes
 
 def build(mav: mavlink.MAVLink, msg_id: int, s: TelemetrySnapshot) -> mavlink.MAVLink_message | None:
     """One telemetry message, or None for ids this autopilot does not stream (``mav`` is the link's)."""
-    t_ms = s.time_us // 1000
-    if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-        roll, pitch, yaw = s.euler_zyx_rad()
-        w = s.omega_frd_radps
-        return _Attitude(s.att_time_us // 1000, roll, pitch, yaw, w[0], w[1], w[2])
-    if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-        q, w = s.q_frd_ned, s.omega_frd_radps
-        return _AttitudeQuaternion(s.att_time_us // 1000, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0] * 4)
-    if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-        p, v = s.pos_ned_m, s.vel_ned_mps
-        return _LocalPositionNed(s.pos_time_us // 1000, p[0], p[1], p[2], v[0], v[1], v[2])
-    if msg_id == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
-        a, g = s.acc_frd_mps2, s.gyro_frd_radps
-        alt = s.home.alt_amsl_m - _floats(s.pos_ned_m)[2]
-        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-        return _HighresImu(
-            s.imu_time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.21, 0.0, 0.42,
-            pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0,
-        )  # fmt: skip
-    if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-        p, v = _floats(s.pos_ned_m), _floats(s.vel_ned_mps)
-        lat, lon, alt = s.home.ned_to_global(p)
-        yaw = s.euler_zyx_rad()[2]
-        hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
-        return _GlobalPositionInt(
-            t_ms, lat, lon, alt, round(-p[2] * 1e3),
-            _cms(v[0]), _cms(v[1]), _cms(v[2]), hdg,
-        )  # fmt: skip
-    if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
-        v = _floats(s.vel_ned_mps)
-        lat, lon, alt = s.home.ned_to_global(_floats(s.pos_ned_m))
-        speed = math.hypot(v[0], v[1])
-        cog = int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000
-        return _GpsRawInt(
-            s.time_us, mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 70, 90, int(speed * 100), cog, 12,
-            alt, 500, 800, 200, 0, 0,
-        )  # fmt: skip
-    if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-        health = SENSOR_BITS if s.sensors_healthy else SENSOR_BITS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        return _SysStatus(
-            SENSOR_BITS, SENSOR_BITS, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
-            -1, s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
-        )  # fmt: skip
-    if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-        return _ExtendedSysState(mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state)
-    if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
-        cell_mv = int(s.battery_voltage_v * 1000 / 4)
-        voltages = [cell_mv] * 4 + [65535] * 6
-        return _BatteryStatus(
-            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, voltages, -1, -1, -1,
-            s.battery_remaining_pct, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
-        )  # fmt: skip
-    if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-        h = s.home
-        return _HomePosition(
-            round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_amsl_m * 1e3),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.time_us,
-        )  # fmt: skip
-    if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
-        return _SystemTime(s.unix_epoch_us + s.time_us, t_ms)
-    if msg_id == mavlink.MAVLINK_MSG_ID_TIMESYNC:
-        return _Timesync(0, s.time_us * 1000)
-    if msg_id == mavlink.MAVLINK_MSG_ID_ALTITUDE:
-        alt_rel = -_floats(s.pos_ned_m)[2]
-        return _Altitude(s.time_us, alt_rel, s.home.alt_amsl_m + alt_rel, alt_rel, alt_rel, float("nan"), float("nan"))
-    if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
-        yaw = s.euler_zyx_rad()[2]
-        p, v = _floats(s.pos_ned_m), _floats(s.vel_ned_mps)
-        speed = math.hypot(v[0], v[1])
-        return _VfrHud(
-            speed, speed, int(math.degrees(yaw) % 360.0), int(s.thrust_sp_norm * 100), s.home.alt_amsl_m - p[2], -v[2],
-        )  # fmt: skip
-    if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-        q = s.q_sp_frd_ned
-        return _AttitudeTarget(t_ms, 0b00000111, list(q), 0.0, 0.0, 0.0, s.thrust_sp_norm)
-    return None
+    builder = _BUILDERS.get(msg_id)
+    return None if builder is None else builder(s)
+
+
+# One function per streamed message, found by id (a chain of 15 id comparisons cost more than most builders).
+def _attitude(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    roll, pitch, yaw = s.euler_zyx_rad()
+    w = _floats(s.omega_frd_radps)
+    return _Attitude(s.att_time_us // 1000, roll, pitch, yaw, w[0], w[1], w[2])
+
+
+def _attitude_quaternion(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    q, w = _floats(s.q_frd_ned), _floats(s.omega_frd_radps)
+    return _AttitudeQuaternion(s.att_time_us // 1000, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0] * 4)
+
+
+def _local_position_ned(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    p, v = _floats(s.pos_ned_m), _floats(s.vel_ned_mps)
+    return _LocalPositionNed(s.pos_time_us // 1000, p[0], p[1], p[2], v[0], v[1], v[2])
+
+
+def _highres_imu(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    a, g = _floats(s.acc_frd_mps2), _floats(s.gyro_frd_radps)
+    alt = s.home.alt_amsl_m - _floats(s.pos_ned_m)[2]
+    pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+    return _HighresImu(
+        s.imu_time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.21, 0.0, 0.42,
+        pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0,
+    )  # fmt: skip
+
+
+def _global_position_int(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    p, v = _floats(s.pos_ned_m), _floats(s.vel_ned_mps)
+    lat, lon, alt = s.home.ned_to_global(p)
+    yaw = s.euler_zyx_rad()[2]
+    hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
+    return _GlobalPositionInt(
+        s.time_us // 1000, lat, lon, alt, round(-p[2] * 1e3),
+        _cms(v[0]), _cms(v[1]), _cms(v[2]), hdg,
+    )  # fmt: skip
+
+
+def _gps_raw_int(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    v = _floats(s.vel_ned_mps)
+    lat, lon, alt = s.home.ned_to_global(_floats(s.pos_ned_m))
+    speed = math.hypot(v[0], v[1])
+    cog = int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000
+    return _GpsRawInt(
+        s.time_us, mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 70, 90, int(speed * 100), cog, 12,
+        alt, 500, 800, 200, 0, 0,
+    )  # fmt: skip
+
+
+def _sys_status(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    health = SENSOR_BITS if s.sensors_healthy else SENSOR_BITS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    return _SysStatus(
+        SENSOR_BITS, SENSOR_BITS, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
+        -1, s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+
+
+def _extended_sys_state(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    return _ExtendedSysState(mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state)
+
+
+def _battery_status(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    cell_mv = int(s.battery_voltage_v * 1000 / 4)
+    voltages = [cell_mv] * 4 + [65535] * 6
+    return _BatteryStatus(
+        0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, voltages, -1, -1, -1,
+        s.battery_remaining_pct, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
+    )  # fmt: skip
+
+
+def _home_position(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    h = s.home
+    return _HomePosition(
+        round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_amsl_m * 1e3),
+        0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.time_us,
+    )  # fmt: skip
+
+
+def _system_time(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    return _SystemTime(s.unix_epoch_us + s.time_us, s.time_us // 1000)
+
+
+def _timesync(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    return _Timesync(0, s.time_us * 1000)
+
+
+def _altitude(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    alt_rel = -_floats(s.pos_ned_m)[2]
+    return _Altitude(s.time_us, alt_rel, s.home.alt_amsl_m + alt_rel, alt_rel, alt_rel, float("nan"), float("nan"))
+
+
+def _vfr_hud(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    yaw = s.euler_zyx_rad()[2]
+    p, v = _floats(s.pos_ned_m), _floats(s.vel_ned_mps)
+    speed = math.hypot(v[0], v[1])
+    return _VfrHud(
+        speed, speed, int(math.degrees(yaw) % 360.0), int(s.thrust_sp_norm * 100), s.home.alt_amsl_m - p[2], -v[2],
+    )  # fmt: skip
+
+
+def _attitude_target(s: TelemetrySnapshot) -> mavlink.MAVLink_message:
+    return _AttitudeTarget(s.time_us // 1000, 0b00000111, list(s.q_sp_frd_ned), 0.0, 0.0, 0.0, s.thrust_sp_norm)
+
+
+_BUILDERS: dict[int, Callable[[TelemetrySnapshot], mavlink.MAVLink_message]] = {
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: _attitude,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _attitude_quaternion,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position_ned,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: _highres_imu,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position_int,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw_int,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
+    mavlink.MAVLINK_MSG_ID_TIMESYNC: _timesync,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE: _altitude,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: _attitude_target,
+}
 
 
 def _floats(x: Any) -> list[float]:

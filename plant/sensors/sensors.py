@@ -19,14 +19,15 @@ length), and it draws the same numbers whether or not a sample is dropped, so a 
 one sensor's dropout leaves every other draw alone.
 
 The per-sample path works on Python floats (a 3-vector numpy operation costs about as much as the whole
-sample); only the delivered values become arrays.
+sample); a sample's values become arrays only when they are read (most samples are never read: the plant's
+telemetry reads the newest one per 10 ms block).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -151,11 +152,49 @@ class SensorsConfig(_Strict):
     noise_scale: float = Field(default=1.0, ge=0.0, le=100.0, description="multiplies every noise std")
 
 
-class Sample(NamedTuple):
-    t_sample_s: float
-    t_available_s: float
-    values: dict[str, np.ndarray]
-    seq: int  # index of the sample slot (dropped samples leave gaps)
+class Sample:
+    """One measurement: when it was taken, when it is available, its values (name -> array) and its slot.
+
+    Built like the NamedTuple it replaces, ``Sample(t_sample_s, t_available_s, values, seq)`` (with
+    ``_replace`` and unpacking); the suite passes its values as floats instead (``keys`` given, ``values`` one
+    float list per key), and they become arrays on first read.
+    """
+
+    __slots__ = ("_keys", "_raw", "_values", "seq", "t_available_s", "t_sample_s")
+    _fields = ("t_sample_s", "t_available_s", "values", "seq")
+
+    def __init__(self, t_sample_s: float, t_available_s: float, values: Any, seq: int,
+                 keys: tuple[str, ...] | None = None) -> None:  # fmt: skip
+        self.t_sample_s = t_sample_s
+        self.t_available_s = t_available_s
+        self.seq = seq  # index of the sample slot (dropped samples leave gaps)
+        if keys is None:
+            self._keys, self._raw, self._values = (), (), values
+        else:
+            self._keys, self._raw, self._values = keys, values, None
+
+    @property
+    def values(self) -> dict[str, np.ndarray]:
+        """The values as arrays, built on first access (the same arrays afterwards)."""
+        v = self._values
+        if v is None:
+            v = self._values = {k: np.array(x) for k, x in zip(self._keys, self._raw, strict=True)}
+        return v
+
+    def _replace(self, **changes: Any) -> Sample:
+        fields = {name: getattr(self, name) for name in self._fields}
+        unknown = set(changes) - set(fields)
+        if unknown:
+            raise ValueError(f"Sample has no field(s) {sorted(unknown)}")
+        fields.update(changes)
+        return Sample(fields["t_sample_s"], fields["t_available_s"], fields["values"], fields["seq"])
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter((self.t_sample_s, self.t_available_s, self.values, self.seq))
+
+    def __repr__(self) -> str:
+        return (f"Sample(t_sample_s={self.t_sample_s!r}, t_available_s={self.t_available_s!r}, "
+                f"values={self.values!r}, seq={self.seq!r})")  # fmt: skip
 
 
 _F64 = np.dtype(np.float64)
@@ -184,6 +223,9 @@ class _Truth(NamedTuple):
 
     @staticmethod
     def of(truth: Any, specific_force_frd_mps2: np.ndarray) -> _Truth:
+        fast = _Truth._of_plain(truth, specific_force_frd_mps2)
+        if fast is not None:
+            return fast
         q = _truth_floats(truth.q_frd_ned, 4, "q_frd_ned")
         norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if norm < 0.5:
@@ -195,6 +237,26 @@ class _Truth(NamedTuple):
             _truth_floats(truth.omega_frd_radps, 3, "omega_frd_radps"),
             _truth_floats(specific_force_frd_mps2, 3, "specific_force_frd_mps2"),
         )
+
+    @staticmethod
+    def _of_plain(truth: Any, sf: Any) -> _Truth | None:
+        """The per-block case (float64 vectors, all finite, q near unit) on floats; None: let ``of`` check."""
+        pos, vel, q, omega = truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned, truth.omega_frd_radps
+        nd = np.ndarray
+        if not (type(pos) is nd and type(vel) is nd and type(q) is nd and type(omega) is nd and type(sf) is nd):
+            return None
+        if not (pos.dtype is _F64 and vel.dtype is _F64 and q.dtype is _F64 and omega.dtype is _F64
+                and sf.dtype is _F64 and pos.shape == (3,) and vel.shape == (3,) and q.shape == (4,)
+                and omega.shape == (3,) and sf.shape == (3,)):  # fmt: skip
+            return None
+        p, v, (q0, q1, q2, q3), w, f = pos.tolist(), vel.tolist(), q.tolist(), omega.tolist(), sf.tolist()
+        # One finiteness test for all 16 numbers (NaN or inf anywhere makes the sum non-finite; a sum that
+        # overflows only sends the block to the field-by-field checks).
+        total = p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + q0 + q1 + q2 + q3 + w[0] + w[1] + w[2] + f[0] + f[1] + f[2]
+        norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        if not (math.isfinite(total) and norm >= 0.5):
+            return None
+        return _Truth(p, v, [q0 / norm, q1 / norm, q2 / norm, q3 / norm], w, f)
 
 
 def _lerp3(b: list[float], p: list[float], w: float) -> list[float]:
@@ -261,8 +323,9 @@ def _rot_matrix(q: np.ndarray) -> np.ndarray:
     return np.array(_rows(list(map(float, q))))
 
 
-# (sensor, truth at the previous update, truth now, fraction back towards the previous) -> values
-Measure = Callable[["_Sensor", _Truth, _Truth, float], dict[str, np.ndarray]]
+# (sensor, truth at the previous update, truth now, fraction back towards the previous) -> values as floats,
+# one list per key of the sensor's ``keys`` (_MEASURES)
+Measure = Callable[["_Sensor", _Truth, _Truth, float], tuple[list[float], ...]]
 
 
 @dataclass
@@ -274,6 +337,7 @@ class _Sensor:
     rng: np.random.Generator  # noise
     rng_dropout: np.random.Generator
     measure: Measure
+    keys: tuple[str, ...]  # names of the values ``measure`` returns, in order
     noise_std: dict[str, tuple[float, float, float]]  # per channel, already multiplied by noise_scale
     bias: dict[str, tuple[float, float, float]]  # per channel
     buffer: deque[Sample] = field(default_factory=deque)
@@ -303,31 +367,31 @@ class _Sensor:
         return self._uniforms[self._ui - 1]
 
 
-def _measure_mocap(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+def _measure_mocap(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
     p, b, n = _lerp3(now.pos_ned_m, prev.pos_ned_m, w), s.bias["main"], s.noise("main")
-    return {"pos_ned_m": np.array([p[0] + b[0] + n[0], p[1] + b[1] + n[1], p[2] + b[2] + n[2]])}
+    return ([p[0] + b[0] + n[0], p[1] + b[1] + n[1], p[2] + b[2] + n[2]],)
 
 
-def _measure_flow(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+def _measure_flow(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _rows(_nlerp(now.q_frd_ned, prev.q_frd_ned, w))
     (v0, v1, v2), b, n = _lerp3(now.vel_ned_mps, prev.vel_ned_mps, w), s.bias["main"], s.noise("main")
     f0 = r00 * v0 + r10 * v1 + r20 * v2 + b[0] + n[0]
     f1 = r01 * v0 + r11 * v1 + r21 * v2 + b[1] + n[1]
     f2 = r02 * v0 + r12 * v1 + r22 * v2 + b[2] + n[2]
     ned = [r00 * f0 + r01 * f1 + r02 * f2, r10 * f0 + r11 * f1 + r12 * f2, r20 * f0 + r21 * f1 + r22 * f2]
-    return {"vel_frd_mps": np.array([f0, f1, f2]), "vel_ned_mps": np.array(ned)}
+    return [f0, f1, f2], ned
 
 
-def _measure_imu(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+def _measure_imu(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
     g, bg, ng = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), s.bias["gyro"], s.noise("gyro")
     f, ba, na = _lerp3(now.specific_force_frd_mps2, prev.specific_force_frd_mps2, w), s.bias["accel"], s.noise("accel")
-    return {
-        "gyro_frd_radps": np.array([g[0] + bg[0] + ng[0], g[1] + bg[1] + ng[1], g[2] + bg[2] + ng[2]]),
-        "accel_frd_mps2": np.array([f[0] + ba[0] + na[0], f[1] + ba[1] + na[1], f[2] + ba[2] + na[2]]),
-    }
+    return (
+        [g[0] + bg[0] + ng[0], g[1] + bg[1] + ng[1], g[2] + bg[2] + ng[2]],
+        [f[0] + ba[0] + na[0], f[1] + ba[1] + na[1], f[2] + ba[2] + na[2]],
+    )
 
 
-def _measure_attitude(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+def _measure_attitude(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
     b, n = s.bias["main"], s.noise("main")
     q_err = _qrotvec([b[0] + n[0], b[1] + n[1], b[2] + n[2]])  # small rotation in the body frame
     q = _qmul(_nlerp(now.q_frd_ned, prev.q_frd_ned, w), q_err)
@@ -335,15 +399,21 @@ def _measure_attitude(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[s
     if q[0] < 0.0:
         norm = -norm
     r, nr = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), s.noise("rate")
-    return {
-        "q_frd_ned": np.array([q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm]),
-        "omega_frd_radps": np.array([r[0] + nr[0], r[1] + nr[1], r[2] + nr[2]]),
-    }
+    return [q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm], [r[0] + nr[0], r[1] + nr[1], r[2] + nr[2]]
 
 
-def _measure_baro(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> dict[str, np.ndarray]:
+def _measure_baro(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
     alt = -_lerp3(now.pos_ned_m, prev.pos_ned_m, w)[2] + s.bias["main"][0] + s.noise("main")[0]
-    return {"alt_m": np.array([alt])}
+    return ([alt],)
+
+
+_MEASURES: dict[str, tuple[Measure, tuple[str, ...]]] = {
+    "mocap": (_measure_mocap, ("pos_ned_m",)),
+    "flow": (_measure_flow, ("vel_frd_mps", "vel_ned_mps")),
+    "imu": (_measure_imu, ("gyro_frd_radps", "accel_frd_mps2")),
+    "attitude": (_measure_attitude, ("q_frd_ned", "omega_frd_radps")),
+    "baro": (_measure_baro, ("alt_m",)),
+}
 
 
 class SensorSuite:
@@ -353,26 +423,25 @@ class SensorSuite:
         self.cfg = cfg
         self.seed = int(seed)
         k = cfg.noise_scale
-        specs: dict[str, tuple[_Timing, Measure, dict[str, Any], dict[str, Any]]] = {
-            "mocap": (cfg.mocap, _measure_mocap, {"main": cfg.mocap.noise_std}, {"main": cfg.mocap.bias}),
-            "flow": (cfg.flow, _measure_flow, {"main": cfg.flow.noise_std}, {"main": cfg.flow.bias}),
+        specs: dict[str, tuple[_Timing, dict[str, Any], dict[str, Any]]] = {
+            "mocap": (cfg.mocap, {"main": cfg.mocap.noise_std}, {"main": cfg.mocap.bias}),
+            "flow": (cfg.flow, {"main": cfg.flow.noise_std}, {"main": cfg.flow.bias}),
             "imu": (
                 cfg.imu,
-                _measure_imu,
                 {"gyro": cfg.imu.gyro_noise_std, "accel": cfg.imu.accel_noise_std},
                 {"gyro": cfg.imu.gyro_bias, "accel": cfg.imu.accel_bias},
             ),
             "attitude": (
                 cfg.attitude,
-                _measure_attitude,
                 {"main": cfg.attitude.noise_std, "rate": cfg.attitude.rate_noise_std},
                 {"main": cfg.attitude.bias},
             ),
-            "baro": (cfg.baro, _measure_baro, {"main": cfg.baro.noise_std_m}, {"main": cfg.baro.bias_m}),
+            "baro": (cfg.baro, {"main": cfg.baro.noise_std_m}, {"main": cfg.baro.bias_m}),
         }
         self._sensors: dict[str, _Sensor] = {}
         for index, name in enumerate(SENSOR_NAMES):
-            spec, measure, stds, biases = specs[name]
+            spec, stds, biases = specs[name]
+            measure, keys = _MEASURES[name]
             if not spec.enabled:
                 continue
             noise_seq, dropout_seq = np.random.SeedSequence([self.seed, index]).spawn(2)
@@ -384,6 +453,7 @@ class SensorSuite:
                 rng=np.random.default_rng(noise_seq),
                 rng_dropout=np.random.default_rng(dropout_seq),
                 measure=measure,
+                keys=keys,
                 noise_std={c: tuple(k * x for x in _vec3(v, non_negative=True)) for c, v in stds.items()},
                 bias={c: _vec3(v, non_negative=False) for c, v in biases.items()},
             )
@@ -415,21 +485,26 @@ class SensorSuite:
             t_k = t0 + s.k / rate
             if t_k > horizon:
                 continue
-            buffer, latency, measure, p_drop = s.buffer, s.latency_s, s.measure, s.dropout_prob
+            buffer, latency, measure, p_drop, keys = s.buffer, s.latency_s, s.measure, s.dropout_prob, s.keys
+            k, uniform = s.k, s.uniform
             while t_k <= horizon:
                 # Fraction of the block back from now to the previous update (0: the truth at this update).
-                w = 1.0 - min(max((t_k - prev_t) / span, 0.0), 1.0) if span > 1e-12 and t_k < t_s else 0.0
-                lost = s.uniform() < p_drop  # drawn first, and the noise is drawn either way
+                w = 0.0
+                if t_k < t_s and span > 1e-12:
+                    w = (t_k - prev_t) / span
+                    w = 1.0 if w <= 0.0 else (0.0 if w >= 1.0 else 1.0 - w)
+                lost = uniform() < p_drop  # drawn first, and the noise is drawn either way
                 values = measure(s, prev, now, w)
                 if lost:
                     s.dropped += 1
                 else:
                     s.taken += 1
-                    buffer.append(Sample(t_k, t_k + latency, values, s.k))
+                    buffer.append(Sample(t_k, t_k + latency, values, k, keys))
                     while buffer[0].t_available_s < t_k - _BUFFER_S:
                         buffer.popleft()
-                s.k += 1
-                t_k = t0 + s.k / rate
+                k += 1
+                t_k = t0 + k / rate
+            s.k = k
         self._t_last_s, self._truth_last = t_s, now
 
     def _sensor(self, name: str) -> _Sensor | None:

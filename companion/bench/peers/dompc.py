@@ -3,12 +3,20 @@
 A discrete do-mpc model whose right-hand side is our RK4 step; references, disturbance and yaw are
 time-varying parameters refreshed by ``tvp_fun`` every tick; stage and terminal costs, box bounds and the tilt
 octagon as nonlinear constraints; ``make_step(x0)`` per tick (do-mpc warm-starts from its last solution).
+
+Our glue around do-mpc is kept out of its time: the parameters go into the template as one vector and the
+predicted path comes out of the solution vector, both through flat indices looked up once at set-up. Filling
+``tvp_template['_tvp', k, name]`` entry by entry as do-mpc's examples do, and reading the path back the same
+way, costs about 200 CasADi struct accesses per solve: more than IPOPT itself on this OCP (20 Hz, 30 steps),
+which would measure casadi.tools, not do-mpc. ``store_full_solution`` stays at do-mpc's default (off): the
+history it keeps is not part of solving.
 """
 
 from __future__ import annotations
 
 import warnings
 
+import casadi as ca
 import numpy as np
 
 from companion.bench.peers.ocp import PeerMpc, cost_states, step_function
@@ -34,7 +42,6 @@ class DoMpc(PeerMpc):
     name = "do-mpc"
 
     def __init__(self, model: VehicleModel, cfg: MpcConfig) -> None:
-        import casadi as ca
         import do_mpc
 
         super().__init__(model, cfg)
@@ -55,7 +62,6 @@ class DoMpc(PeerMpc):
         mpc.settings.n_horizon = n
         mpc.settings.t_step = self.dt_s
         mpc.settings.n_robust = 0
-        mpc.settings.store_full_solution = True  # the predicted path, as our controllers report it
         mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0,
                                     "ipopt.tol": IPOPT_TOL, "ipopt.max_iter": 200}  # fmt: skip
         e = cost_states(x, yaw) - xi_ref
@@ -81,6 +87,11 @@ class DoMpc(PeerMpc):
         mpc.setup()
         self._mpc = mpc
         self._started = False
+        # flat indices into the template and the solution vector: (N + 1, size) per parameter, (N + 1, 9), (N, 3)
+        self._tvp_index = {name: np.array([self._tvp.f["_tvp", k, name] for k in range(n + 1)]).reshape(n + 1, -1)
+                           for name in ("xi_ref", "u_ref", "d", "yaw", "yaw_cmd")}  # fmt: skip
+        self._x_index = np.array([mpc.opt_x.f["_x", k, 0, -1] for k in range(n + 1)])
+        self._u_index = np.array([mpc.opt_x.f["_u", k, 0] for k in range(n)])
 
     def reset(self) -> None:
         super().reset()
@@ -89,14 +100,14 @@ class DoMpc(PeerMpc):
     def _solve(self, x0: np.ndarray, dist: np.ndarray, yaw: float, yaw_cmd: float, xi_ref: np.ndarray,
                u_ref: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, str, int]:  # fmt: skip
-        n = self.horizon_steps
-        tvp = self._tvp
-        for k in range(n + 1):
-            tvp["_tvp", k, "xi_ref"] = xi_ref[k]
-            tvp["_tvp", k, "u_ref"] = u_ref[min(k, n - 1)]
-            tvp["_tvp", k, "d"] = dist
-            tvp["_tvp", k, "yaw"] = yaw
-            tvp["_tvp", k, "yaw_cmd"] = yaw_cmd
+        index = self._tvp_index
+        values = np.zeros(self._tvp.size)
+        values[index["xi_ref"]] = xi_ref
+        values[index["u_ref"]] = np.vstack([u_ref, u_ref[-1:]])  # stage n has no input: its row repeats n - 1
+        values[index["d"]] = dist
+        values[index["yaw"]] = yaw
+        values[index["yaw_cmd"]] = yaw_cmd
+        self._tvp.master = ca.DM(values)
         mpc = self._mpc
         if not self._started:  # do-mpc's own initial guess; afterwards it warm-starts itself
             mpc.x0 = x0
@@ -106,7 +117,5 @@ class DoMpc(PeerMpc):
         mpc.make_step(x0)
         stats = mpc.solver_stats
         status = "solved" if stats.get("success") else "failed"
-        opt = mpc.opt_x_num_unscaled
-        x = np.array([np.asarray(opt["_x", k, 0, -1]).ravel() for k in range(n + 1)])
-        u = np.array([np.asarray(opt["_u", k, 0]).ravel() for k in range(n)])
-        return u, x, status, int(stats.get("iter_count", 0))
+        solution = np.asarray(mpc.opt_x_num_unscaled.cat).ravel()
+        return solution[self._u_index], solution[self._x_index], status, int(stats.get("iter_count", 0))

@@ -1,7 +1,8 @@
-"""Native code for the plant's CasADi functions: generate C once per machine, compile, cache, load.
+"""Native code for CasADi functions: generate C once per machine, compile, cache, load.
 
-The physics (``plant.dynamics.multirotor``) and the emulated autopilot's 100 Hz laws (attitude cascade, mixer,
-position loop) are written once as CasADi SX expressions. Evaluated by CasADi's virtual machine they already
+The plant's physics (``plant.dynamics.multirotor``) and its emulated autopilot's 100 Hz laws (attitude cascade,
+mixer, position loop), and the companion's NMPC prediction model (``companion.control.nmpc_model``), are written
+once as CasADi SX expressions. Evaluated by CasADi's virtual machine they already
 beat small-array numpy; compiled with the system C compiler they cost about a microsecond per call. A library
 is keyed by everything its C code depends on (the source files that build the expression, this file, the CasADi
 version, the compiler flags and the function's shape), stored in a user cache directory and loaded with
@@ -48,38 +49,81 @@ def code_key(sources: Sequence[str | Path], extra: str = "", cflags: Sequence[st
     return digest.hexdigest()[:16]
 
 
-def compiled_library(
-    name: str, build: Callable[[], ca.Function], key: str, cflags: Sequence[str] = DEFAULT_CFLAGS
+def _compile(
+    stem: str, functions: Callable[[], Sequence[ca.Function]], so_path: Callable[[bytes], Path], cflags: Sequence[str]
 ) -> Path | None:
-    """Path of the compiled ``build()`` (a Function called ``name``), made on first use; None if impossible."""
+    """Generate C for ``functions()`` into one library, compile it unless ``so_path(source)`` exists; None if
+    impossible (``MPCFLIGHT_NO_CODEGEN``, no compiler, a failed build: callers then keep the VM)."""
     if os.environ.get("MPCFLIGHT_NO_CODEGEN"):
         return None
-    so_path = cache_dir() / f"{name}_{key}.so"
-    if so_path.exists():
-        return so_path
     compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
     if compiler is None:
         return None
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            c_name = f"{name}.c"
+            c_name = f"{stem}.c"
             cg = ca.CodeGenerator(c_name, {"with_header": False})
-            fun = build()
-            if fun.name() != name:
-                raise RuntimeError(f"built function is called {fun.name()!r}, expected {name!r}")
-            cg.add(fun)
+            for fun in functions():
+                cg.add(fun)
             cg.generate(tmp + os.sep)
+            target = so_path((Path(tmp) / c_name).read_bytes())
+            if target.exists():
+                return target
             tmp_so = Path(tmp) / "out.so"
             cmd = [compiler, *cflags, "-fPIC", "-shared", "-o", str(tmp_so), c_name, "-lm"]
             subprocess.run(cmd, cwd=tmp, check=True, capture_output=True, timeout=300)
-            so_path.parent.mkdir(parents=True, exist_ok=True)
-            part = so_path.parent / f".{so_path.name}.{os.getpid()}"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            part = target.parent / f".{target.name}.{os.getpid()}"
             shutil.copyfile(tmp_so, part)
-            os.replace(part, so_path)  # atomic: a concurrent process never loads a half-written file
+            os.replace(part, target)  # atomic: a concurrent process never loads a half-written file
+            return target
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
-        log.warning("code generation for %s failed, using the CasADi virtual machine: %s", name, exc)
+        log.warning("code generation for %s failed, using the CasADi virtual machine: %s", stem, exc)
         return None
-    return so_path
+
+
+def compiled_library(
+    name: str, build: Callable[[], ca.Function], key: str, cflags: Sequence[str] = DEFAULT_CFLAGS
+) -> Path | None:
+    """Path of the compiled ``build()`` (a Function called ``name``), made on first use; None if impossible.
+
+    Keyed by ``key`` (``code_key``: the sources), so a cached library is found without building the expression.
+    """
+    so_path = cache_dir() / f"{name}_{key}.so"
+    if so_path.exists() and not os.environ.get("MPCFLIGHT_NO_CODEGEN"):
+        return so_path
+
+    def functions() -> list[ca.Function]:
+        fun = build()
+        if fun.name() != name:
+            raise RuntimeError(f"built function is called {fun.name()!r}, expected {name!r}")
+        return [fun]
+
+    return _compile(name, functions, lambda _source: so_path, cflags)
+
+
+def compile_functions(
+    functions: Sequence[ca.Function], stem: str, cflags: Sequence[str] = DEFAULT_CFLAGS
+) -> dict[str, ca.Function] | None:
+    """The functions as native code in one library keyed by a hash of its generated C, or None (use the VM).
+
+    For functions built from run-time values (a vehicle model, a step, a horizon): the generated source itself
+    is the key, so changed numbers never reuse stale code.
+    """
+
+    def so_path(source: bytes) -> Path:
+        digest = hashlib.sha256(source)
+        digest.update(f"{ca.__version__}|{' '.join(cflags)}".encode())
+        return cache_dir() / f"{stem}_{digest.hexdigest()[:16]}.so"
+
+    library = _compile(stem, lambda: functions, so_path, cflags)
+    if library is None:
+        return None
+    try:
+        return {fn.name(): ca.external(fn.name(), str(library)) for fn in functions}
+    except RuntimeError as exc:
+        log.warning("cannot load %s, using the CasADi virtual machine: %s", library, exc)
+        return None
 
 
 _FUNCTIONS: dict[tuple[str, str, bool], ca.Function] = {}

@@ -1,0 +1,36 @@
+"""Which tests must run alone: those judged on the wall clock.
+
+``make test`` runs the suite in two passes: everything else on every core (pytest-xdist: lockstep flights and
+unit tests do not care how loaded the machine is), then these, one at a time, so that real-time deadlines,
+failsafe timings and process kills are measured on a machine that is not also running another flight.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+# Whole files of real-time flights and wall-clock protocol timing.
+SERIAL_MODULES = {
+    "test_companion_restart.py",  # SIGKILL + failsafe on the wall clock, restart on the same ports
+    "test_companion_safety.py",  # Ctrl-C and a dead autopilot in real time
+    "test_log_crash.py",  # a process killed a moment into a flight
+    "test_plant_failsafe.py",  # failsafe within 1.1 s of the last setpoint
+    "test_plant_flight.py",  # MAVSDK and pymavlink flights in real time
+    "test_plant_lockstep.py",  # the wall-clock fallback timeout
+    "test_plant_protocol.py",  # command retries and stream rates on the wall clock
+    "test_plant_robustness.py",
+    "test_signing_plant.py",
+    "test_sweep_run.py",  # its own process pools and a Dask LocalCluster, and a kill mid-sweep
+}
+# Single real-time tests in files that are otherwise lockstep.
+SERIAL_TESTS = {
+    "test_fly_e2e.py::test_realtime_60_s_flight_has_no_deadline_misses",
+    "test_companion_faults.py::test_real_time_hold_that_cannot_get_through_is_done_by_the_autopilot_failsafe_then_resumed",
+}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        module = item.path.name
+        if module in SERIAL_MODULES or f"{module}::{item.name}" in SERIAL_TESTS:
+            item.add_marker(pytest.mark.serial)

@@ -1,0 +1,67 @@
+"""The sweep's in-process flight: plant and companion as two tasks on one event loop, over real loopback UDP.
+
+It must give what ``fly``'s two processes give for the same seeds (the numbers a sweep records), also when the
+same process has flown other runs before (a persistent sweep worker), and refuse what it cannot do.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from companion.fly import FlyOptions, fly, fly_in_process
+from companion.mission.schema import load_mission
+
+ROOT = Path(__file__).resolve().parent.parent
+BASE = ROOT / "sweeps" / "missions" / "lissajous_table1.yaml"
+
+
+def _mission(tmp_path: Path, name: str, rate_hz: int, horizon: int, **changes) -> Path:
+    data = yaml.safe_load(BASE.read_text())
+    data["controller"].update(rate_hz=rate_hz, horizon_steps=horizon)
+    data["trajectory"]["duration_s"] = 1.5
+    data.update(name=name, start_hold_s=0.3, **changes)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _numbers(result) -> tuple:
+    s = result.summary
+    assert result.returncode == 0 and s is not None and s.track is not None, result
+    return (s.track.rmse_m, s.track.max_m, s.track.count, s.control_ticks, s.solve.count,
+            dict(s.fallbacks), s.estimate.rmse_m)  # fmt: skip (deadline misses are wall time: not compared)
+
+
+@pytest.mark.slow
+def test_in_process_flight_matches_two_process_fly_also_after_other_runs(tmp_path, capfd):
+    a, b = _mission(tmp_path, "a", 60, 20), _mission(tmp_path, "b", 20, 40, seed=5)
+    fly_a = fly(load_mission(a), a, FlyOptions(log_dir=tmp_path / "two", progress=False))
+    first = fly_in_process(load_mission(a), a, FlyOptions(log_dir=tmp_path / "one", progress=False))
+    other = fly_in_process(load_mission(b), b, FlyOptions(log_dir=tmp_path / "one", progress=False))
+    again = fly_in_process(load_mission(a), a, FlyOptions(log_dir=tmp_path / "one", progress=False))
+    assert _numbers(first) == _numbers(fly_a)
+    assert _numbers(again) == _numbers(fly_a)
+    assert _numbers(other) != _numbers(fly_a)
+    for result in (first, other, again):  # each run its own complete log, both sides in it, parts cleaned up
+        assert result.log_path.parent == tmp_path / "one" and result.summary.log_complete
+        assert {p.name.split("-")[0] for p in result.log_path.parent.glob("*.mcap")} == {"a", "b"}
+    assert not any((tmp_path / "one" / ".parts").iterdir())
+    out = capfd.readouterr()
+    assert "companion: mission complete" in out.err and "Flight summary" in out.out
+
+
+def test_in_process_flight_reports_bad_plant_conditions_without_flying(tmp_path, capfd):
+    path = _mission(tmp_path, "bad", 20, 20, plant={"airframe": "default_quad", "mismatch": {"mass_scale": -1}})
+    result = fly_in_process(load_mission(path), path, FlyOptions(log_dir=tmp_path, progress=False))
+    assert (result.returncode, result.log_path, result.summary) == (2, None, None)
+    err = capfd.readouterr().err
+    assert f"{path}: plant" in err and "mismatch.mass_scale" in err, err
+
+
+def test_in_process_flight_is_lockstep_only(tmp_path):
+    path = _mission(tmp_path, "rt", 20, 20)
+    with pytest.raises(ValueError, match="lockstep only"):
+        fly_in_process(load_mission(path), path, FlyOptions(realtime=True, log_dir=tmp_path, progress=False))
