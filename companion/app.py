@@ -86,6 +86,10 @@ FLIGHT_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3)
 RECOVER_CONFIRM_S = 0.5  # a cleared fault must stay cleared this long before the companion re-engages
 RESUME_STREAM_S = 0.5  # setpoints streamed before asking for Offboard again (PX4 wants > 2 Hz for 1 s... of
 # which the stream kept up during the fault already counts)
+# A fault that keeps coming back (a failing sensor, a starved CPU) is not flown through again and again: after
+# this many resumes within the window the vehicle stays the autopilot's (Hold, then Land, as without `resume`).
+MAX_RESUMES_PER_WINDOW = 3
+RESUME_WINDOW_S = 60.0
 HOLD_BEFORE_LAND_S = 5.0  # without `resume`: Hold this long, then Land (PX4's COM_FAIL_ACT_T default)
 COMMAND_RETRY_S = 1.0  # a Hold that did not take is asked again this often
 # A landing is not taken over below this height: at PX4's 0.7 m/s landing speed the vehicle touches down in
@@ -203,6 +207,8 @@ class Companion:
         self._answered = False
         self._fault_landing = False
         self._taken_over = False  # the autopilot left Offboard mid-mission (pilot or failsafe)
+        self._resume_times: deque[float] = deque()
+        self._resume_budget_logged = False
         self.setpoints_bounded = 0
         self._prearm_wait_logged = False
         self._t_bounded_logged_s = -math.inf
@@ -641,7 +647,12 @@ class Companion:
                 self._fault_landing = True
                 self.phase, self._t_land_s = Phase.LAND, t_s
                 return
-        if faults.resume:
+        if faults.resume and self._resumes_in_window(t_s) >= MAX_RESUMES_PER_WINDOW:
+            if not self._resume_budget_logged:
+                self._resume_budget_logged = True
+                self._event("fault", f"{MAX_RESUMES_PER_WINDOW} resumes within {RESUME_WINDOW_S:g} s: the faults "
+                                     "keep coming back, no more resumes", logging.ERROR)  # fmt: skip
+        elif faults.resume:
             since = self._t_healthy_since_s
             if healthy.ok and since is not None and t_s - since >= RECOVER_CONFIRM_S:
                 self._fault = FaultState.REENGAGE
@@ -673,7 +684,13 @@ class Companion:
             self._t_healthy_since_s = t_s
         return verdict
 
+    def _resumes_in_window(self, t_s: float) -> int:
+        while self._resume_times and t_s - self._resume_times[0] > RESUME_WINDOW_S:
+            self._resume_times.popleft()
+        return len(self._resume_times)
+
     def _resume(self, t_s: float) -> None:
+        self._resume_times.append(t_s)
         self._offboard = True
         self._fault = FaultState.NONE
         self.t_fly0_s = t_s - self._tau_paused_s  # the mission clock continues from the fault

@@ -103,7 +103,7 @@ def test_safe_hover_holds_the_thrust_that_hovered_not_the_last_command():
     for _ in range(2000):  # nonsense for a long time: still bounded near m g
         t += 0.025
         safe.note_trusted(t, np.array([0.0, 0.0, 0.0]), 100.0 * weight)
-    assert safe.command()[1] <= 1.5 * weight + 1e-9
+    assert safe.command()[1] <= 1.15 * weight + 1e-9
     safe.note_trusted(t + 1, np.array([math.nan, 0.0, 0.0]), weight)  # ignored
     assert math.isfinite(safe.command()[1])
 

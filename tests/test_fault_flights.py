@@ -58,12 +58,12 @@ CASES = {
 }
 
 
-def _mission(tmp_path: Path) -> Path:
+def _mission(tmp_path: Path, hover_s: float = 6.0, **extra: object) -> Path:
     data = {
         "name": "fault_hover", "vehicle_model": "default_quad", "controller": {"type": "lmpc"},
-        "trajectory": {"type": "hover", "position_enu_m": [0.0, 0.0, 1.0], "duration_s": 6.0},
+        "trajectory": {"type": "hover", "position_enu_m": [0.0, 0.0, 1.0], "duration_s": hover_s},
         "takeoff_altitude_m": 1.0, "start_hold_s": 0.5, "end_hold_s": 0.2,
-        "plant": {"airframe": "default_quad", "seed": 4},
+        "plant": {"airframe": "default_quad", "seed": 4}, **extra,
     }  # fmt: skip
     path = tmp_path / "fault_hover.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
@@ -81,10 +81,10 @@ class Flight:
     companion_rc: int
 
 
-def _fly_with(tmp_path: Path, spec: str) -> Flight:
-    path = _mission(tmp_path)
+def _fly_with(tmp_path: Path, *specs: str, mission_path: Path | None = None) -> Flight:
+    path = mission_path or _mission(tmp_path)
     opts = FlyOptions(log_dir=tmp_path / "logs", progress=False, keep_parts=True)
-    mission = with_faults(load_mission(path), [spec])  # what `mpcflight fly MISSION --fault SPEC` flies
+    mission = with_faults(load_mission(path), list(specs))  # what `mpcflight fly MISSION --fault SPEC` flies
     result = fly(mission, path, opts)
     assert result.log_path is not None, f"no log (companion rc {result.companion_rc})"
     parts = sorted((opts.log_dir / ".parts").iterdir())[-1]
@@ -168,3 +168,19 @@ def test_fault_flight(tmp_path, name):
     else:  # the companion may finish the mission or hand the vehicle to the autopilot's Hold / Land
         handed_over = any("Hold" in msg or "Land" in msg for _, msg in f.plant_events + f.companion_events)
         assert completed or handed_over
+
+
+def test_a_fault_that_keeps_coming_back_is_not_resumed_forever(tmp_path):
+    """Four position dropouts 3 s apart under `resume: true`: three resumes, then Hold and a landing."""
+    path = _mission(tmp_path, hover_s=20.0, faults={"resume": True})
+    specs = [f"sensor_dropout@{t}+0.8:sensor=mocap" for t in (3.5, 6.5, 9.5, 12.5)]
+    f = _fly_with(tmp_path, *specs, mission_path=path)
+    messages = [msg for _, msg in f.companion_events]
+    assert sum("mission resumed" in msg for msg in messages) == 3, messages
+    assert any("no more resumes" in msg for msg in messages), messages
+    assert not any("mission complete" in msg for msg in messages)
+    assert f.truth[-1]["on_ground"] and not f.loop[-1]["armed"]
+    vz = np.array([x["vel_ned_mps"][2] for x in f.truth])
+    on_ground = np.array([x["on_ground"] for x in f.truth])
+    touchdowns = np.flatnonzero(on_ground[1:] & ~on_ground[:-1]) + 1
+    assert touchdowns.size and (vz[touchdowns - 1] < GENTLE_TOUCHDOWN_MPS).all(), vz[touchdowns - 1]

@@ -50,7 +50,9 @@ def test_hover_with_model_mismatch(tmp_path):
     log_path, s = _fly(tmp_path, path)
     assert s.log_complete
     assert s.track is not None and s.track.rmse_m <= 0.01, f"hover RMS error {100 * s.track.rmse_m:.2f} cm"
-    assert s.deadline_misses == 0 and not s.fallbacks
+    # Lockstep: the plant waits for every setpoint, so a slow solve on a loaded machine is no miss in flight;
+    # deadlines are judged in real time (test_realtime_60_s_flight_has_no_deadline_misses).
+    assert not s.fallbacks
     info = inspect(log_path)
     for topic in ("/plant/truth", "/plant/attitude_loop", "/plant/setpoint", "/plant/events",
                   "/companion/reference", "/companion/control", "/companion/estimate", "/companion/prediction",
@@ -77,7 +79,7 @@ def test_lissajous_2_with_model_mismatch_and_wind(tmp_path):
     log_wind, s_wind = _fly(tmp_path, windy)
     assert s_calm.track.rmse_m <= 0.03, f"RMSE {100 * s_calm.track.rmse_m:.2f} cm"
     assert s_wind.track.rmse_m <= 1.3 * s_calm.track.rmse_m, (s_calm.track.rmse_m, s_wind.track.rmse_m)
-    assert s_calm.deadline_misses == 0 and s_wind.deadline_misses == 0
+    assert not s_calm.fallbacks and not s_wind.fallbacks
     # The EKF's disturbance in the start hold (settled: last 2 s) against the true aerodynamic force of the wind.
     refs = [m.data for m in read_messages(log_wind, {"/companion/reference"})]
     hold = [r["t_s"] for r in refs if r["phase"] == "start_hold"]

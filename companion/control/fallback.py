@@ -178,8 +178,8 @@ class FallbackChain:
 
 # --- the last gate before the wire, and the setpoint held when the state cannot be trusted ----------------
 
-HOVER_THRUST_TAU_S = 2.0  # averaging time of the thrust that hovered (longer than a manoeuvre's climb)
-_HOVER_THRUST_BAND = (0.5, 1.5)  # the remembered hover thrust stays within this fraction of the model's m g
+HOVER_THRUST_TAU_S = 5.0  # averaging time of the thrust that hovered (longer than a manoeuvre or a recovery)
+_HOVER_THRUST_BAND = (0.85, 1.15)  # within this fraction of the model's m g: mass and thrust-map errors, not climbs
 
 
 @dataclass(frozen=True)
