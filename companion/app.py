@@ -88,6 +88,8 @@ RESUME_STREAM_S = 0.5  # setpoints streamed before asking for Offboard again (PX
 # which the stream kept up during the fault already counts)
 # A fault that keeps coming back (a failing sensor, a starved CPU) is not flown through again and again: after
 # this many resumes within the window the vehicle stays the autopilot's (Hold, then Land, as without `resume`).
+MAX_DIVERGENCES_PER_WINDOW = 3  # EKF divergence resets this often: the state is not trusted (a fault)
+DIVERGENCE_WINDOW_S = 10.0
 MAX_RESUMES_PER_WINDOW = 3
 RESUME_WINDOW_S = 60.0
 HOLD_BEFORE_LAND_S = 5.0  # without `resume`: Hold this long, then Land (PX4's COM_FAIL_ACT_T default)
@@ -208,6 +210,7 @@ class Companion:
         self._fault_landing = False
         self._taken_over = False  # the autopilot left Offboard mid-mission (pilot or failsafe)
         self._resume_times: deque[float] = deque()
+        self._divergence_times: deque[float] = deque()
         self._resume_budget_logged = False
         self.setpoints_bounded = 0
         self._prearm_wait_logged = False
@@ -282,8 +285,8 @@ class Companion:
                 return
             self.innovations.note(result.nis, result.reason)
             verdict = self.innovations.verdict()
-            if not verdict.ok and self._ekf_trusted:
-                self._reset_ekf(f"EKF diverged ({verdict.reason})")
+            if not verdict.ok and self._ekf_trusted and self._reset_ekf(f"EKF diverged ({verdict.reason})"):
+                self._divergence_times.append(m.t_s)
         elif isinstance(m, VelocityMeasurement):
             self._latest_vel = m
             if self.ekf.initialized:
@@ -544,6 +547,13 @@ class Companion:
             return HealthVerdict(False, "link lost")
         if not self.ekf.initialized:
             return HealthVerdict(False, "EKF not running")
+        while self._divergence_times and t_s - self._divergence_times[0] > DIVERGENCE_WINDOW_S:
+            self._divergence_times.popleft()
+        if len(self._divergence_times) >= MAX_DIVERGENCES_PER_WINDOW:
+            # Resets that do not hold: a measurement the filter keeps trusting is wrong (a stuck sensor), and
+            # every restart inherits it. Not a state to fly a mission on.
+            return HealthVerdict(False, f"EKF diverged {len(self._divergence_times)} times within "
+                                        f"{DIVERGENCE_WINDOW_S:g} s")  # fmt: skip
         return self.freshness.verdict(t_s)
 
     def _enter_fault(self, t_s: float, reason: str) -> None:

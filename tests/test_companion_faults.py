@@ -424,3 +424,22 @@ def test_real_time_hold_that_cannot_get_through_is_done_by_the_autopilot_failsaf
     assert np.all(z[(t > t0) & (t < t0 + 6.0)] > 0.5), "held in the air through the fault"
     loop = [m.data for m in read_messages(plant.log_path, {"/plant/attitude_loop"})]
     assert not loop[-1]["armed"] and truth[-1]["on_ground"]
+
+
+def test_ekf_resets_that_do_not_hold_make_the_state_untrusted():
+    """Three divergence resets within 10 s (a stuck sensor the filter keeps trusting): a fault, until they age."""
+    comp = _companion()
+    comp.ekf.initialize(0.0, np.array([0.0, 0.0, 1.0]))
+
+    def fresh_at(t_s: float):
+        comp.freshness.note_position(t_s)
+        comp.freshness.note_attitude(t_s)
+        return comp._state_verdict(t_s)
+
+    assert fresh_at(1.0).ok
+    comp._divergence_times.extend([1.0, 3.0])
+    assert fresh_at(4.0).ok
+    comp._divergence_times.append(4.0)
+    verdict = fresh_at(5.0)
+    assert not verdict.ok and "diverged 3 times" in verdict.reason
+    assert fresh_at(11.5).ok  # the first reset is more than 10 s old
