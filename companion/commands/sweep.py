@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -46,7 +47,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"sweep: {exc}", file=sys.stderr)
         return 2
     if outcome.interrupted:
-        return 130
+        # Every finished run is already in the store. Leave now: after the pool's workers were killed, the
+        # interpreter's exit handlers can wait forever on the pool's manager thread (CPython's
+        # concurrent.futures joins it at exit), and an interrupted command must end.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
     print(f"sweep {sweep.name}: {outcome.flown} runs flown in {outcome.wall_s:.0f} s"
           + (f" on {outcome.backend}" if outcome.backend else ""))  # fmt: skip
     return 0 if outcome.failed == 0 else 1
