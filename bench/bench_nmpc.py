@@ -31,6 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from companion.bench.problem import trajectory_reference  # noqa: E402
 from companion.control.closed_loop import ClosedLoopResult, ReferenceFn, fly  # noqa: E402
 from companion.control.lmpc import LinearMpc  # noqa: E402
 from companion.control.nmpc import NonlinearMpc  # noqa: E402
@@ -44,16 +45,7 @@ WIND_N = np.array([0.6, -0.4, 0.2])
 def mission_reference(name: str) -> tuple[ReferenceFn, float]:
     """The mission's trajectory as the closed loop's reference, repeated when it is periodic."""
     traj = load_mission(ROOT / "missions" / f"{name}.yaml").trajectory_obj()
-    periodic = traj.is_periodic()
-
-    def ref_fn(t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t = np.asarray(t_s, dtype=float)
-        flat = np.mod(t.ravel(), traj.duration_s) if periodic else t.ravel()
-        s = traj.sample(flat)
-        shape = (*t.shape, 3)
-        return s.pos_enu_m.reshape(shape), s.vel_enu_mps.reshape(shape), s.acc_enu_mps2.reshape(shape)
-
-    return ref_fn, traj.duration_s
+    return trajectory_reference(traj, traj.is_periodic()), traj.duration_s
 
 
 def models() -> tuple[VehicleModel, VehicleModel]:
