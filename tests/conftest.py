@@ -24,7 +24,7 @@ SERIAL_MODULES = {
 }
 # Single real-time tests in files that are otherwise lockstep.
 SERIAL_TESTS = {
-    "test_fly_e2e.py::test_realtime_60_s_flight_has_no_deadline_misses",
+    "test_fly_e2e.py::test_realtime_flight_counts_and_logs_every_deadline_miss",
     "test_companion_faults.py::test_real_time_hold_that_cannot_get_through_is_done_by_the_autopilot_failsafe_then_resumed",
 }
 
