@@ -20,7 +20,6 @@ SERIAL_MODULES = {
     "test_plant_protocol.py",  # command retries and stream rates on the wall clock
     "test_plant_robustness.py",
     "test_signing_plant.py",
-    "test_sweep_run.py",  # its own process pools and a Dask LocalCluster, and a kill mid-sweep
 }
 # Single real-time tests in files that are otherwise lockstep.
 SERIAL_TESTS = {

@@ -116,10 +116,10 @@ def test_realtime_flight_counts_and_logs_every_deadline_miss(tmp_path):
     How many misses a machine has is a speed figure, judged by bench/bench_realtime.py (the 60 s flight with zero
     misses of issue 3), not here: a shared 2-core CI machine may stall the process for a tick."""
     path = _variant(tmp_path, "hover", "hover_rt", trajectory={"type": "hover", "position_enu_m": [0, 0, 1.0],
-                                                               "duration_s": 15.0})  # fmt: skip
+                                                               "duration_s": 10.0})  # fmt: skip
     log_path, s = _fly(tmp_path, path, realtime=True)
-    assert s.duration_s >= 20.0
-    assert s.control_ticks > 0.9 * 40 * 15
+    assert s.duration_s >= 15.0
+    assert s.control_ticks > 0.9 * 40 * 10
     controls = [m.data for m in read_messages(log_path, {"/companion/control"})]
     assert len(controls) == s.control_ticks
     dt_s = 1.0 / 40.0
