@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from companion.commands.fly import with_faults
-from companion.fly import FlyOptions, fly
+from companion.fly import FlyOptions, fly, fly_in_process
 from companion.mission.schema import load_mission
 from flightcore.logread import read_messages
 
@@ -57,6 +57,9 @@ CASES = {
     "attitude_slow": Case("attitude_slow@{t}+2:divisor=4", "recovers", 0.3),
 }
 
+# Flown as `mpcflight fly` flies them, two processes over UDP: a link cut between two processes.
+TWO_PROCESSES = {"link_loss"}
+
 
 def _mission(tmp_path: Path, hover_s: float = 6.0, **extra: object) -> Path:
     data = {
@@ -81,11 +84,14 @@ class Flight:
     companion_rc: int
 
 
-def _fly_with(tmp_path: Path, *specs: str, mission_path: Path | None = None) -> Flight:
+def _fly_with(tmp_path: Path, *specs: str, mission_path: Path | None = None, processes: bool = False) -> Flight:
+    """``processes``: the plant and the companion as two processes (``fly``, as `mpcflight fly` runs them);
+    otherwise as two tasks of this process on their own sockets (``fly_in_process``, as a sweep runs them:
+    the same code, link and log, without two interpreters' start-up per flight)."""
     path = mission_path or _mission(tmp_path)
     opts = FlyOptions(log_dir=tmp_path / "logs", progress=False, keep_parts=True)
     mission = with_faults(load_mission(path), list(specs))  # what `mpcflight fly MISSION --fault SPEC` flies
-    result = fly(mission, path, opts)
+    result = (fly if processes else fly_in_process)(mission, path, opts)
     assert result.log_path is not None, f"no log (companion rc {result.companion_rc})"
     parts = sorted((opts.log_dir / ".parts").iterdir())[-1]
     stats = json.loads((parts / "plant_stats.json").read_text())
@@ -131,7 +137,7 @@ def _figures(f: Flight, fault_start_s: float, fault_end_s: float) -> dict[str, f
 def test_fault_flight(tmp_path, name):
     case = CASES[name]
     spec = case.spec.format(t=FAULT_START_S)
-    f = _fly_with(tmp_path, spec)
+    f = _fly_with(tmp_path, spec, processes=name in TWO_PROCESSES)
     faults = f.stats["faults"]
     assert faults["started"] == 1 and faults["ended"] == 1, faults
     (window,) = faults["windows_s"].values()
