@@ -4,8 +4,9 @@ Closed loop on the companion's own model (``companion.control.closed_loop``) wit
 and a steady wind force (the true disturbance fed as d), so warm starts and shifts see what they would in
 flight; the mission's trajectory (missions/lissajous_2.yaml) is flown periodically for as many solves as asked.
 Per row: median / p99 / max of ``ControlOutput.solve_time_s`` (the whole RTI step: reference, shift,
-linearisation, QP assembly and solve, output, final KKT residual), OSQP iterations, SQP iterations, the
-median KKT residual and the tracking RMSE after 2 s. The NMPC runs as compiled C and in CasADi's VM.
+linearisation, QP assembly and solve, output), OSQP iterations, SQP iterations, the median KKT residual
+(with ``--kkt``: one more linearisation and assembly per step, a diagnostic the flying NMPC does not compute)
+and the tracking RMSE after 2 s. The NMPC runs as compiled C and in CasADi's VM.
 ``--breakdown`` times the pieces of one N = 30 step; ``--scenario aggressive`` flies Lissajous (5) with the
 NMPC and with the LMPC limited to a small-angle tilt of 0.15 rad at several QP iteration caps.
 
@@ -102,7 +103,7 @@ def timing(args: argparse.Namespace) -> None:
     for n, compiled in variants:
         cfg = MpcConfig(rate_hz=20.0, horizon_steps=n)
         t0 = time.perf_counter()
-        nm = NonlinearMpc(model, cfg, compiled=compiled, report_kkt=not args.no_kkt)
+        nm = NonlinearMpc(model, cfg, compiled=compiled, report_kkt=args.kkt)
         setup = (time.perf_counter() - t0) * 1e3
         kind = "C" if nm.prediction.compiled else "VM"
         label = f"NMPC 20 Hz N={n} {kind}"
@@ -178,7 +179,7 @@ def main() -> None:
     ap.add_argument("--horizons", type=int, nargs="+", default=[20, 30, 50], help="NMPC horizons, compiled")
     ap.add_argument("--vm-horizons", type=int, nargs="*", default=[30], help="NMPC horizons in CasADi's VM")
     ap.add_argument("--physics-dt", type=float, default=0.002, help="plant RK4 step (s)")
-    ap.add_argument("--no-kkt", action="store_true", help="skip the final KKT residual (one linearisation less)")
+    ap.add_argument("--kkt", action="store_true", help="also report the final KKT residual (one linearisation more)")
     ap.add_argument("--breakdown", action="store_true", help="also time the pieces of one N = 30 step")
     ap.add_argument("--scenario", choices=["timing", "aggressive"], default="timing")
     args = ap.parse_args()

@@ -142,7 +142,7 @@ KKT_REF = window(step_reference(np.array([0.8, -0.5, 1.7])), 0.0, KKT_CFG.dt_s, 
 
 @pytest.fixture(scope="module")
 def converged() -> tuple[NonlinearMpc, ControlOutput]:
-    nm = NonlinearMpc(KKT_MODEL, KKT_CFG, cold_iterations=60, kkt_tol=1e-9)
+    nm = NonlinearMpc(KKT_MODEL, KKT_CFG, cold_iterations=60, kkt_tol=1e-9, report_kkt=True)
     out = nm.solve(KKT_X0, KKT_DIST, KKT_REF)
     assert out.status == "solved"
     return nm, out
@@ -222,7 +222,7 @@ def test_converged_sqp_satisfies_the_kkt_conditions(converged: tuple[NonlinearMp
 def test_rti_converges_to_the_sqp_solution_on_a_fixed_problem(converged: tuple[NonlinearMpc, ControlOutput]) -> None:
     """One QP per call, the problem unchanged (same time, state, reference): the iterates reach the SQP's."""
     ref_states, ref_inputs = converged[0].solution
-    nm = NonlinearMpc(KKT_MODEL, KKT_CFG, cold_iterations=1, max_sqp_iterations=1)
+    nm = NonlinearMpc(KKT_MODEL, KKT_CFG, cold_iterations=1, max_sqp_iterations=1, report_kkt=True)
     errors, kkts = [], []
     for _ in range(40):
         out = nm.solve(KKT_X0, KKT_DIST, KKT_REF)
@@ -234,6 +234,19 @@ def test_rti_converges_to_the_sqp_solution_on_a_fixed_problem(converged: tuple[N
     assert errors[-1] < 1e-7
     assert kkts[-1] < 1e-6 < kkts[0]
     assert out.info["guess"] == "shifted"
+
+
+def test_the_kkt_report_is_a_diagnostic_only() -> None:
+    """``report_kkt`` (off by default: one more linearisation and assembly per step) changes no command."""
+    outs = {}
+    for report in (False, True):
+        nm = NonlinearMpc(KKT_MODEL, KKT_CFG, cold_iterations=1, report_kkt=report)
+        outs[report] = [nm.solve(KKT_X0, KKT_DIST, KKT_REF) for _ in range(3)]
+    for quiet, loud in zip(outs[False], outs[True], strict=True):
+        np.testing.assert_array_equal(quiet.att_cmd_rad, loud.att_cmd_rad)
+        np.testing.assert_array_equal(quiet.predicted_inputs, loud.predicted_inputs)
+        assert quiet.thrust_n == loud.thrust_n and quiet.solver_iterations == loud.solver_iterations
+        assert math.isnan(quiet.info["kkt_residual"]) and np.isfinite(loud.info["kkt_residual"])
 
 
 def test_further_sqp_iterations_stop_at_the_kkt_threshold_or_the_budget() -> None:
@@ -249,9 +262,9 @@ def test_further_sqp_iterations_stop_at_the_kkt_threshold_or_the_budget() -> Non
         nm.solve(x0, d, ref)  # cold start: one QP
         return nm.solve(x0, d, ref)  # the same problem again, from that solution
 
-    rti = second_solve()
+    rti = second_solve(report_kkt=True)
     assert rti.info["sqp_iterations"] == 1
-    more = second_solve(max_sqp_iterations=4, kkt_tol=0.0)
+    more = second_solve(max_sqp_iterations=4, kkt_tol=0.0, report_kkt=True)
     assert more.info["sqp_iterations"] == 4
     assert more.info["kkt_residual"] < 0.1 * rti.info["kkt_residual"]
     assert second_solve(max_sqp_iterations=4, kkt_tol=1e9).info["sqp_iterations"] == 1  # converged enough

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from companion.control.yaw import hf_from_world
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 
 NX = 8
@@ -110,25 +109,11 @@ class HoverLinearModel:
         eq. 1 produces at that trim minus what the hover linearisation predicts there. Adding it to the
         disturbance makes :meth:`trim` return exactly this attitude, so linear model and eq. 1 agree.
         """
-        m = self.model.mass_kg
-        m_g = m * GRAVITY_MPS2
-        force = m * np.asarray(acc_enu_mps2, dtype=float) + self.model.drag * np.asarray(vel_enu_mps, dtype=float)
-        force -= np.asarray(dist_enu_n, dtype=float)
-        fx, fy = force[..., 0], force[..., 1]
-        fz_raw = force[..., 2] + m_g
-        fz = np.maximum(fz_raw, _MIN_LIFT_FRACTION * m_g)  # no trim for free fall: keep some lift
-        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        y_head = c * fy - s * fx  # lateral demanded force in the heading frame
-        # body z = [sin(pitch) cos(roll), -sin(roll), cos(pitch) cos(roll)] in the heading frame
-        roll = np.arcsin(-y_head / np.sqrt(fx * fx + fy * fy + fz * fz))
-        pitch = np.arctan2(c * fx + s * fy, fz)
-        att_hf = np.empty((*force.shape[:-1], 2))
-        att_hf[..., 0], att_hf[..., 1] = hf_from_world(roll, pitch, yaw_rad)
-        residual = np.empty_like(force)
-        residual[..., 0] = fx - m_g * att_hf[..., 1]
-        residual[..., 1] = fy + m_g * att_hf[..., 0]
-        residual[..., 2] = fz_raw - fz  # so that the linear trim also returns the clipped thrust
-        return att_hf, fz, residual
+        vel, acc = np.broadcast_arrays(np.asarray(vel_enu_mps, dtype=float), np.asarray(acc_enu_mps2, dtype=float))
+        lead = vel.shape[:-1]
+        ws = TrimWorkspace(self.model, int(np.prod(lead, dtype=int)))
+        ws.solve(vel.reshape(-1, 3), acc.reshape(-1, 3), np.asarray(dist_enu_n, dtype=float), yaw_rad)
+        return ws.att_hf.reshape(*lead, 2), ws.fz.reshape(lead), ws.residual.reshape(*lead, 3)
 
     def attitude_command_for(self, att_hf_now: np.ndarray, att_hf_next: np.ndarray) -> np.ndarray:
         """Command that moves the first-order attitude from ``now`` to ``next`` in one step (exact in ZOH)."""
@@ -143,6 +128,65 @@ class HoverLinearModel:
         gains = np.array([self.model.roll.gain, self.model.pitch.gain])
         u = np.concatenate([att_hf / gains, [thrust_z]])
         return xi, u
+
+
+class TrimWorkspace:
+    """:meth:`HoverLinearModel.exact_trim` for a fixed number of points, into preallocated arrays.
+
+    The controllers call it every tick over the whole horizon: every operation writes into storage made once
+    here (numpy's per-call overhead, not the arithmetic, is what a 71-point trim costs), in the same order of
+    operations as the formula, so the result does not depend on which path computed it.
+    Outputs (overwritten by the next ``solve``): ``att_hf`` (k, 2), ``fz`` (k,) the vertical thrust, ``residual``
+    (k, 3), ``force`` (k, 3) the demanded force before gravity.
+    """
+
+    def __init__(self, model: VehicleModel, points: int) -> None:
+        self.mass_kg = float(model.mass_kg)
+        self.m_g = self.mass_kg * GRAVITY_MPS2
+        self.min_lift_n = _MIN_LIFT_FRACTION * self.m_g
+        self.drag = np.array(model.drag, dtype=float)
+        k = self.points = points
+        self.force = np.empty((k, 3))
+        self.att_hf = np.empty((k, 2))
+        self.fz = np.empty(k)
+        self.residual = np.empty((k, 3))
+        self._fz_raw = np.empty(k)
+        self._tmp3 = np.empty((k, 3))
+        self._t = [np.empty(k) for _ in range(4)]
+
+    def solve(self, vel_enu_mps: np.ndarray, acc_enu_mps2: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float) -> None:
+        """``vel``, ``acc`` (k, 3) float arrays, ``dist`` (3,) or (k, 3); results in the output arrays."""
+        m_g = self.m_g
+        force = np.multiply(acc_enu_mps2, self.mass_kg, out=self.force)
+        force += np.multiply(vel_enu_mps, self.drag, out=self._tmp3)
+        force -= dist_enu_n
+        fx, fy = force[:, 0], force[:, 1]
+        fz_raw = np.add(force[:, 2], m_g, out=self._fz_raw)
+        fz = np.maximum(fz_raw, self.min_lift_n, out=self.fz)  # no trim for free fall: keep some lift
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        t0, t1, t2, t3 = self._t
+        # body z = [sin(pitch) cos(roll), -sin(roll), cos(pitch) cos(roll)] in the heading frame
+        np.multiply(fx, fx, out=t0)
+        t0 += np.multiply(fy, fy, out=t1)
+        t0 += np.multiply(fz, fz, out=t1)
+        np.sqrt(t0, out=t0)
+        y_head = np.multiply(fy, c, out=t1)  # lateral demanded force in the heading frame
+        y_head -= np.multiply(fx, s, out=t2)
+        np.negative(y_head, out=t1)
+        np.divide(t1, t0, out=t1)
+        roll = np.arcsin(t1, out=t1)
+        x_head = np.multiply(fx, c, out=t2)
+        x_head += np.multiply(fy, s, out=t3)
+        pitch = np.arctan2(x_head, fz, out=t2)
+        att = self.att_hf  # hf_from_world, elementwise
+        np.multiply(roll, c, out=att[:, 0])
+        att[:, 0] -= np.multiply(pitch, s, out=t3)
+        np.multiply(roll, s, out=att[:, 1])
+        att[:, 1] += np.multiply(pitch, c, out=t3)
+        res = self.residual
+        np.subtract(fx, np.multiply(att[:, 1], m_g, out=t3), out=res[:, 0])
+        np.add(fy, np.multiply(att[:, 0], m_g, out=t3), out=res[:, 1])
+        np.subtract(fz_raw, fz, out=res[:, 2])  # so that the linear trim also returns the clipped thrust
 
 
 def dare_terminal(a: np.ndarray, b: np.ndarray, q_diag: np.ndarray, r_diag: np.ndarray) -> np.ndarray:

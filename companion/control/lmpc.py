@@ -29,6 +29,7 @@ from companion.control.linear_model import (
     NU,
     NX,
     HoverLinearModel,
+    TrimWorkspace,
 )
 from companion.control.mpc_common import (
     QpSolver,
@@ -165,11 +166,12 @@ class _QpBase:
         self.settings = cfg.osqp_kwargs()
         self.solver = QpSolver()
         self.prob = self.solver.prob  # PlanReplay.update_qp_settings changes settings in place through it
+        self.r_affine = np.zeros((self.n, NX))  # eq. 8's affine terms, written by the caller before ``solve``
 
     def solve(
-        self, dxi0: np.ndarray, r: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
+        self, dxi0: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, str, int]:
-        """-> (du (N, 3), dxi (N + 1, 8), status, iterations)."""
+        """-> (du (N, 3), dxi (N + 1, 8), status, iterations), with eq. 8's r_k in ``self.r_affine`` (N, 8)."""
         raise NotImplementedError
 
     def reset(self) -> None:
@@ -202,16 +204,15 @@ class _SparseQp(_QpBase):
         self._u = np.zeros(m)
         lo, hi, m_eq, m_x = self._l, self._u, self.m_eq, self.m_x
         self._lo_eq, self._hi_eq = lo[:m_eq], hi[:m_eq]
-        self._lo_r = lo[NX:m_eq].reshape(n, NX)
+        self.r_affine = lo[NX:m_eq].reshape(n, NX)  # the dynamics rows' bounds are r itself: written there directly
         self._lo_x, self._hi_x = lo[m_eq : m_eq + m_x].reshape(n, nrx), hi[m_eq : m_eq + m_x].reshape(n, nrx)
         self._lo_u, self._hi_u = lo[m_eq + m_x :].reshape(n, nru), hi[m_eq + m_x :].reshape(n, nru)
         self._scratch_x, self._scratch_u = np.empty((n, nrx)), np.empty((n, nru))
 
     def solve(
-        self, dxi0: np.ndarray, r: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
+        self, dxi0: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, str, int]:
         self._l[:NX] = dxi0
-        self._lo_r[:] = r
         self._hi_eq[:] = self._lo_eq
         self.cons.fill_bounds(
             xi0, xi_ref, u_ref, self._lo_x, self._hi_x, self._lo_u, self._hi_u, self._scratch_x, self._scratch_u
@@ -267,10 +268,10 @@ class _CondensedQp(_QpBase):
         self._scratch_x, self._scratch_u = np.empty((n, nrx)), np.empty((n, nru))
 
     def solve(
-        self, dxi0: np.ndarray, r: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
+        self, dxi0: np.ndarray, xi_ref: np.ndarray, u_ref: np.ndarray, xi0: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, str, int]:
         n = self.n
-        w = self.phi @ dxi0 + self.lam @ r.ravel()  # free response of the deviations
+        w = self.phi @ dxi0 + self.lam @ self.r_affine.ravel()  # free response of the deviations
         q = self.g_q @ w
         self.cons.fill_bounds(
             xi0, xi_ref, u_ref, self._lo_x, self._hi_x, self._lo_u, self._hi_u, self._scratch_x, self._scratch_u
@@ -314,7 +315,18 @@ class LinearMpc(PlanReplay):
         lin = self.lin
         self._abd_t = np.ascontiguousarray(np.vstack([lin.a.T, lin.b.T, lin.bd.T]))
         self._gravity_r = lin.bd @ lin.gravity_force_n()
-        self._stack = np.empty((n, NX + NU + 3))
+        # per-tick storage: one row per stage [xi_ref | u_ref | d_eff] (u_ref's row N unused), so that eq. 8's
+        # r is a single product of its first N rows; the trim and the attitude commands are written in place
+        self._stack = np.zeros((n + 1, NX + NU + 3))
+        self._xi_ref = self._stack[:, :NX]
+        self._u_ref = self._stack[:n, NX : NX + NU]
+        self._d_eff = self._stack[:, NX + NU :]
+        self._trim = TrimWorkspace(model, n + 1)
+        self._hover_va = np.zeros((n + 1, 3))  # "position" mode: the velocity and acceleration of hover
+        self._a_att = np.diag(lin.a[IX_ATT, IX_ATT]).copy()  # attitude_command_for's first-order step
+        self._inv_b_att = 1.0 / np.diag(lin.b[IX_ATT, IU_ATT])
+        self._xi0 = np.empty(NX)
+        self._dxi0 = np.empty(NX)
         self._plan: np.ndarray | None = None
         self._plan_tick = 0
         self._tick = 0
@@ -332,12 +344,13 @@ class LinearMpc(PlanReplay):
         dist = check_vector("dist_enu_n", dist_enu_n, 3)
         check_reference(ref, self.horizon_steps, self.dt_s, self._grid_s)
         t_start = time.perf_counter()
-        xi0 = np.empty(NX)
+        xi0 = self._xi0
         xi0[:6] = x0[:6]
         xi0[6], xi0[7] = hf_from_world(x0[6], x0[7], x0[8])
-        xi_ref, u_ref, d_eff = self.reference(ref, dist, float(x0[8]))
-        r = self._affine_terms(xi_ref, u_ref, d_eff)
-        du, dxi, status, iters = self._qp.solve(xi0 - xi_ref[0], r, xi_ref, u_ref, xi0)
+        self._reference_into(ref, dist, float(x0[8]))
+        xi_ref, u_ref = self._xi_ref, self._u_ref
+        self._affine_into(self._qp.r_affine)
+        du, dxi, status, iters = self._qp.solve(np.subtract(xi0, xi_ref[0], out=self._dxi0), xi_ref, u_ref, xi0)
         solve_time = time.perf_counter() - t_start
 
         u_plan = du + u_ref
@@ -370,37 +383,41 @@ class LinearMpc(PlanReplay):
         With ``cfg.trim_correction`` the reference attitude is eq. 1's exact trim and the disturbance held in
         r is the EKF's d plus the hover linearisation's residual at that trim, so that the linear model and
         eq. 1 agree along the reference: hover against a constant disturbance is offset-free.
+        Returns copies; ``solve`` uses the same computation in place.
         """
+        self._reference_into(ref, np.asarray(dist_enu_n, dtype=float), yaw_rad)
+        return self._xi_ref.copy(), self._u_ref.copy(), self._d_eff.copy()
+
+    def _reference_into(self, ref: ReferenceWindow, dist_enu_n: np.ndarray, yaw_rad: float) -> None:
+        """:meth:`reference` into ``_xi_ref``, ``_u_ref``, ``_d_eff`` (views of ``_stack``)."""
         n = self.horizon_steps
-        lin = self.lin
-        xi_ref = np.empty((n + 1, NX))
+        xi_ref, u_ref = self._xi_ref, self._u_ref
         xi_ref[:, IX_POS] = ref.pos_enu_m[: n + 1]
         if self.cfg.reference_mode == "full":
             vel = ref.vel_enu_mps[: n + 1]
             acc = ref.acc_enu_mps2[: n + 1]
         else:
-            vel = acc = np.zeros((1, 3))
+            vel = acc = self._hover_va
         xi_ref[:, 3:6] = vel
         if self.cfg.trim_correction:
-            att_hf, thrust_z, residual = lin.exact_trim(vel, acc, dist_enu_n, yaw_rad)
-            d_eff = residual
-            d_eff += dist_enu_n
+            trim = self._trim
+            trim.solve(vel, acc, dist_enu_n, yaw_rad)
+            att_hf, thrust_z = trim.att_hf, trim.fz
+            np.add(trim.residual, dist_enu_n, out=self._d_eff)
         else:
-            att_hf, thrust_z = lin.trim(vel, acc, dist_enu_n)
-            d_eff = dist_enu_n
+            att_hf, thrust_z = self.lin.trim(vel, acc, dist_enu_n)
+            self._d_eff[:] = dist_enu_n
         xi_ref[:, IX_ATT] = att_hf
-        u_ref = np.empty((n, NU))
-        u_ref[:, IU_ATT] = lin.attitude_command_for(xi_ref[:-1, IX_ATT], xi_ref[1:, IX_ATT])
-        u_ref[:, 2] = thrust_z[:-1] if thrust_z.shape[0] > 1 else thrust_z[0]
-        return xi_ref, u_ref, np.broadcast_to(d_eff, (n + 1, 3))
+        # HoverLinearModel.attitude_command_for, in place: (next - a now) / b
+        u_att = np.multiply(xi_ref[:-1, IX_ATT], self._a_att, out=u_ref[:, IU_ATT])
+        np.subtract(xi_ref[1:, IX_ATT], u_att, out=u_att)
+        u_att *= self._inv_b_att
+        u_ref[:, 2] = thrust_z[:-1]
 
-    def _affine_terms(self, xi_ref: np.ndarray, u_ref: np.ndarray, d_eff: np.ndarray) -> np.ndarray:
-        """Eq. 8: r_k = A xi_ref_k + B u_ref_k + Bd d_k - xi_ref_{k+1} (gravity folded into the Bd term)."""
-        stack = self._stack
-        stack[:, :NX] = xi_ref[:-1]
-        stack[:, NX : NX + NU] = u_ref
-        stack[:, NX + NU :] = d_eff[:-1]
-        r = stack @ self._abd_t
+    def _affine_into(self, out: np.ndarray) -> np.ndarray:
+        """Eq. 8 into ``out`` (N, 8): r_k = A xi_ref_k + B u_ref_k + Bd d_k - xi_ref_{k+1} (gravity in the Bd term)."""
+        n = self.horizon_steps
+        r = np.matmul(self._stack[:n], self._abd_t, out=out)
         r += self._gravity_r
-        r -= xi_ref[1:]
+        r -= self._xi_ref[1:]
         return r

@@ -19,6 +19,10 @@ heading-free plan (LMPC -> NMPC switch).
 
 ``predicted_inputs`` are in the form every controller fills (heading-free attitude commands and the vertical
 thrust component, eq. 3 / eq. 9 inverted at the predicted attitude), so the fallback chain replays them.
+
+``report_kkt`` (off by default) adds the NLP's KKT residual at the new guess to ``info``: one more
+linearisation and QP assembly per step (~20 % of an RTI step at N = 30) for a diagnostic nothing in flight
+reads; the SQP loop's own KKT test (``max_sqp_iterations`` > 1) does not depend on it.
 """
 
 from __future__ import annotations
@@ -30,7 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.commands import clip_tilt, compensate_thrust
-from companion.control.linear_model import HoverLinearModel
+from companion.control.linear_model import IU_ATT as IU_ATT_HF
+from companion.control.linear_model import IX_ATT as IX_ATT_HF
+from companion.control.linear_model import HoverLinearModel, TrimWorkspace
 from companion.control.mpc_common import check_reference, check_vector, terminal_cost
 from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NU, NX, PredictionModel
 from companion.control.nmpc_qp import RtiQp
@@ -76,7 +82,7 @@ class NonlinearMpc(PlanReplay):
         max_sqp_iterations: int = 1,
         cold_iterations: int = 10,
         kkt_tol: float = 1e-3,
-        report_kkt: bool = True,
+        report_kkt: bool = False,
         substeps: int = 1,
         compiled: bool = True,
     ) -> None:
@@ -95,6 +101,11 @@ class NonlinearMpc(PlanReplay):
         self.horizon_steps = n = self.cfg.horizon_steps
         self.limits = self.cfg.limits(model)
         self.lin = HoverLinearModel.build(model, self.dt_s)  # for the trim and the LMPC's terminal cost
+        self._trim = TrimWorkspace(model, n + 1)  # the reference's trim, in place every tick
+        self._hover_va = np.zeros((n + 1, 3))  # "position" mode: the velocity and acceleration of hover
+        self._a_att = np.diag(self.lin.a[IX_ATT_HF, IX_ATT_HF]).copy()  # attitude_command_for's first-order step
+        self._inv_b_att = 1.0 / np.diag(self.lin.b[IX_ATT_HF, IU_ATT_HF])
+        self._ref_tmp = np.empty((2, n + 1))
         w = self.cfg.weights
         self.p_term = p_term = terminal_cost(self.lin, w)  # the LMPC's
         self.prediction = PredictionModel(model, self.dt_s, n, substeps, compiled)
@@ -219,15 +230,25 @@ class NonlinearMpc(PlanReplay):
         if self.cfg.reference_mode == "full":
             vel, acc = ref.vel_enu_mps[: n + 1], ref.acc_enu_mps2[: n + 1]
         else:
-            vel = acc = np.zeros((1, 3))
+            vel = acc = self._hover_va
         xi_ref[:, 3:6] = vel
-        att_hf, thrust_z, _ = self.lin.exact_trim(vel, acc, dist_enu_n, yaw_rad)
-        roll, pitch = world_from_hf(att_hf[..., 0], att_hf[..., 1], yaw_rad)
-        thrust = thrust_z / (np.cos(roll) * np.cos(pitch))
-        xi_ref[:, 6], xi_ref[:, 7] = roll, pitch
+        trim = self._trim
+        trim.solve(vel, acc, np.asarray(dist_enu_n, dtype=float), yaw_rad)  # HoverLinearModel.exact_trim in place
+        att_hf = trim.att_hf
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)  # world_from_hf, elementwise into xi_ref
+        roll, pitch, tmp = xi_ref[:, 6], xi_ref[:, 7], self._ref_tmp
+        np.multiply(att_hf[:, 0], c, out=roll)
+        roll += np.multiply(att_hf[:, 1], s, out=tmp[0])
+        np.multiply(att_hf[:, 0], -s, out=pitch)
+        pitch += np.multiply(att_hf[:, 1], c, out=tmp[0])
+        cos_tilt = np.multiply(np.cos(roll, out=tmp[0]), np.cos(pitch, out=tmp[1]), out=tmp[0])
+        thrust = np.divide(trim.fz, cos_tilt, out=tmp[0])
         u_ref = np.empty((n, NU))
-        u_ref[:, IU_ATT] = self.lin.attitude_command_for(xi_ref[:-1, IX_ATT], xi_ref[1:, IX_ATT])
-        u_ref[:, IU_THRUST] = thrust[:-1] if thrust.shape[0] > 1 else thrust[0]
+        # HoverLinearModel.attitude_command_for, in place: (next - a now) / b
+        u_att = np.multiply(xi_ref[:-1, IX_ATT], self._a_att, out=u_ref[:, IU_ATT])
+        np.subtract(xi_ref[1:, IX_ATT], u_att, out=u_att)
+        u_att *= self._inv_b_att
+        u_ref[:, IU_THRUST] = thrust[:-1]
         return xi_ref, u_ref
 
     def warm_start(

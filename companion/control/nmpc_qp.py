@@ -252,9 +252,8 @@ class RtiQp:
         if yaw_rad != self.yaw_rad:
             self._set_cost_matrices(yaw_rad)
             self._p_dirty = True
-        dev_x, dev_u = states - xi_ref, inputs - u_ref
-        self.dev[: self.nxs] = dev_x.ravel()
-        self.dev[self.nxs :] = dev_u.ravel()
+        dev_x = np.subtract(states, xi_ref, out=self.dev[: self.nxs].reshape(n + 1, NX))
+        np.subtract(inputs, u_ref, out=self.dev[self.nxs :].reshape(n, NU))
         q = self.q
         q[:] = 0.0
         self._add_curvature(states, dev_x, duals)
@@ -265,12 +264,6 @@ class RtiQp:
         cos_r, cos_p = np.cos(att[:, 0]), np.cos(att[:, 1])
         grad_s = np.column_stack([np.sin(att[:, 0]) * cos_p, cos_r * np.sin(att[:, 1])]) / self._sin_tilt
         d[perm[self._sl_ts]] = grad_s.ravel()
-
-        # gradient of eq. 13 at the guess, for the KKT residual: the cost is quadratic in the deviation
-        grad = self.grad
-        grad[: NX * n] = (dev_x[:n] @ self.q_w).ravel()
-        grad[NX * n : self.nxs] = self.p_w @ dev_x[n]
-        grad[self.nxs :] = (dev_u @ self.r_w).ravel()
 
         lo, hi = self.lo, self.hi
         self.rows = rows = self.a_mat @ self.dev  # every row at the guess (dynamics: xi_{k+1} - A_k xi_k - B_k u_k)
@@ -340,6 +333,12 @@ class RtiQp:
         Stationarity of the Lagrangian (the gradient plus the constraint Jacobians' transpose times y), the
         dynamics defects, the inequality violations and complementarity, in the QP's own units.
         """
+        # gradient of eq. 13 at the assembled guess: the cost is quadratic in the deviation
+        n, grad = self.n, self.grad
+        dev_x, dev_u = self.dev[: self.nxs].reshape(n + 1, NX), self.dev[self.nxs :].reshape(n, NU)
+        grad[: NX * n] = (dev_x[:n] @ self.q_w).ravel()
+        grad[NX * n : self.nxs] = self.p_w @ dev_x[n]
+        grad[self.nxs :] = (dev_u @ self.r_w).ravel()
         a = self.a_mat  # A' y as per-column sums of the CSC data (no transposed copy)
         stat = np.max(np.abs(self.grad + np.add.reduceat(a.data * y[a.indices], a.indptr[:-1])))
         lo, hi = self.lo - self.rows, self.hi - self.rows  # bounds on a step from the guess

@@ -81,10 +81,18 @@ class QpSettings:
     Defaults were tuned on the warm-started LMPC along a Lissajous and a 4 m step (bench/bench_lmpc.py):
     with rho 0.2 and little over-relaxation (alpha 1.2) the warm-started QP converges in a median of 5
     iterations at eps 1e-4 (with OSQP's alpha 1.6, ~18). OSQP's termination test (residual and duality-gap
-    norms over every vector) costs about twice an ADMM step of these QPs, so it runs every 5th iteration
-    (``check_termination``): the median LMPC solve stops at the same 5th iteration for ~20 % less time, the
-    NMPC's runs 10 iterations instead of 6 in the same time, and a later check only ever iterates more
-    (never a looser answer: the stopping test and eps are the same).
+    norms over every vector) costs about twice an ADMM step of these QPs, so it runs only every
+    ``check_termination``-th iteration, and a later check only ever iterates more (never a looser answer: the
+    stopping test and eps are the same). The NMPC's warm-started QP needs 6 iterations, the LMPC's 5: every
+    6th iteration, both stop at the first check, 6 iterations (with every 5th the NMPC ran 10, ~15 % longer
+    than with 6, at the same RMSE to 1 %; the LMPC's extra iteration costs it ~5 %, bench/bench_nmpc.py).
+
+    ``scaling`` (Ruiz equilibration passes) stays OSQP's 10, though OSQP reruns them on every matrix update,
+    i.e. every NMPC solve: fewer passes were measured (checking every 5th iteration) and depend on the problem.
+    With 3-4 passes the NMPC's QP on the default airframe converged at the first check (5 ADMM iterations
+    instead of 10), but the LMPC along bench/bench_lmpc.py's Lissajous needed a median of 10 instead of 5
+    (4 passes) or a p99 of 61 instead of 15 (3 passes), and the saturated NMPC of tests/test_nmpc.py solved
+    31 of 40 QPs instead of 39 (4 passes).
 
     Worst case (an infeasible LMPC QP ran 4000 iterations, ~200 ms): ``max_iter`` is the deterministic cap,
     about twice the worst iteration count of feasible solves along the benchmarks' step with the tilt limit
@@ -99,9 +107,10 @@ class QpSettings:
     max_iter: int = Field(default=1000, ge=1)
     warm_start: bool = True
     polish: bool = False
-    check_termination: int = Field(default=5, ge=1)
+    check_termination: int = Field(default=6, ge=1)
     check_dualgap: bool = Field(default=True, description="OSQP 1.x's duality-gap test on top of the residuals")
     adaptive_rho: bool = True
+    scaling: int = Field(default=10, ge=0, le=100, description="OSQP's Ruiz equilibration iterations (0 = none)")
     rho: float = Field(default=0.2, gt=0.0)
     alpha: float = Field(default=1.2, gt=0.0, lt=2.0, description="ADMM over-relaxation")
     time_limit_s: float | Literal["budget"] = Field(
@@ -126,6 +135,7 @@ class QpSettings:
             "check_termination": self.check_termination,
             "check_dualgap": self.check_dualgap,
             "adaptive_rho": self.adaptive_rho,
+            "scaling": self.scaling,
             "rho": self.rho,
             "alpha": self.alpha,
             "verbose": False,
