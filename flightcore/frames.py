@@ -74,11 +74,15 @@ def quat_flu_enu_to_frd_ned(q_flu_to_enu_wxyz: np.ndarray) -> np.ndarray:
 
 def euler_zyx_from_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
     """Roll, pitch, yaw (rad), intrinsic Z-Y-X, of a unit body->world quaternion."""
-    w, x, y, z = (float(c) for c in q_wxyz)
+    return np.array(euler_zyx_floats(*(float(c) for c in q_wxyz)))
+
+
+def euler_zyx_floats(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``euler_zyx_from_wxyz`` on Python floats (per-message telemetry: no array in, none out)."""
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
+    return roll, pitch, yaw
 
 
 def wxyz_from_euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import cProfile
 import math
+import os
 import socket
 import statistics
 import time
@@ -85,6 +86,14 @@ class _Timers:
         if isinstance(owner, type) or hasattr(owner, "__file__"):  # a module: put the original back afterwards
             self._restore.append(lambda: setattr(owner, name, original))
 
+    def wrap_items(self, mapping: dict[Any, Callable[..., Any]], label: str) -> None:
+        """Every function in ``mapping`` (e.g. the telemetry framers by message id) timed under ``label``."""
+        for key, original in list(mapping.items()):
+            holder = type("_Holder", (), {"fn": staticmethod(original)})
+            self.wrap(holder, "fn", label)
+            mapping[key] = holder.fn
+            self._restore.append(lambda key=key, original=original: mapping.__setitem__(key, original))
+
     def restore(self) -> None:
         for undo in self._restore:
             undo()
@@ -95,15 +104,16 @@ _COMPONENTS = [
     ("autopilot tick (FlightStack.update)", 0),
     ("land detector", 1),
     ("commander", 1),
-    ("position loop", 1),
-    ("attitude cascade + mixer", 1),
+    ("position loop + attitude cascade + mixer (one native call)", 1),
+    ("position loop (alone)", 1),
+    ("attitude cascade + mixer (alone)", 1),
     ("physics (Multirotor.step)", 0),
     ("sensors (SensorSuite.update)", 0),
     ("telemetry snapshot (sim._refresh_snapshot)", 0),
     ("MAVLink streams (publish_due)", 0),
     ("stream schedule", 1),
-    ("build messages (telemetry.build)", 1),
-    ("pack + sendto (UdpLink.send)", 1),
+    ("build + pack frames (telemetry framers)", 1),
+    ("sendto (UdpLink.send_frame)", 1),
 ]
 
 
@@ -112,16 +122,18 @@ def _instrument(sim: PlantSim, timers: _Timers) -> None:
     timers.wrap(stack, "update", "autopilot tick (FlightStack.update)")
     timers.wrap(stack.land_detector, "update", "land detector")
     timers.wrap(stack.commander, "update", "commander")
-    timers.wrap(stack.position, "update", "position loop")
-    timers.wrap(stack.attitude, "update", "attitude cascade + mixer")
+    if stack.cascade is not None:
+        timers.wrap(stack.cascade, "update", "position loop + attitude cascade + mixer (one native call)")
+    timers.wrap(stack.position, "update", "position loop (alone)")
+    timers.wrap(stack.attitude, "update", "attitude cascade + mixer (alone)")
     timers.wrap(sim.vehicle, "step", "physics (Multirotor.step)")
     timers.wrap(sim.sensors, "update", "sensors (SensorSuite.update)")
     timers.wrap(sim, "_refresh_snapshot", "telemetry snapshot (sim._refresh_snapshot)")
     timers.wrap(sim.endpoint, "publish_due", "MAVLink streams (publish_due)")
     for link in sim.endpoint.links:
         timers.wrap(link.streams, "due", "stream schedule")
-        timers.wrap(link, "send", "pack + sendto (UdpLink.send)")
-    timers.wrap(mavlink_endpoint.telemetry, "build", "build messages (telemetry.build)")
+        timers.wrap(link, "send_frame", "sendto (UdpLink.send_frame)")
+    timers.wrap_items(mavlink_endpoint.telemetry._FRAMERS, "build + pack frames (telemetry framers)")
 
 
 def _per_call_us(fn: Callable[[], object], n: int) -> tuple[float, float]:
@@ -143,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeat < 1:
         p.error("--repeat must be at least 1")
     blocks = args.seconds * 1e6 / AUTOPILOT_PERIOD_US
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"load average before: {load} (other work on the machine makes every figure below pessimistic)")
 
     runs = []
     for _ in range(args.repeat):
@@ -169,8 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     for label, indent in _COMPONENTS:
         per_block = timers.total_s[label] / blocks * 1e6
         top += per_block if indent == 0 else 0.0
-        print(f"  {'  ' * indent}{label:<48s} {per_block:7.1f}   ({timers.calls[label] / blocks:.2f} calls/block)")
-    print(f"  {'rest: loop, asyncio, timers':<48s} {cpu_t / blocks * 1e6 - top:7.1f}")
+        print(f"  {'  ' * indent}{label:<{62 - 2 * indent}s} {per_block:7.1f}   "
+              f"({timers.calls[label] / blocks:.2f} calls/block)")  # fmt: skip
+    print(f"  {'rest: loop, asyncio, timers':<62s} {cpu_t / blocks * 1e6 - top:7.1f}")
 
     state = sim.vehicle.state
     motor = sim.stack.internals.motor_cmd.copy()
@@ -191,6 +206,17 @@ def main(argv: list[str] | None = None) -> int:
     med, p99 = _per_call_us(autopilot_tick, 3000)
     print(f"autopilot tick (commander, land detector, position + attitude loop, mixer): "
           f"median {med:.1f} us, p99 {p99:.1f} us")  # fmt: skip
+    q_sp, thrust = sim.stack.internals.q_sp_frd_ned.copy(), sim.stack.internals.thrust_sp_norm
+    med, p99 = _per_call_us(lambda: sim.stack.attitude.update(q_sp, thrust, state.q_frd_ned, state.omega_frd_radps,
+                                                              dt_s), 3000)  # fmt: skip
+    print(f"attitude loop alone (attitude P, rate PID, mixer; one native call): median {med:.1f} us, p99 {p99:.1f} us")
+    if sim.stack.cascade is not None:
+        hold = sim.stack.commander.hold_position_ned_m.copy()
+        nan3 = np.full(3, np.nan)
+        med, p99 = _per_call_us(lambda: sim.stack.cascade.update(hold, nan3, 0.0, state.pos_ned_m, state.vel_ned_mps,
+                                                                 state.q_frd_ned, state.omega_frd_radps, dt_s),
+                                3000)  # fmt: skip
+        print(f"position + attitude loop (hold; one native call): median {med:.1f} us, p99 {p99:.1f} us")
     med, p99 = _per_call_us(sensors_block, 3000)
     per_block = sum(getattr(sim.cfg.sensors, name).rate_hz for name in sim.sensors.names) / 100.0
     print(f"sensors, one 10 ms block (~{per_block:.1f} samples): "

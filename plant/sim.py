@@ -25,7 +25,7 @@ from plant.autopilot.flight_stack import FlightStack
 from plant.autopilot.params import ParamTable
 from plant.config import PlantConfig
 from plant.dynamics.airframe import Airframe, load_airframe
-from plant.dynamics.multirotor import Multirotor
+from plant.dynamics.multirotor import Multirotor, VehicleState
 from plant.dynamics.wind import WindModel
 from plant.faults.injector import SKIP, FaultInjector
 from plant.flight_log import PlantLog
@@ -127,6 +127,8 @@ class PlantSim:
         self.wall_overruns = 0
         self._next_yield_wall = 0.0
         self._stop = asyncio.Event()
+        self._state: VehicleState = self.vehicle.state
+        self._state_rev = self.vehicle.revision
         self._refresh_snapshot()
 
     # ---- VehicleServices for the endpoint -------------------------------------------------------------
@@ -204,6 +206,10 @@ class PlantSim:
         next_sync = 0
         motor_cmd = np.zeros(len(self.airframe.rotors))
         frozen = self.opts.lockstep
+        # Fixed for the run: read once, not per block.
+        vehicle, stack, sensors, endpoint, faults = self.vehicle, self.stack, self.sensors, self.endpoint, self.faults
+        end_us = math.inf if self.opts.duration_s is None else self.opts.duration_s * 1e6
+        free_running = math.isinf(self.opts.speed_factor)
         while not self._stop.is_set():
             wall = time.monotonic()
             if wall >= next_hb_wall or self.t_us >= next_hb_sim:
@@ -222,25 +228,26 @@ class PlantSim:
                 self.endpoint.publish_due(int((wall - wall0) * 1e6))
                 await asyncio.sleep(FROZEN_PUBLISH_S)
                 continue
-            if self.opts.duration_s is not None and self.t_us >= self.opts.duration_s * 1e6:
+            if self.t_us >= end_us:
                 break
             # One autopilot tick, then physics up to the next event (autopilot tick or lockstep instant).
             if self.t_us >= next_autopilot:
                 # a stuck attitude loop skips every tick, a slow one all but 1 in k: the motor commands hold
-                if not self.faults.enabled or self.faults.attitude_mode() != SKIP:
-                    motor_cmd = self.stack.update(self.t_us, self.vehicle.state, self.vehicle.on_ground)
-                self._drain_events()
+                if not faults.enabled or faults.attitude_mode() != SKIP:
+                    motor_cmd = stack.update(self.t_us, self._vehicle_state(), vehicle.on_ground)
+                if stack.events:
+                    self._drain_events()
                 next_autopilot += AUTOPILOT_PERIOD_US
             t_next = next_autopilot
             if self._lockstep_engaged:
                 t_next = min(t_next, next_sync)
-            self.vehicle.step(self.faults.motors(motor_cmd), (t_next - self.t_us) * 1e-6)
+            vehicle.step(faults.motors(motor_cmd) if faults.enabled else motor_cmd, (t_next - self.t_us) * 1e-6)
             self.t_us = t_next
-            if self.faults.enabled:
+            if faults.enabled:
                 self._faults_step()
-            self.sensors.update(self.t_us * 1e-6, self.vehicle.state, self.vehicle.specific_force_frd_mps2)
+            sensors.update(self.t_us * 1e-6, self._vehicle_state(), vehicle.specific_force_frd_mps2)
             self._refresh_snapshot()
-            self.endpoint.publish_due(self.t_us)
+            endpoint.publish_due(self.t_us)
             if self.t_us >= next_truth_log:
                 if self.runlog is not None:
                     self.runlog.truth(self.t_us, self.vehicle, self.stack)
@@ -251,8 +258,20 @@ class PlantSim:
             if self.opts.lockstep and self._lockstep_engaged:
                 wall0, sim_at_wall0 = time.monotonic(), self.t_us  # if the peer goes quiet, pace from here
                 await asyncio.sleep(0)  # let the receive path run
+            elif free_running:  # _pace's first case inline: no coroutine per block
+                now = time.monotonic()
+                if now >= self._next_yield_wall:
+                    self._next_yield_wall = now + FREE_RUN_YIELD_S
+                    await asyncio.sleep(0)
             else:
                 await self._pace(wall0, sim_at_wall0)
+
+    def _vehicle_state(self) -> VehicleState:
+        """The vehicle's state, copied once per change (sensors and the next autopilot tick read the same one;
+        neither changes it)."""
+        if self._state_rev != self.vehicle.revision:
+            self._state, self._state_rev = self.vehicle.state, self.vehicle.revision
+        return self._state
 
     def _period_us(self) -> int:
         return max(1000, int(self.params.get("SIM_LKS_PER_US")))
@@ -308,21 +327,24 @@ class PlantSim:
         s.custom_mode = self.stack.commander.custom_mode
         s.landed_state = self.stack.landed_state
         s.system_status = mavlink.MAV_STATE_ACTIVE if s.armed else mavlink.MAV_STATE_STANDBY
-        att = self.sensors.latest("attitude", now_s)
+        # The samples' float lists, in each sensor's key order (plant.sensors.sensors._MEASURES): no arrays on
+        # the way to the wire.
+        latest = self.sensors.latest_values  # (t_sample_s, values): no Sample objects on this path
+        att = latest("attitude", now_s)
         if att is not None:
-            s.q_frd_ned, s.omega_frd_radps = att.values["q_frd_ned"], att.values["omega_frd_radps"]
-            s.att_time_us = round(att.t_sample_s * 1e6)
-        pos = self.sensors.latest("mocap", now_s)
+            s.q_frd_ned, s.omega_frd_radps = att[1]  # q_frd_ned, omega_frd_radps
+            s.att_time_us = round(att[0] * 1e6)
+        pos = latest("mocap", now_s)
         if pos is not None:
-            s.pos_ned_m = pos.values["pos_ned_m"]
-            s.pos_time_us = round(pos.t_sample_s * 1e6)
-        vel = self.sensors.latest("flow", now_s)
+            s.pos_ned_m = pos[1][0]  # pos_ned_m
+            s.pos_time_us = round(pos[0] * 1e6)
+        vel = latest("flow", now_s)
         if vel is not None:
-            s.vel_ned_mps = vel.values["vel_ned_mps"]
-        imu = self.sensors.latest("imu", now_s)
+            s.vel_ned_mps = vel[1][1]  # vel_frd_mps, vel_ned_mps
+        imu = latest("imu", now_s)
         if imu is not None:
-            s.acc_frd_mps2, s.gyro_frd_radps = imu.values["accel_frd_mps2"], imu.values["gyro_frd_radps"]
-            s.imu_time_us = round(imu.t_sample_s * 1e6)
+            s.gyro_frd_radps, s.acc_frd_mps2 = imu[1]  # gyro_frd_radps, accel_frd_mps2
+            s.imu_time_us = round(imu[0] * 1e6)
         s.q_sp_frd_ned = self.stack.internals.q_sp_frd_ned
         s.thrust_sp_norm = self.stack.internals.thrust_sp_norm
 

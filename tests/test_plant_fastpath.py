@@ -205,3 +205,132 @@ def test_sensor_samples_build_their_arrays_once_and_replace_like_a_named_tuple()
     assert values["gyro_frd_radps"].tolist() == [1.0, 1.0, 1.0] and values["accel_frd_mps2"] is not None
     with pytest.raises(ValueError, match="no field"):
         sample._replace(value={})
+
+
+@pytest.mark.parametrize(("seq", "src"), [(0, (1, 1)), (77, (1, 1)), (255, (42, 200))])
+def test_frames_without_message_objects_are_pymavlink_bytes(seq: int, src: tuple[int, int]) -> None:
+    """The per-block path (telemetry.frame: struct packing, no message object) sends what pymavlink would."""
+    snap = _snapshot()
+    as_lists = copy.copy(snap)  # the sim's snapshot holds its sensors' float lists, not arrays
+    for name in ("q_frd_ned", "omega_frd_radps", "pos_ned_m", "vel_ned_mps", "acc_frd_mps2", "gyro_frd_radps"):
+        setattr(as_lists, name, getattr(snap, name).tolist())
+    zeros = telemetry.TelemetrySnapshot(landed_state=0)
+    mav = mavlink.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
+    mav.seq = seq
+    receiver = mavlink.MAVLink(None)
+    for msg_id, s in [(i, snap) for i in STREAMED] + [(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, zeros)]:
+        wire = telemetry.frame(mav, msg_id, s)
+        assert wire == _pymavlink_bytes(telemetry.build(mav, msg_id, s), mav), msg_id
+        if s is snap:
+            assert telemetry.frame(mav, msg_id, as_lists) == wire, msg_id
+        (parsed,) = receiver.parse_buffer(wire)
+        assert (parsed.get_msgId(), parsed.get_seq()) == (msg_id, seq)
+    assert telemetry.frame(mav, mavlink.MAVLINK_MSG_ID_HEARTBEAT, snap) is None  # not a stream: None, as build
+
+
+def test_signed_links_frame_through_pymavlink() -> None:
+    key = bytes(range(32))
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.link_id = key, True, 1
+    mav.signing.timestamp = 1_000
+    assert not telemetry.fast_framing(mav)
+    receiver = mavlink.MAVLink(None)
+    receiver.signing.secret_key, receiver.signing.timestamp = key, 0
+    wire = telemetry.frame(mav, mavlink.MAVLINK_MSG_ID_ATTITUDE, _snapshot())
+    assert wire[2] & mavlink.MAVLINK_IFLAG_SIGNED
+    (parsed,) = receiver.parse_buffer(wire)
+    assert parsed.get_msgId() == mavlink.MAVLINK_MSG_ID_ATTITUDE and parsed._signed
+
+
+def test_streams_go_out_on_the_socket_in_order_with_sequence_numbers() -> None:
+    """The direct socket path of UdpLink: real datagrams to a real receiver, one frame each, seq moving on;
+    nothing after close."""
+    import asyncio
+    import socket
+
+    from plant.link.mavlink_endpoint import UdpLink
+
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(2.0)
+    snap = _snapshot()
+
+    class _Endpoint:
+        sysid, compid = 1, 1
+
+    async def run() -> tuple[list[bytes], int]:
+        link = UdpLink("t", _Endpoint(), ("127.0.0.1", 0), receiver.getsockname(), ONBOARD_RATES_HZ)  # type: ignore[arg-type]
+        await link.open()
+        ids = [mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+               mavlink.MAVLINK_MSG_ID_SYS_STATUS]  # fmt: skip
+        link.publish(ids * 3, snap, frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED}), 0)
+        got = [receiver.recv(512) for _ in range(6)]
+        link.close()
+        link.publish(ids, snap, frozenset(), 0)  # closed: nothing goes out, nothing raises
+        return got, link.stats.tx_messages
+
+    got, sent = asyncio.run(run())
+    parser = mavlink.MAVLink(None)
+    msgs = [parser.parse_buffer(d) for d in got]
+    assert all(len(m) == 1 for m in msgs)
+    assert [m[0].get_msgId() for m in msgs] == [mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_SYS_STATUS] * 3
+    assert [m[0].get_seq() for m in msgs] == list(range(6)) and sent == 6
+    receiver.settimeout(0.2)
+    with pytest.raises(TimeoutError):
+        receiver.recv(512)
+    receiver.close()
+
+
+def test_lazy_samples_do_not_depend_on_when_they_are_read() -> None:
+    """A sample is computed when first read, with the truth, noise and bias of its own time: reading each one at
+    once or all of them at the end (after a bias change) gives the same numbers."""
+    cfg = SensorsConfig.model_validate({"imu": {"dropout_prob": 0.2}, "baro": {"enabled": True}})
+    eager, lazy = SensorSuite(cfg, seed=4), SensorSuite(cfg, seed=4)
+    seen: dict[tuple[str, int], list[list[float]]] = {}
+    for k in range(60):
+        t = 0.01 * k
+        q = wxyz_from_euler_zyx(0.2 * math.sin(3 * t), -0.1, t)
+        state = VehicleState(np.array([t, -t, -1.0 - t]), np.array([1.0, -1.0, -1.0]), q,
+                             np.array([0.3, 0.1, -0.2]), np.zeros(4))  # fmt: skip
+        for suite in (eager, lazy):
+            suite.update(t, state, G_FRD)
+            if k == 30:
+                suite.set_bias("mocap", [0.5, 0.0, 0.0])
+                suite.set_bias("imu", [0.0, 0.1, 0.0], "gyro")
+        for name in eager.names:
+            for sample in eager.since(name, t - 0.0100001, t + 1.0):  # every sample as soon as it is taken
+                seen.setdefault((name, sample.seq), [v.tolist() for v in sample.values.values()])
+    later = {(name, s.seq): [v.tolist() for v in s.values.values()] for name in lazy.names
+             for s in lazy.since(name, -1.0, 2.0)}  # fmt: skip
+    assert later.keys() <= seen.keys() and len(later) > 150
+    assert all(later[key] == seen[key] for key in later)
+    before, after = later[("mocap", 20)][0], later[("mocap", 40)][0]
+    assert abs(before[0] - 0.2) < 0.02 and abs(after[0] - 0.4 - 0.5) < 0.02  # the bias of each sample's time
+
+
+def test_latest_values_are_the_latest_samples_values_also_through_the_fault_filter() -> None:
+    from plant.faults.sensors import FaultySensors
+
+    cfg = SensorsConfig()
+    plain, filtered = SensorSuite(cfg, seed=6), FaultySensors(SensorSuite(cfg, seed=6), cfg, 6)
+    state = VehicleState(np.array([1.0, 2.0, -3.0]), np.array([0.5, 0.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0]),
+                         np.zeros(3), np.zeros(4))  # fmt: skip
+    for k in range(40):
+        t = 0.01 * k
+        plain.update(t, state, G_FRD)
+        filtered.update(t, state, G_FRD)
+        if k == 20:
+            filtered.start_dropout("mocap", t)
+        for name in plain.names:
+            fast = plain.latest_values(name, t)
+            sample = plain.latest(name, t)  # made after its values: the same numbers
+            assert (fast is None) == (sample is None)
+            if fast is not None:
+                assert fast == (sample.t_sample_s, sample.raw)
+                assert [v.tolist() for v in sample.values.values()] == list(fast[1])
+            got, want = filtered.latest_values(name, t), filtered.latest(name, t)
+            assert got == (None if want is None else (want.t_sample_s, want.raw))
+    assert filtered.latest_values("mocap", 0.39)[0] < 0.2  # held from before the dropout
+    assert plain.latest_values("baro", 1.0) is None
+    with pytest.raises(ValueError, match="unknown sensor"):
+        plain.latest_values("gps", 1.0)

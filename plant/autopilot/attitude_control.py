@@ -261,11 +261,16 @@ class AttitudeController:
         """One 100 Hz step of the whole cascade. Non-finite input never reaches the motors: a bad setpoint
         becomes level at the current heading, a bad thrust holds the last good one, a bad measurement gives a
         zero-torque command; each such step is counted in ``nonfinite_count``."""
-        tail = (0.0, 0.0, 0.0, quat.number(thrust_norm), quat.number(dt_s), 1.0 if landed else 0.0, 0.0)
+        self.fill(q_sp_frd_ned, thrust_norm, q_frd_ned, omega_frd_radps, dt_s, landed)
+        return self._step()
+
+    def fill(self, q_sp_frd_ned: np.ndarray, thrust_norm: float, q_frd_ned: np.ndarray, omega_frd_radps: np.ndarray,
+             dt_s: float, landed: bool = False) -> None:  # fmt: skip
+        """``update``'s inputs into the native call's input buffer, nothing else changed."""
+        tail = self.tail(thrust_norm, dt_s, landed)
         if not self._fill(q_sp_frd_ned, q_frd_ned, omega_frd_radps, tail):
             q_sp, q, omega = quat.floats(q_sp_frd_ned, 4), quat.floats(q_frd_ned, 4), quat.floats(omega_frd_radps, 3)
             self._u[:] = [*(q_sp or _NAN4), *(q or _NAN4), *(omega or _NAN4[:3]), *tail]
-        return self._step()
 
     # -- rate loop ---------------------------------------------------------------------------------------
 
@@ -283,6 +288,12 @@ class AttitudeController:
                       quat.number(thrust_norm), quat.number(dt_s), 1.0 if landed else 0.0, 1.0]  # fmt: skip
         return self._step()
 
+    @staticmethod
+    def tail(thrust_norm: float, dt_s: float, landed: bool = False) -> tuple[float, ...]:
+        """The input's entries after q_sp, q and omega in attitude mode: rate setpoint (unused), thrust, dt,
+        landed, mode."""
+        return (0.0, 0.0, 0.0, quat.number(thrust_norm), quat.number(dt_s), 1.0 if landed else 0.0, 0.0)
+
     def _fill(self, q_sp: object, q: object, omega: object, tail: tuple[float, ...]) -> bool:
         """Inputs straight into the native call's buffer when they are plain arrays (the 100 Hz case)."""
         if not (type(q_sp) is np.ndarray and type(q) is np.ndarray and type(omega) is np.ndarray
@@ -296,10 +307,21 @@ class AttitudeController:
 
     def _step(self) -> AttitudeOutput:
         self._fn.eval()
+        return self.finish()
+
+    @property
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(input, state, parameters, mixer parameters, output, next state) arrays of the native call, for a
+        fused caller (plant.autopilot.cascade) that writes ``output`` and ``next state`` itself before ``finish``."""
+        return self._u, self._state, self._p, self.mixer.params_vector, self._out, self._state_next
+
+    def finish(self) -> AttitudeOutput:
+        """After the native call wrote the outputs: the state moved on, the step's result."""
         self._state[:] = self._state_next
         r = self._out.copy()
         n, end = self._n, self._mix_end  # out: rate_sp, torque, mixer outputs (6 .. end), thrust used, 3 flags
-        flags = r[end + 1] + r[end + 2] + r[end + 3]
+        saturated, thrust, f0, f1, f2 = r[end - 1 :].tolist()  # Python floats: numpy scalars are slow to test
+        flags = f0 + f1 + f2
         if flags:
             self.nonfinite_count += round(flags)
-        return AttitudeOutput(r[0:3], r[3:6], r[6 + n : 6 + 2 * n], bool(r[end - 1] > 0.5), float(r[end]), r[6:end])
+        return AttitudeOutput(r[0:3], r[3:6], r[6 + n : 6 + 2 * n], saturated > 0.5, thrust, r[6:end])

@@ -18,6 +18,7 @@ from flightcore import px4
 from flightcore.frames import wxyz_from_euler_zyx
 from plant.autopilot import quat
 from plant.autopilot.attitude_control import AttitudeController
+from plant.autopilot.cascade import PositionAttitudeCascade
 from plant.autopilot.commander import Commander, PreflightStatus, VehicleSnapshot
 from plant.autopilot.land_detector import LandDetector
 from plant.autopilot.params import ParamTable
@@ -31,6 +32,7 @@ from plant.dynamics.airframe import Airframe
 from plant.dynamics.multirotor import VehicleState
 
 FORCE_DISARM_MAGIC = 21196.0
+_PositionInputs = tuple[np.ndarray, np.ndarray, float, float | None]  # pos_sp, vel_sp, yaw_sp, climb limit
 ATTITUDE_DT_S = 0.01
 
 
@@ -70,6 +72,8 @@ class FlightStack:
         self.land_detector = LandDetector(params)
         self.attitude = AttitudeController(params.as_mapping(), airframe)
         self.position = PositionController(params.as_mapping())
+        # position loop + attitude cascade in one native call; None runs them one after the other (same numbers)
+        self.cascade: PositionAttitudeCascade | None = PositionAttitudeCascade(self.position, self.attitude)
         params.on_change(self._params_changed)
         self.pending: list[OffboardSetpoint] = []
         self.setpoint = OffboardSetpoint()
@@ -186,11 +190,21 @@ class FlightStack:
             internals.thrust_sp_norm = self.setpoint.thrust_norm
         else:
             landed = self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-            q_sp, thrust = self._attitude_setpoint(source, truth, yaw_now, landed)
-            if landed and source in ("hold", "land"):
-                q_sp, thrust = wxyz_from_euler_zyx(0.0, 0.0, yaw_now), 0.0  # spin at idle on the ground
-            out = self.attitude.update(q_sp, thrust, truth.q_frd_ned, truth.omega_frd_radps, ATTITUDE_DT_S,
-                                       landed=landed)  # fmt: skip
+            idle_on_ground = landed and source in ("hold", "land")
+            inputs = self._position_inputs(source, yaw_now)
+            if inputs is not None and self.cascade is not None and not idle_on_ground:
+                # the position loop's setpoint straight into the attitude cascade: one native call for both
+                pos_out, out = self.cascade.update(
+                    inputs[0], inputs[1], inputs[2], truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned,
+                    truth.omega_frd_radps, ATTITUDE_DT_S, landed, inputs[3],
+                )  # fmt: skip
+                q_sp, thrust = pos_out.q_sp_frd_ned, pos_out.thrust_norm
+            else:
+                q_sp, thrust = self._attitude_setpoint(source, truth, yaw_now, landed)
+                if idle_on_ground:
+                    q_sp, thrust = wxyz_from_euler_zyx(0.0, 0.0, yaw_now), 0.0  # spin at idle on the ground
+                out = self.attitude.update(q_sp, thrust, truth.q_frd_ned, truth.omega_frd_radps, ATTITUDE_DT_S,
+                                           landed=landed)  # fmt: skip
             internals.q_sp_frd_ned = q_sp
             internals.thrust_sp_norm = thrust
         internals.rate_sp_frd_radps = out.rate_sp_frd_radps
@@ -202,16 +216,24 @@ class FlightStack:
     def _attitude_setpoint(
         self, source: str, truth: VehicleState, yaw_now: float, landed: bool
     ) -> tuple[np.ndarray, float]:
-        pos, vel = truth.pos_ned_m, truth.vel_ned_mps
+        inputs = self._position_inputs(source, yaw_now)
+        if inputs is None:
+            return self._direct_setpoint(source, yaw_now)
+        pos_sp, vel_sp, yaw, vel_max_up = inputs
+        out = self.position.update(pos_sp, vel_sp, yaw, truth.pos_ned_m, truth.vel_ned_mps, ATTITUDE_DT_S, landed,
+                                   vel_max_up)  # fmt: skip
+        return out.q_sp_frd_ned, out.thrust_norm
+
+    def _position_inputs(self, source: str, yaw_now: float) -> _PositionInputs | None:
+        """(pos_sp, vel_sp, yaw_sp, climb limit) for the position loop, None when ``source`` flies without it."""
         if source == "offboard":
             sp = self.setpoint
-            if sp.kind == "attitude":
-                return sp.q_frd_ned, sp.thrust_norm
-            if sp.kind == "position":
-                yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else yaw_now
-                out = self.position.update(sp.pos_ned_m, sp.vel_ned_mps, yaw, pos, vel, ATTITUDE_DT_S, landed)
-                return out.q_sp_frd_ned, out.thrust_norm
-            return wxyz_from_euler_zyx(0.0, 0.0, yaw_now), float(self.params.get("MPC_THR_HOVER"))
+            if sp.kind != "position":
+                return None
+            yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else yaw_now
+            return sp.pos_ned_m, sp.vel_ned_mps, yaw, None
+        if source not in ("hold", "land", "takeoff"):
+            return None
         yaw_hold = float(getattr(self.commander, "hold_yaw_rad", yaw_now))
         values = self.params.as_mapping()
         vel_max_up = None
@@ -219,9 +241,15 @@ class FlightStack:
             pos_sp, vel_sp = hold_setpoint(self.commander.hold_position_ned_m)
         elif source == "land":
             pos_sp, vel_sp = land_setpoint(self.commander.hold_position_ned_m, values)
-        elif source == "takeoff":
-            pos_sp, vel_sp, vel_max_up = takeoff_setpoint(self.commander.takeoff_target_ned_m, values)
         else:
-            return wxyz_from_euler_zyx(0.0, 0.0, yaw_now), 0.0
-        out = self.position.update(pos_sp, vel_sp, yaw_hold, pos, vel, ATTITUDE_DT_S, landed, vel_max_up)
-        return out.q_sp_frd_ned, out.thrust_norm
+            pos_sp, vel_sp, vel_max_up = takeoff_setpoint(self.commander.takeoff_target_ned_m, values)
+        return pos_sp, vel_sp, yaw_hold, vel_max_up
+
+    def _direct_setpoint(self, source: str, yaw_now: float) -> tuple[np.ndarray, float]:
+        """The attitude setpoint of a source that does not use the position loop."""
+        if source == "offboard":
+            sp = self.setpoint
+            if sp.kind == "attitude":
+                return sp.q_frd_ned, sp.thrust_norm
+            return wxyz_from_euler_zyx(0.0, 0.0, yaw_now), float(self.params.get("MPC_THR_HOVER"))
+        return wxyz_from_euler_zyx(0.0, 0.0, yaw_now), 0.0

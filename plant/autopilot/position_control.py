@@ -314,9 +314,15 @@ class PositionController:
         in ``vel_sp_ned_mps`` = no feed-forward, NaN yaw = keep the last yaw setpoint. ``vel_max_up_mps``
         overrides MPC_Z_VEL_MAX_UP for this call (takeoff climbs at MPC_TKO_SPEED). ``landed`` freezes the
         integrators. A non-finite measurement gives level at hover thrust and is counted."""
-        up_max = self._up_max_default if vel_max_up_mps is None else float(vel_max_up_mps)
-        yaw_in = math.nan if yaw_sp_rad is None else quat.number(yaw_sp_rad)
-        tail = (yaw_in, self._yaw_sp, quat.number(dt_s), 1.0 if landed else 0.0, up_max)
+        self.fill(pos_sp_ned_m, vel_sp_ned_mps, yaw_sp_rad, pos_ned_m, vel_ned_mps, dt_s, landed, vel_max_up_mps)
+        self._fn.eval()
+        return self.finish()
+
+    def fill(self, pos_sp_ned_m: np.ndarray, vel_sp_ned_mps: np.ndarray, yaw_sp_rad: float, pos_ned_m: np.ndarray,
+             vel_ned_mps: np.ndarray, dt_s: float, landed: bool = False,
+             vel_max_up_mps: float | None = None) -> None:  # fmt: skip
+        """``update``'s inputs into the native call's input buffer (``inputs``), nothing else changed."""
+        tail = self.tail(yaw_sp_rad, dt_s, landed, vel_max_up_mps)
         u = self._u
         vectors = (pos_sp_ned_m, vel_sp_ned_mps, pos_ned_m, vel_ned_mps)
         if _plain3(pos_sp_ned_m) and _plain3(vel_sp_ned_mps) and _plain3(pos_ned_m) and _plain3(vel_ned_mps):
@@ -324,15 +330,31 @@ class PositionController:
         else:  # anything array-like with 3 numbers; the error names the field otherwise
             names = ("pos_sp_ned_m", "vel_sp_ned_mps", "pos_ned_m", "vel_ned_mps")
             u[:] = [c for v, name in zip(vectors, names, strict=True) for c in _floats3(v, name)] + list(tail)
-        self._fn.eval()
+
+    def tail(self, yaw_sp_rad: float, dt_s: float, landed: bool = False,
+             vel_max_up_mps: float | None = None) -> tuple[float, float, float, float, float]:  # fmt: skip
+        """The input's last five entries (yaw setpoint in and held, dt, landed, climb limit), after the vectors."""
+        up_max = self._up_max_default if vel_max_up_mps is None else float(vel_max_up_mps)
+        yaw_in = math.nan if yaw_sp_rad is None else quat.number(yaw_sp_rad)
+        return (yaw_in, self._yaw_sp, quat.number(dt_s), 1.0 if landed else 0.0, up_max)
+
+    def finish(self) -> PositionOutput:
+        """After the native call wrote ``outputs``: checks, counters and the state moved on (``update``'s end)."""
         out = self._out
-        if out[7] > 0.5:
+        thrust, yaw_sp, bad_measurement, infinite_sp = out[4:8].tolist()
+        if infinite_sp > 0.5:
             raise ValueError("pos_sp_ned_m / vel_sp_ned_mps: infinite components (use NaN for 'not set')")
-        if out[6] > 0.5:
+        if bad_measurement > 0.5:
             self.nonfinite_count += 1
-        self._yaw_sp = float(out[5])
+        self._yaw_sp = yaw_sp
         self._state[:] = self._state_next
-        return PositionOutput(out[0:4].copy(), float(out[4]))
+        return PositionOutput(out[0:4].copy(), thrust)
+
+    @property
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(input, state, parameters, output, next state) arrays of the native call, for a fused caller
+        (plant.autopilot.cascade) that writes ``output`` and ``next state`` itself before ``finish``."""
+        return self._u, self._state, self._p, self._out, self._state_next
 
 
 def hold_setpoint(hold_pos_ned_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -299,6 +299,7 @@ class Multirotor:
         self._time_ns = 0  # integer: a long run's clock never drifts off the autopilot's microseconds
         self._last_touchdown_mps = 0.0
         self._max_touchdown_mps = 0.0
+        self.revision = 0  # moves on whenever the state changes (step, set_state): a reader's cached copy is stale
         pos = _vec(pos_ned_m, 3, "pos_ned_m")
         self.set_state(
             VehicleState(
@@ -335,6 +336,7 @@ class Multirotor:
         self._x[6:10] = q / norm
         self._x[10:13] = _vec(state.omega_frd_radps, 3, "omega_frd_radps")
         self._x[13:] = rotors
+        self.revision += 1
         self._refresh_outputs()
 
     @property
@@ -388,7 +390,7 @@ class Multirotor:
         u = np.asarray(motor_cmd, dtype=float)
         if u.shape != (self._n,):
             raise ValueError(f"motor_cmd: expected {self._n} values, got shape {u.shape}")
-        if not math.isfinite(u.sum()):  # one reduction: NaN or inf anywhere makes the sum non-finite
+        if not math.isfinite(sum(u.tolist())):  # NaN or inf anywhere makes the sum non-finite (floats: no ufunc)
             raise ValueError(f"motor_cmd: must be finite, got {u.tolist()}")
         if not (duration_s >= 0.0 and math.isfinite(duration_s)):
             raise ValueError(f"duration_s: must be finite and >= 0, got {duration_s}")
@@ -408,6 +410,7 @@ class Multirotor:
             finally:
                 self._params[_DT_INDEX] = self._dt
         self._time_ns += round(duration_s * 1e9)
+        self.revision += 1
 
     def prepare(self) -> None:
         """Build (and compile, the first time on a machine) the step functions now, not mid-flight."""
@@ -424,7 +427,7 @@ class Multirotor:
             self._eval_block()
         else:
             self._evaluator(n_substeps)()
-        if not math.isfinite(self._x_out.sum()):
+        if not math.isfinite(sum(self._x_out.tolist())):
             raise FloatingPointError(f"physics diverged at t = {t_s:.3f} s (state {self._x_out})")
         self._x[:] = self._x_out
         touchdown = self._aux[-1]

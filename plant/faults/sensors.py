@@ -1,7 +1,8 @@
 """Sensor faults as a filter on the sensor suite's outputs (what ``PlantSim._refresh_snapshot`` reads).
 
-* dropout: no new sample, ``latest`` keeps returning the last one from before the fault; the endpoint stops
-  the messages built from that sensor and clears its SYS_STATUS health bits (``DROPOUT_MESSAGES``,
+* dropout: no new sample, ``latest`` keeps returning the last one from before the fault (flow: that sample
+  with NaN velocity, "unknown", since its messages go on with mocap's position); the endpoint stops the
+  messages built from that sensor and clears its SYS_STATUS health bits (``DROPOUT_MESSAGES``,
   ``HEALTH_BITS``).
 * bias step: added to the sensor's configured bias through ``SensorSuite.set_bias`` (its own frame and unit,
   so it affects the samples taken during the fault, latency included), restored at the end.
@@ -23,7 +24,7 @@ from flightcore.frames import rotation_to_wxyz, wxyz_to_rotation
 from plant.sensors.sensors import Sample, SensorsConfig, SensorSuite
 
 # What stops when a sensor drops out (the plant has no estimator: its messages carry the sensor's samples).
-# flow: velocity rides in LOCAL_POSITION_NED with mocap's position, so it freezes there instead of stopping.
+# flow: velocity rides in LOCAL_POSITION_NED with mocap's position, so it is NaN (unknown) there instead.
 DROPOUT_MESSAGES: dict[str, frozenset[int]] = {
     "mocap": frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                         mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_ALTITUDE}),
@@ -71,7 +72,12 @@ class FaultySensors:
     def start_dropout(self, sensor: str, t_s: float) -> None:
         self._require(sensor)
         if sensor not in self._held:
-            self._held[sensor] = self.suite.latest(sensor, t_s)
+            sample = self.suite.latest(sensor, t_s)
+            if sensor == "flow" and sample is not None:
+                # Velocity unknown, not frozen: NaN in the float fields (LOCAL_POSITION_NED), the integer ones
+                # get their documented "unknown" (plant/link/telemetry.py, docs/faults.md).
+                sample = sample._replace(values={k: np.full(np.shape(v), np.nan) for k, v in sample.values.items()})
+            self._held[sensor] = sample
 
     def end_dropout(self, sensor: str) -> None:
         self._held.pop(sensor, None)
@@ -115,6 +121,11 @@ class FaultySensors:
         out = self._with_outliers(name, sample)
         self._outlier_cache[name] = (sample.seq, out)
         return out
+
+    def latest_values(self, name: str, t_now_s: float) -> tuple[float, tuple[list[float], ...]] | None:
+        """``SensorSuite.latest_values`` through the filter (never the suite's own: it would skip the faults)."""
+        sample = self.latest(name, t_now_s)
+        return None if sample is None else (sample.t_sample_s, sample.raw)
 
     def _with_outliers(self, name: str, sample: Sample) -> Sample:
         values = dict(sample.values)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import socket
 import struct
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -123,6 +124,8 @@ class UdpLink:
         self.transport: asyncio.DatagramTransport | None = None
         self.stats = LinkStats()
         self.shim: Any = None  # plant.faults.link.LinkShim when link faults are configured
+        self._sock: socket.socket | None = None  # the transport's own socket (open), for the direct send path
+        self._sock_transport: asyncio.DatagramTransport | None = None
         if signing_key is not None:
             signing.enable_signing(self.mav, signing_key, link_id=link_id, on_reject=self._signature_rejected)
 
@@ -137,11 +140,34 @@ class UdpLink:
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         self.transport, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), local_addr=self.bind)
+        wrapped = self.transport.get_extra_info("socket")
+        if wrapped is not None:  # a second handle on the transport's socket (same socket, own Python object)
+            self._sock = socket.fromfd(wrapped.fileno(), wrapped.family, wrapped.type)
+            self._sock.setblocking(False)
+            self._sock_transport = self.transport
 
     def close(self) -> None:
         if self.transport is not None:
             self.transport.close()
             self.transport = None
+        if self._sock is not None:
+            self._sock.close()
+        self._sock = self._sock_transport = None
+
+    def _sendto(self, data: bytes, addr: tuple[str, int]) -> None:
+        """``transport.sendto`` without its per-call overhead: straight to the (non-blocking) socket while the
+        transport has nothing queued; a full socket buffer falls back to the transport, which queues."""
+        transport = self.transport
+        if self._sock is not None and transport is self._sock_transport and not transport.get_write_buffer_size():
+            try:
+                self._sock.sendto(data, addr)
+                return
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError as exc:  # e.g. ICMP port unreachable from an earlier datagram: as the transport does
+                log.debug("udp %s: %s", self.name, exc)
+                return
+        transport.sendto(data, addr)
 
     def send(self, msg: mavlink.MAVLink_message, *, fault_exempt: bool = False) -> None:
         """Frame and send ``msg``; link faults (plant.faults) act on it unless ``fault_exempt``."""
@@ -149,16 +175,49 @@ class UdpLink:
             return
         try:
             frame = msg.pack(self.mav)
-            self.mav.seq = (self.mav.seq + 1) % 256  # pack() stamps the sequence; moving it on is the sender's job
-            self.stats.tx_messages += 1
-            shim = self.shim
+        except (ValueError, TypeError, struct.error) as exc:  # a bad field must not stop the vehicle
+            log.warning("%s: could not send %s: %s", self.name, msg.get_type(), exc)
+            return
+        self.send_frame(frame, fault_exempt=fault_exempt, what=msg.get_type())
+
+    def send_frame(self, frame: bytes, *, fault_exempt: bool = False, what: str | int = "a frame") -> None:
+        """Send a frame packed with this link's ``mav`` at its current sequence number (which this moves on)."""
+        if self.transport is None:
+            return
+        self.mav.seq = (self.mav.seq + 1) % 256  # packing stamps the sequence; moving it on is the sender's job
+        self.stats.tx_messages += 1
+        shim = self.shim
+        try:
             if shim is None or fault_exempt or not shim.dirs["out"].faults:
-                self.transport.sendto(frame, self.remote)
+                self._sendto(frame, self.remote)
             else:
                 for data, addr in shim.outbound(frame, self.remote, self.endpoint.vehicle.now_us()):
-                    self.transport.sendto(data, addr)
-        except (OSError, ValueError, TypeError, struct.error) as exc:  # a bad field must not stop the vehicle
-            log.warning("%s: could not send %s: %s", self.name, msg.get_type(), exc)
+                    self._sendto(data, addr)
+        except OSError as exc:
+            log.warning("%s: could not send %s: %s", self.name, what, exc)
+
+    def publish(self, msg_ids: list[int], snap: telemetry.TelemetrySnapshot, suppressed: frozenset[int],
+                unhealthy: int) -> None:  # fmt: skip
+        """The streamed messages ``msg_ids`` built from ``snap`` and sent, in order; ``suppressed`` ones are
+        skipped (a sensor dropout), ``unhealthy`` health bits cleared in SYS_STATUS."""
+        mav = self.mav
+        framers = telemetry.framers() if telemetry.fast_framing(mav) else {}
+        for msg_id in msg_ids:
+            if suppressed and msg_id in suppressed:  # a sensor dropout: its messages stop
+                continue
+            if unhealthy and msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+                msg = telemetry.build(mav, msg_id, snap)
+                msg.onboard_control_sensors_health &= ~unhealthy
+                self.send(msg)
+                continue
+            try:
+                framer = framers.get(msg_id)
+                frame = framer(mav, snap) if framer is not None else telemetry.frame(mav, msg_id, snap)
+            except (ValueError, TypeError, struct.error) as exc:  # a bad field must not stop the vehicle
+                log.warning("%s: could not send message %d: %s", self.name, msg_id, exc)
+                continue
+            if frame is not None:
+                self.send_frame(frame, what=msg_id)
 
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         self.stats.rx_datagrams += 1
@@ -179,7 +238,7 @@ class UdpLink:
                 self.receive(data, addr)
             elif self.transport is not None:
                 try:
-                    self.transport.sendto(data, addr)
+                    self._sendto(data, addr)
                 except OSError as exc:
                     log.debug("%s: could not send a held datagram: %s", self.name, exc)
 
@@ -283,14 +342,9 @@ class MavlinkEndpoint:
         for link in self.links:
             if link.shim is not None:
                 link.release_due(now_us)
-            for msg_id in link.streams.due(now_us):
-                if suppressed and msg_id in suppressed:  # a sensor dropout: its messages stop
-                    continue
-                msg = telemetry.build(link.mav, msg_id, snap)
-                if msg is not None:
-                    if unhealthy and msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-                        msg.onboard_control_sensors_health &= ~unhealthy
-                    link.send(msg)
+            due = link.streams.due(now_us)
+            if due:
+                link.publish(due, snap, suppressed, unhealthy)
         self._drain_param_list()
 
     def send_tick_marker(self, now_us: int) -> None:

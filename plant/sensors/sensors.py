@@ -18,16 +18,18 @@ its noise, one for its dropout decisions, each drawn in blocks (a seed gives the
 length), and it draws the same numbers whether or not a sample is dropped, so a run is reproducible and changing
 one sensor's dropout leaves every other draw alone.
 
-The per-sample path works on Python floats (a 3-vector numpy operation costs about as much as the whole
-sample); a sample's values become arrays only when they are read (most samples are never read: the plant's
-telemetry reads the newest one per 10 ms block).
+Samples are lazy: taking one draws its dropout decision and reserves its noise numbers, and keeps what its
+values need (the truth on both sides of it, its weight, its noise, the bias of the time); the values are
+computed on first read, as Python floats (a 3-vector numpy operation costs about as much as the whole sample),
+and become arrays only if asked for (``Sample.values``). Most samples are never read: the plant's telemetry
+reads the newest one per 10 ms block (``latest_values``). The numbers are those of an eager computation.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -156,29 +158,46 @@ class Sample:
     """One measurement: when it was taken, when it is available, its values (name -> array) and its slot.
 
     Built like the NamedTuple it replaces, ``Sample(t_sample_s, t_available_s, values, seq)`` (with
-    ``_replace`` and unpacking); the suite passes its values as floats instead (``keys`` given, ``values`` one
-    float list per key), and they become arrays on first read.
+    ``_replace`` and unpacking). The suite makes its samples lazy instead: ``keys`` and ``lazy`` (the measure
+    function and everything it reads: the truth on both sides, the interpolation weight, the sample's own noise
+    numbers and the bias at the time), so a sample is computed only when read (``raw``: one float list per key;
+    ``values``: arrays), with the numbers it would have had if computed at once. Most samples are never read.
     """
 
-    __slots__ = ("_keys", "_raw", "_values", "seq", "t_available_s", "t_sample_s")
+    __slots__ = ("_keys", "_lazy", "_raw", "_values", "seq", "t_available_s", "t_sample_s")
     _fields = ("t_sample_s", "t_available_s", "values", "seq")
 
     def __init__(self, t_sample_s: float, t_available_s: float, values: Any, seq: int,
-                 keys: tuple[str, ...] | None = None) -> None:  # fmt: skip
+                 keys: tuple[str, ...] | None = None, lazy: tuple[Any, ...] | None = None) -> None:  # fmt: skip
         self.t_sample_s = t_sample_s
         self.t_available_s = t_available_s
         self.seq = seq  # index of the sample slot (dropped samples leave gaps)
-        if keys is None:
-            self._keys, self._raw, self._values = (), (), values
+        self._lazy = lazy
+        self._keys = keys or ()
+        if keys is not None and (lazy is not None or not isinstance(values, Mapping)):
+            self._raw, self._values = values, None  # float lists per key (None while lazy)
         else:
-            self._keys, self._raw, self._values = keys, values, None
+            self._raw, self._values = None, values  # a mapping name -> array
+
+    @property
+    def raw(self) -> tuple[list[float], ...]:
+        """The values as float lists, one per key in the sensor's order (computed on first access)."""
+        lazy = self._lazy
+        if lazy is not None:
+            self._raw = lazy[0](*lazy[1:])
+            self._lazy = None
+        elif self._raw is None:
+            values = self._values
+            self._raw = tuple(np.asarray(values[k], dtype=float).reshape(-1).tolist()
+                              for k in (self._keys or tuple(values)))  # fmt: skip
+        return self._raw
 
     @property
     def values(self) -> dict[str, np.ndarray]:
         """The values as arrays, built on first access (the same arrays afterwards)."""
         v = self._values
         if v is None:
-            v = self._values = {k: np.array(x) for k, x in zip(self._keys, self._raw, strict=True)}
+            v = self._values = {k: np.array(x) for k, x in zip(self._keys, self.raw, strict=True)}
         return v
 
     def _replace(self, **changes: Any) -> Sample:
@@ -187,7 +206,8 @@ class Sample:
         if unknown:
             raise ValueError(f"Sample has no field(s) {sorted(unknown)}")
         fields.update(changes)
-        return Sample(fields["t_sample_s"], fields["t_available_s"], fields["values"], fields["seq"])
+        return Sample(fields["t_sample_s"], fields["t_available_s"], fields["values"], fields["seq"],
+                      self._keys or None)  # fmt: skip
 
     def __iter__(self) -> Iterator[Any]:
         return iter((self.t_sample_s, self.t_available_s, self.values, self.seq))
@@ -323,9 +343,10 @@ def _rot_matrix(q: np.ndarray) -> np.ndarray:
     return np.array(_rows(list(map(float, q))))
 
 
-# (sensor, truth at the previous update, truth now, fraction back towards the previous) -> values as floats,
-# one list per key of the sensor's ``keys`` (_MEASURES)
-Measure = Callable[["_Sensor", _Truth, _Truth, float], tuple[list[float], ...]]
+# (truth at the previous update, truth now, fraction back towards the previous, the noise numbers, the index of
+# this sample's first one, noise std per channel, bias per channel) -> values as floats, one list per key of the
+# sensor's ``keys`` (_MEASURES). A measure reads its normals from index i on, 3 per noise channel, in a fixed order.
+Measure = Callable[..., tuple[list[float], ...]]
 
 
 @dataclass
@@ -339,71 +360,93 @@ class _Sensor:
     measure: Measure
     keys: tuple[str, ...]  # names of the values ``measure`` returns, in order
     noise_std: dict[str, tuple[float, float, float]]  # per channel, already multiplied by noise_scale
-    bias: dict[str, tuple[float, float, float]]  # per channel
-    buffer: deque[Sample] = field(default_factory=deque)
+    bias: dict[str, tuple[float, float, float]]  # per channel; replaced, never changed in place (lazy samples)
+    n_normals: int  # normals one sample takes (3 per noise channel)
+    # Samples taken, oldest first, each a list [t_available_s, Sample or None, t_sample_s, seq, truth before,
+    # truth after, weight, normals, index of its first normal, bias, values or None]: values are computed when
+    # first read (``values_of``), the Sample object when first asked for (``sample``); most samples are neither.
+    buffer: deque[list[Any]] = field(default_factory=deque)
     t0_s: float | None = None
     k: int = 0
     taken: int = 0
     dropped: int = 0
-    # Random numbers come in blocks (one Generator call per _DRAW_BLOCK samples, not per sample); a noise draw
-    # takes exactly 3 normals, so the sequence does not depend on the block length.
+    # Random numbers come in blocks (one Generator call per _DRAW_BLOCK samples, not per sample), consumed in
+    # order and never skipped, so the sequence does not depend on the block length. A block list is never
+    # changed once drawn (lazy samples keep it): the unused tail is carried into the next one instead.
     _normals: list[float] = field(default_factory=list)
     _uniforms: list[float] = field(default_factory=list)
     _ni: int = 0
     _ui: int = 0
 
-    def noise(self, channel: str) -> tuple[float, float, float]:
-        i = self._ni
-        if i >= len(self._normals):
-            self._normals, i = self.rng.standard_normal(3 * _DRAW_BLOCK).tolist(), 0
-        self._ni = i + 3
-        n, std = self._normals, self.noise_std[channel]
-        return n[i] * std[0], n[i + 1] * std[1], n[i + 2] * std[2]
+    def sample(self, entry: list[Any]) -> Sample:
+        """The Sample of a buffer entry (made once; the same object afterwards)."""
+        out = entry[1]
+        if out is None:
+            t_available, _, t_sample, seq, prev, now, w, normals, i, bias, raw = entry
+            lazy = None if raw is not None else (self.measure, prev, now, w, normals, i, self.noise_std, bias)
+            out = entry[1] = Sample(t_sample, t_available, raw, seq, self.keys, lazy)
+        return out
 
-    def uniform(self) -> float:
-        if self._ui >= len(self._uniforms):
-            self._uniforms, self._ui = self.rng_dropout.random(_DRAW_BLOCK).tolist(), 0
-        self._ui += 1
-        return self._uniforms[self._ui - 1]
+    def values_of(self, entry: list[Any]) -> tuple[list[float], ...]:
+        """A buffer entry's values as float lists (computed once, shared with its Sample)."""
+        if entry[1] is not None:
+            return entry[1].raw
+        raw = entry[10]
+        if raw is None:
+            raw = entry[10] = self.measure(*entry[4:9], self.noise_std, entry[9])
+        return raw
+
+    def more_normals(self, normals: list[float], i: int) -> tuple[list[float], int]:
+        """A list with at least one sample's normals from index 0: the unused tail of ``normals`` (from ``i``)
+        followed by fresh blocks, so the sequence goes on exactly where it was."""
+        while i + self.n_normals > len(normals):
+            normals, i = normals[i:] + self.rng.standard_normal(3 * _DRAW_BLOCK).tolist(), 0
+        return normals, i
 
 
-def _measure_mocap(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
-    p, b, n = _lerp3(now.pos_ned_m, prev.pos_ned_m, w), s.bias["main"], s.noise("main")
-    return ([p[0] + b[0] + n[0], p[1] + b[1] + n[1], p[2] + b[2] + n[2]],)
+def _measure_mocap(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
+                   bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+    p, b, (s0, s1, s2) = _lerp3(now.pos_ned_m, prev.pos_ned_m, w), bias["main"], std["main"]
+    return ([p[0] + b[0] + n[i] * s0, p[1] + b[1] + n[i + 1] * s1, p[2] + b[2] + n[i + 2] * s2],)
 
 
-def _measure_flow(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
+def _measure_flow(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
+                  bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _rows(_nlerp(now.q_frd_ned, prev.q_frd_ned, w))
-    (v0, v1, v2), b, n = _lerp3(now.vel_ned_mps, prev.vel_ned_mps, w), s.bias["main"], s.noise("main")
-    f0 = r00 * v0 + r10 * v1 + r20 * v2 + b[0] + n[0]
-    f1 = r01 * v0 + r11 * v1 + r21 * v2 + b[1] + n[1]
-    f2 = r02 * v0 + r12 * v1 + r22 * v2 + b[2] + n[2]
+    (v0, v1, v2), b, (s0, s1, s2) = _lerp3(now.vel_ned_mps, prev.vel_ned_mps, w), bias["main"], std["main"]
+    f0 = r00 * v0 + r10 * v1 + r20 * v2 + b[0] + n[i] * s0
+    f1 = r01 * v0 + r11 * v1 + r21 * v2 + b[1] + n[i + 1] * s1
+    f2 = r02 * v0 + r12 * v1 + r22 * v2 + b[2] + n[i + 2] * s2
     ned = [r00 * f0 + r01 * f1 + r02 * f2, r10 * f0 + r11 * f1 + r12 * f2, r20 * f0 + r21 * f1 + r22 * f2]
     return [f0, f1, f2], ned
 
 
-def _measure_imu(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
-    g, bg, ng = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), s.bias["gyro"], s.noise("gyro")
-    f, ba, na = _lerp3(now.specific_force_frd_mps2, prev.specific_force_frd_mps2, w), s.bias["accel"], s.noise("accel")
+def _measure_imu(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
+                 bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+    g, bg, sg = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), bias["gyro"], std["gyro"]
+    f, ba, sa = _lerp3(now.specific_force_frd_mps2, prev.specific_force_frd_mps2, w), bias["accel"], std["accel"]
     return (
-        [g[0] + bg[0] + ng[0], g[1] + bg[1] + ng[1], g[2] + bg[2] + ng[2]],
-        [f[0] + ba[0] + na[0], f[1] + ba[1] + na[1], f[2] + ba[2] + na[2]],
+        [g[0] + bg[0] + n[i] * sg[0], g[1] + bg[1] + n[i + 1] * sg[1], g[2] + bg[2] + n[i + 2] * sg[2]],
+        [f[0] + ba[0] + n[i + 3] * sa[0], f[1] + ba[1] + n[i + 4] * sa[1], f[2] + ba[2] + n[i + 5] * sa[2]],
     )
 
 
-def _measure_attitude(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
-    b, n = s.bias["main"], s.noise("main")
-    q_err = _qrotvec([b[0] + n[0], b[1] + n[1], b[2] + n[2]])  # small rotation in the body frame
+def _measure_attitude(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
+                      bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+    b, (s0, s1, s2) = bias["main"], std["main"]
+    q_err = _qrotvec([b[0] + n[i] * s0, b[1] + n[i + 1] * s1, b[2] + n[i + 2] * s2])  # small body rotation
     q = _qmul(_nlerp(now.q_frd_ned, prev.q_frd_ned, w), q_err)
     norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if q[0] < 0.0:
         norm = -norm
-    r, nr = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), s.noise("rate")
-    return [q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm], [r[0] + nr[0], r[1] + nr[1], r[2] + nr[2]]
+    r, (t0, t1, t2) = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), std["rate"]
+    return ([q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm],
+            [r[0] + n[i + 3] * t0, r[1] + n[i + 4] * t1, r[2] + n[i + 5] * t2])  # fmt: skip
 
 
-def _measure_baro(s: _Sensor, prev: _Truth, now: _Truth, w: float) -> tuple[list[float], ...]:
-    alt = -_lerp3(now.pos_ned_m, prev.pos_ned_m, w)[2] + s.bias["main"][0] + s.noise("main")[0]
+def _measure_baro(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
+                  bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+    alt = -_lerp3(now.pos_ned_m, prev.pos_ned_m, w)[2] + bias["main"][0] + n[i] * std["main"][0]
     return ([alt],)
 
 
@@ -456,6 +499,7 @@ class SensorSuite:
                 keys=keys,
                 noise_std={c: tuple(k * x for x in _vec3(v, non_negative=True)) for c, v in stds.items()},
                 bias={c: _vec3(v, non_negative=False) for c, v in biases.items()},
+                n_normals=3 * len(stds),
             )
         self._t_last_s: float | None = None
         self._truth_last: _Truth | None = None
@@ -481,30 +525,41 @@ class SensorSuite:
         for s in self._sensors.values():
             if s.t0_s is None:
                 s.t0_s = t_s
-            t0, rate = s.t0_s, s.rate_hz
-            t_k = t0 + s.k / rate
+            t0, rate, k = s.t0_s, s.rate_hz, s.k
+            t_k = t0 + k / rate
             if t_k > horizon:
                 continue
-            buffer, latency, measure, p_drop, keys = s.buffer, s.latency_s, s.measure, s.dropout_prob, s.keys
-            k, uniform = s.k, s.uniform
+            buffer, latency, p_drop, bias, need = s.buffer, s.latency_s, s.dropout_prob, s.bias, s.n_normals
+            # the two draw streams, as locals for the loop (written back after it)
+            uniforms, ui, normals, ni = s._uniforms, s._ui, s._normals, s._ni
+            taken = dropped = 0
             while t_k <= horizon:
                 # Fraction of the block back from now to the previous update (0: the truth at this update).
                 w = 0.0
                 if t_k < t_s and span > 1e-12:
                     w = (t_k - prev_t) / span
                     w = 1.0 if w <= 0.0 else (0.0 if w >= 1.0 else 1.0 - w)
-                lost = uniform() < p_drop  # drawn first, and the noise is drawn either way
-                values = measure(s, prev, now, w)
+                if ui >= len(uniforms):
+                    uniforms, ui = s.rng_dropout.random(_DRAW_BLOCK).tolist(), 0
+                lost = uniforms[ui] < p_drop  # drawn first, and the noise is drawn either way
+                ui += 1
+                if ni + need > len(normals):
+                    normals, ni = s.more_normals(normals, ni)
                 if lost:
-                    s.dropped += 1
+                    dropped += 1
                 else:
-                    s.taken += 1
-                    buffer.append(Sample(t_k, t_k + latency, values, k, keys))
-                    while buffer[0].t_available_s < t_k - _BUFFER_S:
-                        buffer.popleft()
+                    taken += 1
+                    t_taken = t_k
+                    buffer.append([t_k + latency, None, t_k, k, prev, now, w, normals, ni, bias, None])
+                ni += need
                 k += 1
                 t_k = t0 + k / rate
-            s.k = k
+            s._uniforms, s._ui, s._normals, s._ni = uniforms, ui, normals, ni
+            s.k, s.taken, s.dropped = k, s.taken + taken, s.dropped + dropped
+            if taken:
+                oldest = t_taken - _BUFFER_S  # from the newest sample taken, what is kept for ``since``
+                while buffer[0][0] < oldest:
+                    buffer.popleft()
         self._t_last_s, self._truth_last = t_s, now
 
     def _sensor(self, name: str) -> _Sensor | None:
@@ -514,12 +569,27 @@ class SensorSuite:
 
     def latest(self, name: str, t_now_s: float) -> Sample | None:
         """Newest sample of ``name`` whose latency has elapsed by ``t_now_s`` (None: none yet or disabled)."""
-        s = self._sensor(name)
+        s = self._sensors.get(name)
         if s is None:
+            self._sensor(name)  # an unknown name is an error, a disabled sensor has no samples
             return None
-        for sample in reversed(s.buffer):
-            if sample.t_available_s <= t_now_s + 1e-9:
-                return sample
+        t_now_s += 1e-9
+        for entry in reversed(s.buffer):
+            if entry[0] <= t_now_s:
+                return entry[1] or s.sample(entry)
+        return None
+
+    def latest_values(self, name: str, t_now_s: float) -> tuple[float, tuple[list[float], ...]] | None:
+        """``latest`` as (t_sample_s, values as float lists in the sensor's key order), without a Sample object
+        (the sim's per-block read)."""
+        s = self._sensors.get(name)
+        if s is None:
+            self._sensor(name)
+            return None
+        t_now_s += 1e-9
+        for entry in reversed(s.buffer):
+            if entry[0] <= t_now_s:
+                return entry[2], s.values_of(entry)
         return None
 
     def since(self, name: str, t_after_s: float, t_now_s: float) -> list[Sample]:
@@ -529,7 +599,7 @@ class SensorSuite:
         if s is None:
             return []
         lo, hi = t_after_s + 1e-9, t_now_s + 1e-9
-        return [x for x in s.buffer if lo < x.t_available_s <= hi]
+        return [s.sample(e) for e in s.buffer if lo < e[0] <= hi]
 
     def counts(self, name: str) -> tuple[int, int]:
         """(samples delivered, samples dropped) so far."""
@@ -555,6 +625,7 @@ class SensorSuite:
         if channel not in s.bias:
             raise ValueError(f"sensors: {name} has bias channels {sorted(s.bias)}, not {channel!r}")
         try:
-            s.bias[channel] = _vec3(bias, non_negative=False)
+            value = _vec3(bias, non_negative=False)
         except ValueError as exc:
             raise ValueError(f"sensors: bias of {name}: {exc}") from None
+        s.bias = {**s.bias, channel: value}  # a new dict: samples taken so far keep the bias of their time
