@@ -83,9 +83,10 @@ class QpSettings:
     iterations at eps 1e-4 (with OSQP's alpha 1.6, ~18). OSQP's termination test (residual and duality-gap
     norms over every vector) costs about twice an ADMM step of these QPs, so it runs only every
     ``check_termination``-th iteration, and a later check only ever iterates more (never a looser answer: the
-    stopping test and eps are the same). The NMPC's warm-started QP needs 6 iterations, the LMPC's 5: every
-    6th iteration, both stop at the first check, 6 iterations (with every 5th the NMPC ran 10, ~15 % longer
-    than with 6, at the same RMSE to 1 %; the LMPC's extra iteration costs it ~5 %, bench/bench_nmpc.py).
+    stopping test and eps are the same). The LMPC's warm-started QP needs 5 iterations, the NMPC's 6: every
+    5th iteration suits the LMPC, the default controller (checking every 6th cost it ~6 %: N=70 median
+    0.46-0.49 ms against 0.50-0.53 on a quiet machine, bench/bench_lmpc.py), while the NMPC then runs 10
+    (~15 % longer than with 6, at the same RMSE to 1 %, bench/bench_nmpc.py).
 
     ``scaling`` (Ruiz equilibration passes) stays OSQP's 10, though OSQP reruns them on every matrix update,
     i.e. every NMPC solve: fewer passes were measured (checking every 5th iteration) and depend on the problem.
@@ -107,7 +108,7 @@ class QpSettings:
     max_iter: int = Field(default=1000, ge=1)
     warm_start: bool = True
     polish: bool = False
-    check_termination: int = Field(default=6, ge=1)
+    check_termination: int = Field(default=5, ge=1)
     check_dualgap: bool = Field(default=True, description="OSQP 1.x's duality-gap test on top of the residuals")
     adaptive_rho: bool = True
     scaling: int = Field(default=10, ge=0, le=100, description="OSQP's Ruiz equilibration iterations (0 = none)")
