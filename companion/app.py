@@ -50,9 +50,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.control.fallback import SafeHover, bound_setpoint
-from companion.control.lmpc import predict_forward
 from companion.control.selection import ControllerSelection
 from companion.control.types import MpcConfig, ReferenceWindow
+from companion.estimation.clock import SYNC_PERIOD_S, PlantClock
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig
 from companion.estimation.health import Freshness, HealthVerdict, InnovationMonitor
 from companion.flight_log import CompanionLog
@@ -77,6 +77,8 @@ STREAM_BEFORE_OFFBOARD_S = 1.0  # PX4 wants the setpoint stream running before t
 LANDING_TIMEOUT_S = 60.0
 AIRBORNE_ALT_M = 0.15  # above this the ground no longer holds the vehicle up (EKF input model)
 LOCKSTEP_TICK_TIMEOUT_S = 10.0
+LOCKSTEP_TICK_POLL_S = 0.25
+LOCKSTEP_DEAD_AFTER_S = 2.0
 LINK_GIVE_UP_S = 30.0  # a lost link that has not come back by then ends the companion (the vehicle is the
 # autopilot's: its failsafe holds and lands it)
 # In flight the disturbance is not constant: quadratic drag in wind changes it with the speed along the path.
@@ -171,6 +173,8 @@ class Companion:
         self._latest_pos: PositionMeasurement | None = None
         self._latest_stamp_ms = 0
         self._latest_stamp_mono = 0.0
+        self.clock = PlantClock()  # the autopilot's clock in real time (TIMESYNC, stamps)
+        self._t_sync_mono = -math.inf
         self._last_tick_ms = -1
         self._armed = False
         self._offboard = False
@@ -223,10 +227,27 @@ class Companion:
             self.runlog.event(self._now_s(), kind, message, level)
 
     def _now_s(self) -> float:
-        """The autopilot's clock: sim time in lockstep; in real time its last stamp plus the wall since."""
+        """The autopilot's clock: sim time in lockstep; in real time ``PlantClock``'s estimate (TIMESYNC round
+        trips, never behind the newest stamp plus the wall since: a delayed link does not delay the clock)."""
         if self.opts.lockstep or self._latest_stamp_mono == 0.0:
             return self._latest_stamp_ms * 1e-3
-        return self._latest_stamp_ms * 1e-3 + (time.monotonic() - self._latest_stamp_mono)
+        return self.clock.now_s(time.monotonic())
+
+    def _effect_time_s(self, t_s: float) -> float:
+        """When a setpoint sent now for instant ``t_s`` acts on the vehicle: in real time after the uplink's
+        delay (and the computation since ``t_s``); in lockstep at ``t_s`` (the plant applies it at the tick)."""
+        if self.opts.lockstep or self._latest_stamp_mono == 0.0:
+            return t_s
+        return max(t_s, self._now_s()) + self.clock.uplink_delay_s()
+
+    def _sync_clock(self) -> None:
+        """Real time: a TIMESYNC request every SYNC_PERIOD_S (the answers feed ``self.clock``)."""
+        mono = time.monotonic()
+        if mono - self._t_sync_mono < SYNC_PERIOD_S or self.link.autopilot is None:
+            return
+        self._t_sync_mono = mono
+        with contextlib.suppress(OSError):
+            self.link.send_message(self.link.mav.timesync_encode(0, self.clock.request(mono)))
 
     @property
     def _airborne(self) -> bool:
@@ -239,6 +260,9 @@ class Companion:
         stamp = getattr(msg, "time_boot_ms", None)
         if isinstance(stamp, int) and stamp >= self._latest_stamp_ms:
             self._latest_stamp_ms, self._latest_stamp_mono = stamp, time.monotonic()
+            self.clock.on_stamp(stamp * 1e-3, self._latest_stamp_mono)
+        if kind == "TIMESYNC" and msg.tc1 != 0:  # an answer to our request (tc1 == 0: the autopilot asks)
+            self.clock.on_answer(int(msg.tc1), int(msg.ts1), time.monotonic())
         if self.runlog is not None and kind != "BAD_DATA":
             self.runlog.mavlink(self._now_s(), msg)
         if kind == "HEARTBEAT":
@@ -334,6 +358,7 @@ class Companion:
             self.innovations.clear()
             self._latest_pos = self._latest_att = self._latest_vel = None
             self._latest_stamp_ms, self._latest_stamp_mono, self._last_tick_ms = 0, 0.0, -1
+            self.clock.reset()
             if self.phase in (Phase.FLY, Phase.LAND):
                 self._autopilot_restarted = True  # nothing goes out again: no setpoint may rest on old state
                 self._end("autopilot restarted mid-flight")
@@ -420,7 +445,7 @@ class Companion:
     async def _run_lockstep(self) -> None:
         while self.phase != Phase.DONE:
             try:
-                stamp_ms = await asyncio.wait_for(self._ticks_q.get(), LOCKSTEP_TICK_TIMEOUT_S)
+                stamp_ms = await self._next_tick_marker()
                 if self.phase == Phase.DONE:
                     return
             except TimeoutError:
@@ -435,6 +460,19 @@ class Companion:
             self._latest_stamp_ms = max(self._latest_stamp_ms, stamp_ms)
             await self._tick(stamp_ms * 1e-3, stamp_ms, late_s=0.0)
 
+    async def _next_tick_marker(self) -> int:
+        """The next lockstep marker; TimeoutError after LOCKSTEP_TICK_TIMEOUT_S of wall time, or sooner
+        (LOCKSTEP_DEAD_AFTER_S) when the link is lost too: no heartbeat either, the plant and its clock are gone.
+        (A link fault drops heartbeats but not markers: those keep coming.)"""
+        waited_s = 0.0
+        while True:
+            try:
+                return await asyncio.wait_for(self._ticks_q.get(), LOCKSTEP_TICK_POLL_S)
+            except TimeoutError:
+                waited_s += LOCKSTEP_TICK_POLL_S
+                if waited_s >= LOCKSTEP_TICK_TIMEOUT_S or (self._link_lost and waited_s >= LOCKSTEP_DEAD_AFTER_S):
+                    raise
+
     async def _run_realtime(self) -> None:
         period = 1.0 / self.cfg.rate_hz
         next_tick = time.monotonic()
@@ -442,12 +480,15 @@ class Companion:
             now = time.monotonic()
             if now < next_tick:
                 await asyncio.sleep(next_tick - now)
+            else:  # behind schedule: still let the reader drain what arrived, or late ticks starve the EKF
+                await asyncio.sleep(0)
             late = time.monotonic() - next_tick
             next_tick += period
             if late > period:  # a whole period lost: count it, then catch up without bursting
                 next_tick = time.monotonic() + period
+            self._sync_clock()
             t_s = self._now_s()
-            await self._tick(t_s, int(self._latest_stamp_ms), late_s=late)
+            await self._tick(t_s, int(t_s * 1e3), late_s=late)
 
     # ---- the tick -------------------------------------------------------------------------------------
     async def _tick(self, t_s: float, stamp_ms: int, late_s: float) -> None:
@@ -795,13 +836,19 @@ class Companion:
         assert self.reference is not None
         dt = self.cfg.dt_s
         tau = t_s - self.t_fly0_s
-        self.ekf.predict_to(t_s)
-        x0 = np.concatenate([self.ekf.pos_enu_m, self.ekf.vel_enu_mps, self.ekf.att_rad])
-        dist = self.ekf.dist_enu_n
+        # The plan is for the instant this command acts on the vehicle: after the solve and, in real time, the
+        # uplink's delay. It starts from the estimate carried to that instant through the commands still in
+        # flight (the EKF's queued inputs) and tracks the reference of that instant; the filter's own clock
+        # stays at its newest measurement, a downlink delay ago (``DisturbanceEKF.predicted``). Never moved on
+        # here: measurements still queued in the socket (a starved process, a slow link) would all arrive late
+        # and each re-filter the history, starving the loop further. The cost of predicting is bounded by the
+        # stale-state bound (no control step past it).
         delay_s = statistics.median(self.solve_times) if (self.solve_times and not self.opts.lockstep) else 0.0
-        if delay_s > 0.0:
-            x0 = predict_forward(self.model, x0, self._last_cmd[0], self._last_cmd[1], dist, delay_s)
-        t_window = tau + dt * np.arange(self.cfg.horizon_steps + 1)
+        t_act_s = max(t_s, self._effect_time_s(t_s + delay_s))
+        tau_act = t_act_s - self.t_fly0_s
+        est = self.ekf.predicted(t_act_s)
+        x0, dist = est.x[:9], est.dist_enu_n
+        t_window = tau_act + dt * np.arange(self.cfg.horizon_steps + 1)
         ref = self.reference.window(t_window)  # a goal change (way-point step) is not seen before it happens
         window = ReferenceWindow(t_s=t_window, pos_enu_m=ref.pos_enu_m, vel_enu_mps=ref.vel_enu_mps,
                                  acc_enu_mps2=ref.acc_enu_mps2, yaw_rad=ref.yaw_rad)  # fmt: skip
@@ -821,11 +868,11 @@ class Companion:
             self.fallbacks[out.fallback_level] = self.fallbacks.get(out.fallback_level, 0) + 1
         self._send(stamp_ms, out.att_cmd_rad, out.thrust_norm, out.thrust_n, t_s)
         if self.runlog is not None:
-            self.runlog.reference(t_s, tau, ref)
+            self.runlog.reference(t_act_s, tau_act, ref)  # the instant planned for: reference and estimate
             self.runlog.control(t_s, out, deadline_miss, late_s)
-            self.runlog.estimate(t_s, self.ekf)
+            self.runlog.estimate(t_act_s, est)
         if self.progress is not None:
-            err_cm = 100.0 * float(np.linalg.norm(self.ekf.pos_enu_m - ref.pos_enu_m[0]))
+            err_cm = 100.0 * float(np.linalg.norm(est.pos_enu_m - ref.pos_enu_m[0]))
             self.progress.update(tau, f"{ref.phase[0]}  err {err_cm:4.1f} cm  solve {1e3 * out.solve_time_s:.2f} ms")
 
     # ---- setpoints out --------------------------------------------------------------------------------
@@ -857,11 +904,13 @@ class Companion:
             tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), 0.5)
             self.ekf.set_input(t_s, att / self.model.gain, self.model.mass_kg * GRAVITY_MPS2 / tilt_cos)
         elif self._airborne or thrust_n > self.model.mass_kg * GRAVITY_MPS2:
-            self.ekf.set_input(t_s, np.asarray(att_cmd_rad, dtype=float), float(thrust_n))
+            # eq. 1 gets the command when the vehicle does: a delayed uplink delays it (queued in the EKF)
+            self.ekf.set_input(self._effect_time_s(t_s), np.asarray(att_cmd_rad, dtype=float), float(thrust_n))
         else:
             # On the ground the ground carries the weight: feed eq. 1 a hover input so the disturbance
             # estimate does not swallow the ground reaction.
-            self.ekf.set_input(t_s, np.array([0.0, 0.0, att_cmd_rad[2]]), self.model.mass_kg * GRAVITY_MPS2)
+            self.ekf.set_input(self._effect_time_s(t_s), np.array([0.0, 0.0, att_cmd_rad[2]]),
+                               self.model.mass_kg * GRAVITY_MPS2)  # fmt: skip
 
     def _send_idle(self, stamp_ms: int) -> None:
         yaw = float(self.ekf.att_rad[2]) if self.ekf.initialized else 0.0

@@ -25,6 +25,7 @@ SERIAL_MODULES = {
 SERIAL_TESTS = {
     "test_fly_e2e.py::test_realtime_flight_counts_and_logs_every_deadline_miss",
     "test_companion_faults.py::test_real_time_hold_that_cannot_get_through_is_done_by_the_autopilot_failsafe_then_resumed",
+    "test_delayed_link_flights.py::test_realtime_latency_on_a_moving_reference_needs_no_ekf_reset",
 }
 
 

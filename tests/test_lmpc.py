@@ -7,12 +7,11 @@ import math
 import numpy as np
 import pytest
 import scipy.signal
-from scipy.integrate import solve_ivp
 
 from companion.control.closed_loop import fly, lissajous, window
 from companion.control.commands import command_from_plan_input
 from companion.control.linear_model import HoverLinearModel, continuous_hover_model, dare_terminal
-from companion.control.lmpc import DEFAULT_FORMULATION, LinearMpc, predict_forward
+from companion.control.lmpc import DEFAULT_FORMULATION, LinearMpc
 from companion.control.types import MpcConfig, MpcWeights, QpSettings, ReferenceWindow
 from companion.control.yaw import hf_from_world, world_from_hf
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu, rotation_zyx
@@ -94,20 +93,6 @@ def test_dare_terminal_cost_is_the_riccati_fixed_point() -> None:
     rhs = q + a.T @ p @ a - a.T @ p @ b @ np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
     np.testing.assert_allclose(p, rhs, rtol=1e-8, atol=1e-8)
     assert np.all(np.linalg.eigvalsh(p) > 0)
-
-
-def test_predict_forward_matches_an_independent_integrator() -> None:
-    x0 = np.array([0.3, -0.2, 1.5, 0.5, -0.4, 0.1, 0.05, -0.08, 0.7])
-    att_cmd = np.array([0.1, 0.05, 0.8])
-    thrust, dist, delay = 16.0, np.array([0.4, -0.2, 0.3]), 0.012
-    x = predict_forward(MODEL, x0, att_cmd, thrust, dist, delay)
-    ref = solve_ivp(
-        lambda _t, s: dynamics_enu(MODEL, s, att_cmd, thrust, dist), (0.0, delay), x0, rtol=1e-11, atol=1e-12
-    )
-    np.testing.assert_allclose(x, ref.y[:, -1], atol=1e-9)
-    assert np.array_equal(predict_forward(MODEL, x0, att_cmd, thrust, dist, 0.0), x0)
-    with pytest.raises(ValueError, match="delay_s"):
-        predict_forward(MODEL, x0, att_cmd, thrust, dist, -1.0)
 
 
 # --- the QP -------------------------------------------------------------------------------------------

@@ -40,49 +40,12 @@ from companion.control.mpc_common import (
 )
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow, ResolvedLimits
 from companion.control.yaw import YawCommander, hf_from_world
-from companion.model.vehicle_model import VehicleModel, dynamics_enu
+from companion.model.vehicle_model import VehicleModel
 
-__all__ = ["DEFAULT_FORMULATION", "Formulation", "LinearMpc", "osqp_status", "predict_forward"]
+__all__ = ["DEFAULT_FORMULATION", "Formulation", "LinearMpc", "osqp_status"]
 
 Formulation = Literal["condensed", "sparse"]
 DEFAULT_FORMULATION: Formulation = "sparse"
-
-
-def predict_forward(
-    model: VehicleModel,
-    x0: np.ndarray,
-    att_cmd_prev_rad: np.ndarray,
-    thrust_prev_n: float,
-    dist_enu_n: np.ndarray,
-    delay_s: float,
-    max_step_s: float = 0.002,
-) -> np.ndarray:
-    """State after ``delay_s`` of eq. 1 with the input already being applied (RK4), solved from there.
-
-    Compensates the computation delay: the command computed now acts when the vehicle has moved on.
-    """
-    x = check_vector("x0", x0, 9).copy()
-    att_cmd = check_vector("att_cmd_prev_rad", att_cmd_prev_rad, 3)
-    dist = check_vector("dist_enu_n", dist_enu_n, 3)
-    if not np.isfinite(thrust_prev_n):
-        raise ValueError(f"thrust_prev_n: must be finite, got {thrust_prev_n}")
-    if not np.isfinite(delay_s) or delay_s < 0.0:
-        raise ValueError(f"delay_s: must be finite and >= 0, got {delay_s}")
-    if delay_s == 0.0:
-        return x
-    steps = max(1, int(np.ceil(delay_s / max_step_s)))
-    h = delay_s / steps
-
-    def f(s: np.ndarray) -> np.ndarray:
-        return dynamics_enu(model, s, att_cmd, thrust_prev_n, dist)
-
-    for _ in range(steps):
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
 
 
 def _polygon_rows(max_tilt_rad: float) -> tuple[np.ndarray, float]:

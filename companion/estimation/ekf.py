@@ -13,6 +13,9 @@ Time handling, the choices a flight needs:
   ``max_substep_s``. Missing messages just mean longer predictions (covariance grows).
 * Inputs stamped in the future (the setpoint takes effect after the computation delay) are queued and
   switched in when the filter's clock passes their stamp, so they never push the clock ahead of the sensors.
+* Looking ahead without moving the clock: ``predicted(t_s)`` is the estimate carried to ``t_s`` through the
+  queued commands on a copy. On a delayed link the controller reads "now" and "when my command acts" from it
+  while the filter stays at its newest measurement, so the delayed ones still arrive in order.
 * Late messages (stamp older than the filter's clock) within ``max_lateness_s`` are fused exactly: the filter
   keeps a short history of events with the state just before each, rolls back to the last one not later than
   the late stamp, and re-runs the events in time order with the late one inserted (re-filtering, cost grows
@@ -31,7 +34,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
@@ -108,6 +111,33 @@ class EkfCounters:
     nonfinite: int = 0
     resets: int = 0  # divergence recoveries: re-initialised blocks, stale gaps, explicit reset()
     covariance_repairs: int = 0
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The filter's state at ``t_s`` (``DisturbanceEKF.predicted``): what the log and the controller read."""
+
+    t_s: float
+    x: np.ndarray
+    P: np.ndarray
+    model: VehicleModel
+    counters: EkfCounters
+
+    @property
+    def pos_enu_m(self) -> np.ndarray:
+        return self.x[POS].copy()
+
+    @property
+    def vel_enu_mps(self) -> np.ndarray:
+        return self.x[VEL].copy()
+
+    @property
+    def att_rad(self) -> np.ndarray:
+        return self.x[ATT].copy()
+
+    @property
+    def dist_enu_n(self) -> np.ndarray:
+        return self.x[DIST].copy()
 
 
 @dataclass
@@ -349,6 +379,27 @@ class DisturbanceEKF:
         if self.initialized and t_s > self._t_s:
             self._advance(float(t_s))
 
+    def predicted(self, t_s: float) -> Estimate:
+        """The estimate carried forward to ``t_s`` by eq. 1 (no measurement), the filter itself left unchanged.
+
+        Commands already sent but not yet in effect (queued, stamped when they reach the vehicle) switch in at
+        their stamps on the way. For the controller, on a delayed link: where the vehicle is now and where it
+        will be when a command computed now acts, while the filter's own clock stays at its newest measurement,
+        so the delayed measurements still to come arrive in order instead of each re-filtering the history.
+        """
+        if not (self.initialized and math.isfinite(float(t_s))) or t_s <= self._t_s:
+            return Estimate(self._t_s, self._kf.x.copy(), self._kf.P.copy(), self.model, self.counters)
+        checkpoint, pending, n_history = self._snapshot(), list(self._pending.events), len(self._history)
+        saved = (self._t_last_meas_s, self.initialized, replace(self.counters), dict(self._streak))
+        try:
+            self._advance(float(t_s))
+            return Estimate(float(t_s), self._kf.x.copy(), self._kf.P.copy(), self.model, self.counters)
+        finally:
+            self._restore(checkpoint)
+            self._pending = _Pending(pending)
+            del self._history[n_history:]
+            self._t_last_meas_s, self.initialized, self.counters, self._streak = saved
+
     def update_position(self, t_s: float, pos_enu_m: np.ndarray) -> UpdateResult:
         """Mocap position (ENU, m). On an uninitialised filter the first one initialises it."""
         return self._measure(t_s, "pos", _as_vector3(pos_enu_m, "pos_enu_m"))
@@ -448,10 +499,13 @@ class DisturbanceEKF:
 
     def _effective_input(self) -> np.ndarray:
         """The held command, its yaw moved to the 2 pi branch nearest the state's (continuous) yaw."""
-        yaw = self._kf.x[_YAW]
-        if self._u is None:
+        return self._input_for(self._u, float(self._kf.x[_YAW]))
+
+    def _input_for(self, u_held: np.ndarray | None, yaw: float) -> np.ndarray:
+        """A command as eq. 1 takes it (None: level hover holding ``yaw``), yaw unwrapped against ``yaw``."""
+        if u_held is None:
             return np.array([0.0, 0.0, yaw / self.model.yaw.gain, self.model.mass_kg * GRAVITY_MPS2])
-        u = self._u.copy()
+        u = u_held.copy()
         target = yaw / self.model.yaw.gain
         u[2] += 2.0 * math.pi * round((target - u[2]) / (2.0 * math.pi))
         return u

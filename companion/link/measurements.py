@@ -79,12 +79,18 @@ def _stamp_s(msg: Any) -> float:
     return int(msg.time_boot_ms) * 1e-3
 
 
-def from_local_position_ned(msg: Any) -> tuple[PositionMeasurement, VelocityMeasurement]:
-    """LOCAL_POSITION_NED -> ENU position and velocity."""
+def from_local_position_ned(msg: Any) -> tuple[PositionMeasurement] | tuple[PositionMeasurement, VelocityMeasurement]:
+    """LOCAL_POSITION_NED -> ENU position and velocity, or the position alone when the velocity is not finite.
+
+    A NaN velocity is "unknown", not corrupt: the autopilot has a position but no velocity (the plant's flow
+    dropout; PX4 sends NaN for what its estimator does not have). The position is still good and is used.
+    """
     t_s = _stamp_s(msg)
-    pos_ned_m = _vec(msg, ("x", "y", "z"))
-    vel_ned_mps = _vec(msg, ("vx", "vy", "vz"))
-    return PositionMeasurement(t_s, ned_to_enu(pos_ned_m)), VelocityMeasurement(t_s, ned_to_enu(vel_ned_mps))
+    pos = PositionMeasurement(t_s, ned_to_enu(_vec(msg, ("x", "y", "z"))))
+    vel_ned_mps = np.array([float(msg.vx), float(msg.vy), float(msg.vz)])
+    if not np.all(np.isfinite(vel_ned_mps)):
+        return (pos,)
+    return pos, VelocityMeasurement(t_s, ned_to_enu(vel_ned_mps))
 
 
 def _attitude(t_s: float, q_frd_ned: np.ndarray, rates_frd_radps: np.ndarray) -> AttitudeMeasurement:
@@ -147,12 +153,14 @@ class DecoderStats:
     invalid: int = 0
     time_resets: int = 0
     ignored: int = 0
+    velocity_unknown: int = 0  # LOCAL_POSITION_NED with a non-finite velocity: its position alone was used
 
 
 class MeasurementDecoder:
     """Per stream (source, message type): drops repeated and older stamps (UDP reorders, links duplicate),
-    rejects non-finite or corrupt messages, and treats a step back of more than ``time_reset_s`` as the
-    autopilot restarting: all streams start afresh and ``on_time_reset(old_t_s, new_t_s)`` is called."""
+    rejects non-finite or corrupt messages (a non-finite velocity alone drops only the velocity: "unknown"),
+    and treats a step back of more than ``time_reset_s`` as the autopilot restarting: all streams start afresh
+    and ``on_time_reset(old_t_s, new_t_s)`` is called."""
 
     def __init__(
         self, *, time_reset_s: float = 1.0, on_time_reset: Callable[[float, float], None] | None = None
@@ -202,4 +210,6 @@ class MeasurementDecoder:
             return []
         self._last_t_s[key] = t_s
         self.stats.accepted += 1
+        if mtype == "LOCAL_POSITION_NED" and len(out) == 1:
+            self.stats.velocity_unknown += 1
         return out
