@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from companion.control.closed_loop import rk4_step
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig, UpdateResult
 from companion.estimation.health import MAX_GATED, InnovationMonitor
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu
@@ -124,14 +125,7 @@ def fly(
         cmd[2] = x[8] + wrap_pi(cmd[2] - x[8])
         d = np.asarray(dist_true(t), dtype=float)
 
-        def f(s: np.ndarray, cmd: np.ndarray = cmd, thrust: float = thrust, d: np.ndarray = d) -> np.ndarray:
-            return dynamics_enu(truth_model, s, cmd, thrust, d)
-
-        k1 = f(x)
-        k2 = f(x + 0.5 * PHYSICS_DT_S * k1)
-        k3 = f(x + 0.5 * PHYSICS_DT_S * k2)
-        k4 = f(x + PHYSICS_DT_S * k3)
-        x = x + PHYSICS_DT_S / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(truth_model, x, cmd, thrust, d, PHYSICS_DT_S)
     return out
 
 

@@ -18,9 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from companion.control.closed_loop import rk4_step
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig
 from companion.estimation.health import InnovationMonitor
-from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 from flightcore.frames import wrap_pi
 
 SIGMA_POS_M = 0.002
@@ -118,14 +119,7 @@ def _fly(up_s: float, down_s: float, stamped_when_acting: bool, duration_s: floa
             acting.pop(0)
         _, cmd_now, thrust_now = acting[0]
 
-        def f(s: np.ndarray, c: np.ndarray = cmd_now, th: float = thrust_now) -> np.ndarray:
-            return dynamics_enu(MODEL, s, c, th, d_true)
-
-        k1 = f(x)
-        k2 = f(x + 0.5 * PHYSICS_DT_S * k1)
-        k3 = f(x + 0.5 * PHYSICS_DT_S * k2)
-        k4 = f(x + PHYSICS_DT_S * k3)
-        x = x + PHYSICS_DT_S / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(MODEL, x, cmd_now, thrust_now, d_true, PHYSICS_DT_S)
     return Result(np.array(pos_err), np.array(est_err), np.array(nis), flags)
 
 
