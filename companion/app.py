@@ -54,7 +54,7 @@ from companion.control.selection import ControllerSelection
 from companion.control.types import MpcConfig, ReferenceWindow
 from companion.estimation.clock import SYNC_PERIOD_S, PlantClock
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig
-from companion.estimation.health import Freshness, HealthVerdict, InnovationMonitor
+from companion.estimation.health import Freshness, HealthVerdict, InnovationMonitor, RecentEvents
 from companion.flight_log import CompanionLog
 from companion.link.autopilot import CommandSpec, configure_autopilot, select_profile
 from companion.link.connection import DEFAULT_URL, LinkEvent, LinkEventKind, MavlinkLink
@@ -213,8 +213,8 @@ class Companion:
         self._answered = False
         self._fault_landing = False
         self._taken_over = False  # the autopilot left Offboard mid-mission (pilot or failsafe)
-        self._resume_times: deque[float] = deque()
-        self._divergence_times: deque[float] = deque()
+        self._resumes = RecentEvents(RESUME_WINDOW_S)
+        self._divergences = RecentEvents(DIVERGENCE_WINDOW_S)
         self._resume_budget_logged = False
         self.setpoints_bounded = 0
         self._prearm_wait_logged = False
@@ -310,7 +310,7 @@ class Companion:
             self.innovations.note(result.nis, result.reason)
             verdict = self.innovations.verdict()
             if not verdict.ok and self._ekf_trusted and self._reset_ekf(f"EKF diverged ({verdict.reason})"):
-                self._divergence_times.append(m.t_s)
+                self._divergences.note(m.t_s)
         elif isinstance(m, VelocityMeasurement):
             self._latest_vel = m
             if self.ekf.initialized:
@@ -588,12 +588,11 @@ class Companion:
             return HealthVerdict(False, "link lost")
         if not self.ekf.initialized:
             return HealthVerdict(False, "EKF not running")
-        while self._divergence_times and t_s - self._divergence_times[0] > DIVERGENCE_WINDOW_S:
-            self._divergence_times.popleft()
-        if len(self._divergence_times) >= MAX_DIVERGENCES_PER_WINDOW:
+        divergences = self._divergences.count(t_s)
+        if divergences >= MAX_DIVERGENCES_PER_WINDOW:
             # Resets that do not hold: a measurement the filter keeps trusting is wrong (a stuck sensor), and
             # every restart inherits it. Not a state to fly a mission on.
-            return HealthVerdict(False, f"EKF diverged {len(self._divergence_times)} times within "
+            return HealthVerdict(False, f"EKF diverged {divergences} times within "
                                         f"{DIVERGENCE_WINDOW_S:g} s")  # fmt: skip
         return self.freshness.verdict(t_s)
 
@@ -698,7 +697,7 @@ class Companion:
                 self._fault_landing = True
                 self.phase, self._t_land_s = Phase.LAND, t_s
                 return
-        if faults.resume and self._resumes_in_window(t_s) >= MAX_RESUMES_PER_WINDOW:
+        if faults.resume and self._resumes.count(t_s) >= MAX_RESUMES_PER_WINDOW:
             if not self._resume_budget_logged:
                 self._resume_budget_logged = True
                 self._event("fault", f"{MAX_RESUMES_PER_WINDOW} resumes within {RESUME_WINDOW_S:g} s: the faults "
@@ -735,13 +734,8 @@ class Companion:
             self._t_healthy_since_s = t_s
         return verdict
 
-    def _resumes_in_window(self, t_s: float) -> int:
-        while self._resume_times and t_s - self._resume_times[0] > RESUME_WINDOW_S:
-            self._resume_times.popleft()
-        return len(self._resume_times)
-
     def _resume(self, t_s: float) -> None:
-        self._resume_times.append(t_s)
+        self._resumes.note(t_s)
         self._offboard = True
         self._fault = FaultState.NONE
         self.t_fly0_s = t_s - self._tau_paused_s  # the mission clock continues from the fault
@@ -844,7 +838,7 @@ class Companion:
         # and each re-filter the history, starving the loop further. The cost of predicting is bounded by the
         # stale-state bound (no control step past it).
         delay_s = statistics.median(self.solve_times) if (self.solve_times and not self.opts.lockstep) else 0.0
-        t_act_s = max(t_s, self._effect_time_s(t_s + delay_s))
+        t_act_s = self._effect_time_s(t_s + delay_s)
         tau_act = t_act_s - self.t_fly0_s
         est = self.ekf.predicted(t_act_s)
         x0, dist = est.x[:9], est.dist_enu_n

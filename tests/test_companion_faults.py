@@ -437,9 +437,10 @@ def test_ekf_resets_that_do_not_hold_make_the_state_untrusted():
         return comp._state_verdict(t_s)
 
     assert fresh_at(1.0).ok
-    comp._divergence_times.extend([1.0, 3.0])
+    comp._divergences.note(1.0)
+    comp._divergences.note(3.0)
     assert fresh_at(4.0).ok
-    comp._divergence_times.append(4.0)
+    comp._divergences.note(4.0)
     verdict = fresh_at(5.0)
     assert not verdict.ok and "diverged 3 times" in verdict.reason
     assert fresh_at(11.5).ok  # the first reset is more than 10 s old

@@ -69,6 +69,7 @@ class PlantClock:
         self.window_s = float(window_s)
         self.max_rtt_s = float(max_rtt_s)
         self._samples: deque[SyncSample] = deque()
+        self._best: SyncSample | None = None  # min rtt of _samples, kept as they change (read every message)
         self._outstanding: dict[int, float] = {}  # ts1 (ns) -> companion send time (s)
         self._stamp_bound: tuple[float, float] | None = None  # (plant stamp s, companion time received s)
         self.answers = 0
@@ -77,6 +78,7 @@ class PlantClock:
     def reset(self) -> None:
         """The autopilot restarted: its clock starts again, nothing learnt about it holds."""
         self._samples.clear()
+        self._best = None
         self._outstanding.clear()
         self._stamp_bound = None
 
@@ -106,7 +108,10 @@ class PlantClock:
         if not (0.0 <= rtt_s <= self.max_rtt_s) or tc1_ns <= 0:
             self.rejected += 1
             return False
-        self._samples.append(SyncSample(t_send_s, t_recv_s, tc1_ns * 1e-9))
+        sample = SyncSample(t_send_s, t_recv_s, tc1_ns * 1e-9)
+        self._samples.append(sample)
+        if self._best is None or sample.rtt_s < self._best.rtt_s:
+            self._best = sample
         self.answers += 1
         self._expire(t_recv_s)
         return True
@@ -114,11 +119,12 @@ class PlantClock:
     # ---- the estimate -------------------------------------------------------------------------------------
     def _expire(self, t_s: float) -> None:
         while len(self._samples) > 1 and t_s - self._samples[0].t_recv_s > self.window_s:
-            self._samples.popleft()
+            if self._samples.popleft() is self._best:
+                self._best = min(self._samples, key=lambda s: s.rtt_s)
 
     def best(self) -> SyncSample | None:
         """The shortest round trip in the window (None before the first answer)."""
-        return min(self._samples, key=lambda s: s.rtt_s) if self._samples else None
+        return self._best
 
     @property
     def synced(self) -> bool:

@@ -114,3 +114,20 @@ class Freshness:
             if age > self.stale_after_s:
                 return HealthVerdict(False, f"no {name} measurement for {age:.2f} s (bound {self.stale_after_s:g} s)")
         return HealthVerdict(True)
+
+
+class RecentEvents:
+    """How often something happened within the last ``window_s`` (s, on the caller's clock): a budget of
+    resumes, of divergence resets."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = float(window_s)
+        self._times: deque[float] = deque()
+
+    def note(self, t_s: float) -> None:
+        self._times.append(t_s)
+
+    def count(self, t_s: float) -> int:
+        while self._times and t_s - self._times[0] > self.window_s:
+            self._times.popleft()
+        return len(self._times)
