@@ -542,3 +542,69 @@ def test_divergence_is_detected_before_the_block_reinit_and_reset_keeps_the_give
     assert ekf.update_position(t_last + 0.01, last_pos).reason == "ok"
     with pytest.raises(ValueError, match="dist_enu_n"):
         ekf.reset(dist_enu_n=np.array([math.nan, 0.0, 0.0]))
+
+
+def _bang_bang_through_a_lag(cfg: EkfConfig, lag_s: float = 0.04, seed: int = 5) -> tuple[DisturbanceEKF, list[bool]]:
+    """An agile NMPC's 20 Hz bang-bang (full thrust, +-0.7 rad pitch, as on the polygon's 109 ms ramps) flown by
+    a vehicle whose motors and attitude loop follow every command through a first-order ``lag_s``, which
+    eq. 1 does not have. Returns the filter and the innovation monitor's verdict at each position update."""
+    rng = np.random.default_rng(seed)
+    hover = np.array([0.0, 0.0, 0.0, MODEL.mass_kg * GRAVITY_MPS2])
+    plan = [(1.0, hover), (1.05, np.array([0.0, 0.7, 0.0, 25.0])), (1.15, np.array([0.0, -0.7, 0.0, 25.0])),
+            (1.25, np.array([0.0, 0.2, 0.0, 12.0])), (1.35, hover)]  # fmt: skip
+    ekf, monitor, verdicts = DisturbanceEKF(MODEL, cfg), InnovationMonitor(), []
+    x = np.zeros(9)
+    x[2] = 1.0
+    ekf.initialize(0.0, x[:3], att_rad=x[6:9])
+    u_cmd, u_real = hover.copy(), hover.copy()
+    for k in range(round(2.5 / PHYSICS_DT_S) + 1):
+        t = k * PHYSICS_DT_S
+        if k % 25 == 0:  # 20 Hz control
+            u_cmd = next((u for t_on, u in reversed(plan) if t >= t_on - 1e-9), hover)
+            ekf.set_input(t, u_cmd[:3], float(u_cmd[3]))
+        if k % 5 == 0 and k > 0:
+            r = ekf.update_position(t, x[:3] + rng.normal(0, SIGMA_POS_M, 3))
+            ekf.update_attitude(t, x[6:9] + rng.normal(0, SIGMA_ATT_RAD, 3))
+            monitor.note(r.nis, r.reason)
+            verdicts.append(monitor.verdict().ok)
+        if k % 10 == 0 and k > 0:
+            ekf.update_velocity(t, x[3:6] + rng.normal(0, SIGMA_VEL_MPS, 3))
+        u_real += (u_cmd - u_real) * (1.0 - math.exp(-PHYSICS_DT_S / lag_s))
+        x = rk4_step(MODEL, x, u_real[:3], float(u_real[3]), np.zeros(3), PHYSICS_DT_S)
+    return ekf, verdicts
+
+
+def test_a_bang_bang_manoeuvre_through_a_lagging_vehicle_is_not_divergence() -> None:
+    """Commands acting 40 ms late: with the input-lag uncertainty the filter stays consistent (no gate storm,
+    no divergence flag, no block re-init); taking commands as exact (``input_lag_s=0``) gates every sensor out
+    after the first full-thrust step and the monitor calls it divergence: the shipped polygon_agile and
+    waypoint missions were abandoned for it."""
+    ekf, verdicts = _bang_bang_through_a_lag(EkfConfig())
+    assert all(verdicts)
+    assert ekf.counters.resets == 0 and ekf.counters.rejected <= 2
+    exact, verdicts = _bang_bang_through_a_lag(EkfConfig(input_lag_s=0.0))
+    assert exact.counters.rejected > 10
+    assert not all(verdicts)
+
+
+def test_a_command_step_widens_the_covariance_for_a_few_lags_only() -> None:
+    """A thrust step of s N leaves a velocity error of at most s * lag / m behind a lagging vehicle: the variance
+    it adds reaches that size, grows with the step's square and has stopped growing after ~10 lags."""
+
+    def vel_var(step_n: float, wait_s: float) -> float:
+        ekf = DisturbanceEKF(MODEL)
+        ekf.initialize(0.0, np.zeros(3), vel_enu_mps=np.zeros(3))
+        ekf.set_input(0.0, np.zeros(3), MODEL.mass_kg * GRAVITY_MPS2)
+        ekf.predict_to(0.2)
+        ekf.set_input(0.2, np.zeros(3), MODEL.mass_kg * GRAVITY_MPS2 + step_n)
+        ekf.predict_to(0.2 + wait_s)
+        return float(ekf.P[5, 5])
+
+    def added_std(step_n: float, wait_s: float) -> float:
+        return math.sqrt(vel_var(step_n, wait_s) - vel_var(0.0, wait_s))
+
+    lag_s = EkfConfig().input_lag_s
+    expected = 8.0 * lag_s / MODEL.mass_kg
+    assert added_std(8.0, 0.5) == pytest.approx(expected, rel=0.1)
+    assert added_std(8.0, 0.5) == pytest.approx(8.0 * added_std(1.0, 0.5), rel=0.02)
+    assert added_std(8.0, 0.6) <= added_std(8.0, 0.5)  # only the drag's damping acts on it now

@@ -13,7 +13,7 @@ before: the newest stamp as the clock, commands stamped when computed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -65,9 +65,16 @@ class Result:
     divergence_flags: int  # control instants the innovation monitor flagged (companion: an EKF reset)
 
 
-def _fly(up_s: float, down_s: float, stamped_when_acting: bool, duration_s: float = 6.0, seed: int = 3) -> Result:
+def _fly(
+    up_s: float,
+    down_s: float,
+    stamped_when_acting: bool,
+    duration_s: float = 6.0,
+    seed: int = 3,
+    cfg: EkfConfig = FLIGHT_EKF,
+) -> Result:
     rng = np.random.default_rng(seed)
-    ekf = DisturbanceEKF(MODEL, FLIGHT_EKF)
+    ekf = DisturbanceEKF(MODEL, cfg)
     monitor = InnovationMonitor()
     x = np.zeros(9)
     x[:3], x[3:6] = _circle(0.0)[:2]
@@ -145,13 +152,22 @@ def test_a_delayed_link_stays_consistent_when_inputs_are_stamped_when_they_act()
 def test_the_old_timing_on_the_same_link_is_inconsistent() -> None:
     """The cause of the real-time reset storms, reproduced without a wall clock: on the same link, the newest
     stamp as "now" and commands stamped when computed hide 64 ms of loop delay from the controller and make
-    eq. 1 see every command 64 ms before it acts. The loop oscillates, eq. 1's errors outgrow the disturbance state,
-    the innovation monitor flags divergence (an EKF reset in the companion) and tracking is centimetres off."""
+    eq. 1 see every command 64 ms before it acts. The loop oscillates and tracking is centimetres off. With
+    commands taken as exact (the filter of that time, ``input_lag_s=0``) eq. 1's errors outgrow the
+    disturbance state: the estimate is several times worse and the innovation monitor flags divergence (an EKF
+    reset in the companion). The input-lag uncertainty of today's filter absorbs the estimator's part (a
+    command acting late is what it models); the tracking's part remains."""
+    rms = lambda a: float(np.sqrt(np.mean(a**2)))  # noqa: E731
+    exact_inputs = replace(FLIGHT_EKF, input_lag_s=0.0)
+    good = _fly(0.032, 0.032, stamped_when_acting=True, cfg=exact_inputs)
+    bad = _fly(0.032, 0.032, stamped_when_acting=False, cfg=exact_inputs)
+    assert good.divergence_flags == 0 and bad.divergence_flags > 0
+    assert rms(bad.est_err_m) > 3.0 * rms(good.est_err_m)
+    assert rms(bad.pos_err_m) > 5.0 * rms(good.pos_err_m)
     good = _fly(0.032, 0.032, stamped_when_acting=True)
     bad = _fly(0.032, 0.032, stamped_when_acting=False)
-    assert good.divergence_flags == 0 and bad.divergence_flags > 0
-    assert float(np.sqrt(np.mean(bad.est_err_m**2))) > 3.0 * float(np.sqrt(np.mean(good.est_err_m**2)))
-    assert float(np.sqrt(np.mean(bad.pos_err_m**2))) > 5.0 * float(np.sqrt(np.mean(good.pos_err_m**2)))
+    assert good.divergence_flags == 0 and bad.divergence_flags == 0
+    assert rms(bad.pos_err_m) > 5.0 * rms(good.pos_err_m)
 
 
 def test_predicted_leaves_the_filter_unchanged_and_equals_predict_to() -> None:

@@ -23,6 +23,11 @@ Time handling, the choices a flight needs:
 * Outliers: a measurement whose normalised innovation squared exceeds ``gate_nis`` is rejected and counted;
   ``max_consecutive_rejects`` in a row of the same sensor mean the filter, not the sensor, is wrong (e.g. a
   mocap re-origin), so that block of the state is re-initialised on the measurement and counted as a reset.
+* Command steps: eq. 1 takes a command as acting at once, the vehicle follows it through its motor lag and,
+  in agile flight, a rate-limited attitude loop. Each step's size enters the input's uncertainty and decays
+  with ``input_lag_s``, mapped into the state through the input Jacobian (a coloured input error as its
+  equivalent white density), so the filter is as unsure as the vehicle is late, instead of gating every sensor
+  out after a bang-bang manoeuvre and calling it divergence.
 * Yaw: the state's yaw is continuous (it may pass ±pi and keep going); measured yaw (wrapped) is compared
   through the wrapped residual, and the commanded yaw is unwrapped against the state's yaw.
 * Non-finite inputs are rejected and counted; estimates are never NaN; P is kept symmetric positive definite.
@@ -72,6 +77,9 @@ class EkfConfig:
     q_vel_mps_per_sqrt_s: float = Field(default=0.04, gt=0.0, description="unmodelled acceleration")
     q_att_rad_per_sqrt_s: float = Field(default=0.05, gt=0.0, description="attitude-loop mismatch")
     q_dist_n_per_sqrt_s: float = Field(default=0.07, gt=0.0, description="disturbance random walk")
+    input_lag_s: float = Field(
+        default=0.05, ge=0.0, le=1.0, description="decay of a command step's uncertainty (0: commands exact)"
+    )
     r_pos_m: float = Field(default=0.002, gt=0.0, description="mocap position noise (1 sigma)")
     r_vel_mps: float = Field(default=0.05, gt=0.0, description="velocity noise (1 sigma)")
     r_att_rad: float = Field(default=math.radians(0.5), gt=0.0, description="Euler angle noise (1 sigma)")
@@ -153,6 +161,7 @@ class _Checkpoint:
     x: np.ndarray
     P: np.ndarray
     u: np.ndarray | None
+    u_var: np.ndarray
 
 
 @dataclass
@@ -180,15 +189,21 @@ class _ExtendedStateKF(ExtendedKalmanFilter):
         self._step_jac = step_jac
         self.x = np.zeros(DIM_X)
         self.F = np.eye(DIM_X)
+        self.q_base = np.zeros((DIM_X, DIM_X))
+        self.input_density = np.zeros(4)  # white-noise density of the input error over this step
 
     def predict_x(self, u: tuple[np.ndarray, float] | None = None) -> None:
         """Propagate x over ``dt`` and set F to the exact Jacobian at the prior (filterpy then does P)."""
         if u is None:
             raise ValueError("predict needs u = (input [roll_cmd, pitch_cmd, yaw_cmd, thrust_n], dt_s)")
         u_vec, dt_s = u
-        x_next, a_mat, _, e_mat = self._step_jac(self.x[:9], u_vec, self.x[DIST], dt_s)
+        x_next, a_mat, b_mat, e_mat = self._step_jac(self.x[:9], u_vec, self.x[DIST], dt_s)
         self.F[:9, :9] = a_mat
         self.F[:9, DIST] = e_mat
+        self.Q = self.q_base.copy()
+        if self.input_density.any():
+            # B is dt * df/du: the continuous G q G^T dt is B q B^T / dt.
+            self.Q[:9, :9] += (b_mat * self.input_density) @ b_mat.T / dt_s
         self.x = np.concatenate([x_next, self.x[DIST]])
 
 
@@ -229,6 +244,7 @@ class DisturbanceEKF:
         self._t_s = 0.0
         self._t_last_meas_s = 0.0
         self._u: np.ndarray | None = None  # None: hover, level, hold the estimated yaw
+        self._u_var = np.zeros(4)  # variance of (realised - commanded) input, from recent command steps
         self._pending = _Pending()
         self._history: list[_Entry] = []
         self._streak = {"pos": 0, "vel": 0, "att": 0}
@@ -302,6 +318,7 @@ class DisturbanceEKF:
         if due:
             self._u = due[-1].value.copy()
         self._pending = _Pending([e for e in self._pending.events if e.t_s > self._t_s])
+        self._u_var = np.zeros(4)
         self._history = []
         self._record(_Event(self._t_s, "mark", np.zeros(0)))
         self._streak = dict.fromkeys(self._streak, 0)
@@ -490,10 +507,15 @@ class DisturbanceEKF:
             return
         n = max(1, math.ceil(dt_total / self.cfg.max_substep_s - 1e-9))
         h = dt_total / n
-        q = np.diag(self._q_density * h)
+        kf = self._kf
+        kf.q_base = np.diag(self._q_density * h)
+        lag = self.cfg.input_lag_s
+        decay = math.exp(-2.0 * h / lag) if lag > 0.0 else 0.0
         for _ in range(n):
-            self._kf.Q = q
-            self._kf.predict(u=(self._effective_input(), h))
+            # A lag error e^(-t/lag) of variance v is, over this step, white noise of density 2 v lag.
+            kf.input_density = 2.0 * lag * self._u_var * math.sqrt(decay)
+            kf.predict(u=(self._effective_input(), h))
+            self._u_var *= decay
         self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
         self._t_s = t_s
 
@@ -518,6 +540,9 @@ class DisturbanceEKF:
         """
         checkpoint = self._snapshot()
         if event.kind == "input":
+            yaw = float(self._kf.x[_YAW])
+            step = self._input_for(event.value, yaw) - self._input_for(self._u, yaw)
+            self._u_var = self._u_var + np.square(step)
             self._u = event.value.copy()
             result = UpdateResult(True, -1.0, "ok")
         elif event.kind == "mark":
@@ -590,7 +615,11 @@ class DisturbanceEKF:
 
     def _snapshot(self) -> _Checkpoint:
         return _Checkpoint(
-            self._t_s, self._kf.x.copy(), self._kf.P.copy(), None if self._u is None else self._u.copy()
+            self._t_s,
+            self._kf.x.copy(),
+            self._kf.P.copy(),
+            None if self._u is None else self._u.copy(),
+            self._u_var.copy(),
         )
 
     def _restore(self, cp: _Checkpoint) -> None:
@@ -598,6 +627,7 @@ class DisturbanceEKF:
         self._kf.x = cp.x.copy()
         self._kf.P = cp.P.copy()
         self._u = None if cp.u is None else cp.u.copy()
+        self._u_var = cp.u_var.copy()
 
     def _record(self, event: _Event) -> None:
         self._history.append(_Entry(self._snapshot(), event))
