@@ -1,10 +1,11 @@
 """Every shipped mission, flown in lockstep to its end: did it complete, how well, at what cost.
 
 One row per mission from its merged log: the outcome (the companion's end: mission complete, or why not), the
-controllers that flew it, tracking RMSE / max, the EKF's position error, EKF divergence resets, fallback ticks
-and the wall time. Not a test (all of them take ~6 CPU minutes); tests/test_missions_complete.py flies the
-agile ones in CI. Lockstep flights are deterministic per seed, except that ``controller: auto`` measures
-solve times at start-up, so a loaded machine may pick the other controller.
+controllers that flew it, tracking RMSE / max, the EKF's position error, EKF divergence resets, fallback ticks,
+solve time mean / p99, and the flight's simulated and wall time. Not a test (all of them take ~6 CPU
+minutes); tests/test_missions_complete.py flies the agile ones in CI. Lockstep flights are deterministic per
+seed, except that ``controller: auto`` measures solve times at start-up, so a loaded machine may pick the
+other controller.
 
     .venv/bin/python bench/bench_missions.py                 # all of missions/, one process per core
     .venv/bin/python bench/bench_missions.py --jobs 1 polygon_agile zigzag
@@ -49,6 +50,8 @@ def fly_one(path: Path, log_dir: Path) -> dict:
         "ekf_cm": 100 * s.estimate.rmse_m if s.estimate else float("nan"),
         "divergences": sum(1 for e in s.events if e.kind == "ekf" and "diverged" in e.message),
         "fallbacks": sum(s.fallbacks.values()),
+        "solve_mean_ms": 1e3 * s.solve.mean_s if s.solve else float("nan"),
+        "solve_p99_ms": 1e3 * s.solve.p99_s if s.solve else float("nan"),
         "flight_s": s.duration_s,
     }
     return row
@@ -72,12 +75,13 @@ def main(argv: list[str] | None = None) -> int:
             rows = list(pool.map(fly_one, paths, [log_dir] * len(paths)))
         total_s = time.perf_counter() - t0
     print(f"{'mission':18s} {'outcome':10s} {'RMSE cm':>8s} {'max cm':>7s} {'EKF cm':>7s} {'div':>4s} "
-          f"{'fallb':>6s} {'flight s':>8s} {'wall s':>7s}  controllers")  # fmt: skip
+          f"{'fallb':>6s} {'solve ms':>8s} {'p99 ms':>7s} {'flight s':>8s} {'wall s':>7s}  controllers")  # fmt: skip
     for r in rows:
         outcome = r["outcome"] if r["outcome"] == "complete" else f"rc {r['rc']}"
         print(f"{r['mission']:18s} {outcome:10s} {r.get('rmse_cm', float('nan')):8.2f} "
               f"{r.get('max_cm', float('nan')):7.2f} {r.get('ekf_cm', float('nan')):7.2f} "
-              f"{r.get('divergences', 0):4d} {r.get('fallbacks', 0):6d} {r.get('flight_s', 0.0):8.1f} "
+              f"{r.get('divergences', 0):4d} {r.get('fallbacks', 0):6d} {r.get('solve_mean_ms', float('nan')):8.2f} "
+              f"{r.get('solve_p99_ms', float('nan')):7.2f} {r.get('flight_s', 0.0):8.1f} "
               f"{r['wall_s']:7.1f}  {r.get('controllers', '')}")  # fmt: skip
         if r["outcome"] != "complete":
             print(f"{'':18s} ({r['outcome']})")
