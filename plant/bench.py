@@ -11,6 +11,10 @@ the sensors and the MAVLink streams all do their full work (nobody listens on th
 * per-call costs of the main steps in isolation (median and p99).
 
 ``--profile out.prof`` also writes a cProfile of an uninstrumented run (``python -m pstats out.prof``).
+``--opcodes`` also counts the Python bytecodes the loop executes per block (and where): unlike any time, that
+count does not depend on what else the machine is doing, so it shows a change in the plant's own Python work
+on a loaded machine (native calls and system calls count as the one bytecode that makes them; see
+``count_opcodes``).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import math
 import os
 import socket
 import statistics
+import sys
 import time
 from collections import Counter, defaultdict
 from collections.abc import Callable
@@ -30,6 +35,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from plant import sim as sim_module
 from plant.config import plant_config_from_mapping
 from plant.link import mavlink_endpoint
 from plant.sim import AUTOPILOT_PERIOD_US, PlantSim, SimOptions
@@ -113,8 +119,19 @@ _COMPONENTS = [
     ("MAVLink streams (publish_due)", 0),
     ("stream schedule", 1),
     ("build + pack frames (telemetry framers)", 1),
-    ("sendto (UdpLink.send_frame)", 1),
+    ("sendto (UdpLink.send_frame)", 1),  # the socket's sendto: publish sends straight to it, as send_frame does
 ]
+
+
+class _TimedSocket:
+    """A link's socket with a ``sendto`` the timers can wrap (a socket's own attributes cannot be replaced)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+        self.sendto = sock.sendto
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sock, name)
 
 
 def _instrument(sim: PlantSim, timers: _Timers) -> None:
@@ -123,17 +140,61 @@ def _instrument(sim: PlantSim, timers: _Timers) -> None:
     timers.wrap(stack.land_detector, "update", "land detector")
     timers.wrap(stack.commander, "update", "commander")
     if stack.cascade is not None:
-        timers.wrap(stack.cascade, "update", "position loop + attitude cascade + mixer (one native call)")
+        for method in ("update", "update_floats"):
+            timers.wrap(stack.cascade, method, "position loop + attitude cascade + mixer (one native call)")
     timers.wrap(stack.position, "update", "position loop (alone)")
     timers.wrap(stack.attitude, "update", "attitude cascade + mixer (alone)")
     timers.wrap(sim.vehicle, "step", "physics (Multirotor.step)")
-    timers.wrap(sim.sensors, "update", "sensors (SensorSuite.update)")
+    timers.wrap(sim.sensors, "update_floats", "sensors (SensorSuite.update)")
     timers.wrap(sim, "_refresh_snapshot", "telemetry snapshot (sim._refresh_snapshot)")
     timers.wrap(sim.endpoint, "publish_due", "MAVLink streams (publish_due)")
     for link in sim.endpoint.links:
         timers.wrap(link.streams, "due", "stream schedule")
-        timers.wrap(link, "send_frame", "sendto (UdpLink.send_frame)")
+        if link._sock is not None:  # streamed frames go straight to the socket: time its sendto
+            link._sock = _TimedSocket(link._sock)
+            timers.wrap(link._sock, "sendto", "sendto (UdpLink.send_frame)")
     timers.wrap_items(mavlink_endpoint.telemetry._FRAMERS, "build + pack frames (telemetry framers)")
+
+
+def count_opcodes(sim_seconds: float, top: int = 0) -> tuple[float, float, list[tuple[str, float]]]:
+    """(bytecodes per block, Python calls per block, the ``top`` functions by bytecodes per block) of the loop.
+
+    Only this repository's code is counted (not asyncio's or the libraries' Python), and the loop's two
+    wall-clock paced parts are pinned for the count (a yield to asyncio every block, heartbeats on the plant clock
+    only), so the same code gives the same count on any machine at any load."""
+    ops: Counter[Any] = Counter()
+    calls: Counter[Any] = Counter()
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    ours: dict[str, bool] = {}
+
+    def local(frame: Any, event: str, arg: Any) -> Any:
+        if event == "opcode":
+            ops[frame.f_code] += 1
+        return local
+
+    def start(frame: Any, event: str, arg: Any) -> Any:
+        path = frame.f_code.co_filename
+        mine = ours.get(path)
+        if mine is None:
+            mine = ours[path] = os.path.abspath(path).startswith(root + os.sep) and "site-packages" not in path
+        if not mine:
+            return None
+        calls[frame.f_code] += 1
+        frame.f_trace_opcodes = True
+        return local
+
+    sim = _armed_sim(sim_seconds)
+    pinned = sim_module.WALL_HEARTBEAT_S, sim_module.FREE_RUN_YIELD_S
+    sim_module.WALL_HEARTBEAT_S, sim_module.FREE_RUN_YIELD_S = math.inf, 0.0
+    try:
+        asyncio.run(_fly(sim, lambda: sys.settrace(start)))
+    finally:
+        sys.settrace(None)
+        sim_module.WALL_HEARTBEAT_S, sim_module.FREE_RUN_YIELD_S = pinned
+    blocks = sim_seconds * 1e6 / AUTOPILOT_PERIOD_US
+    where = [(f"{code.co_name} ({os.path.relpath(code.co_filename, root)}:{code.co_firstlineno})", n / blocks)
+             for code, n in ops.most_common(top)]  # fmt: skip
+    return sum(ops.values()) / blocks, sum(calls.values()) / blocks, where
 
 
 def _per_call_us(fn: Callable[[], object], n: int) -> tuple[float, float]:
@@ -149,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m plant.bench", description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="simulated seconds for the whole-plant run")
     p.add_argument("--profile", metavar="PATH", help="also write a cProfile of a whole-plant run to PATH")
+    p.add_argument("--opcodes", action="store_true",
+                   help="also count the Python bytecodes per block (a figure the machine's load does not change)")
     p.add_argument("--repeat", type=int, default=1, metavar="N",
                    help="whole-plant runs; the fastest is reported (other work on the machine only slows runs down)")
     args = p.parse_args(argv)
@@ -198,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def sensors_block() -> None:
         clock["t_us"] += AUTOPILOT_PERIOD_US
-        sim.sensors.update(clock["t_us"] * 1e-6, state, sim.vehicle.specific_force_frd_mps2)
+        sim.sensors.update_floats(clock["t_us"] * 1e-6, sim.vehicle.state_floats(), sim.vehicle.specific_force_floats())
 
     med, p99 = _per_call_us(lambda: sim.vehicle.step(motor, dt_s), 3000)
     print(f"physics, one 10 ms step (RK4 substeps at {1 / sim.vehicle.physics_dt_s:.0f} Hz): "
@@ -221,6 +284,14 @@ def main(argv: list[str] | None = None) -> int:
     per_block = sum(getattr(sim.cfg.sensors, name).rate_hz for name in sim.sensors.names) / 100.0
     print(f"sensors, one 10 ms block (~{per_block:.1f} samples): "
           f"median {med:.1f} us, p99 {p99:.1f} us")  # fmt: skip
+
+    if args.opcodes:
+        seconds = min(args.seconds, 3.0)  # tracing every bytecode is ~50x slower; the per-block count is steady
+        per_block, calls, where = count_opcodes(seconds, top=12)
+        print(f"Python work ({seconds:.0f} s traced): {per_block:.0f} bytecodes and {calls:.0f} Python calls "
+              "per block; most bytecodes per block:")  # fmt: skip
+        for name, n in where:
+            print(f"  {n:7.1f}  {name}")
 
     if args.profile:
         prof_sim = _armed_sim(args.seconds)

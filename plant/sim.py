@@ -210,7 +210,9 @@ class PlantSim:
         vehicle, stack, sensors, endpoint, faults = self.vehicle, self.stack, self.sensors, self.endpoint, self.faults
         end_us = math.inf if self.opts.duration_s is None else self.opts.duration_s * 1e6
         free_running = math.isinf(self.opts.speed_factor)
-        while not self._stop.is_set():
+        lockstep = self.opts.lockstep
+        stop = self._stop
+        while not stop.is_set():
             wall = time.monotonic()
             if wall >= next_hb_wall or self.t_us >= next_hb_sim:
                 self.endpoint.heartbeat()
@@ -234,7 +236,8 @@ class PlantSim:
             if self.t_us >= next_autopilot:
                 # a stuck attitude loop skips every tick, a slow one all but 1 in k: the motor commands hold
                 if not faults.enabled or faults.attitude_mode() != SKIP:
-                    motor_cmd = stack.update(self.t_us, self._vehicle_state(), vehicle.on_ground)
+                    motor_cmd = stack.update(self.t_us, self._vehicle_state(), vehicle.on_ground,
+                                             vehicle.state_floats())  # fmt: skip
                 if stack.events:
                     self._drain_events()
                 next_autopilot += AUTOPILOT_PERIOD_US
@@ -245,17 +248,17 @@ class PlantSim:
             self.t_us = t_next
             if faults.enabled:
                 self._faults_step()
-            sensors.update(self.t_us * 1e-6, self._vehicle_state(), vehicle.specific_force_frd_mps2)
+            sensors.update_floats(t_next * 1e-6, vehicle.state_floats(), vehicle.specific_force_floats())
             self._refresh_snapshot()
-            endpoint.publish_due(self.t_us)
-            if self.t_us >= next_truth_log:
+            endpoint.publish_due(t_next)
+            if t_next >= next_truth_log:
                 if self.runlog is not None:
-                    self.runlog.truth(self.t_us, self.vehicle, self.stack)
+                    self.runlog.truth(t_next, self.vehicle, self.stack)
                 next_truth_log += TRUTH_LOG_PERIOD_US
-            if self.opts.lockstep and self.t_us >= next_sync:
+            if lockstep and self.t_us >= next_sync:
                 await self._lockstep_wait()
                 next_sync = self.t_us + self._period_us()  # after the wait: a new period set meanwhile applies now
-            if self.opts.lockstep and self._lockstep_engaged:
+            if lockstep and self._lockstep_engaged:
                 wall0, sim_at_wall0 = time.monotonic(), self.t_us  # if the peer goes quiet, pace from here
                 await asyncio.sleep(0)  # let the receive path run
             elif free_running:  # _pace's first case inline: no coroutine per block

@@ -14,6 +14,7 @@ this class keeps the state, sanitises the inputs and wraps the result, so one st
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping
 from typing import NamedTuple
 
@@ -68,6 +69,7 @@ _N_STATE = 17  # rate integrator (3), previous omega (3), filtered angular accel
 _N_P = 20  # attitude P (3, yaw already divided by the weight), rate max (3), yaw weight, rate P, I, D (9),
 # integrator limits (3), D-term cutoff (Hz)
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+_F64 = np.dtype(np.float64)
 _NAN4 = [math.nan] * 4
 
 
@@ -191,6 +193,9 @@ class AttitudeController:
         fun = step_function(self._n)
         self._fn = codegen.Bound(fun, [None, self._state, self._p, self.mixer.params_vector])
         self._u, self._out, self._state_next = self._fn.args[0], self._fn.res[0], self._fn.res[1]
+        # memoryviews of the same buffers: copying one into the other costs a fifth of numpy's slice assignment
+        self._state_mv, self._state_next_mv = memoryview(self._state), memoryview(self._state_next)
+        self._u_mv, self._u_pack = memoryview(self._u), struct.Struct(f"={self._u.size}d").pack_into
         # A second binding for ``attitude_rate_setpoint``: same parameters, its own state, no side effects.
         self._probe = codegen.Bound(fun, [None, None, self._p, self.mixer.params_vector])
         self.set_params(params)
@@ -299,6 +304,9 @@ class AttitudeController:
         if not (type(q_sp) is np.ndarray and type(q) is np.ndarray and type(omega) is np.ndarray
                 and q_sp.shape == (4,) and q.shape == (4,) and omega.shape == (3,)):  # fmt: skip
             return False
+        if q_sp.dtype is _F64 and q.dtype is _F64 and omega.dtype is _F64:  # Python floats straight into memory
+            self._u_pack(self._u_mv, 0, *q_sp.tolist(), *q.tolist(), *omega.tolist(), *tail)
+            return True
         try:
             np.concatenate((q_sp, q, omega, tail), out=self._u)
         except (TypeError, ValueError):  # e.g. complex or object arrays: the general path decides
@@ -317,7 +325,7 @@ class AttitudeController:
 
     def finish(self) -> AttitudeOutput:
         """After the native call wrote the outputs: the state moved on, the step's result."""
-        self._state[:] = self._state_next
+        self._state_mv[:] = self._state_next_mv
         r = self._out.copy()
         n, end = self._n, self._mix_end  # out: rate_sp, torque, mixer outputs (6 .. end), thrust used, 3 flags
         saturated, thrust, f0, f1, f2 = r[end - 1 :].tolist()  # Python floats: numpy scalars are slow to test

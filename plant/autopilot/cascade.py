@@ -10,6 +10,8 @@ the two controllers' own buffers: each controller fills its inputs and finishes 
 
 from __future__ import annotations
 
+import struct
+
 import casadi as ca
 import numpy as np
 
@@ -66,6 +68,9 @@ class PositionAttitudeCascade:
         self._fn = codegen.Bound(cascade_function(attitude.mixer.n_rotors), [None, x_p, p_p, x_a, p_a, pm],
                                  [out_p, next_p, out_a, next_a])  # fmt: skip
         self._u = self._fn.args[0]
+        # the flight stack's case writes its Python floats straight into the input's memory (half the cost of
+        # ``u[:] = list``)
+        self._u_mv, self._u_pack = memoryview(self._u), struct.Struct(f"={self._u.size}d").pack_into
 
     def update(
         self,
@@ -83,10 +88,21 @@ class PositionAttitudeCascade:
         """One step of both loops (arguments as theirs). A ValueError from the position loop (infinite
         setpoint) leaves both controllers' state as it was, as the separate calls do."""
         position, attitude, u = self.position, self.attitude, self._u
-        if (_plain(pos_sp_ned_m, 3) and _plain(vel_sp_ned_mps, 3) and _plain(pos_ned_m, 3) and _plain(vel_ned_mps, 3)
-                and _plain(q_frd_ned, 4) and _plain(omega_frd_radps, 3)):  # fmt: skip
-            # the flight stack's case: one copy of everything into the input (thrust 0.0: the loop's is used)
-            # (one list of Python floats assigned at once: cheaper than concatenating arrays and tuples)
+        nd, f64, s3 = np.ndarray, _F64, _SHAPE3
+        if (type(pos_sp_ned_m) is nd and type(vel_sp_ned_mps) is nd and type(pos_ned_m) is nd
+                and type(vel_ned_mps) is nd and type(q_frd_ned) is nd and type(omega_frd_radps) is nd
+                and pos_sp_ned_m.dtype is f64 and vel_sp_ned_mps.dtype is f64 and pos_ned_m.dtype is f64
+                and vel_ned_mps.dtype is f64 and q_frd_ned.dtype is f64 and omega_frd_radps.dtype is f64
+                and pos_sp_ned_m.shape == s3 and vel_sp_ned_mps.shape == s3 and pos_ned_m.shape == s3
+                and vel_ned_mps.shape == s3 and q_frd_ned.shape == (4,) and omega_frd_radps.shape == s3):  # fmt: skip
+            # the flight stack's case (float64 vectors, checked inline: no call per vector): one write of every
+            # Python float into the input (thrust 0.0: the loop's is used)
+            self._u_pack(self._u_mv, 0, *pos_sp_ned_m.tolist(), *vel_sp_ned_mps.tolist(), *pos_ned_m.tolist(),
+                         *vel_ned_mps.tolist(), *position.tail(yaw_sp_rad, dt_s, landed, vel_max_up_mps),
+                         *q_frd_ned.tolist(), *omega_frd_radps.tolist(), *attitude.tail(0.0, dt_s, landed))  # fmt: skip
+        elif (_plain(pos_sp_ned_m, 3) and _plain(vel_sp_ned_mps, 3) and _plain(pos_ned_m, 3)
+                and _plain(vel_ned_mps, 3) and _plain(q_frd_ned, 4) and _plain(omega_frd_radps, 3)):  # fmt: skip
+            # other float arrays (e.g. float32): the same numbers through numpy's conversion
             u[:] = [*pos_sp_ned_m.tolist(), *vel_sp_ned_mps.tolist(), *pos_ned_m.tolist(), *vel_ned_mps.tolist(),
                     *position.tail(yaw_sp_rad, dt_s, landed, vel_max_up_mps), *q_frd_ned.tolist(),
                     *omega_frd_radps.tolist(), *attitude.tail(0.0, dt_s, landed)]  # fmt: skip
@@ -99,8 +115,28 @@ class PositionAttitudeCascade:
         pos_out = self.position.finish()
         return pos_out, self.attitude.finish()
 
+    def update_floats(
+        self,
+        setpoint: list[float],
+        yaw_sp_rad: float,
+        state: list[float],
+        dt_s: float,
+        landed: bool = False,
+        vel_max_up_mps: float | None = None,
+    ) -> tuple[PositionOutput, AttitudeOutput]:
+        """``update`` for a caller that already holds the vectors as checked Python floats (the flight stack):
+        ``setpoint`` = pos_sp + vel_sp (6, NaN = not set), ``state`` = pos, vel, q, omega (13, finite)."""
+        position, attitude = self.position, self.attitude
+        self._u_pack(self._u_mv, 0, *setpoint, *state[0:6], *position.tail(yaw_sp_rad, dt_s, landed, vel_max_up_mps),
+                     *state[6:13], *attitude.tail(0.0, dt_s, landed))  # fmt: skip
+        self._fn.eval()
+        pos_out = position.finish()
+        return pos_out, attitude.finish()
+
 
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+_F64 = np.dtype(np.float64)
+_SHAPE3 = (3,)
 
 
 def _plain(v: object, n: int) -> bool:

@@ -164,11 +164,18 @@ class VehicleSnapshot:
             p0, p1, p2 = pos_ned_m.tolist()
             v0, v1, v2 = vel_ned_mps.tolist()
             if isf(p0) and isf(p1) and isf(p2) and isf(v0) and isf(v1) and isf(v2) and isf(yaw_rad):
-                snap = object.__new__(cls)
-                snap.__dict__.update(pos_ned_m=pos_ned_m, vel_ned_mps=vel_ned_mps, landed_state=landed_state,
-                                     yaw_rad=yaw_rad, battery_remaining_frac=None)  # fmt: skip
-                return snap
+                return cls.of_checked(pos_ned_m, vel_ned_mps, landed_state, yaw_rad)
         return cls(pos_ned_m=pos_ned_m, vel_ned_mps=vel_ned_mps, landed_state=landed_state, yaw_rad=yaw_rad)
+
+    @classmethod
+    def of_checked(cls, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, landed_state: int,
+                   yaw_rad: float) -> VehicleSnapshot:  # fmt: skip
+        """``of_state`` for a caller that has made its checks (float64 (3,) arrays, all finite, a MAV_LANDED_STATE,
+        a finite float yaw): no second pass over the same numbers."""
+        snap = object.__new__(cls)
+        snap.__dict__.update(pos_ned_m=pos_ned_m, vel_ned_mps=vel_ned_mps, landed_state=landed_state,
+                             yaw_rad=yaw_rad, battery_remaining_frac=None)  # fmt: skip
+        return snap
 
 
 @dataclass
@@ -510,9 +517,10 @@ class Commander:
         if self.custom_mode == px4.OFFBOARD_MODE and not self._stream_fresh(t_s):
             self._trigger(t_s, "offboard", "no offboard", self._offboard_loss_action())
         gcs_lost = self._gcs_lost(t_s)
-        gcs_action = self._gcs_loss_action()
-        if gcs_action is not None and gcs_lost and not self._gcs_was_lost:  # on the edge, as PX4
-            self._trigger(t_s, "gcs", "no connection to the ground station", gcs_action)
+        if gcs_lost and not self._gcs_was_lost:  # on the edge, as PX4 (the action is read there, not per tick)
+            gcs_action = self._gcs_loss_action()
+            if gcs_action is not None:
+                self._trigger(t_s, "gcs", "no connection to the ground station", gcs_action)
         self._gcs_was_lost = gcs_lost
         self._update_battery(t_s, vehicle.battery_remaining_frac)
         fs = self._failsafe

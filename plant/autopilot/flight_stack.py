@@ -82,8 +82,14 @@ class FlightStack:
         self._last_source = "idle"
         self._takeoff_target_ned_m: np.ndarray | None = None
         self.events: list[Any] = []
+        # The position loop's setpoint of the last tick (Hold, Land, Takeoff), kept while neither its inputs nor
+        # the parameters change: (source, hold or target position, yaw) -> read-only arrays (pos_sp, vel_sp).
+        self._sp_key: tuple[Any, ...] | None = None
+        self._sp_value: _PositionInputs | None = None
+        self._sp_floats: list[float] | None = None  # its pos_sp and vel_sp as floats
 
     def _params_changed(self, *_: Any) -> None:
+        self._sp_key = None  # land and takeoff setpoints read MPC_LAND_SPEED / MPC_TKO_SPEED
         values = self.params.as_mapping()
         self.attitude.set_params(values)
         self.position.set_params(values)
@@ -157,16 +163,25 @@ class FlightStack:
         return mavlink.MAV_RESULT_UNSUPPORTED, f"command {cmd} unsupported"
 
     # ---- the 100 Hz loop ------------------------------------------------------------------------------
-    def update(self, t_us: int, truth: VehicleState, on_ground: bool) -> np.ndarray:
+    def update(self, t_us: int, truth: VehicleState, on_ground: bool,
+               state_floats: list[float] | None = None) -> np.ndarray:  # fmt: skip
+        """One 100 Hz tick on ``truth``; ``state_floats``: the same state as Python floats in VehicleState's order
+        (pos, vel, q, omega first: ``Multirotor.state_floats``), which saves converting ``truth`` again."""
         t_s = t_us * 1e-6
         while self.pending and self.pending[0].t_effective_us <= t_us:
             self.setpoint = self.pending.pop(0)
         thrust_for_ld = self.internals.thrust_sp_norm if self.commander.armed else 0.0
+        # pos, vel, q, omega as checked floats, once for everything below
+        state = _state_floats(truth) if state_floats is None else _checked_floats(state_floats)
         self.landed_state = self.land_detector.update(
-            t_s, truth.vel_ned_mps, thrust_for_ld, self.commander.armed, on_ground
+            t_s, truth.vel_ned_mps if state is None else state[3:6], thrust_for_ld, self.commander.armed, on_ground
         )
-        yaw_now = quat.yaw_rad(quat.floats(truth.q_frd_ned, 4))  # Z-Y-X yaw on floats, not an Euler triple
-        snapshot = VehicleSnapshot.of_state(truth.pos_ned_m, truth.vel_ned_mps, self.landed_state, yaw_now)
+        if state is not None:
+            yaw_now = quat.yaw_rad(state[6:10])  # Z-Y-X yaw on floats, not an Euler triple
+            snapshot = VehicleSnapshot.of_checked(truth.pos_ned_m, truth.vel_ned_mps, self.landed_state, yaw_now)
+        else:  # anything else: each part's own checks and errors
+            yaw_now = quat.yaw_rad(quat.floats(truth.q_frd_ned, 4))
+            snapshot = VehicleSnapshot.of_state(truth.pos_ned_m, truth.vel_ned_mps, self.landed_state, yaw_now)
         self.events.extend(self.commander.update(t_s, snapshot))
         source = self.commander.active_setpoint
         if source != self._last_source:
@@ -194,10 +209,14 @@ class FlightStack:
             inputs = self._position_inputs(source, yaw_now)
             if inputs is not None and self.cascade is not None and not idle_on_ground:
                 # the position loop's setpoint straight into the attitude cascade: one native call for both
-                pos_out, out = self.cascade.update(
-                    inputs[0], inputs[1], inputs[2], truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned,
-                    truth.omega_frd_radps, ATTITUDE_DT_S, landed, inputs[3],
-                )  # fmt: skip
+                if state is not None and inputs is self._sp_value and self._sp_floats is not None:
+                    pos_out, out = self.cascade.update_floats(self._sp_floats, inputs[2], state, ATTITUDE_DT_S,
+                                                              landed, inputs[3])  # fmt: skip
+                else:
+                    pos_out, out = self.cascade.update(
+                        inputs[0], inputs[1], inputs[2], truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned,
+                        truth.omega_frd_radps, ATTITUDE_DT_S, landed, inputs[3],
+                    )  # fmt: skip
                 q_sp, thrust = pos_out.q_sp_frd_ned, pos_out.thrust_norm
             else:
                 q_sp, thrust = self._attitude_setpoint(source, truth, yaw_now, landed)
@@ -235,15 +254,23 @@ class FlightStack:
         if source not in ("hold", "land", "takeoff"):
             return None
         yaw_hold = float(getattr(self.commander, "hold_yaw_rad", yaw_now))
+        target = self.commander.takeoff_target_ned_m if source == "takeoff" else self.commander.hold_position_ned_m
+        key = (source, *(quat.floats(target, 3) or (id(target),)), yaw_hold)
+        if key == self._sp_key and self._sp_value is not None:
+            return self._sp_value  # the same setpoint as last tick (Hold: every tick but the first)
         values = self.params.as_mapping()
         vel_max_up = None
         if source == "hold":
-            pos_sp, vel_sp = hold_setpoint(self.commander.hold_position_ned_m)
+            pos_sp, vel_sp = hold_setpoint(target)
         elif source == "land":
-            pos_sp, vel_sp = land_setpoint(self.commander.hold_position_ned_m, values)
+            pos_sp, vel_sp = land_setpoint(target, values)
         else:
-            pos_sp, vel_sp, vel_max_up = takeoff_setpoint(self.commander.takeoff_target_ned_m, values)
-        return pos_sp, vel_sp, yaw_hold, vel_max_up
+            pos_sp, vel_sp, vel_max_up = takeoff_setpoint(target, values)
+        pos_sp, vel_sp = pos_sp.copy(), vel_sp.copy()  # own copies, read-only: shared by the ticks that reuse them
+        pos_sp.flags.writeable = vel_sp.flags.writeable = False
+        self._sp_key, self._sp_value = key, (pos_sp, vel_sp, yaw_hold, vel_max_up)
+        self._sp_floats = [*pos_sp.tolist(), *vel_sp.tolist()]
+        return self._sp_value
 
     def _direct_setpoint(self, source: str, yaw_now: float) -> tuple[np.ndarray, float]:
         """The attitude setpoint of a source that does not use the position loop."""
@@ -253,3 +280,29 @@ class FlightStack:
                 return sp.q_frd_ned, sp.thrust_norm
             return wxyz_from_euler_zyx(0.0, 0.0, yaw_now), float(self.params.get("MPC_THR_HOVER"))
         return wxyz_from_euler_zyx(0.0, 0.0, yaw_now), 0.0
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _state_floats(truth: VehicleState) -> list[float] | None:
+    """pos, vel, q, omega of ``truth`` as 13 Python floats when they are float64 vectors of the right sizes and
+    all finite (the physics' state: every tick), else None."""
+    pos, vel, q, omega = truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned, truth.omega_frd_radps
+    nd, f64, s3 = np.ndarray, _F64, (3,)
+    if not (type(pos) is nd and type(vel) is nd and type(q) is nd and type(omega) is nd and pos.dtype is f64
+            and vel.dtype is f64 and q.dtype is f64 and omega.dtype is f64 and pos.shape == s3 and vel.shape == s3
+            and q.shape == (4,) and omega.shape == s3):  # fmt: skip
+        return None
+    return _checked_floats([*pos.tolist(), *vel.tolist(), *q.tolist(), *omega.tolist()])
+
+
+def _checked_floats(values: list[float]) -> list[float] | None:
+    """The first 13 of ``values`` if they are all finite numbers, else None."""
+    values = values[0:13]
+    # one finiteness test for all 13 (NaN or inf anywhere makes the sum non-finite; an overflowing sum of finite
+    # numbers only sends the tick to the checking path)
+    try:
+        return values if len(values) == 13 and math.isfinite(sum(values)) else None
+    except TypeError:  # not numbers
+        return None

@@ -109,7 +109,9 @@ class LandDetector:
     ) -> int:
         """One step; ``thrust_norm`` is the collective thrust setpoint in [0, 1] (0 when disarmed)."""
         t_s = self._check_time(t_s)
-        if type(vel_ned_mps) is np.ndarray and vel_ned_mps.dtype is _F64 and vel_ned_mps.shape == (3,):
+        if type(vel_ned_mps) is list and len(vel_ned_mps) == 3:
+            vel = vel_ned_mps  # the flight stack's floats (checked for finiteness below all the same)
+        elif type(vel_ned_mps) is np.ndarray and vel_ned_mps.dtype is _F64 and vel_ned_mps.shape == (3,):
             vel = vel_ned_mps.tolist()  # the 100 Hz case: floats are much cheaper to compute on
         else:
             arr = np.asarray(vel_ned_mps, dtype=float).reshape(-1)

@@ -235,6 +235,9 @@ class PositionController:
         self._fn = codegen.Bound(step_function())
         self._u, self._state, self._p = self._fn.args
         self._out, self._state_next = self._fn.res
+        # memoryviews of the same buffers: copying one into the other costs a fifth of numpy's slice assignment
+        self._state_mv, self._state_next_mv = memoryview(self._state), memoryview(self._state_next)
+        self._out_mv = memoryview(self._out)
         self.set_params(params)
         self.reset()
 
@@ -341,13 +344,13 @@ class PositionController:
     def finish(self) -> PositionOutput:
         """After the native call wrote ``outputs``: checks, counters and the state moved on (``update``'s end)."""
         out = self._out
-        thrust, yaw_sp, bad_measurement, infinite_sp = out[4:8].tolist()
+        thrust, yaw_sp, bad_measurement, infinite_sp = self._out_mv[4:8].tolist()
         if infinite_sp > 0.5:
             raise ValueError("pos_sp_ned_m / vel_sp_ned_mps: infinite components (use NaN for 'not set')")
         if bad_measurement > 0.5:
             self.nonfinite_count += 1
         self._yaw_sp = yaw_sp
-        self._state[:] = self._state_next
+        self._state_mv[:] = self._state_next_mv
         return PositionOutput(out[0:4].copy(), thrust)
 
     @property

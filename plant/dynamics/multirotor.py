@@ -19,6 +19,7 @@ they carry. Reaching the plane from above zeroes the vertical velocity and recor
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -293,6 +294,9 @@ class Multirotor:
         self._u = np.zeros(self._n)
         self._wind = np.zeros(3)
         self._aux = np.zeros(self._n + 7)
+        # memoryviews of the same buffers: the per-block copy and reads cost a fraction of numpy's
+        self._x_mv, self._x_out_mv, self._aux_mv = memoryview(self._x), memoryview(self._x_out), memoryview(self._aux)
+        self._u_mv, self._u_pack = memoryview(self._u), struct.Struct(f"={self._n}d").pack_into
         self._compiled = compiled
         self._evals: dict[int, codegen.Bound] = {}
         self._eval_block: Callable[[], None] | None = None  # bound on the first full block
@@ -311,6 +315,8 @@ class Multirotor:
             )
         )
         self._wind[:] = self._wind_at(0.0)
+        # a constant wind (no gusts, no series) is read once, here, not per block (while it is still self.wind)
+        self._constant_wind = wind if wind is not None and getattr(wind, "is_constant", False) else None
 
     # --- state ---------------------------------------------------------------------------------------------
     @property
@@ -318,6 +324,10 @@ class Multirotor:
         """A copy of the state (read twice per 10 ms block): one copy of the vector, the fields views of it."""
         x = self._x.copy()
         return VehicleState(x[0:3], x[3:6], x[6:10], x[10:13], x[13 : 13 + self._n])
+
+    def state_floats(self) -> list[float]:
+        """The state as Python floats: pos, vel, q, omega, rotor speeds (``VehicleState``'s order; a new list)."""
+        return self._x_mv.tolist()
 
     def set_state(self, state: VehicleState) -> None:
         """Replace the state (tests, resets); refreshes the logged forces for the new state."""
@@ -350,13 +360,18 @@ class Multirotor:
     @property
     def on_ground(self) -> bool:
         """Centre of mass on the ground plane (the contact model is active)."""
-        return bool(self._x[2] >= 0.0)
+        return self._x_mv[2] >= 0.0  # a Python float: no numpy scalar
 
     # --- outputs for sensors and logs --------------------------------------------------------------------
     @property
     def specific_force_frd_mps2(self) -> np.ndarray:
         """Ideal accelerometer: non-gravitational force / mass in body FRD ([0, 0, -g] at rest or hover)."""
         return self._aux[self._n + 3 : self._n + 6].copy()
+
+    def specific_force_floats(self) -> list[float]:
+        """``specific_force_frd_mps2`` as Python floats (a new list)."""
+        n = self._n
+        return self._aux_mv[n + 3 : n + 6].tolist()
 
     @property
     def wind_ned_mps(self) -> np.ndarray:
@@ -390,14 +405,15 @@ class Multirotor:
         u = np.asarray(motor_cmd, dtype=float)
         if u.shape != (self._n,):
             raise ValueError(f"motor_cmd: expected {self._n} values, got shape {u.shape}")
-        if not math.isfinite(sum(u.tolist())):  # NaN or inf anywhere makes the sum non-finite (floats: no ufunc)
-            raise ValueError(f"motor_cmd: must be finite, got {u.tolist()}")
+        values = u.tolist()
+        if not math.isfinite(sum(values)):  # NaN or inf anywhere makes the sum non-finite (floats: no ufunc)
+            raise ValueError(f"motor_cmd: must be finite, got {values}")
         if not (duration_s >= 0.0 and math.isfinite(duration_s)):
             raise ValueError(f"duration_s: must be finite and >= 0, got {duration_s}")
         k = math.floor(duration_s / self._dt + 1e-6)
         remainder_s = duration_s - k * self._dt
-        t0_s = self.time_s
-        self._u[:] = u
+        t0_s = self._time_ns * 1e-9  # time_s
+        self._u_pack(self._u_mv, 0, *values)  # the floats straight into the input's memory
         done = 0
         while done < k:
             size = self._block if k - done >= self._block else 1
@@ -419,18 +435,19 @@ class Multirotor:
         self._evaluator(1)
 
     def _advance(self, n_substeps: int, t_s: float) -> None:
-        if self.wind is not None:
-            self._wind[:] = self.wind.velocity_ned_mps(t_s)
+        wind = self.wind
+        if wind is not None and wind is not self._constant_wind:
+            self._wind[:] = wind.velocity_ned_mps(t_s)
         if n_substeps == self._block:
             if self._eval_block is None:
                 self._eval_block = self._evaluator(self._block)
             self._eval_block()
         else:
             self._evaluator(n_substeps)()
-        if not math.isfinite(sum(self._x_out.tolist())):
+        if not math.isfinite(sum(self._x_out_mv.tolist())):
             raise FloatingPointError(f"physics diverged at t = {t_s:.3f} s (state {self._x_out})")
-        self._x[:] = self._x_out
-        touchdown = self._aux[-1]
+        self._x_mv[:] = self._x_out_mv
+        touchdown = self._aux_mv[-1]  # a Python float
         if touchdown >= 0.0:
             self._last_touchdown_mps = float(touchdown)
             self._max_touchdown_mps = max(self._max_touchdown_mps, float(touchdown))

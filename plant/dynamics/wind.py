@@ -272,6 +272,11 @@ class WindModel:
     def series_ned_mps(self, t_s: float) -> np.ndarray:
         return np.array(self._series_tuple(t_s)) if self._series_t else np.zeros(3)
 
+    @property
+    def is_constant(self) -> bool:
+        """The mean alone (no gusts, no series): the same velocity at every time."""
+        return not self._gusts and not self._series_t
+
     def velocity_ned_mps(self, t_s: float) -> np.ndarray:
         """Mean + gusts + series at t_s (seconds, non-decreasing across calls when gusts are on)."""
         if not (t_s >= 0.0 and math.isfinite(t_s)):

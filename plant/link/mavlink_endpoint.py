@@ -200,8 +200,13 @@ class UdpLink:
                 unhealthy: int) -> None:  # fmt: skip
         """The streamed messages ``msg_ids`` built from ``snap`` and sent, in order; ``suppressed`` ones are
         skipped (a sensor dropout), ``unhealthy`` health bits cleared in SYS_STATUS."""
-        mav = self.mav
+        mav, remote, stats, shim = self.mav, self.remote, self.stats, self.shim
+        transport, sock = self.transport, self._sock
         framers = telemetry.framers() if telemetry.fast_framing(mav) else {}
+        # The usual case straight to the socket, without send_frame's per-frame checks: they are made once here
+        # (socket usable, transport idle, no outbound link fault); anything else goes through send_frame.
+        direct = (sock is not None and transport is not None and transport is self._sock_transport
+                  and not transport.get_write_buffer_size() and (shim is None or not shim.dirs["out"].faults))
         for msg_id in msg_ids:
             if suppressed and msg_id in suppressed:  # a sensor dropout: its messages stop
                 continue
@@ -216,8 +221,18 @@ class UdpLink:
             except (ValueError, TypeError, struct.error) as exc:  # a bad field must not stop the vehicle
                 log.warning("%s: could not send message %d: %s", self.name, msg_id, exc)
                 continue
-            if frame is not None:
-                self.send_frame(frame, what=msg_id)
+            if frame is None:
+                continue
+            if direct:
+                try:
+                    sock.sendto(frame, remote)  # type: ignore[union-attr]
+                except OSError:  # full buffer, ICMP error: send_frame's handling, and for the rest of this call
+                    direct = False
+                else:
+                    mav.seq = (mav.seq + 1) % 256  # as send_frame: the sender moves the sequence on
+                    stats.tx_messages += 1
+                    continue
+            self.send_frame(frame, what=msg_id)
 
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         self.stats.rx_datagrams += 1
@@ -345,7 +360,8 @@ class MavlinkEndpoint:
             due = link.streams.due(now_us)
             if due:
                 link.publish(due, snap, suppressed, unhealthy)
-        self._drain_param_list()
+        if self._param_tx:
+            self._drain_param_list()
 
     def send_tick_marker(self, now_us: int) -> None:
         """Lockstep tick marker: SYSTEM_TIME stamped with the control instant, on the offboard link."""

@@ -76,18 +76,30 @@ class StreamTable:
         # The shortcut holds only while every stream has a due time (a cleared or new entry is due at once).
         if earliest is not None and now_us < earliest and len(next_due) == len(self.rates_hz):
             return []
-        out = []
-        earliest = None
-        for msg_id, rate in self.rates_hz.items():
-            nxt = next_due.get(msg_id, now_us)
-            if now_us >= nxt:
-                out.append(msg_id)
-                period = round(1e6 / rate)
-                nxt += period
+        rates = self.rates_hz
+        if len(next_due) == len(rates) and list(next_due) == list(rates):
+            # every stream has a due time, in the streams' order: pick the due ones in one pass (a comprehension),
+            # then move only those on
+            out = [msg_id for msg_id, nxt in next_due.items() if now_us >= nxt]
+            for msg_id in out:
+                period = round(1e6 / rates[msg_id])
+                nxt = next_due[msg_id] + period
                 if nxt <= now_us:  # fell behind (e.g. frozen clock): resynchronise instead of bursting
                     nxt = now_us + period
                 next_due[msg_id] = nxt
-            if earliest is None or nxt < earliest:
-                earliest = nxt
-        self._earliest_us = earliest
+        else:  # a stream without a due time (new, or the schedule cleared) is due now
+            out = []
+            get = next_due.get
+            for msg_id, rate in rates.items():
+                nxt = get(msg_id, now_us)
+                if now_us >= nxt:
+                    out.append(msg_id)
+                    period = round(1e6 / rate)
+                    nxt += period
+                    if nxt <= now_us:  # fell behind (e.g. frozen clock): resynchronise instead of bursting
+                        nxt = now_us + period
+                    next_due[msg_id] = nxt
+        # every stream has a due time now; one C-level min over them (an entry the owner added for no stream can
+        # only make the shortcut above rarer, never skip a due stream)
+        self._earliest_us = min(next_due.values()) if next_due else None
         return out

@@ -138,7 +138,7 @@ class _Packer:
     (the constructor's defaults), arrays are sequences; the payload is in wire order (``ordered_fieldnames``).
     """
 
-    __slots__ = ("_arrays", "_defaults", "_order", "cls", "getter", "n_fields", "struct")
+    __slots__ = ("_arrays", "_defaults", "_order", "_segments", "cls", "getter", "in_wire_order", "n_fields", "struct")
 
     def __init__(self, cls: type) -> None:
         self.cls = cls
@@ -150,9 +150,24 @@ class _Packer:
         self.n_fields = len(names)
         self._defaults = tuple(q.default for q in params)
         self._order = tuple(names.index(name) for name in cls.ordered_fieldnames)
+        self.in_wire_order = self._order == tuple(range(len(names)))
         self._arrays = tuple(n > 0 for n in cls.array_lengths)  # per wire-order field
         # all arguments -> the wire-order tuple in one C call (two or more fields, no arrays), else None
         self.getter = None if any(self._arrays) or len(names) < 2 else operator.itemgetter(*self._order)
+        # With arrays: the wire order as runs of scalars (one itemgetter each) and single arrays, so flattening
+        # costs a call per run, not per field: (True, index) for an array, (False, getter) for scalars.
+        self._segments: list[tuple[bool, Any]] = []
+        run: list[int] = []
+        for index, is_array in zip(self._order, self._arrays, strict=True):
+            if is_array:
+                if run:
+                    self._segments.append((False, _tuple_getter(run)))
+                    run = []
+                self._segments.append((True, index))
+            else:
+                run.append(index)
+        if run:
+            self._segments.append((False, _tuple_getter(run)))
 
     def payload(self, args: tuple[Any, ...]) -> bytes:
         if len(args) < self.n_fields:
@@ -162,12 +177,17 @@ class _Packer:
         if self.getter is not None:
             return self.struct.pack(*self.getter(args))
         flat: list[Any] = []
-        for index, is_array in zip(self._order, self._arrays, strict=True):
-            if is_array:
-                flat.extend(args[index])
-            else:
-                flat.append(args[index])
+        for is_array, part in self._segments:
+            flat.extend(args[part] if is_array else part(args))
         return self.struct.pack(*flat)
+
+
+def _tuple_getter(indices: list[int]) -> Callable[[tuple[Any, ...]], tuple[Any, ...]]:
+    """``args -> tuple(args[i] for i in indices)`` in one C call (itemgetter of one index returns no tuple)."""
+    if len(indices) == 1:
+        index = indices[0]
+        return lambda args: (args[index],)
+    return operator.itemgetter(*indices)
 
 
 _Heartbeat = _fast(mavlink.MAVLink_heartbeat_message)
@@ -237,10 +257,13 @@ def _framer(msg_id: int, cls: type, args: Callable[[TelemetrySnapshot], tuple[An
     payload, crc_extra, lo, hi = packer.payload, bytes((cls.crc_extra,)), msg_id & 0xFFFF, msg_id >> 16
     header, crc_pack = _HEADER_V2.pack, _CRC.pack
     struct_pack, getter, n = packer.struct.pack, packer.getter, packer.n_fields
+    in_wire_order = getter is not None and packer.in_wire_order  # constructor order is wire order: no reordering
 
     def fast(mav: mavlink.MAVLink, s: TelemetrySnapshot) -> bytes:
         values = args(s)
-        if getter is not None and len(values) == n:  # the usual case: every field given, no arrays
+        if in_wire_order and len(values) == n:
+            body = struct_pack(*values).rstrip(b"\0") or b"\0"
+        elif getter is not None and len(values) == n:  # the usual case: every field given, no arrays
             body = struct_pack(*getter(values)).rstrip(b"\0") or b"\0"
         else:
             body = payload(values).rstrip(b"\0") or b"\0"
@@ -354,7 +377,7 @@ def _vfr_hud(s: TelemetrySnapshot) -> tuple[Any, ...]:
 
 
 def _attitude_target(s: TelemetrySnapshot) -> tuple[Any, ...]:
-    return (s.time_us // 1000, 0b00000111, list(s.q_sp_frd_ned), 0.0, 0.0, 0.0, s.thrust_sp_norm)
+    return (s.time_us // 1000, 0b00000111, _floats(s.q_sp_frd_ned), 0.0, 0.0, 0.0, s.thrust_sp_norm)
 
 
 # msg id -> (message class, its constructor arguments from a snapshot)
@@ -394,7 +417,8 @@ def _cms(v_mps: float) -> int:
     sends whatever its estimator holds); the cleared OPTICAL_FLOW health bit in SYS_STATUS says it is unknown."""
     if v_mps != v_mps:
         return 0
-    return int(min(max(round(v_mps * 100.0), -32768), 32767))
+    cms = round(v_mps * 100.0)  # an int (inf raises OverflowError, as before)
+    return cms if -32768 <= cms <= 32767 else (32767 if cms > 0 else -32768)
 
 
 AUTOPILOT_CAPABILITIES = (

@@ -259,6 +259,23 @@ class _Truth(NamedTuple):
         )
 
     @staticmethod
+    def of_floats(state: list[float], sf: list[float]) -> _Truth | None:
+        """The truth from the physics' state as floats (pos, vel, q, omega first) and the specific force (3);
+        None unless all finite and q near unit (``_of_plain``'s numbers, without the arrays)."""
+        x, f = state[0:13], list(sf)  # own lists: the truth is kept by the samples
+        if len(x) != 13 or len(f) != 3:
+            return None
+        q0, q1, q2, q3 = x[6:10]
+        try:  # one finiteness test for all 16 (an overflowing sum of finite numbers only means the checking path)
+            finite = math.isfinite(sum(x) + sum(f))
+            norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        except (TypeError, ValueError):  # not numbers
+            return None
+        if not (finite and norm >= 0.5):
+            return None
+        return _Truth(x[0:3], x[3:6], [q0 / norm, q1 / norm, q2 / norm, q3 / norm], x[10:13], f)
+
+    @staticmethod
     def _of_plain(truth: Any, sf: Any) -> _Truth | None:
         """The per-block case (float64 vectors, all finite, q near unit) on floats; None: let ``of`` check."""
         pos, vel, q, omega = truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned, truth.omega_frd_radps
@@ -277,6 +294,15 @@ class _Truth(NamedTuple):
         if not (math.isfinite(total) and norm >= 0.5):
             return None
         return _Truth(p, v, [q0 / norm, q1 / norm, q2 / norm, q3 / norm], w, f)
+
+
+class _ArrayTruth(NamedTuple):
+    """The four truth vectors ``_Truth.of`` reads from a VehicleState."""
+
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    q_frd_ned: np.ndarray
+    omega_frd_radps: np.ndarray
 
 
 def _lerp3(b: list[float], p: list[float], w: float) -> list[float]:
@@ -349,7 +375,7 @@ def _rot_matrix(q: np.ndarray) -> np.ndarray:
 Measure = Callable[..., tuple[list[float], ...]]
 
 
-@dataclass
+@dataclass(slots=True)  # slots: the per-block loop reads and writes a dozen attributes of every sensor
 class _Sensor:
     name: str
     rate_hz: float
@@ -511,16 +537,34 @@ class SensorSuite:
 
     def update(self, t_s: float, truth: Any, specific_force_frd_mps2: np.ndarray) -> None:
         """Take every sample due up to ``t_s`` from the truth (a VehicleState) and the specific force."""
+        t_s = self._check_time(t_s)
+        self._take(t_s, _Truth.of(truth, specific_force_frd_mps2))
+
+    def update_floats(self, t_s: float, state: list[float], specific_force_frd_mps2: list[float]) -> None:
+        """``update`` from the physics' state as Python floats (pos, vel, q, omega, then anything: the plant's
+        per-block call, no arrays); anything but finite numbers goes through ``update``'s checks and errors."""
+        t_s = self._check_time(t_s)
+        now = _Truth.of_floats(state, specific_force_frd_mps2)
+        if now is None:
+            arr = np.asarray(state[0:13], dtype=float)
+            truth = _ArrayTruth(arr[0:3], arr[3:6], arr[6:10], arr[10:13])
+            now = _Truth.of(truth, np.asarray(specific_force_frd_mps2, dtype=float))
+        self._take(t_s, now)
+
+    def _check_time(self, t_s: float) -> float:
         t_s = float(t_s)
         if not math.isfinite(t_s):
             raise ValueError(f"sensors: t_s must be finite, got {t_s!r}")
         if self._t_last_s is not None and t_s < self._t_last_s - 1e-12:
             raise ValueError(f"sensors: t_s went backwards: {t_s} s after {self._t_last_s} s")
-        now = _Truth.of(truth, specific_force_frd_mps2)
+        return t_s
+
+    def _take(self, t_s: float, now: _Truth) -> None:
         prev_t, prev = self._t_last_s, self._truth_last
         if prev is None or prev_t is None:
             prev_t, prev = t_s, now
         span = t_s - prev_t
+        interpolate = span > 1e-12
         horizon = t_s + 1e-9
         for s in self._sensors.values():
             if s.t0_s is None:
@@ -532,32 +576,33 @@ class SensorSuite:
             buffer, latency, p_drop, bias, need = s.buffer, s.latency_s, s.dropout_prob, s.bias, s.n_normals
             # the two draw streams, as locals for the loop (written back after it)
             uniforms, ui, normals, ni = s._uniforms, s._ui, s._normals, s._ni
-            taken = dropped = 0
+            n_uniforms, ni_max = len(uniforms), len(normals) - need  # the lists' ends, as ints for the loop
+            k_first, dropped = k, 0
             while t_k <= horizon:
                 # Fraction of the block back from now to the previous update (0: the truth at this update).
                 w = 0.0
-                if t_k < t_s and span > 1e-12:
+                if interpolate and t_k < t_s:
                     w = (t_k - prev_t) / span
                     w = 1.0 if w <= 0.0 else (0.0 if w >= 1.0 else 1.0 - w)
-                if ui >= len(uniforms):
+                if ui >= n_uniforms:
                     uniforms, ui = s.rng_dropout.random(_DRAW_BLOCK).tolist(), 0
-                lost = uniforms[ui] < p_drop  # drawn first, and the noise is drawn either way
-                ui += 1
-                if ni + need > len(normals):
+                    n_uniforms = len(uniforms)
+                if ni > ni_max:
                     normals, ni = s.more_normals(normals, ni)
-                if lost:
+                    ni_max = len(normals) - need
+                if uniforms[ui] < p_drop:  # the dropout draw; the noise is drawn either way
                     dropped += 1
                 else:
-                    taken += 1
-                    t_taken = t_k
                     buffer.append([t_k + latency, None, t_k, k, prev, now, w, normals, ni, bias, None])
+                ui += 1
                 ni += need
                 k += 1
                 t_k = t0 + k / rate
+            taken = k - k_first - dropped
             s._uniforms, s._ui, s._normals, s._ni = uniforms, ui, normals, ni
             s.k, s.taken, s.dropped = k, s.taken + taken, s.dropped + dropped
             if taken:
-                oldest = t_taken - _BUFFER_S  # from the newest sample taken, what is kept for ``since``
+                oldest = buffer[-1][2] - _BUFFER_S  # from the newest sample taken, what is kept for ``since``
                 while buffer[0][0] < oldest:
                     buffer.popleft()
         self._t_last_s, self._truth_last = t_s, now
