@@ -8,6 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
 from companion.control import closed_loop
@@ -15,8 +16,10 @@ from companion.control.closed_loop import fly, lissajous, window
 from companion.control.commands import command_from_plan_input, within_limits
 from companion.control.fallback import FallbackChain
 from companion.control.lmpc import LinearMpc
+from companion.control.mpc_common import shift_stages
 from companion.control.nmpc import NonlinearMpc, reheading
 from companion.control.nmpc_model import PredictionModel
+from companion.control.nmpc_qp import ruiz_equilibration
 from companion.control.types import ControlOutput, MpcConfig, QpSettings, ReferenceWindow
 from companion.control.yaw import hf_from_world
 from companion.mission.schema import load_mission
@@ -525,7 +528,7 @@ def test_compiled_and_virtual_machine_solve_alike() -> None:
     outs = []
     for compiled in (True, False):
         nm = NonlinearMpc(MODEL, NMPC_CFG, compiled=compiled)
-        assert nm.prediction.compiled is compiled
+        assert nm.prediction.compiled is compiled and nm._qp.compiled is compiled
         outs.append(nm.solve(on_reference(SMALL, 1.0, 0.3), np.array([0.2, 0.1, 0.0]), window(SMALL, 1.0, 0.05, 30)))
     np.testing.assert_allclose(outs[0].predicted_inputs, outs[1].predicted_inputs, atol=1e-9)
 
@@ -554,3 +557,76 @@ def test_bad_inputs_name_the_field() -> None:
         NonlinearMpc(MODEL, MpcConfig(max_tilt_rad=1.2))
     out = nm.solve(x0, np.zeros(3), ref)  # still usable after the rejected calls
     assert out.status == "solved"
+
+
+# --- the QP's fixed scaling ---------------------------------------------------------------------------------
+
+
+def flown_qp(cfg: MpcConfig = NMPC_CFG) -> tuple[NonlinearMpc, np.ndarray]:
+    """An NMPC a few seconds into Lissajous (2) with a side wind, its QP assembled at the next guess; -> (nm, y)."""
+    nm = NonlinearMpc(MODEL, cfg)
+    ref_fn = mission_reference("lissajous_2")
+    fly(nm, MODEL, TRUTH, ref_fn, on_reference(ref_fn), duration_s=3.0, ext_force_enu_n=np.array([0.6, -0.4, 0.2]))
+    states, inputs = nm.solution
+    qp, y = nm._qp, nm._guess.duals
+    assert qp.assemble(states, inputs, y)  # the parameters of the last solve are still set
+    return nm, y
+
+
+def test_scaled_qp_solves_the_qp_osqp_scales_itself() -> None:
+    """OSQP gets the QP already scaled (its scaling fixed at set-up); solved tightly, that is the same QP as the
+    unscaled one OSQP equilibrates itself on every call: same primal and dual solution."""
+    import osqp
+
+    nm, y = flown_qp()
+    qp = nm._qp
+    p, q, a, lo, hi = qp.problem()
+    qp.solver.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200_000, polishing=True)
+    z, y_ours, status, _ = qp.solve(y)
+    assert status == "solved"
+    ref = osqp.OSQP()
+    ref.setup(p, q, a, lo, hi, verbose=False, eps_abs=1e-10, eps_rel=1e-10, max_iter=200_000, polishing=True,
+              scaling=10)  # fmt: skip
+    res = ref.solve(raise_error=True)
+    assert res.info.status == "solved"
+    np.testing.assert_allclose(z, res.x, atol=1e-6)
+    np.testing.assert_allclose(y_ours, res.y, atol=1e-5 * max(1.0, np.abs(res.y).max()))
+    # and the tree's own solution of the tick was that QP's solution to OSQP's default accuracy
+    assert np.max(np.abs(nm._qp.dev - z)) < 0.05
+
+
+def test_ruiz_equilibration_balances_the_kkt_columns() -> None:
+    """After the passes every column of the scaled KKT matrix [P A'; A 0] has an infinity norm near 1 (Ruiz),
+    where the unscaled one spans orders of magnitude; the cost scale c keeps P's mean column norm <= 1."""
+    nm, _ = flown_qp()
+    p, q, a, _, _ = nm._qp.problem()
+    full_p = p + sp.triu(p, 1).T
+
+    def col_norms(d: np.ndarray, e: np.ndarray, c: float) -> np.ndarray:
+        ps = sp.diags(d) @ full_p @ sp.diags(d) * c
+        as_ = sp.diags(e) @ a @ sp.diags(d)
+        kkt = sp.bmat([[ps, as_.T], [as_, None]]).tocsc()
+        return np.asarray(abs(kkt).max(axis=0).todense()).ravel()
+
+    ones_d, ones_e = np.ones(p.shape[0]), np.ones(a.shape[0])
+    before = col_norms(ones_d, ones_e, 1.0)
+    d, e, c = ruiz_equilibration(p, a, q, 10)
+    after = col_norms(d, e, 1.0)
+    assert before.max() / before.min() > 100.0
+    assert after.max() < 1.5 and after.min() > 0.5
+    assert 0.0 < c <= 1.0
+    assert np.array_equal(ruiz_equilibration(p, a, q, 0)[0], ones_d)  # no passes: no scaling
+
+
+def test_shifted_duals_gather_equals_the_generic_shift() -> None:
+    qp = NonlinearMpc(MODEL, MpcConfig(rate_hz=20.0, horizon_steps=10))._qp
+    y = np.random.default_rng(3).normal(size=qp.m)
+    for steps in (1, 2, 9):
+        np.testing.assert_array_equal(qp.shift_duals(y, steps), shift_stages(y, qp._y_blocks, steps, np.empty(qp.m)))
+    # the nominal bounds (the common case, cached) are those of a state inside every limit
+    lim = qp.limits
+    inside, fast = np.zeros(8), np.zeros(8)
+    fast[3] = 2.0 * lim.max_speed_mps
+    nominal, relaxed = qp.bounds(inside), qp.bounds(fast)
+    np.testing.assert_array_equal(nominal.speed_mps, np.full(3, lim.max_speed_mps))
+    assert relaxed.speed_mps[0] == fast[3] and relaxed.state_tilt_max == nominal.state_tilt_max

@@ -141,13 +141,16 @@ class QpSolver:
         else:
             self._solver.update_data_vec(q=q, l=lo, u=hi)
 
-    def update_matrices(self, px: np.ndarray | None = None, ax: np.ndarray | None = None) -> None:
-        """New values of P (upper triangle) and A in their set-up sparsity patterns (triggers a refactorisation)."""
+    def update_matrices(
+        self, px: np.ndarray | None = None, ax: np.ndarray | None = None, ax_idx: np.ndarray | None = None
+    ) -> None:
+        """New values of P (upper triangle) and A in their set-up sparsity patterns (triggers a refactorisation);
+        with ``ax_idx`` (int64 positions in A's CSC data) ``ax`` holds only those entries."""
         if self._solver is None:
-            kw = {k: v for k, v in (("Px", px), ("Ax", ax)) if v is not None}
+            kw = {k: v for k, v in (("Px", px), ("Ax", ax), ("Ax_idx", ax_idx)) if v is not None}
             self.prob.update(**kw)
         else:
-            self._solver.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
+            self._solver.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=ax_idx)
 
     def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
         if self._solver is None:

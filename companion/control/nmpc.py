@@ -10,12 +10,14 @@ bounds the commands (as its inscribed 16-gon), and the thrust is the thrust alon
 to do here. ``nmpc_qp`` has the QP.
 
 Per solve (Algorithm 2): time-shift the last solution (primal and dual) by the reference time elapsed,
-linearise the horizon around it (one native CasADi call), assemble ONE sparse QP with the pattern fixed at
-start-up, solve it with OSQP warm-started, step. Further SQP iterations run while ``max_sqp_iterations``,
-the solve budget (``cfg.solve_budget_s``) and the KKT threshold allow; the first solve after a reset has no
-previous solution and iterates up to ``cold_iterations`` from the reference trim's inputs flown from the
-measured state, time ignored (the paper's t_k = 0). ``warm_start`` seeds the guess from another controller's
-heading-free plan (LMPC -> NMPC switch).
+linearise the horizon around it and evaluate every row of ONE sparse QP with the pattern fixed at start-up
+(one native CasADi call into preallocated arrays, ``nmpc_qp``), solve it with OSQP warm-started, step. The QP
+is scaled once at set-up (``RtiQp.setup``): OSQP re-equilibrating it after every matrix update was half the
+solve. The reference's trim is the LMPC's (in place), its pointwise rest a native call as well. Further SQP
+iterations run while ``max_sqp_iterations``, the solve budget (``cfg.solve_budget_s``) and the KKT threshold
+allow; the first solve after a reset has no previous solution and iterates up to ``cold_iterations`` from
+the reference trim's inputs flown from the measured state, time ignored (the paper's t_k = 0). ``warm_start``
+seeds the guess from another controller's heading-free plan (LMPC -> NMPC switch).
 
 ``predicted_inputs`` are in the form every controller fills (heading-free attitude commands and the vertical
 thrust component, eq. 3 / eq. 9 inverted at the predicted attitude), so the fallback chain replays them.
@@ -31,6 +33,7 @@ import math
 import time
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from companion.control.commands import clip_tilt, compensate_thrust
@@ -43,6 +46,7 @@ from companion.control.nmpc_qp import RtiQp
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
 from companion.model.vehicle_model import VehicleModel
+from flightcore import codegen
 
 
 def reheading(roll_rad: float, pitch_rad: float, yaw_from_rad: float, yaw_to_rad: float) -> tuple[float, float]:
@@ -105,12 +109,14 @@ class NonlinearMpc(PlanReplay):
         self._hover_va = np.zeros((n + 1, 3))  # "position" mode: the velocity and acceleration of hover
         self._a_att = np.diag(self.lin.a[IX_ATT_HF, IX_ATT_HF]).copy()  # attitude_command_for's first-order step
         self._inv_b_att = 1.0 / np.diag(self.lin.b[IX_ATT_HF, IU_ATT_HF])
-        self._ref_tmp = np.empty((2, n + 1))
+        self._step_tmp = np.empty(NX * (n + 1) + NU * n)
         w = self.cfg.weights
         self.p_term = p_term = terminal_cost(self.lin, w)  # the LMPC's
         self.prediction = PredictionModel(model, self.dt_s, n, substeps, compiled)
         pm = self.prediction
-        self._qp = RtiQp(n, self.limits, w.q_diag, w.r_diag, p_term, pm.a_pattern, pm.b_pattern)
+        self._qp = RtiQp(n, self.limits, w.q_diag, w.r_diag, p_term, pm.a_pattern, pm.b_pattern,
+                         pm.horizon_function, compiled)  # fmt: skip
+        self._bind_reference(compiled)
         self._setup_qp()
         self._yaw = YawCommander(self.cfg.yaw_rate_max_radps, self.dt_s)
         self._grid_s = self.dt_s * np.arange(n + 1)
@@ -121,13 +127,46 @@ class NonlinearMpc(PlanReplay):
         self._tick = 0
         self.solution: tuple[np.ndarray, np.ndarray] | None = None  # last (states, inputs), world, for tests/logs
 
+    def _reference_function(self) -> ca.Function:
+        """The reference's pointwise part after the trim: world angles at the yaw, thrust, attitude commands.
+
+        Inputs and outputs laid out as the C-order numpy arrays they are bound to (a column per point).
+        """
+        k = self.horizon_steps + 1
+        pos, vel, att_hf = ca.SX.sym("pos", 3, k), ca.SX.sym("vel", 3, k), ca.SX.sym("att_hf", 2, k)
+        fz, yaw = ca.SX.sym("fz", 1, k), ca.SX.sym("yaw")
+        c, s = ca.cos(yaw), ca.sin(yaw)
+        roll = att_hf[0, :] * c + att_hf[1, :] * s  # yaw.world_from_hf
+        pitch = att_hf[0, :] * -s + att_hf[1, :] * c
+        thrust = fz / (ca.cos(roll) * ca.cos(pitch))
+        att = ca.vertcat(roll, pitch)
+        a_att, inv_b = ca.DM(self._a_att), ca.DM(self._inv_b_att)
+        u_att = (att[:, 1:] - att[:, :-1] * ca.repmat(a_att, 1, k - 1)) * ca.repmat(inv_b, 1, k - 1)
+        xi_ref = ca.vertcat(pos, vel, att)
+        u_ref = ca.vertcat(u_att, thrust[:, :-1])
+        return ca.Function(f"nmpc_ref_n{k - 1}", [pos, vel, att_hf, fz, yaw], [xi_ref, u_ref],
+                           ["pos", "vel", "att_hf", "fz", "yaw"], ["xi_ref", "u_ref"])  # fmt: skip
+
+    def _bind_reference(self, compiled: bool) -> None:
+        """The reference function bound to the trim's outputs and the QP's reference parameters (no copies)."""
+        fn = self._reference_function()
+        native = codegen.compile_functions([fn], f"nmpc_ref_{self.horizon_steps}") if compiled else None
+        if native is not None:
+            fn = native[fn.name()]
+        n, trim = self.horizon_steps, self._trim
+        xi_ref, u_ref = self._qp.reference_arrays
+        args = [np.zeros(3 * (n + 1)), np.zeros(3 * (n + 1)), trim.att_hf.reshape(-1), trim.fz, np.zeros(1)]
+        self._ref_bound = codegen.Bound(fn, args, [xi_ref.reshape(-1), u_ref.reshape(-1)])
+        self._ref_args = [args[0].reshape(n + 1, 3), args[1].reshape(n + 1, 3), *args[2:]]
+
     def _setup_qp(self) -> None:
         """OSQP set up on the hover problem, so its scaling sees the values flight will bring."""
         n = self.horizon_steps
         xi_ref, u_ref = self.reference(ReferenceWindow.hover(np.zeros(3), n, self.dt_s), np.zeros(3), 0.0)
-        xi_next, a_nz, b_nz = self.prediction.linearise(xi_ref, u_ref, np.zeros(3), 0.0)
         qp = self._qp
-        qp.assemble(xi_ref[0], xi_ref, u_ref, xi_next, a_nz, b_nz, xi_ref, u_ref, 0.0, qp.bounds(xi_ref[0]), qp.y)
+        qp.set_parameters(xi_ref[0], xi_ref, u_ref, np.zeros(3), 0.0, qp.bounds(xi_ref[0]))
+        if not qp.assemble(xi_ref, u_ref, qp.y):
+            raise ValueError("the hover QP is not finite: check the vehicle model")
         self._qp.setup(self.cfg.osqp_kwargs())
 
     # --- Controller protocol -------------------------------------------------------------------------
@@ -149,24 +188,24 @@ class NonlinearMpc(PlanReplay):
         yaw_ref = None if ref.yaw_rad is None else float(ref.yaw_rad[0])
         yaw = self._yaw.update(float(x0[8]), yaw_ref)
         roll, pitch = reheading(float(x0[6]), float(x0[7]), float(x0[8]), yaw)
-        xi0 = np.array([*x0[:6], roll, pitch])
+        xi0 = np.empty(NX)
+        xi0[:6] = x0[:6]
+        xi0[6], xi0[7] = roll, pitch
         xi_ref, u_ref = self.reference(ref, dist, yaw)
         guess, source = self._prepare_guess(xi0, dist, yaw, float(ref.t_s[0]), xi_ref, u_ref)
         states, inputs, y = guess.states, guess.inputs, guess.duals
         cold = source == "reference"
         budget = math.inf if cold else self.cfg.solve_budget_s
         max_it = self.cold_iterations if cold else self.max_sqp_iterations
-        qp, pm = self._qp, self.prediction
-        bounds = qp.bounds(xi0)
+        qp = self._qp
+        qp.set_parameters(xi0, xi_ref, u_ref, dist, yaw, qp.bounds(xi0))
         status, qp_iters, sqp_iters, kkt, step = "solved", 0, 0, math.nan, math.nan
         assembled_at_final = False
         for it in range(max_it):
             t_it = time.perf_counter()
-            xi_next, a_nz, b_nz = pm.linearise(states, inputs, dist, yaw)
-            if not (np.all(np.isfinite(xi_next)) and np.all(np.isfinite(a_nz)) and np.all(np.isfinite(b_nz))):
+            if not qp.assemble(states, inputs, y):
                 status = "error"
                 break
-            qp.assemble(xi0, states, inputs, xi_next, a_nz, b_nz, xi_ref, u_ref, yaw, bounds, y)
             assembled_at_final = True
             if it > 0:
                 kkt = qp.kkt_residual(y)
@@ -175,9 +214,9 @@ class NonlinearMpc(PlanReplay):
             z, y_new, status, iters = qp.solve(y)
             qp_iters += iters
             sqp_iters += 1
-            if not np.all(np.isfinite(z)):
+            if not np.isfinite(z).all():
                 z = np.full_like(z, np.nan)
-            step = float(np.max(np.abs(z - qp.dev)))
+            step = float(np.abs(np.subtract(z, qp.dev, out=self._step_tmp), out=self._step_tmp).max())
             states = xi_ref + z[: qp.nxs].reshape(-1, NX)  # the QP's variables are deviations from the reference
             inputs = u_ref + z[qp.nxs :].reshape(-1, NU)
             if status not in self.cfg.accepted_statuses or not np.isfinite(step):
@@ -190,8 +229,7 @@ class NonlinearMpc(PlanReplay):
                 break
         accepted = status in self.cfg.accepted_statuses
         if accepted and self.report_kkt and not assembled_at_final:
-            xi_next, a_nz, b_nz = pm.linearise(states, inputs, dist, yaw)
-            qp.assemble(xi0, states, inputs, xi_next, a_nz, b_nz, xi_ref, u_ref, yaw, bounds, y)
+            qp.assemble(states, inputs, y)
             kkt = qp.kkt_residual(y)
         if accepted:
             self._guess = _Guess(states, inputs, yaw, float(ref.t_s[0]), y)
@@ -208,7 +246,7 @@ class NonlinearMpc(PlanReplay):
             "kkt_residual": kkt,
             "guess": source,
             "step_inf_norm": step,
-            "compiled": pm.compiled,
+            "compiled": self.prediction.compiled and qp.compiled,
         }
         if accepted and out.is_finite:
             self._plan = out.predicted_inputs
@@ -221,34 +259,23 @@ class NonlinearMpc(PlanReplay):
     def reference(self, ref: ReferenceWindow, dist_enu_n: np.ndarray, yaw_rad: float) -> tuple[np.ndarray, np.ndarray]:
         """(xi_ref (N+1, 8), u_ref (N, 3)) in world Euler angles at ``yaw_rad``: eq. 1's exact trim.
 
+        Views into the QP's parameter storage, valid until the next call (``solve`` calls it every tick).
+
         The same trim as the LMPC's (``HoverLinearModel.exact_trim``, compensating d), with the thrust along
         body z instead of its vertical part; in "position" mode velocity and acceleration are hover's.
         """
         n = self.horizon_steps
-        xi_ref = np.empty((n + 1, NX))
-        xi_ref[:, 0:3] = ref.pos_enu_m[: n + 1]
-        if self.cfg.reference_mode == "full":
-            vel, acc = ref.vel_enu_mps[: n + 1], ref.acc_enu_mps2[: n + 1]
-        else:
-            vel = acc = self._hover_va
-        xi_ref[:, 3:6] = vel
-        trim = self._trim
-        trim.solve(vel, acc, np.asarray(dist_enu_n, dtype=float), yaw_rad)  # HoverLinearModel.exact_trim in place
-        att_hf = trim.att_hf
-        c, s = math.cos(yaw_rad), math.sin(yaw_rad)  # world_from_hf, elementwise into xi_ref
-        roll, pitch, tmp = xi_ref[:, 6], xi_ref[:, 7], self._ref_tmp
-        np.multiply(att_hf[:, 0], c, out=roll)
-        roll += np.multiply(att_hf[:, 1], s, out=tmp[0])
-        np.multiply(att_hf[:, 0], -s, out=pitch)
-        pitch += np.multiply(att_hf[:, 1], c, out=tmp[0])
-        cos_tilt = np.multiply(np.cos(roll, out=tmp[0]), np.cos(pitch, out=tmp[1]), out=tmp[0])
-        thrust = np.divide(trim.fz, cos_tilt, out=tmp[0])
-        u_ref = np.empty((n, NU))
-        # HoverLinearModel.attitude_command_for, in place: (next - a now) / b
-        u_att = np.multiply(xi_ref[:-1, IX_ATT], self._a_att, out=u_ref[:, IU_ATT])
-        np.subtract(xi_ref[1:, IX_ATT], u_att, out=u_att)
-        u_att *= self._inv_b_att
-        u_ref[:, IU_THRUST] = thrust[:-1]
+        full = self.cfg.reference_mode == "full"
+        vel, acc = (ref.vel_enu_mps[: n + 1], ref.acc_enu_mps2[: n + 1]) if full else (self._hover_va, self._hover_va)
+        # HoverLinearModel.exact_trim in place, then eq. 3 to world angles, the thrust along body z and
+        # HoverLinearModel.attitude_command_for ((next - a now) / b) in one native call (``_reference_function``)
+        self._trim.solve(vel, acc, np.asarray(dist_enu_n, dtype=float), yaw_rad)
+        args = self._ref_args
+        args[0][:] = ref.pos_enu_m[: n + 1]
+        args[1][:] = vel
+        args[4][0] = yaw_rad
+        self._ref_bound.eval()
+        xi_ref, u_ref = self._qp.reference_arrays
         return xi_ref, u_ref
 
     def warm_start(
@@ -328,22 +355,23 @@ class NonlinearMpc(PlanReplay):
     ) -> tuple[_Guess, str]:
         """Algorithm 2 step 1: the initial guess, its first state the measured one."""
         n = self.horizon_steps
-        zero_duals = np.zeros(self._qp.m)
         if self._pending is not None:
             x_hf, u_hf = self._pending
             self._pending = None
             states, inputs = self.guess_from_plan(x_hf, u_hf, xi0, dist, yaw)
-            return _Guess(states, inputs, yaw, t0_s, zero_duals), "warm_start"
+            return _Guess(states, inputs, yaw, t0_s, np.zeros(self._qp.m)), "warm_start"
         g = self._guess
         shift = None if g is None else round((t0_s - g.t0_s) / self.dt_s)
         if g is None or shift is None or shift < 0 or shift >= n:  # the reference trim's inputs, flown from xi0
             states = self.prediction.rollout(xi0, u_ref, dist, yaw)
-            return _Guess(states, u_ref.copy(), yaw, t0_s, zero_duals), "reference"
-        inputs = np.concatenate([g.inputs[shift:], np.repeat(g.inputs[-1:], shift, axis=0)])
-        tail = [g.states[-1]]
-        for _ in range(shift):  # extend the horizon with the last input held
-            tail.append(self.prediction.step(tail[-1], g.inputs[-1], dist, g.yaw_rad))
-        states = np.concatenate([g.states[shift:], np.array(tail[1:]).reshape(-1, NX)])
+            return _Guess(states, u_ref.copy(), yaw, t0_s, np.zeros(self._qp.m)), "reference"
+        inputs = np.empty_like(g.inputs)
+        inputs[: n - shift] = g.inputs[shift:]
+        inputs[n - shift :] = g.inputs[-1]
+        states = np.empty_like(g.states)
+        states[: n + 1 - shift] = g.states[shift:]
+        for k in range(n + 1 - shift, n + 1):  # extend the horizon with the last input held
+            states[k] = self.prediction.step(states[k - 1], g.inputs[-1], dist, g.yaw_rad)
         if yaw != g.yaw_rad:  # same heading-free tilt, new heading (eq. 3 both ways)
             for arr, sl in ((states, IX_ATT), (inputs, IU_ATT)):
                 roll_hf, pitch_hf = hf_from_world(arr[:, sl.start], arr[:, sl.start + 1], g.yaw_rad)
@@ -357,9 +385,9 @@ class NonlinearMpc(PlanReplay):
         u0 = inputs[0]
         roll_cmd, pitch_cmd = clip_tilt(float(u0[0]), float(u0[1]), lim.max_tilt_rad)
         thrust = float(u0[IU_THRUST])
-        if np.isfinite(thrust):
-            thrust = float(np.clip(thrust, lim.min_thrust_n, lim.max_thrust_n))
-        thrust_norm = self.model.thrust_n_to_norm(thrust) if np.isfinite(thrust) else math.nan
+        if math.isfinite(thrust):
+            thrust = min(max(thrust, lim.min_thrust_n), lim.max_thrust_n)
+        thrust_norm = self.model.thrust_n_to_norm(thrust) if math.isfinite(thrust) else math.nan
         plan = np.empty_like(inputs)
         plan[:, 0], plan[:, 1] = hf_from_world(inputs[:, 0], inputs[:, 1], yaw)
         plan[:, 2] = inputs[:, IU_THRUST] * np.cos(states[:-1, 6]) * np.cos(states[:-1, 7])

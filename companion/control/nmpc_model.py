@@ -8,7 +8,9 @@ angles, thrust along body z). The disturbance d (N, ENU) is held over the horizo
 One CasADi function linearises the whole horizon (Algorithm 2 step 2): for every stage it returns the next
 state and the structural non-zeros of A = d xi+/d xi and B = d xi+/d u, in the order the QP's matrix needs.
 It runs as native code compiled once into the cache (``flightcore.codegen.compile_functions``), or in CasADi's
-virtual machine without a compiler; ``bench/bench_nmpc.py`` compares the two.
+virtual machine without a compiler; ``bench/bench_nmpc.py`` compares the two. In flight the NMPC evaluates it
+inside the QP's data function (``horizon_function`` compiled into ``nmpc_qp``'s library), in the same call
+that assembles the rows.
 """
 
 from __future__ import annotations
@@ -62,20 +64,28 @@ class PredictionModel:
         lin1 = ca.Function("nmpc_lin1", [xi, u, d, yaw], [xi_next, nz], ["xi", "u", "d", "yaw"], ["xi_next", "jac_nz"])
         horizon = lin1.map(f"nmpc_lin_n{horizon_steps}", "serial", horizon_steps, [2, 3], [])
         self.horizon_steps = horizon_steps
+        self.horizon_function = horizon  # symbolic, for ``nmpc_qp``'s data function (which compiles it in)
         native = None
         if compiled:
             native = codegen.compile_functions([stage, horizon], f"nmpc_{horizon_steps}", NMPC_CFLAGS)
         self.compiled = native is not None
         if native is not None:
             stage, horizon = native[stage.name()], native[horizon.name()]
-        self._stage = symbolic.NumericFunction(stage)
+        self._stage = codegen.Bound(stage)  # called per step of a rollout: no conversion per call
+        self._stage_xi, self._stage_u, self._stage_d, self._stage_yaw = self._stage.args
+        self._stage_next = self._stage.res[0]
         self._horizon = symbolic.NumericFunction(horizon)
         self.n_a = len(self.a_pattern[0])
         self.n_b = len(self.b_pattern[0])
 
     def step(self, xi: np.ndarray, u: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float) -> np.ndarray:
         """One stage of eq. 12 (a copy)."""
-        return self._stage(xi, u, dist_enu_n, yaw_rad)[0].copy()
+        self._stage_xi[:] = xi
+        self._stage_u[:] = u
+        self._stage_d[:] = dist_enu_n
+        self._stage_yaw[0] = yaw_rad
+        self._stage.eval()
+        return self._stage_next.copy()
 
     def linearise(
         self, states: np.ndarray, inputs: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float
@@ -84,10 +94,16 @@ class PredictionModel:
 
         The arrays are views into reused storage, valid until the next call.
         """
-        n = self.horizon_steps
-        xi_next, nz = self._horizon(states[:n].T, inputs.T, dist_enu_n, yaw_rad)
+        xi_next, nz = self.linearise_columns(states, inputs, dist_enu_n, yaw_rad)
         nz_t = nz.T
         return xi_next.T, nz_t[:, : self.n_a], nz_t[:, self.n_a :]
+
+    def linearise_columns(
+        self, states: np.ndarray, inputs: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``linearise`` in CasADi's layout, one column per stage: (xi_next (8, N), [A_nz; B_nz] (n_a + n_b, N))."""
+        n = self.horizon_steps
+        return self._horizon(states[:n].T, inputs.T, dist_enu_n, yaw_rad)
 
     def rollout(
         self, xi0: np.ndarray, inputs: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float
@@ -95,6 +111,11 @@ class PredictionModel:
         """States (len(inputs) + 1, 8) of eq. 12 driven by ``inputs`` from ``xi0``."""
         out = np.empty((inputs.shape[0] + 1, NX))
         out[0] = xi0
+        self._stage_d[:] = dist_enu_n
+        self._stage_yaw[0] = yaw_rad
         for k, u in enumerate(inputs):
-            out[k + 1] = self._stage(out[k], u, dist_enu_n, yaw_rad)[0]
+            self._stage_xi[:] = out[k]
+            self._stage_u[:] = u
+            self._stage.eval()
+            out[k + 1] = self._stage_next
         return out

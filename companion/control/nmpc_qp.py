@@ -15,7 +15,11 @@ Rows, per stage, like the LMPC's:
 * inputs k = 0..N-1: the command disc hypot(roll_cmd, pitch_cmd) <= max_tilt that ``commands.within_limits``
   checks on the wire, as its inscribed 16-gon (fixed, at most 1.9 % inside); the thrust range.
 
-Only the values of A (Jacobians, tilt gradients), P (yaw, curvature), q, l and u change between solves.
+Only the values of A (Jacobians, tilt gradients), P (yaw, curvature), q, l and u change between solves. One
+compiled CasADi function (``_data_function``: the horizon's linearisation and a map over the stages) writes the
+changing values of A, l, u and the deviation, unscaled and scaled, into fixed arrays; OSQP runs on the QP scaled
+once at set-up by its own Ruiz algorithm (``ruiz_equilibration``, OSQP's scaling itself off), gets only the
+changing entries of A (by index) and q and P only when they change.
 """
 
 from __future__ import annotations
@@ -23,12 +27,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
 from companion.control.mpc_common import OSQP_INFTY, QpSolver, shift_stages
 from companion.control.nmpc_model import IU_THRUST, IX_ATT, IX_VEL, NU, NX
 from companion.control.types import ResolvedLimits
+from flightcore import codegen
 
 _C = 1.0 / math.sqrt(2.0)
 OCTAGON_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [_C, _C], [_C, -_C]])
@@ -47,6 +53,39 @@ def true_tilt_support(max_tilt_rad: float) -> np.ndarray:
     """
     diag = math.sqrt(2.0) * math.acos(math.sqrt(math.cos(max_tilt_rad)))
     return np.array([max_tilt_rad, max_tilt_rad, diag, diag])
+
+
+def ruiz_equilibration(
+    p_upper: sp.csc_matrix, a: sp.csc_matrix, q: np.ndarray, passes: int
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """OSQP's scaling (``osqp/src/scaling.c``): ``passes`` Ruiz steps on the KKT matrix [P A'; A 0], each followed
+    by the cost normalisation. -> (D on the variables, E on the rows, c on the cost); OSQP solves
+    min 1/2 x'(c D P D)x + (c D q)'x s.t. E l <= (E A D) x <= E u, with x = D^-1 x_orig and y = c E^-1 y_orig."""
+    d, e, c = np.ones(a.shape[1]), np.ones(a.shape[0]), 1.0
+    p_full = abs(p_upper + sp.triu(p_upper, 1).T).tocsc()  # |P|, both triangles: only norms are taken
+    a_abs = abs(sp.csc_matrix(a)).tocsc()
+    q = np.array(q, dtype=float)
+
+    def limit(v: np.ndarray) -> np.ndarray:  # OSQP's limit_scaling: tiny norms count as 1, huge ones are capped
+        return np.minimum(np.where(v < 1e-4, 1.0, v), 1e4)
+
+    def col_max(m: sp.csc_matrix) -> np.ndarray:
+        return np.asarray(m.max(axis=0).todense()).ravel()
+
+    for _ in range(passes):
+        d_t = 1.0 / np.sqrt(limit(np.maximum(col_max(p_full), col_max(a_abs))))
+        e_t = 1.0 / np.sqrt(limit(np.asarray(a_abs.max(axis=1).todense()).ravel()))
+        p_full = (sp.diags(d_t) @ p_full @ sp.diags(d_t)).tocsc()
+        a_abs = (sp.diags(e_t) @ a_abs @ sp.diags(d_t)).tocsc()
+        q *= d_t
+        d *= d_t
+        e *= e_t
+        norm_q = float(limit(np.array([np.abs(q).max(initial=0.0)]))[0])
+        c_t = float(limit(np.array([max(float(np.mean(col_max(p_full))), norm_q)]))[0])
+        p_full = p_full / c_t
+        q /= c_t
+        c /= c_t
+    return d, e, c
 
 
 def heading_rotation(yaw_rad: float) -> np.ndarray:
@@ -89,6 +128,25 @@ class _Pattern:
 
 
 @dataclass
+class _Parameters:
+    """The data function's inputs, each a C-order array whose memory the native call reads."""
+
+    states: np.ndarray
+    inputs: np.ndarray
+    dist: np.ndarray
+    yaw: np.ndarray
+    xi_ref: np.ndarray
+    u_ref: np.ndarray
+    xi0: np.ndarray
+    speed: np.ndarray
+    support: np.ndarray
+    tilt_max: np.ndarray
+    row_scale: np.ndarray  # the fixed scaling (``RtiQp.setup``): E on the rows, E D on A's changing values, D^-1
+    a_scale: np.ndarray
+    dev_scale: np.ndarray
+
+
+@dataclass
 class QpBounds:
     """Per-solve bounds: the limits, relaxed to the measured state where it is already outside them."""
 
@@ -109,7 +167,10 @@ class RtiQp:
         p_term_hf: np.ndarray,
         a_pattern: tuple[np.ndarray, np.ndarray],
         b_pattern: tuple[np.ndarray, np.ndarray],
+        horizon: ca.Function,
+        compiled: bool = True,
     ) -> None:
+        """``horizon``: ``PredictionModel.horizon_function`` (symbolic), compiled here into the QP's data function."""
         n = self.n = horizon_steps
         self.limits = limits
         self.tilt = limits.max_tilt_rad
@@ -120,27 +181,109 @@ class RtiQp:
         self.m_eq = self.nxs
         self.m_x = N_STATE_ROWS * n
         self.m = self.m_eq + self.m_x + N_INPUT_ROWS * n
+        tilt = self.tilt
+        self._nominal_bounds = QpBounds(np.broadcast_to(np.asarray(limits.max_speed_mps, dtype=float), 3).copy(),
+                                        true_tilt_support(tilt), (1.0 - math.cos(tilt)) / self._sin_tilt)  # fmt: skip
+        self._n_a = len(a_pattern[0])
+        self._a_pattern, self._b_pattern = a_pattern, b_pattern
         self._build_a(a_pattern, b_pattern)
         self._build_p()
+        fn = self._data_function(horizon)
+        # a loop over the stages (two maps), so -O3 compiles in a second or two; -O1 runs it at half the speed
+        native = codegen.compile_functions([fn], f"nmpc_qp_{n}", codegen.DEFAULT_CFLAGS) if compiled else None
+        self.compiled = native is not None
+        self._bind(native[fn.name()] if native is not None else fn)
         self.yaw_rad = 0.0
         self._curved = False
         self._set_cost_matrices(0.0)
         self.q = np.zeros(self.nz)
         self.grad = np.zeros(self.nz)
-        self.dev = np.zeros(self.nz)
         self.rows = np.zeros(self.m)
-        self.lo = np.zeros(self.m)
-        self.hi = np.zeros(self.m)
         self.y = np.zeros(self.m)
         self.solver = QpSolver()
         self.prob = self.solver.prob  # PlanReplay.update_qp_settings changes settings in place through it
         self._p_dirty = False
         self._y_blocks = ((n + 1, NX), (n, N_STATE_ROWS), (n, N_INPUT_ROWS))
+        self._shift1 = shift_stages(np.arange(self.m, dtype=float), self._y_blocks, 1, np.empty(self.m)).astype(int)
+
+    def _bind(self, fn: ca.Function) -> None:
+        """Fixed arrays for the data function: numpy arrays in C order, each input and output a view of them."""
+        n, nxs, m_eq, m_x = self.n, self.nxs, self.m_eq, self.m_x
+        self._a_var = self._perm_a[np.r_[self._sl_a, self._sl_b, self._sl_ts]].astype(np.int64)  # changing values
+        n_ab = self._sl_b.stop - self._sl_a.start
+        shapes = {"states": (n + 1, NX), "inputs": (n, NU), "dist": (3,), "yaw": (1,), "xi_ref": (n + 1, NX),
+                  "u_ref": (n, NU), "xi0": (NX,), "speed": (3,), "support": (4,), "tilt_max": (1,),
+                  "row_scale": (self.m,), "a_scale": (self._a_var.size,), "dev_scale": (self.nz,)}  # fmt: skip
+        par = self._par = _Parameters(**{name: np.zeros(shape) for name, shape in shapes.items()})
+        for scale in (par.row_scale, par.a_scale, par.dev_scale):
+            scale[:] = 1.0  # until ``setup`` has the scaling
+        n_a = self._sl_a.stop - self._sl_a.start
+        states, xi_ref = par.states.reshape(-1), par.xi_ref.reshape(-1)
+        rows, a_sc, dev_sc = par.row_scale, par.a_scale, par.dev_scale
+        views = {"x_0": states[:NX], "x_k": states[: NX * n], "x_k1": states[NX:], "inputs": par.inputs.reshape(-1),
+                 "dist": par.dist, "yaw": par.yaw, "xr_0": xi_ref[:NX], "xr_k": xi_ref[: NX * n], "xr_k1": xi_ref[NX:],
+                 "u_ref": par.u_ref.reshape(-1), "xi0": par.xi0, "s_eq0": rows[:NX], "s_eq": rows[NX:m_eq],
+                 "s_x": rows[m_eq : m_eq + m_x], "s_u": rows[m_eq + m_x :], "s_a": a_sc[:n_a], "s_b": a_sc[n_a:n_ab],
+                 "s_g": a_sc[n_ab:], "s_dx0": dev_sc[:NX], "s_dx": dev_sc[NX:nxs], "s_du": dev_sc[nxs:],
+                 "speed": par.speed, "support": par.support, "tilt_max": par.tilt_max}  # fmt: skip
+        outs = {}
+        for suffix in ("", "_s"):
+            lo, hi, a_vals, dev = np.zeros(self.m), np.zeros(self.m), np.zeros(self._a_var.size), np.zeros(self.nz)
+            outs.update({f"{name}{suffix}": arr for name, arr in (
+                ("eq0_lo", lo[:NX]), ("eq0_hi", hi[:NX]), ("dev0", dev[:NX]), ("eq_lo", lo[NX:m_eq]),
+                ("eq_hi", hi[NX:m_eq]), ("lo_x", lo[m_eq : m_eq + m_x]), ("hi_x", hi[m_eq : m_eq + m_x]),
+                ("lo_u", lo[m_eq + m_x :]), ("hi_u", hi[m_eq + m_x :]), ("a", a_vals[:n_a]), ("b", a_vals[n_a:n_ab]),
+                ("grad", a_vals[n_ab:]), ("dev_x", dev[NX:nxs]), ("dev_u", dev[nxs:]))})  # fmt: skip
+            if suffix:
+                self._lo_s, self._hi_s, self._a_vals_s, self._dev_s = lo, hi, a_vals, dev
+            else:
+                self.lo, self.hi, self._a_vals, self.dev = lo, hi, a_vals, dev
+        self._check = np.zeros(1)
+        outs["check"] = self._check
+        self._data = codegen.Bound(fn, [views[fn.name_in(i)] for i in range(fn.n_in())],
+                                   [outs[fn.name_out(i)] for i in range(fn.n_out())])  # fmt: skip
+        self._a_stale = True
+        self._q_dirty = False
+        if self._a_var.size != self._a_vals.size:
+            raise AssertionError("the QP data function's A values do not match the pattern")
+
+    @property
+    def reference_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The storage of the reference parameters (xi_ref (N+1, 8), u_ref (N, 3)): fill them in place."""
+        return self._par.xi_ref, self._par.u_ref
 
     def setup(self, osqp_settings: dict) -> None:
-        """Create the OSQP instance from the data assembled once (so its scaling sees realistic values)."""
-        self.solver.setup(self.p_mat, self.q, self.a_mat, self.lo, self.hi, osqp_settings)
-        self._p_dirty = False
+        """Create the OSQP instance from the data assembled once, scaled here once and for all.
+
+        OSQP's own scaling (``scaling`` Ruiz passes) would rerun on every matrix update, i.e. every solve (~30 us
+        a pass at N = 30, 10 passes by default: half the solve). The same passes are computed here once, on this
+        hover problem, and the QP handed to OSQP is already scaled (OSQP's scaling off): the data function
+        writes scaled A values and bounds, ``solve`` scales the warm start and unscales the solution. OSQP's
+        termination test then runs on the scaled residuals (as with its ``scaled_termination``).
+        """
+        settings = dict(osqp_settings)
+        passes = int(settings.pop("scaling", 10))
+        self.a_mat.data[self._a_var] = self._a_vals  # the assembled problem's A, in full
+        self._a_stale = False
+        d, e, c = ruiz_equilibration(self.p_mat, self.a_mat, self.q, passes)
+        self._sd, self._se_c, self._fq = d, c / e, c * d
+        a_cols = np.repeat(np.arange(self.nz), np.diff(self.a_mat.indptr))
+        p_cols = np.repeat(np.arange(self.nz), np.diff(self.p_mat.indptr))
+        fa = e[self.a_mat.indices] * d[a_cols]
+        self._fp = c * d[self.p_mat.indices] * d[p_cols]
+        p = self._par
+        p.row_scale[:] = e
+        p.a_scale[:] = fa[self._a_var]
+        p.dev_scale[:] = 1.0 / d
+        self._data.eval()  # the set-up problem again, scaled
+        self._s_p = self.p_mat.data * self._fp
+        self._s_q = self.q * self._fq
+        self._s_y = np.empty(self.m)
+        p_s = sp.csc_matrix((self._s_p, self.p_mat.indices, self.p_mat.indptr), shape=self.p_mat.shape)
+        a_s = sp.csc_matrix((self.a_mat.data * fa, self.a_mat.indices, self.a_mat.indptr), shape=self.a_mat.shape)
+        settings["scaling"] = 0
+        self.solver.setup(p_s, self._s_q, a_s, self._lo_s, self._hi_s, settings)
+        self._p_dirty = self._q_dirty = False
 
     # --- pattern ----------------------------------------------------------------------------------------
 
@@ -221,82 +364,142 @@ class RtiQp:
     def bounds(self, xi0: np.ndarray) -> QpBounds:
         """Limits never tighter than the measured state, so a state already past them keeps the QP feasible."""
         lim = self.limits
-        speed = np.maximum(lim.max_speed_mps, np.abs(xi0[IX_VEL]))
+        speed_now = np.abs(xi0[IX_VEL])
         tilt = lim.max_tilt_rad
         now = math.acos(min(1.0, math.cos(xi0[6]) * math.cos(xi0[7])))
+        if now <= tilt and bool((speed_now <= lim.max_speed_mps).all()):
+            return self._nominal_bounds
+        speed = np.maximum(lim.max_speed_mps, speed_now)
         if now > tilt:
             tilt = min(now, 0.5 * math.pi - 1e-3)
         return QpBounds(speed, true_tilt_support(tilt), (1.0 - math.cos(tilt)) / self._sin_tilt)
 
-    def assemble(
+    def set_parameters(
         self,
         xi0: np.ndarray,
-        states: np.ndarray,
-        inputs: np.ndarray,
-        xi_next: np.ndarray,
-        a_nz: np.ndarray,
-        b_nz: np.ndarray,
         xi_ref: np.ndarray,
         u_ref: np.ndarray,
+        dist_enu_n: np.ndarray,
         yaw_rad: float,
         bounds: QpBounds,
-        duals: np.ndarray,
     ) -> None:
-        """The QP at the guess (states (N+1, 8), inputs (N, 3)) with its linearisation, in numpy only.
+        """What stays fixed over one solve's SQP iterations: measured state, reference, disturbance, yaw, bounds."""
+        if yaw_rad != self.yaw_rad:
+            self._set_cost_matrices(yaw_rad)
+            self._p_dirty = True
+        p = self._par
+        p.xi0[:] = xi0
+        if xi_ref is not p.xi_ref:
+            p.xi_ref[:] = xi_ref
+        if u_ref is not p.u_ref:
+            p.u_ref[:] = u_ref
+        p.dist[:] = dist_enu_n
+        p.yaw[0] = yaw_rad
+        p.speed[:] = bounds.speed_mps
+        p.support[:] = bounds.state_support
+        p.tilt_max[0] = bounds.state_tilt_max
+
+    def assemble(self, states: np.ndarray, inputs: np.ndarray, duals: np.ndarray) -> bool:
+        """The QP at the guess (states (N+1, 8), inputs (N, 3)) for the parameters set last: one native call
+        linearises the horizon (``PredictionModel``'s Jacobians) and evaluates every row's bounds; False (and
+        nothing usable) if that is not finite.
 
         ``duals`` are the current multiplier estimates: their tilt-row parts weight the tilt constraints'
         curvature, added to the Gauss-Newton Hessian. Without it a full-step SQP cycles along an active tilt
         limit (it ignores that the limit is round); with it the Hessian stays convex (convex rows, mu >= 0).
         """
-        n = self.n
-        if yaw_rad != self.yaw_rad:
-            self._set_cost_matrices(yaw_rad)
-            self._p_dirty = True
-        dev_x = np.subtract(states, xi_ref, out=self.dev[: self.nxs].reshape(n + 1, NX))
-        np.subtract(inputs, u_ref, out=self.dev[self.nxs :].reshape(n, NU))
-        q = self.q
-        q[:] = 0.0
-        self._add_curvature(states, dev_x, duals)
-        d, perm = self.a_mat.data, self._perm_a
-        d[perm[self._sl_a]] = -a_nz.ravel()
-        d[perm[self._sl_b]] = -b_nz.ravel()
-        att = states[1:, IX_ATT]
-        cos_r, cos_p = np.cos(att[:, 0]), np.cos(att[:, 1])
-        grad_s = np.column_stack([np.sin(att[:, 0]) * cos_p, cos_r * np.sin(att[:, 1])]) / self._sin_tilt
-        d[perm[self._sl_ts]] = grad_s.ravel()
+        p = self._par
+        p.states[:] = states
+        p.inputs[:] = inputs
+        self._data.eval()
+        if not math.isfinite(self._check[0]):
+            return False
+        self._a_stale = True
+        if self._q_dirty or self._curved:
+            self.q[:] = 0.0
+            self._q_dirty = True
+        self._add_curvature(states, duals)
+        return True
 
-        lo, hi = self.lo, self.hi
-        self.rows = rows = self.a_mat @ self.dev  # every row at the guess (dynamics: xi_{k+1} - A_k xi_k - B_k u_k)
-        eq = lo[: self.m_eq]
-        eq[:NX] = xi0 - xi_ref[0]
-        eq[NX:] = (xi_next - states[1:]).ravel() + rows[NX : self.m_eq]
-        hi[: self.m_eq] = eq
-        lo_x = lo[self.m_eq : self.m_eq + self.m_x].reshape(n, N_STATE_ROWS)
-        hi_x = hi[self.m_eq : self.m_eq + self.m_x].reshape(n, N_STATE_ROWS)
-        vel_ref = xi_ref[1:, IX_VEL]
-        lo_x[:, :3] = -bounds.speed_mps - vel_ref
-        hi_x[:, :3] = bounds.speed_mps - vel_ref
-        proj = xi_ref[1:, IX_ATT] @ OCTAGON_NORMALS.T
-        lo_x[:, 3:7] = -bounds.state_support - proj
-        hi_x[:, 3:7] = bounds.state_support - proj
-        lo_x[:, 7] = -OSQP_INFTY  # one-sided: OSQP's infinity
+    def _data_function(self, horizon: ca.Function) -> ca.Function:
+        """The per-iteration QP data as one CasADi function: ``horizon`` (the prediction model's linearisation,
+        a map over the stages) and every stage's rows, values of A and deviation, unscaled and scaled by the
+        fixed scaling (a map too, so the C code stays a loop over scalar code).
+
+        Inputs and outputs are stage-major pieces (a column per stage) of the arrays ``_bind`` lays out: each
+        is a contiguous view of one of them (states x_k and x_{k+1} overlap), so nothing is gathered or copied.
+        """
+        n, n_a, n_jac = self.n, self._n_a, horizon.size1_out(1)
+        n_b = n_jac - n_a
+        x_k, x_k1, xr_k, xr_k1 = (ca.SX.sym(name, NX) for name in ("x_k", "x_k1", "xr_k", "xr_k1"))
+        u_k, ur_k, xn_k = ca.SX.sym("u_k", NU), ca.SX.sym("ur_k", NU), ca.SX.sym("xn_k", NX)
+        jac_k = ca.SX.sym("jac_k", n_jac)
+        speed, support, tilt_max = ca.SX.sym("speed", 3), ca.SX.sym("support", 4), ca.SX.sym("tilt_max")
+        s_eq, s_x, s_u = ca.SX.sym("s_eq", NX), ca.SX.sym("s_x", N_STATE_ROWS), ca.SX.sym("s_u", N_INPUT_ROWS)
+        s_a, s_b, s_g = ca.SX.sym("s_a", n_a), ca.SX.sym("s_b", n_b), ca.SX.sym("s_g", 2)
+        s_dx, s_du = ca.SX.sym("s_dx", NX), ca.SX.sym("s_du", NU)
+        a_k = ca.SX(ca.Sparsity.triplet(NX, NX, *[list(map(int, v)) for v in self._a_pattern]), jac_k[:n_a])
+        b_k = ca.SX(ca.Sparsity.triplet(NX, NU, *[list(map(int, v)) for v in self._b_pattern]), jac_k[n_a:])
+        dev_k1, dev_u = x_k1 - xr_k1, u_k - ur_k
+        # dynamics row k + 1 at the guess: f(w_g) + A dxi_k + B du_k - xi_{k+1} in deviations
+        eq = xn_k - x_k1 + dev_k1 - ca.mtimes(a_k, x_k - xr_k) - ca.mtimes(b_k, dev_u)
+        roll, pitch = x_k1[6], x_k1[7]
+        cos_r, cos_p = ca.cos(roll), ca.cos(pitch)
+        grad_s = ca.vertcat(ca.sin(roll) * cos_p, cos_r * ca.sin(pitch)) / self._sin_tilt
+        proj = ca.DM(OCTAGON_NORMALS) @ xr_k1[6:8]
         tilt_fn = (1.0 - cos_r * cos_p) / self._sin_tilt
-        hi_x[:, 7] = bounds.state_tilt_max - tilt_fn + np.sum(grad_s * dev_x[1:, IX_ATT], axis=1)
-        lo_u = lo[self.m_eq + self.m_x :].reshape(n, N_INPUT_ROWS)
-        hi_u = hi[self.m_eq + self.m_x :].reshape(n, N_INPUT_ROWS)
-        proj = u_ref[:, :2] @ DISC_NORMALS.T
-        lo_u[:, :8] = -self.tilt * DISC_INSCRIBED - proj
-        hi_u[:, :8] = self.tilt * DISC_INSCRIBED - proj
-        thrust_ref = u_ref[:, IU_THRUST]
-        lo_u[:, 8] = self.limits.min_thrust_n - thrust_ref
-        hi_u[:, 8] = self.limits.max_thrust_n - thrust_ref
+        vel_ref = xr_k1[3:6]
+        lo_x = ca.vertcat(-speed - vel_ref, -support - proj, -OSQP_INFTY)
+        hi_x = ca.vertcat(speed - vel_ref, support - proj, tilt_max - tilt_fn + ca.dot(grad_s, dev_k1[6:8]))
+        proj_u = ca.DM(DISC_NORMALS) @ ur_k[0:2]
+        half = self.tilt * DISC_INSCRIBED
+        lo_u = ca.vertcat(-half - proj_u, self.limits.min_thrust_n - ur_k[IU_THRUST])
+        hi_u = ca.vertcat(half - proj_u, self.limits.max_thrust_n - ur_k[IU_THRUST])
+        a_v, b_v = -jac_k[:n_a], -jac_k[n_a:]
+        unscaled = [eq, eq, lo_x, hi_x, lo_u, hi_u, a_v, b_v, grad_s, dev_k1, dev_u]
+        scales = [s_eq, s_eq, s_x, s_x, s_u, s_u, s_a, s_b, s_g, s_dx, s_du]
+        scaled = [v * sc for v, sc in zip(unscaled, scales, strict=True)]
+        scaled[2], scaled[5] = ca.fmax(scaled[2], -OSQP_INFTY), ca.fmin(scaled[5], OSQP_INFTY)  # lo_x, hi_u
+        scaled[3], scaled[4] = ca.fmin(scaled[3], OSQP_INFTY), ca.fmax(scaled[4], -OSQP_INFTY)  # hi_x, lo_u
+        check = ca.sum1(ca.vertcat(eq, lo_x, hi_x, lo_u, hi_u, a_v, b_v, grad_s))  # NaN/inf if any is
+        stage_in = [x_k, x_k1, u_k, xn_k, jac_k, xr_k, xr_k1, ur_k, s_eq, s_x, s_u, s_a, s_b, s_g, s_dx, s_du,
+                    speed, support, tilt_max]  # fmt: skip
+        stage = ca.Function("nmpc_qp_stage", stage_in, [*unscaled, *scaled, check])
+        stages = stage.map(f"nmpc_qp_stages_n{n}", "serial", n, [16, 17, 18], [])
 
-    def _add_curvature(self, states: np.ndarray, dev_x: np.ndarray, duals: np.ndarray) -> None:
+        ins = {name: ca.MX.sym(name, *shape) for name, shape in self._data_inputs(n_a, n_b).items()}
+        xi_next, jac = horizon(ins["x_k"], ins["inputs"], ins["dist"], ins["yaw"])
+        outs = stages(ins["x_k"], ins["x_k1"], ins["inputs"], xi_next, jac, ins["xr_k"], ins["xr_k1"], ins["u_ref"],
+                      *(ins[name] for name in ("s_eq", "s_x", "s_u", "s_a", "s_b", "s_g", "s_dx", "s_du",
+                                               "speed", "support", "tilt_max")))  # fmt: skip
+        eq0 = ins["xi0"] - ins["xr_0"]  # the first state's rows: xi_0 = the measured state
+        dev0 = ins["x_0"] - ins["xr_0"]
+        eq0_s, dev0_s = eq0 * ins["s_eq0"], dev0 * ins["s_dx0"]
+        out_exprs = [eq0, eq0, dev0, *outs[:11], eq0_s, eq0_s, dev0_s, *outs[11:22], ca.sum2(outs[22])]
+        return ca.Function(f"nmpc_qp_n{n}", list(ins.values()), out_exprs, list(ins), list(self._data_outputs()))
+
+    def _data_inputs(self, n_a: int, n_b: int) -> dict[str, tuple[int, int]]:
+        """The data function's inputs (name: CasADi shape, a column per stage)."""
+        n = self.n
+        return {"x_0": (NX, 1), "x_k": (NX, n), "x_k1": (NX, n), "inputs": (NU, n), "dist": (3, 1), "yaw": (1, 1),
+                "xr_0": (NX, 1), "xr_k": (NX, n), "xr_k1": (NX, n), "u_ref": (NU, n), "xi0": (NX, 1),
+                "s_eq0": (NX, 1), "s_eq": (NX, n), "s_x": (N_STATE_ROWS, n), "s_u": (N_INPUT_ROWS, n),
+                "s_a": (n_a, n), "s_b": (n_b, n), "s_g": (2, n), "s_dx0": (NX, 1), "s_dx": (NX, n), "s_du": (NU, n),
+                "speed": (3, 1), "support": (4, 1), "tilt_max": (1, 1)}  # fmt: skip
+
+    @staticmethod
+    def _data_outputs() -> tuple[str, ...]:
+        names = ("eq0_lo", "eq0_hi", "dev0", "eq_lo", "eq_hi", "lo_x", "hi_x", "lo_u", "hi_u", "a", "b", "grad",
+                 "dev_x", "dev_u")  # fmt: skip
+        return (*names, *(f"{name}_s" for name in names), "check")
+
+    def _add_curvature(self, states: np.ndarray, duals: np.ndarray) -> None:
         """The state tilt rows' curvature (weighted by their multipliers) into P, its linear term -H (guess - ref)."""
-        mu_x = np.maximum(duals[self.m_eq + N_STATE_ROWS - 1 : self.m_eq + self.m_x : N_STATE_ROWS], 0.0)
-        curved = bool(np.any(mu_x))
+        mu_tilt = duals[self.m_eq + N_STATE_ROWS - 1 : self.m_eq + self.m_x : N_STATE_ROWS]
+        curved = bool(mu_tilt.max() > 0.0)
         if not (curved or self._curved):
             return
+        mu_x = np.maximum(mu_tilt, 0.0)
         d = self.p_mat.data
         d[:] = self._p_base
         self._curved = curved
@@ -310,22 +513,38 @@ class RtiQp:
         d[self._curv_x[0]] += h_diag
         d[self._curv_x[1]] += h_diag
         d[self._curv_x[2]] += h_off
-        att_dev = dev_x[1:, IX_ATT]
+        self._q_dirty = True
+        att_dev = self.dev[NX : self.nxs].reshape(self.n, NX)[:, IX_ATT]
         q_x = self.q[NX : self.nxs].reshape(self.n, NX)
         q_x[:, 6] = -(h_diag * att_dev[:, 0] + h_off * att_dev[:, 1])
         q_x[:, 7] = -(h_off * att_dev[:, 0] + h_diag * att_dev[:, 1])
 
     def solve(self, y_warm: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, int]:
-        """Push the assembled data, solve warm-started at the guess and ``y_warm``.
+        """Push the assembled (scaled) data, solve warm-started at the guess and ``y_warm``.
 
-        -> (deviation from the reference (nz,), y, status, iterations).
+        -> (deviation from the reference (nz,), y, status, iterations), unscaled.
         """
         solver = self.solver
-        solver.update_vectors(q=self.q, lo=self.lo, hi=self.hi)
-        solver.update_matrices(px=self.p_mat.data if self._p_dirty else None, ax=self.a_mat.data)
-        self._p_dirty = False
-        solver.warm_start(self.dev, y_warm)
-        return solver.solve()
+        q_s = np.multiply(self.q, self._fq, out=self._s_q) if self._q_dirty else None
+        solver.update_vectors(q=q_s, lo=self._lo_s, hi=self._hi_s)
+        px = np.multiply(self.p_mat.data, self._fp, out=self._s_p) if self._p_dirty else None
+        solver.update_matrices(px=px, ax=self._a_vals_s, ax_idx=self._a_var)
+        self._p_dirty = self._q_dirty = False
+        solver.warm_start(self._dev_s, np.multiply(y_warm, self._se_c, out=self._s_y))
+        x, y, status, iters = solver.solve()
+        x *= self._sd
+        y /= self._se_c
+        return x, y, status, iters
+
+    def _refresh_a(self) -> None:
+        if self._a_stale:  # A's unscaled values: OSQP gets the scaled ones, only diagnostics read these
+            self.a_mat.data[self._a_var] = self._a_vals
+            self._a_stale = False
+
+    def problem(self) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray]:
+        """The assembled QP as it is, unscaled: copies of (P upper triangle, q, A, l, u), for tests and tools."""
+        self._refresh_a()
+        return self.p_mat.copy(), self.q.copy(), self.a_mat.copy(), self.lo.copy(), self.hi.copy()
 
     def kkt_residual(self, y: np.ndarray) -> float:
         """Max-norm KKT residual of the NLP at the assembled guess with multipliers ``y``.
@@ -341,7 +560,9 @@ class RtiQp:
         grad[self.nxs :] = (dev_u @ self.r_w).ravel()
         a = self.a_mat  # A' y as per-column sums of the CSC data (no transposed copy)
         stat = np.max(np.abs(self.grad + np.add.reduceat(a.data * y[a.indices], a.indptr[:-1])))
-        lo, hi = self.lo - self.rows, self.hi - self.rows  # bounds on a step from the guess
+        self._refresh_a()
+        self.rows = rows = self.a_mat @ self.dev  # every row at the guess
+        lo, hi = self.lo - rows, self.hi - rows  # bounds on a step from the guess
         eq = np.max(np.abs(lo[: self.m_eq]))
         lo, hi, y_in = lo[self.m_eq :], hi[self.m_eq :], y[self.m_eq :]
         viol = max(0.0, float(np.max(lo)), float(np.max(-hi)))
@@ -355,6 +576,8 @@ class RtiQp:
         """Multipliers of the shifted guess: every stage block moves ``steps`` forward, the last repeated."""
         if steps == 0:
             return y.copy()
+        if steps == 1:  # every tick: one gather through the indices of the same shift
+            return y[self._shift1]
         return shift_stages(y, self._y_blocks, steps, np.empty_like(y))
 
     def reset(self) -> None:

@@ -85,11 +85,13 @@ class QpSettings:
     ``check_termination``-th iteration, and a later check only ever iterates more (never a looser answer: the
     stopping test and eps are the same). The LMPC's warm-started QP needs 5 iterations, the NMPC's 6: every
     5th iteration suits the LMPC, the default controller (checking every 6th cost it ~6 %: N=70 median
-    0.46-0.49 ms against 0.50-0.53 on a quiet machine, bench/bench_lmpc.py), while the NMPC then runs 10
-    (~15 % longer than with 6, at the same RMSE to 1 %, bench/bench_nmpc.py).
+    0.46-0.49 ms against 0.50-0.53 on a quiet machine, bench/bench_lmpc.py), while the NMPC then ran 10
+    with OSQP's own scaling (~15 % longer than with 6, at the same RMSE to 1 %; see ``scaling``: now 5).
 
-    ``scaling`` (Ruiz equilibration passes) stays OSQP's 10, though OSQP reruns them on every matrix update,
-    i.e. every NMPC solve: fewer passes were measured (checking every 5th iteration) and depend on the problem.
+    ``scaling`` (Ruiz equilibration passes) stays OSQP's 10. OSQP would rerun them on every matrix update, i.e.
+    every NMPC solve (half its solve time), so the NMPC computes the same passes once at set-up and hands OSQP the
+    scaled QP (``nmpc_qp.RtiQp.setup``); its warm-started QP then converges at the first check (5 iterations).
+    Fewer passes were measured with OSQP's own scaling (checking every 5th iteration) and depend on the problem.
     With 3-4 passes the NMPC's QP on the default airframe converged at the first check (5 ADMM iterations
     instead of 10), but the LMPC along bench/bench_lmpc.py's Lissajous needed a median of 10 instead of 5
     (4 passes) or a p99 of 61 instead of 15 (3 passes), and the saturated NMPC of tests/test_nmpc.py solved

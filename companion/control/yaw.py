@@ -62,5 +62,5 @@ class YawCommander:
             self._hold_rad = float(yaw_now_rad)
         target = self._hold_rad if yaw_ref_rad is None or not np.isfinite(yaw_ref_rad) else float(yaw_ref_rad)
         error = float(wrap_pi(target - self._cmd_rad))
-        self._cmd_rad += float(np.clip(error, -self.max_step_rad, self.max_step_rad))
+        self._cmd_rad += min(max(error, -self.max_step_rad), self.max_step_rad)  # np.clip costs ~5 us on a float
         return self._cmd_rad

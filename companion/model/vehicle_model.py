@@ -64,7 +64,7 @@ class VehicleModel(_Strict):
 
     def thrust_n_to_norm(self, thrust_n: float) -> float:
         """Newtons to the autopilot's normalised thrust, clipped to [0, 1]."""
-        return float(np.clip(thrust_n / self.max_thrust_full_n, 0.0, 1.0))
+        return float(min(max(thrust_n / self.max_thrust_full_n, 0.0), 1.0))  # NaN stays NaN, as with np.clip
 
     def thrust_norm_to_n(self, thrust_norm: float) -> float:
         return float(thrust_norm) * self.max_thrust_full_n
