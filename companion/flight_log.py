@@ -18,7 +18,7 @@ import numpy as np
 from companion.control.types import ControlOutput
 from flightcore import foxglove as fx
 from flightcore.frames import wxyz_from_euler_zyx
-from flightcore.runlog import RunLog, mavlink_payload, mavlink_schema, object_schema, software_versions
+from flightcore.runlog import MavlinkJsonCodec, RunLog, object_schema, software_versions
 
 REFERENCE = "/companion/reference"
 CONTROL = "/companion/control"
@@ -109,9 +109,9 @@ class CompanionLog:
     def mavlink(self, t_s: float, msg: Any) -> None:
         topic = MAVLINK + msg.get_type()
         if topic not in self._mavlink_topics:
-            self.runlog.register(topic, mavlink_schema(msg))
+            self.runlog.register(topic, MavlinkJsonCodec(topic, msg))
             self._mavlink_topics.add(topic)
-        self._log(topic, t_s, mavlink_payload(msg))
+        self._log(topic, t_s, msg)
 
     def event(self, t_s: float, kind: str, message: str, level: int = logging.INFO) -> None:
         self._log(EVENTS, t_s, fx.log_line(self._ns(t_s), f"companion.{kind}", message, level))

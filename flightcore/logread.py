@@ -16,8 +16,9 @@ import json
 import logging
 import os
 import struct
+import zlib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -27,7 +28,9 @@ from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
+
+from flightcore.runlog import McapWriter
 
 __all__ = [
     "MERGE_METADATA",
@@ -50,6 +53,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 _FRAME = struct.Struct("<BQ")  # record opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 MERGE_METADATA = "merge"
+MERGE_LIBRARY = "mpcflight-logread-merge/1"
 # what decoding a damaged chunk raises: the codecs' own errors and short reads inside the chunk
 _CHUNK_ERRORS: tuple[type[BaseException], ...] = (
     McapError,
@@ -294,9 +298,12 @@ class _Scanner:
     def chunk(self, frame: _Frame) -> Chunk:
         return self.parse(frame, Chunk.read)
 
-    def chunk_records(self, frame: _Frame, chunk: Chunk | None = None) -> list[Schema | Channel | Message]:
-        """A chunk's records. Decompression and CRC are the library's; the walk over the records is ours
-        because the library's per-field reads of every message dominate the time of a whole-log pass."""
+    def chunk_records(
+        self, frame: _Frame, chunk: Chunk | None = None, messages: bool | Callable[[int], bool] = True
+    ) -> list[Schema | Channel | Message]:
+        """A chunk's records: all its messages, none (``False``: still checked for framing) or those whose channel
+        id ``messages(id)`` is true for. Decompression and CRC are the library's; the walk over the records is
+        ours because the library's per-field reads of every message dominate the time of a whole-log pass."""
         if chunk is None:
             chunk = self.chunk(frame)
         try:
@@ -319,6 +326,9 @@ class _Scanner:
                 if length < _MESSAGE_HEAD.size:
                     raise self.corrupt(frame.offset, f"message at chunk byte {pos} is too short")
                 channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, start)
+                if messages is not True and (not messages or not messages(channel_id)):
+                    pos = stop
+                    continue
                 records.append(
                     Message(
                         channel_id=channel_id,
@@ -349,12 +359,15 @@ class _Scanner:
         self.close()
 
 
-def _data_records(scanner: _Scanner) -> Iterator[tuple[_Frame, Any]]:
-    """Schema/Channel/Message records of the data section, in file order (chunks opened one at a time)."""
+def _data_records(
+    scanner: _Scanner, messages: bool | Callable[[int], bool] = True
+) -> Iterator[tuple[_Frame, Any]]:
+    """Schema/Channel/Message records of the data section, in file order (chunks opened one at a time); chunked
+    messages as ``chunk_records`` selects them."""
     for frame in scanner.frames():
         op = frame.opcode
         if op == Opcode.CHUNK:
-            for record in scanner.chunk_records(frame):
+            for record in scanner.chunk_records(frame, messages=messages):
                 yield frame, record
         elif op == Opcode.MESSAGE:
             yield frame, scanner.message(frame)
@@ -383,8 +396,12 @@ def read_messages(
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     decoders: dict[int, tuple[Decoder, str, str] | None] = {}  # None: a channel nobody asked for
+
+    def needed(channel_id: int) -> bool:  # a channel not seen yet (its record may be in this chunk) is needed
+        return decoders.get(channel_id, True) is not None
+
     with _Scanner(path) as scanner:
-        for frame, record in _data_records(scanner):
+        for frame, record in _data_records(scanner, needed):
             if isinstance(record, Message):
                 if record.channel_id in decoders:
                     decoder = decoders[record.channel_id]
@@ -465,7 +482,12 @@ def _unique_name(names: dict[str, Any], name: str) -> str:
 
 
 def inspect(path: Path | str) -> LogInfo:
-    """What a log holds and whether it was finished; reads it linearly (works on killed writers' files)."""
+    """What a log holds and whether it was finished; reads it linearly (works on killed writers' files).
+
+    The answer for the same bytes is remembered (a merged log's from the merge itself), see ``_INFO_CACHE``."""
+    known = _remembered(Path(path))
+    if known is not None:
+        return known
     counts: dict[int, int] = {}
     spans: dict[int, tuple[int, int]] = {}
     schemas: dict[int, Schema] = {}
@@ -516,6 +538,30 @@ def inspect(path: Path | str) -> LogInfo:
                 elif isinstance(record, Schema):
                     schemas[record.id] = record
         header = scanner.header
+    info = LogInfo(
+        path=scanner.path,
+        complete=scanner.complete,
+        size_bytes=scanner.size,
+        valid_bytes=scanner.valid_end,
+        truncated_at_byte=None if scanner.complete else scanner.truncated_at,
+        profile=header.profile if header else "",
+        library=header.library if header else "",
+        topics=_topics(channels, schemas, counts, spans),
+        message_count=sum(counts.values()),
+        chunk_count=chunk_count,
+        metadata=metadata,
+        attachments=attachments,
+        start_ns=start_ns,
+        end_ns=end_ns,
+    )
+    _remember(info)
+    return _copy(info, info.path)
+
+
+def _topics(
+    channels: dict[int, Channel], schemas: dict[int, Schema], counts: dict[int, int], spans: dict[int, tuple[int, int]]
+) -> dict[str, TopicInfo]:
+    """Per topic (channels of one topic added up, in the order the channels appear): counts and time spans."""
     topics: dict[str, TopicInfo] = {}
     for channel_id, channel in channels.items():
         schema = schemas.get(channel.schema_id)
@@ -533,22 +579,49 @@ def inspect(path: Path | str) -> LogInfo:
             first_ns=span[0] if span else None,
             last_ns=span[1] if span else None,
         )
-    return LogInfo(
-        path=scanner.path,
-        complete=scanner.complete,
-        size_bytes=scanner.size,
-        valid_bytes=scanner.valid_end,
-        truncated_at_byte=None if scanner.complete else scanner.truncated_at,
-        profile=header.profile if header else "",
-        library=header.library if header else "",
-        topics=topics,
-        message_count=sum(counts.values()),
-        chunk_count=chunk_count,
-        metadata=metadata,
-        attachments=attachments,
-        start_ns=start_ns,
-        end_ns=end_ns,
-    )
+    return topics
+
+
+# What inspect() found for the last few files, by their content (size and CRC-32 of every byte, a few ms where
+# inspecting takes tens): a flight's log is inspected by its summary and again by the sweep that flew it, and
+# the merge already knows what its output holds. A file whose bytes changed is a new key, never a stale answer.
+_INFO_CACHE: dict[tuple[int, int], LogInfo] = {}
+_INFO_CACHE_SIZE = 4
+_CRC_BLOCK = 1 << 20
+
+
+def _file_key(path: Path) -> tuple[int, int] | None:
+    crc, size = 0, 0
+    try:
+        with open(path, "rb") as f:
+            while block := f.read(_CRC_BLOCK):
+                crc = zlib.crc32(block, crc)
+                size += len(block)
+    except OSError:
+        return None
+    return size, crc
+
+
+def _remember(info: LogInfo) -> None:
+    key = _file_key(info.path)
+    if key is None:
+        return
+    _INFO_CACHE.pop(key, None)
+    _INFO_CACHE[key] = info
+    while len(_INFO_CACHE) > _INFO_CACHE_SIZE:
+        del _INFO_CACHE[next(iter(_INFO_CACHE))]
+
+
+def _remembered(path: Path) -> LogInfo | None:
+    key = _file_key(path)
+    info = _INFO_CACHE.get(key) if key is not None else None
+    return None if info is None else _copy(info, path)
+
+
+def _copy(info: LogInfo, path: Path) -> LogInfo:
+    """A caller's own copy of a remembered answer (what it changes stays its own), named as it asked."""
+    metadata = {name: dict(values) for name, values in info.metadata.items()}
+    return replace(info, path=path, topics=dict(info.topics), metadata=metadata, attachments=list(info.attachments))
 
 
 # --------------------------------------------------------------------------------------------- merging
@@ -594,7 +667,7 @@ def _plan_part(index: int, path: Path) -> _Part:
                 continue  # summary section: walked only to find the footer
             if op == Opcode.CHUNK:
                 chunk = scanner.chunk(frame)
-                for record in scanner.chunk_records(frame, chunk):  # validates it, finds schemas/channels
+                for record in scanner.chunk_records(frame, chunk, messages=False):  # validates, finds channels
                     if isinstance(record, Schema):
                         part.schemas[record.id] = record
                     elif isinstance(record, Channel):
@@ -644,10 +717,12 @@ def merge_logs(parts: list[Path], out: Path) -> Path:
         tmp = out.with_name(out.name + ".partial")
         try:
             with open(tmp, "wb") as stream:
-                _write_merged(plans, stream)
+                written = _write_merged(plans, stream)
             os.replace(tmp, out)
         finally:
             tmp.unlink(missing_ok=True)
+        if written is not None:
+            _remember(written.info(out))
     finally:
         for plan in plans:
             if plan.scanner is not None:
@@ -655,11 +730,41 @@ def merge_logs(parts: list[Path], out: Path) -> Path:
     return out
 
 
-def _write_merged(plans: list[_Part], stream: BinaryIO) -> None:
+@dataclass
+class _Written:
+    """What the merge wrote, as inspect() would read it back (so the summary does not have to)."""
+
+    profile: str
+    chunk_count: int
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    counts: dict[int, int]
+    spans: dict[int, tuple[int, int]]
+    metadata: dict[str, dict[str, str]]
+    attachments: list[str]
+
+    def info(self, path: Path) -> LogInfo:
+        size = path.stat().st_size
+        starts = [span[0] for span in self.spans.values()]
+        ends = [span[1] for span in self.spans.values()]
+        return LogInfo(path=path, complete=True, size_bytes=size, valid_bytes=size, truncated_at_byte=None,
+                       profile=self.profile, library=MERGE_LIBRARY,
+                       topics=_topics(self.channels, self.schemas, self.counts, self.spans),
+                       message_count=sum(self.counts.values()), chunk_count=self.chunk_count,
+                       metadata=self.metadata, attachments=self.attachments,
+                       start_ns=min(starts) if starts else None, end_ns=max(ends) if ends else None)  # fmt: skip
+
+
+def _write_merged(plans: list[_Part], stream: BinaryIO) -> _Written | None:
+    """Write the merged file; what it holds, or None where the writer's statistics are not known."""
     readable = [p for p in plans if p.scanner is not None]
     profile = next((p.header.profile for p in readable if p.header is not None), "")
-    writer = Writer(stream, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
-    writer.start(profile=profile, library="mpcflight-logread-merge/1")
+    writer = McapWriter(stream, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+    writer.start(profile=profile, library=MERGE_LIBRARY)
+    written_schemas: dict[int, Schema] = {}
+    written_channels: dict[int, Channel] = {}
+    metadata_names: dict[str, dict[str, str]] = {}
+    attachment_names: list[str] = []
 
     schema_ids: dict[tuple[str, str, bytes], int] = {}
     channel_ids: dict[tuple[str, str, int, tuple[tuple[str, str], ...]], int] = {}
@@ -672,6 +777,9 @@ def _write_merged(plans: list[_Part], stream: BinaryIO) -> None:
                 skey = (schema.name, schema.encoding, schema.data)
                 if skey not in schema_ids:
                     schema_ids[skey] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                    written_schemas[schema_ids[skey]] = Schema(
+                        id=schema_ids[skey], data=schema.data, encoding=schema.encoding, name=schema.name
+                    )
                 new_schema = schema_ids[skey]
             ckey = (
                 channel.topic,
@@ -683,6 +791,10 @@ def _write_merged(plans: list[_Part], stream: BinaryIO) -> None:
                 channel_ids[ckey] = writer.register_channel(
                     channel.topic, channel.message_encoding, new_schema, dict(channel.metadata)
                 )
+                written_channels[channel_ids[ckey]] = Channel(
+                    id=channel_ids[ckey], topic=channel.topic, message_encoding=channel.message_encoding,
+                    metadata=dict(channel.metadata), schema_id=new_schema,
+                )
             channel_map[(plan.index, old_id)] = channel_ids[ckey]
 
     for plan in readable:
@@ -690,9 +802,11 @@ def _write_merged(plans: list[_Part], stream: BinaryIO) -> None:
         for frame in plan.metadata:
             meta: Metadata = plan.scanner.parse(frame, Metadata.read)
             writer.add_metadata(meta.name, dict(meta.metadata))
+            metadata_names[_unique_name(metadata_names, meta.name)] = dict(meta.metadata)
         for frame in plan.attachments:
             att: Attachment = plan.scanner.parse(frame, Attachment.read)
             writer.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
+            attachment_names.append(att.name)
 
     # k-way merge: a chunk enters the heap at its first message time and is opened when it is the earliest
     # thing left, so messages come out in log-time order with only overlapping chunks in memory; ties keep
@@ -708,6 +822,8 @@ def _write_merged(plans: list[_Part], stream: BinaryIO) -> None:
             counter += 1
     heapq.heapify(heap)
     by_index = {p.index: p for p in readable}
+    counts: dict[int, int] = {}
+    spans: dict[int, tuple[int, int]] = {}
     while heap:
         _, index, _, item = heapq.heappop(heap)
         plan = by_index[index]
@@ -722,14 +838,25 @@ def _write_merged(plans: list[_Part], stream: BinaryIO) -> None:
         if new_channel is None:
             plan.error = plan.error or f"messages on unknown channel {item.channel_id} dropped"
             continue
-        writer.add_message(new_channel, item.log_time, item.data, item.publish_time, item.sequence)
+        t = item.log_time
+        writer.add_message(new_channel, t, item.data, item.publish_time, item.sequence)
+        counts[new_channel] = counts.get(new_channel, 0) + 1
+        span = spans.get(new_channel)
+        spans[new_channel] = (t, t) if span is None else (min(span[0], t), max(span[1], t))
         plan.messages += 1
         if plan.first_ns is None:
             plan.first_ns = item.log_time
         plan.last_ns = item.log_time
 
-    writer.add_metadata(MERGE_METADATA, _merge_record(plans))
+    merge_record = _merge_record(plans)
+    writer.add_metadata(MERGE_METADATA, merge_record)
+    metadata_names[_unique_name(metadata_names, MERGE_METADATA)] = merge_record
     writer.finish()
+    stats = getattr(writer, "_stats", None) if writer.lean else None
+    if stats is None:
+        return None
+    return _Written(profile, stats.chunk_count, written_schemas, written_channels, counts, spans, metadata_names,
+                    attachment_names)  # fmt: skip
 
 
 def _merge_record(plans: list[_Part]) -> dict[str, str]:

@@ -14,11 +14,13 @@ clock, also in a lockstep run faster than real time; normal exit (atexit) and SI
 from __future__ import annotations
 
 import atexit
+import itertools
 import json
 import logging
 import math
 import operator
 import signal
+import struct
 import sys
 import threading
 import time
@@ -29,6 +31,8 @@ from types import FrameType
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -36,6 +40,8 @@ __all__ = [
     "DEFAULT_CHUNK_SIZE",
     "ChannelCodec",
     "JsonCodec",
+    "MavlinkJsonCodec",
+    "McapWriter",
     "RunLog",
     "infer_schema",
     "install_signal_handlers",
@@ -90,10 +96,14 @@ def _sanitize(obj: Any, where: str) -> Any:
         ) from None
 
 
+# one encoder for every message: json.dumps with options builds a new JSONEncoder per call (a third of its cost)
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)
+
+
 def to_json_bytes(msg: Any, *, topic: str = "") -> bytes:
     """Compact JSON; numpy arrays/scalars become lists/numbers and NaN/inf become null (valid JSON)."""
     try:
-        return json.dumps(msg, separators=(",", ":"), allow_nan=False, default=_json_default).encode()
+        return _ENCODER.encode(msg).encode()
     except (ValueError, TypeError):
         pass  # a non-finite float or an unsupported type somewhere: take the slow, explaining path
     try:
@@ -201,6 +211,44 @@ def mavlink_payload(msg: Any) -> dict[str, Any]:
     return out
 
 
+_FLOAT_REPR = float.__repr__  # what the json module writes for a float
+_INT_REPR = int.__repr__
+
+
+class MavlinkJsonCodec:
+    """A pymavlink message type's topic: the JSON of ``mavlink_payload(msg)`` under ``mavlink_schema(msg)``, the
+    same bytes as ``JsonCodec`` writes for that dict, without building the dict and with the keys encoded once.
+
+    A run logs every message the companion decodes (~7k a flight); numbers, the common case, are written here
+    (finite floats as the json module writes them, NaN as null); a message with anything else (text, arrays)
+    goes the general way.
+    """
+
+    schema_encoding = SchemaEncoding.JSONSchema
+    message_encoding = MessageEncoding.JSON
+
+    def __init__(self, topic: str, msg: Any) -> None:
+        self._json = JsonCodec(topic, mavlink_schema(msg))
+        self.topic = topic
+        self.schema_name = self._json.schema_name
+        self.schema_data = self._json.schema_data
+        self._names = tuple(msg.fieldnames)
+        self._keys = tuple(json.dumps(name) + ":" for name in self._names)
+
+    def encode(self, msg: Any) -> bytes:
+        parts = []
+        for key, name in zip(self._keys, self._names):  # noqa: B905 - same length by construction
+            value = getattr(msg, name)
+            kind = type(value)
+            if kind is float:
+                parts.append(key + (_FLOAT_REPR(value) if value - value == 0.0 else "null"))  # inf - inf is NaN
+            elif kind is int:
+                parts.append(key + _INT_REPR(value))
+            else:
+                return self._json.encode(mavlink_payload(msg))
+        return ("{" + ",".join(parts) + "}").encode()
+
+
 _VERSIONED = ("mpcflight", "mcap", "foxglove-sdk", "pymavlink", "numpy", "osqp", "casadi")
 
 
@@ -257,6 +305,74 @@ class JsonCodec:
 
 
 # --------------------------------------------------------------------------------------------- writer
+
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_MESSAGE_HEAD_BYTES = 22  # the record's fields before the data
+
+
+class _MessageIndex(MessageIndex):
+    """The library's MessageIndex record, its (time, offset) pairs packed in one call instead of two each."""
+
+    def write(self, stream: Any) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        n = len(self.records)
+        stream.write(struct.pack(f"<HI{2 * n}Q", self.channel_id, 16 * n, *itertools.chain.from_iterable(self.records)))
+        stream.finish_record()
+
+
+class McapWriter(Writer):
+    """The mcap library's Writer with a lean message path: the same bytes for a fraction of the Python work.
+
+    The library builds a ``Message`` object per message and writes its five fields one ``struct.pack`` at a time
+    into the chunk; a flight logs ~17k messages per process and merges them again, so here the record is packed
+    in one call into the library's own chunk buffer, with the library's own chunk index and statistics. It
+    reaches into the Writer's private state (mcap 1.x); where that is not there, the library's path runs
+    (tests/test_runlog.py checks both give the same file, byte for byte).
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        try:
+            self._stats = self._Writer__statistics  # type: ignore[attr-defined]
+            self._chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+            self._chunk_limit = self._Writer__chunk_size  # type: ignore[attr-defined]
+            self._finalize_chunk = self._Writer__finalize_chunk  # type: ignore[attr-defined]
+            self._chunk.record_writer._buffer.tell  # noqa: B018 - the buffer the records go to
+        except AttributeError:  # another mcap version: its own add_message
+            self._chunk = None
+
+    @property
+    def lean(self) -> bool:
+        """Whether the lean message path (and so ``_stats``, the library's statistics) is in use."""
+        return self._chunk is not None
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        chunk = self._chunk
+        if chunk is None:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        stats = self._stats
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        buffer = chunk.record_writer._buffer  # replaced by a fresh one at every chunk's end
+        index.records.append((log_time, buffer.tell()))
+        chunk.num_messages += 1
+        buffer.write(_MESSAGE_RECORD.pack(Opcode.MESSAGE, _MESSAGE_HEAD_BYTES + len(data), channel_id, sequence,
+                                          log_time, publish_time))  # fmt: skip
+        buffer.write(data)
+        if buffer.tell() > self._chunk_limit:
+            self._finalize_chunk()
 
 
 def _time_ns(t_ns: Any, topic: str) -> int:
@@ -329,7 +445,7 @@ class RunLog:
         self.message_count = 0
         self.dropped_after_close = 0
         self._file = open(self.path, "wb")  # noqa: SIM115 - owned until close()
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
+        self._writer = McapWriter(self._file, chunk_size=chunk_size, compression=compression)
         self._writer.start(profile=profile, library=LIBRARY_ID)
         for name, values in clean_metadata.items():
             self._writer.add_metadata(name, values)

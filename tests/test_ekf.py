@@ -608,3 +608,56 @@ def test_a_command_step_widens_the_covariance_for_a_few_lags_only() -> None:
     assert added_std(8.0, 0.5) == pytest.approx(expected, rel=0.1)
     assert added_std(8.0, 0.5) == pytest.approx(8.0 * added_std(1.0, 0.5), rel=0.02)
     assert added_std(8.0, 0.6) <= added_std(8.0, 0.5)  # only the drag's damping acts on it now
+
+
+def _kernel_sets(model: VehicleModel) -> dict[str, dict]:
+    """The filter's kernels as it flies them (native when there is a compiler) and in CasADi's VM."""
+    from companion.estimation import ekf as ekf_mod
+
+    vm = [ekf_mod._predict_expr(model), *(ekf_mod._update_expr(kind) for kind in ("pos", "vel", "att"))]
+    return {"flown": ekf_mod._kernels(model), "vm": {fn.name(): fn for fn in vm}}
+
+
+@pytest.mark.parametrize("which", ["flown", "vm"])
+def test_compiled_predict_and_update_are_filterpys_steps(which: str) -> None:
+    """The one-call prediction (x, F P F^T + Q with the input-lag term) and Joseph update agree, to rounding,
+    with what filterpy computed in numpy from eq. 1's RK4 Jacobians (the filter's reference before)."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from companion.estimation.ekf import _ExtendedStateKF
+    from companion.model import symbolic
+
+    model = _quad()
+    kf = _ExtendedStateKF(_kernel_sets(model)[which])
+    jac = symbolic.NumericFunction(symbolic.dense(symbolic.rk4_jacobians(model, dt_s=None)))
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        x = np.concatenate([rng.normal(0, 1, 6), rng.normal(0, 0.3, 3), rng.normal(0, 2, 3)])
+        root = rng.normal(0, 0.1, (12, 12))
+        p_mat = root @ root.T + 1e-4 * np.eye(12)
+        u = np.array([*rng.normal(0, 0.2, 3), 15.0 + rng.normal()])
+        dt, q_density, in_density = 0.005 * rng.uniform(0.2, 1.0), rng.uniform(1e-6, 1e-2, 12), rng.uniform(0, 1, 4)
+        x_next, a_mat, b_mat, e_mat = jac(x[:9], u, x[9:], dt)
+        f_mat = np.eye(12)
+        f_mat[:9, :9], f_mat[:9, 9:] = a_mat, e_mat
+        q_mat = np.diag(q_density * dt)
+        q_mat[:9, :9] += (b_mat * in_density) @ b_mat.T / dt
+        kf.x, kf.P = x.copy(), p_mat.copy()
+        kf.predict_step(u, dt, q_density, in_density)
+        np.testing.assert_allclose(kf.x, np.concatenate([x_next, x[9:]]), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(kf.P, f_mat @ p_mat @ f_mat.T + q_mat, rtol=1e-11, atol=1e-14)
+
+        for kind, sl in (("pos", slice(0, 3)), ("vel", slice(3, 6)), ("att", slice(6, 9))):
+            ref = ExtendedKalmanFilter(dim_x=12, dim_z=3)
+            ref.x, ref.P = x.copy(), p_mat.copy()
+            h_mat = np.zeros((3, 12))
+            h_mat[:, sl] = np.eye(3)
+            r_var = rng.uniform(1e-6, 1e-2, 3)
+            z = x[sl] + rng.normal(0, 0.05, 3)
+            s_mat = p_mat[sl, sl] + np.diag(r_var)
+            ref.update(z, lambda _x, h=h_mat: h, lambda x_, s=sl: x_[s], R=np.diag(r_var))
+            kf.x, kf.P = x.copy(), p_mat.copy()
+            nis, x_post, p_post = kf.update_block(kind, z - x[sl], r_var)
+            assert nis == pytest.approx(float((z - x[sl]) @ np.linalg.solve(s_mat, z - x[sl])), rel=1e-11)
+            np.testing.assert_allclose(x_post, ref.x, rtol=1e-11, atol=1e-13)
+            np.testing.assert_allclose(p_post, 0.5 * (ref.P + ref.P.T), rtol=1e-9, atol=1e-14)

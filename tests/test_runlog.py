@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import json
+import math
 import os
 import random
 import signal
@@ -15,10 +17,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 
 from flightcore import logread
 from flightcore.logread import LogError, inspect, merge_logs, read_messages, register_decoder
-from flightcore.runlog import RunLog, install_signal_handlers
+from flightcore.runlog import (
+    JsonCodec,
+    MavlinkJsonCodec,
+    McapWriter,
+    RunLog,
+    install_signal_handlers,
+    mavlink_payload,
+    mavlink_schema,
+    to_json_bytes,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -298,6 +310,84 @@ def test_install_signal_handlers_needs_a_log() -> None:
         install_signal_handlers()
 
 
+def _write_with(writer_class: type, compression: CompressionType, chunk_size: int) -> bytes:
+    """A file with out-of-order times, empty and memoryview data, several chunks, metadata, an attachment."""
+    rng = random.Random(3)
+    out = io.BytesIO()
+    writer = writer_class(out, chunk_size=chunk_size, compression=compression)
+    writer.start(profile="test", library="test/1")
+    schema = writer.register_schema("S", "jsonschema", b'{"type":"object"}')
+    channels = [writer.register_channel(f"/t{i}", "json", schema) for i in range(3)]
+    for k in range(2000):
+        data = json.dumps({"k": k, "v": rng.random()}).encode() if k % 97 else b""
+        t = 1_000_000 * k + rng.randrange(-3_000_000, 3_000_000) + 5_000_000
+        ch = channels[rng.randrange(3)]
+        writer.add_message(ch, t, memoryview(data) if k % 5 == 0 else data, t + 7, sequence=k)
+        if k == 1000:
+            writer.add_metadata("mid", {"k": str(k)})
+            writer.add_attachment(1, t, "a.txt", "text/plain", b"attached")
+    writer.finish()
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.NONE])
+@pytest.mark.parametrize("chunk_size", [1, 4096, 1 << 20])
+def test_lean_writer_writes_the_libraries_bytes(compression: CompressionType, chunk_size: int) -> None:
+    """McapWriter's own message path must produce exactly what the mcap library's Writer produces."""
+    assert _write_with(McapWriter, compression, chunk_size) == _write_with(Writer, compression, chunk_size)
+
+
+def test_lean_writer_without_chunks_uses_the_library_path() -> None:
+    expected = _write_with(Writer, CompressionType.NONE, 4096)
+
+    class Unchunked(McapWriter):
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            super().__init__(*args, **kwargs)
+            self._chunk = None  # as on an mcap version whose internals differ
+
+    assert _write_with(Unchunked, CompressionType.NONE, 4096) == expected
+
+
+def _decoded_messages(rng: random.Random) -> list:
+    """One decoded message of every type of the dialect, fields random, floats sometimes NaN or infinite."""
+    from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+    mav = dialect.MAVLink(None)
+    specials = [math.nan, math.inf, -math.inf, -0.0, 1e-40, 3e38]  # (float32 range: every field packs)
+
+    def value(ftype: str, n: int) -> object:
+        if ftype == "char":
+            return "".join(rng.choice("ab\"\\ \u00e9") for _ in range(rng.randrange(n + 1))).encode()[:n]
+        if ftype in ("float", "double"):
+            one = lambda: rng.choice(specials) if rng.random() < 0.1 else rng.uniform(-1e3, 1e3)  # noqa: E731
+        else:
+            bits = int("".join(c for c in ftype if c.isdigit()) or 8)
+            lo, hi = (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if ftype.startswith("int") else (0, 2**bits - 1)
+            one = lambda: rng.randint(lo, hi)  # noqa: E731
+        return [one() for _ in range(n)] if n else one()
+
+    out = []
+    for cls in dialect.mavlink_map.values():
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        args = [value(types[name], lengths.get(name, 0)) for name in cls.fieldnames]
+        out.append(mav.decode(bytearray(cls(*args).pack(mav))))
+    return out
+
+
+def test_mavlink_codec_writes_what_the_json_codec_writes() -> None:
+    """The MAVLink topics' own encoder: byte for byte the JSON of mavlink_payload, for every message type."""
+    rng = random.Random(7)
+    for _ in range(3):
+        for msg in _decoded_messages(rng):
+            topic = "mavlink/" + msg.get_type()
+            codec = MavlinkJsonCodec(topic, msg)
+            plain = JsonCodec(topic, mavlink_schema(msg))
+            assert (codec.schema_name, codec.schema_data) == (plain.schema_name, plain.schema_data)
+            assert codec.encode(msg) == to_json_bytes(mavlink_payload(msg)), topic
+            assert b"NaN" not in codec.encode(msg) and b"Infinity" not in codec.encode(msg)
+
+
 def _write_part(path: Path, topic: str, title: str, times_ns: list[int], meta: str, **kw: object) -> None:
     with RunLog(path, metadata={meta: {"who": meta}}, **kw) as log:  # type: ignore[arg-type]
         log.register(topic, {"title": title, "type": "object"})
@@ -381,6 +471,49 @@ def test_merge_skips_unreadable_parts_but_needs_one(tmp_path: Path) -> None:
         merge_logs([empty], tmp_path / "other.mcap")
     with pytest.raises(LogError, match="also one of the parts"):
         merge_logs([good], good)
+
+
+def _fresh_inspect(path: Path) -> logread.LogInfo:
+    logread._INFO_CACHE.clear()  # read the file itself, not what the merge or an earlier inspect remembered
+    return inspect(path)
+
+
+def test_merge_knows_what_inspect_would_read_back(tmp_path: Path) -> None:
+    """merge_logs hands the summary what inspect() reads from its output, exactly (no second pass over it)."""
+    plant, comp, cut, out = (tmp_path / n for n in ("plant.mcap", "comp.mcap", "cut.mcap", "run.mcap"))
+    _write_part(plant, "/plant/truth", "PlantTruth", [i * 10_000_000 for i in range(300)], "plant", chunk_size=2048)
+    _write_part(comp, "/companion/reference", "Reference", [5 + i * 25_000_000 for i in range(120)], "plant")
+    with RunLog(cut, chunk_size=512) as log:  # same topic as another part, other schema: a second channel
+        log.register("/plant/truth", {"title": "OtherTruth", "type": "object"})
+        log.register("/unused", {"title": "Unused", "type": "object"})
+        for i in range(200):
+            log.log("/plant/truth", 3 + i * 7_000_000, {"i": i})
+    data = cut.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    for parts in ([plant, comp], [plant, comp, cut], [cut], [plant, tmp_path / "missing.mcap"]):
+        merge_logs(parts, out)
+        known = inspect(out)
+        assert known == _fresh_inspect(out)
+        assert known.complete and known.metadata["merge"]["parts"] == str(len(parts))
+        if parts[0] == plant and parts[1] == comp:  # both write "plant" metadata: the second is "plant#2"
+            assert known.metadata["plant"] == known.metadata["plant#2"] == {"who": "plant"}
+    assert known.topics["/plant/truth"].message_count == 300
+
+
+def test_inspect_never_answers_for_a_changed_file(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    _many_chunks(path, 100)
+    first = inspect(path)
+    first.topics.clear()  # a caller's changes to its answer stay its own
+    assert inspect(path).message_count == 100 and "/a" in inspect(path).topics
+    _many_chunks(path, 50)
+    assert inspect(path).message_count == 50 == _fresh_inspect(path).message_count
+    inspect(path)
+    damaged = bytearray(path.read_bytes())
+    damaged[len(damaged) // 2] ^= 0xFF  # inside a chunk; same size and file, same clock tick: a new answer
+    path.write_bytes(bytes(damaged))
+    with pytest.raises(LogError):
+        inspect(path)
 
 
 def _many_chunks(path: Path, n: int = 600) -> list[int]:

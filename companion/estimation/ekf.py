@@ -5,7 +5,9 @@ State ``[p_enu_m(3), v_enu_mps(3), roll, pitch, yaw (rad), d_enu_n(3)]`` (12). T
 companion last commanded; the disturbance force is a random walk ("slowly varying"), so whatever eq. 1 does
 not explain (wind, mass and drag mismatch, thrust-map error) ends up in ``d``, which the MPCs hold constant.
 Measurements: position (mocap), world-frame velocity (the link's), Euler angles (IMU). filterpy's
-``ExtendedKalmanFilter`` holds x and P and does the (Joseph-form) update; we supply the nonlinear prediction.
+``ExtendedKalmanFilter`` holds x and P; its prediction (F P F^T + Q) and Joseph-form update run as compiled
+CasADi kernels with the same arithmetic (to rounding; tests/test_ekf.py compares them with filterpy's), because
+a flight does ~10k substeps and ~5k updates, where filterpy's numpy calls cost ~20x their arithmetic.
 
 Time handling, the choices a flight needs:
 
@@ -38,16 +40,20 @@ Time handling, the choices a flight needs:
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
+import casadi as ca
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from pydantic import ConfigDict, Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
+from scipy.linalg import lapack
 
 from companion.model import symbolic
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
+from flightcore import codegen
 from flightcore.frames import wrap_pi
 
 DIM_X = 12
@@ -181,30 +187,127 @@ class _Pending:
             del self.events[0]
 
 
+# A new vehicle model compiles once per machine: -O1 takes seconds where -O3 takes far longer, for little speed;
+# no fused multiply-add keeps the native arithmetic the VM's.
+EKF_CFLAGS = ("-O1", "-ffp-contract=off")
+_KINDS = ("pos", "vel", "att")
+_SLICES = {"pos": POS, "vel": VEL, "att": ATT}
+
+
+def _predict_expr(model: VehicleModel) -> ca.Function:
+    """One prediction substep, state and covariance together (what filterpy's ``predict`` did in numpy):
+    ``(x, P, u, dt, q_density, input_density) -> (x_next, F P F^T + Q)``.
+
+    F is eq. 1's exact RK4 Jacobian at the prior (d held: identity on the disturbance block), Q the process
+    noise density times dt plus the input-lag term: B is dt * df/du, so the continuous G q G^T dt is
+    B q B^T / dt. Structural zeros of F are skipped by CasADi, which is most of the saving.
+    """
+    x, u, dt = ca.SX.sym("x", DIM_X), ca.SX.sym("u", 4), ca.SX.sym("dt")
+    p_mat = ca.SX.sym("P", DIM_X, DIM_X)
+    q_density, input_density = ca.SX.sym("q_density", DIM_X), ca.SX.sym("input_density", 4)
+    x9, d = x[:9], x[DIST]
+    x_next = symbolic.rk4_expr(model, x9, u, d, dt)
+    f_mat = ca.SX.eye(DIM_X)
+    f_mat[:9, :9] = ca.jacobian(x_next, x9)
+    f_mat[:9, DIST] = ca.jacobian(x_next, d)
+    b_mat = ca.jacobian(x_next, u)
+    q_mat = ca.diag(q_density * dt)
+    q_mat[:9, :9] += ca.mtimes(b_mat * ca.repmat(input_density.T, 9, 1), b_mat.T) / dt
+    p_next = ca.mtimes(ca.mtimes(f_mat, p_mat), f_mat.T) + q_mat
+    return ca.Function("ekf_predict", [x, p_mat, u, dt, q_density, input_density],
+                       [ca.vertcat(x_next, d), ca.densify(p_next)],
+                       ["x", "P", "u", "dt", "q_density", "input_density"], ["x_next", "P_next"])  # fmt: skip
+
+
+def _update_expr(kind: str) -> ca.Function:
+    """A Joseph-form measurement update of one 3-vector block, as filterpy's ``update`` computes it, with the
+    NIS for the gate and P symmetrised: ``(x, P, innovation, r_var) -> (nis, x_post, P_post)``."""
+    sl = _SLICES[kind]
+    x, y, r_var = ca.SX.sym("x", DIM_X), ca.SX.sym("innovation", 3), ca.SX.sym("r_var", 3)
+    p_mat = ca.SX.sym("P", DIM_X, DIM_X)
+    h_mat = ca.DM(3, DIM_X)
+    h_mat[:, sl] = ca.DM.eye(3)
+    r_mat = ca.diag(r_var)
+    pht = p_mat[:, sl]
+    s_inv = ca.inv_minor(pht[sl, :] + r_mat)
+    gain = ca.mtimes(pht, s_inv)
+    i_kh = ca.SX.eye(DIM_X) - ca.mtimes(gain, h_mat)
+    p_post = ca.mtimes(ca.mtimes(i_kh, p_mat), i_kh.T) + ca.mtimes(ca.mtimes(gain, r_mat), gain.T)
+    nis = ca.mtimes(ca.mtimes(y.T, s_inv), y)
+    return ca.Function(f"ekf_update_{kind}", [x, p_mat, y, r_var],
+                       [nis, x + ca.mtimes(gain, y), ca.densify(0.5 * (p_post + p_post.T))],
+                       ["x", "P", "innovation", "r_var"], ["nis", "x_post", "P_post"])  # fmt: skip
+
+
+_SOURCES = (__file__, symbolic.__file__)  # what the kernels' code depends on (with the model: the cache key)
+
+
+@functools.lru_cache(maxsize=8)
+def _kernels(model: VehicleModel) -> dict[str, ca.Function]:
+    """The filter's prediction and update functions for ``model``: native code compiled once per machine and
+    model (``flightcore.codegen``; found again without building anything), loaded once per process (a sweep's
+    worker flies run after run), or CasADi's VM without a compiler."""
+    key = model.model_dump_json()
+    builds = {"ekf_predict": lambda: _predict_expr(model)}
+    builds |= {f"ekf_update_{kind}": functools.partial(_update_expr, kind) for kind in _KINDS}
+    return {name: codegen.load_function(name, build, _SOURCES, extra=key if name == "ekf_predict" else "",
+                                        cflags=EKF_CFLAGS)
+            for name, build in builds.items()}  # fmt: skip
+
+
+class _Kernel:
+    """One kernel bound to this filter's buffers: matrices go in and come out as column-major views."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self._bound = codegen.Bound(fn)
+        self.args = [_view(a, fn.size_in(i)) for i, a in enumerate(self._bound.args)]
+        self.res = [_view(r, fn.size_out(i)) for i, r in enumerate(self._bound.res)]
+        self.eval = self._bound.eval
+
+
+def _view(flat: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    rows, cols = shape
+    if cols == 1:
+        return flat
+    return flat.reshape((rows, cols), order="F")
+
+
 class _ExtendedStateKF(ExtendedKalmanFilter):
-    """filterpy's EKF with eq. 1 (RK4) as the state propagation instead of its linear ``F x + B u``."""
+    """filterpy's EKF as the holder of x and P; eq. 1 (RK4) as the state propagation, and both the prediction
+    and the (Joseph-form) update as compiled kernels (filterpy's numpy steps cost ~20x their arithmetic)."""
 
-    def __init__(self, step_jac: symbolic.NumericFunction) -> None:
+    def __init__(self, kernels: dict[str, ca.Function]) -> None:
         super().__init__(dim_x=DIM_X, dim_z=3)
-        self._step_jac = step_jac
         self.x = np.zeros(DIM_X)
-        self.F = np.eye(DIM_X)
-        self.q_base = np.zeros((DIM_X, DIM_X))
-        self.input_density = np.zeros(4)  # white-noise density of the input error over this step
+        self._predict = _Kernel(kernels["ekf_predict"])
+        self._updates = {kind: _Kernel(kernels[f"ekf_update_{kind}"]) for kind in _KINDS}
 
-    def predict_x(self, u: tuple[np.ndarray, float] | None = None) -> None:
-        """Propagate x over ``dt`` and set F to the exact Jacobian at the prior (filterpy then does P)."""
-        if u is None:
-            raise ValueError("predict needs u = (input [roll_cmd, pitch_cmd, yaw_cmd, thrust_n], dt_s)")
-        u_vec, dt_s = u
-        x_next, a_mat, b_mat, e_mat = self._step_jac(self.x[:9], u_vec, self.x[DIST], dt_s)
-        self.F[:9, :9] = a_mat
-        self.F[:9, DIST] = e_mat
-        self.Q = self.q_base.copy()
-        if self.input_density.any():
-            # B is dt * df/du: the continuous G q G^T dt is B q B^T / dt.
-            self.Q[:9, :9] += (b_mat * self.input_density) @ b_mat.T / dt_s
-        self.x = np.concatenate([x_next, self.x[DIST]])
+    def predict_step(self, u: np.ndarray, dt_s: float, q_density: np.ndarray, input_density: np.ndarray) -> None:
+        """x and P over one substep of ``dt_s`` with input ``u`` held."""
+        k = self._predict
+        x_arg, p_arg, u_arg, dt_arg, q_arg, in_arg = k.args
+        x_arg[:] = self.x
+        p_arg[...] = self.P
+        u_arg[:] = u
+        dt_arg[0] = dt_s
+        q_arg[:] = q_density
+        in_arg[:] = input_density
+        k.eval()
+        self.x = k.res[0].copy()
+        self.P = k.res[1].copy(order="C")
+
+    def update_block(
+        self, kind: str, innovation: np.ndarray, r_var: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """NIS, posterior x and P of measuring block ``kind`` with this innovation; the filter is not changed."""
+        k = self._updates[kind]
+        x_arg, p_arg, y_arg, r_arg = k.args
+        x_arg[:] = self.x
+        p_arg[...] = self.P
+        y_arg[:] = innovation
+        r_arg[:] = r_var
+        k.eval()
+        return float(k.res[0][0]), k.res[1], k.res[2]
 
 
 def _as_vector3(value: np.ndarray, name: str) -> np.ndarray:
@@ -221,24 +324,15 @@ class DisturbanceEKF:
         self.model = model
         self.cfg = cfg if cfg is not None else EkfConfig()
         c = self.cfg
-        step = symbolic.NumericFunction(symbolic.dense(symbolic.rk4_jacobians(model, dt_s=None)))
-        self._kf = _ExtendedStateKF(step)
+        self._kf = _ExtendedStateKF(_kernels(model))
         q_std = [c.q_pos_m_per_sqrt_s, c.q_vel_mps_per_sqrt_s, c.q_att_rad_per_sqrt_s, c.q_dist_n_per_sqrt_s]
         self._q_density = np.repeat(np.square(q_std), 3)
         self._p0_diag = np.repeat(
             [c.init_std_pos_m**2, c.init_std_vel_mps**2, c.init_std_att_rad**2, c.init_std_dist_n**2], 3
         )
         self._slices = {"pos": POS, "vel": VEL, "att": ATT}
-        self._R = {
-            "pos": np.eye(3) * c.r_pos_m**2,
-            "vel": np.eye(3) * c.r_vel_mps**2,
-            "att": np.eye(3) * c.r_att_rad**2,
-        }
-        self._H = {}
-        for kind, sl in self._slices.items():
-            h = np.zeros((3, DIM_X))
-            h[:, sl] = np.eye(3)
-            self._H[kind] = h
+        self._r_var = {"pos": np.full(3, c.r_pos_m**2), "vel": np.full(3, c.r_vel_mps**2),
+                       "att": np.full(3, c.r_att_rad**2)}  # fmt: skip
         self.counters = EkfCounters()
         self.initialized = False
         self._t_s = 0.0
@@ -378,7 +472,7 @@ class DisturbanceEKF:
         """
         cmd = _as_vector3(att_cmd_rad, "att_cmd_rad")
         thrust = float(thrust_n)
-        if not (math.isfinite(float(t_s)) and np.all(np.isfinite(cmd)) and math.isfinite(thrust)):
+        if not (math.isfinite(float(t_s)) and np.isfinite(cmd).all() and math.isfinite(thrust)):
             self.counters.nonfinite += 1
             return False
         thrust = self.model.thrust_norm_to_n(self.model.thrust_n_to_norm(thrust))
@@ -432,7 +526,7 @@ class DisturbanceEKF:
     # ----------------------------------------------------------------- internals
     def _measure(self, t_s: float, kind: str, z: np.ndarray) -> UpdateResult:
         t = float(t_s)
-        if not (math.isfinite(t) and np.all(np.isfinite(z))):
+        if not (math.isfinite(t) and np.isfinite(z).all()):
             self.counters.nonfinite += 1
             return UpdateResult(False, -1.0, "non-finite")
         event = _Event(t, kind, z)
@@ -501,20 +595,18 @@ class DisturbanceEKF:
         self._propagate(t_s)
 
     def _propagate(self, t_s: float) -> None:
-        """Eq. 1 with the held input, RK4 substeps of at most ``max_substep_s``; P by filterpy."""
+        """Eq. 1 with the held input, RK4 substeps of at most ``max_substep_s``, P along (one kernel call each)."""
         dt_total = t_s - self._t_s
         if dt_total <= 0.0:
             return
         n = max(1, math.ceil(dt_total / self.cfg.max_substep_s - 1e-9))
         h = dt_total / n
         kf = self._kf
-        kf.q_base = np.diag(self._q_density * h)
         lag = self.cfg.input_lag_s
         decay = math.exp(-2.0 * h / lag) if lag > 0.0 else 0.0
         for _ in range(n):
             # A lag error e^(-t/lag) of variance v is, over this step, white noise of density 2 v lag.
-            kf.input_density = 2.0 * lag * self._u_var * math.sqrt(decay)
-            kf.predict(u=(self._effective_input(), h))
+            kf.predict_step(self._effective_input(), h, self._q_density, 2.0 * lag * self._u_var * math.sqrt(decay))
             self._u_var *= decay
         self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
         self._t_s = t_s
@@ -550,7 +642,7 @@ class DisturbanceEKF:
         else:
             self._t_last_meas_s = max(self._t_last_meas_s, event.t_s)
             result = self._update(event.kind, event.value, new, live)
-        if not (np.all(np.isfinite(self._kf.x)) and np.all(np.isfinite(self._kf.P))):
+        if not (np.isfinite(self._kf.x).all() and np.isfinite(self._kf.P).all()):
             self._restore(checkpoint)  # cannot happen with finite inputs; never let a NaN out if it does
             self._kf.P = np.diag(self._p0_diag)
             self.counters.resets += 1
@@ -565,11 +657,9 @@ class DisturbanceEKF:
 
     def _update(self, kind: str, z: np.ndarray, new: bool, live: bool) -> UpdateResult:
         kf = self._kf
-        sl, h_mat, r_mat = self._slices[kind], self._H[kind], self._R[kind]
-        residual = _wrapped_residual if kind == "att" else np.subtract
-        innovation = residual(z, kf.x[sl])
-        s_mat = h_mat @ kf.P @ h_mat.T + r_mat
-        nis = float(innovation @ np.linalg.solve(s_mat, innovation))
+        sl = self._slices[kind]
+        innovation = _wrapped_residual(z, kf.x[sl]) if kind == "att" else z - kf.x[sl]
+        nis, x_post, p_post = kf.update_block(kind, innovation, self._r_var[kind])
         if nis > self.cfg.gate_nis:
             if new:
                 self.counters.rejected += 1
@@ -581,8 +671,8 @@ class DisturbanceEKF:
             return UpdateResult(False, nis, "gated")
         if live:
             self._streak[kind] = 0
-        kf.update(z, lambda _x: h_mat, lambda x: x[sl], R=r_mat, residual=residual)
-        self._condition()
+        kf.x = x_post.copy()
+        self._condition(p_post)
         if new:
             self.counters.accepted += 1
         return UpdateResult(True, nis, "ok")
@@ -601,12 +691,11 @@ class DisturbanceEKF:
         self._streak[kind] = 0
         self.counters.resets += 1
 
-    def _condition(self) -> None:
-        """Keep P symmetric positive definite (Joseph form already keeps it so up to rounding)."""
-        p = 0.5 * (self._kf.P + self._kf.P.T)
-        try:
-            np.linalg.cholesky(p)
-        except np.linalg.LinAlgError:
+    def _condition(self, p_sym: np.ndarray) -> None:
+        """Make the symmetrised posterior ``p_sym`` the filter's P, positive definite (Joseph form already keeps
+        it so up to rounding; LAPACK's Cholesky says whether it is)."""
+        p = p_sym.copy(order="C")
+        if lapack.dpotrf(p, lower=True, clean=False)[1] != 0:
             w, v = np.linalg.eigh(p)
             p = (v * np.maximum(w, 1e-12)) @ v.T
             p = 0.5 * (p + p.T)

@@ -14,6 +14,7 @@ reference velocity v it shifts them by -D v / m (``drag_shift``), applied per sa
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -42,6 +43,7 @@ def linearisation_error(tilt_rad: float) -> float:
     return worst
 
 
+@functools.lru_cache(maxsize=16)  # a root search (~60 ms) that every flight's controller set-up asks for
 def small_angle_tilt_rad(tolerance: float = SMALL_ANGLE_TOLERANCE) -> float:
     """Largest tilt whose linearisation error (``linearisation_error``) is ``tolerance``."""
     if not (math.isfinite(tolerance) and 0.0 < tolerance < 0.2):
