@@ -485,9 +485,10 @@ def inspect(path: Path | str) -> LogInfo:
     """What a log holds and whether it was finished; reads it linearly (works on killed writers' files).
 
     The answer for the same bytes is remembered (a merged log's from the merge itself), see ``_INFO_CACHE``."""
-    known = _remembered(Path(path))
+    key = _file_key(Path(path))
+    known = _INFO_CACHE.get(key) if key is not None else None
     if known is not None:
-        return known
+        return _copy(known, Path(path))
     counts: dict[int, int] = {}
     spans: dict[int, tuple[int, int]] = {}
     schemas: dict[int, Schema] = {}
@@ -554,7 +555,7 @@ def inspect(path: Path | str) -> LogInfo:
         start_ns=start_ns,
         end_ns=end_ns,
     )
-    _remember(info)
+    _remember(info, key)
     return _copy(info, info.path)
 
 
@@ -602,20 +603,14 @@ def _file_key(path: Path) -> tuple[int, int] | None:
     return size, crc
 
 
-def _remember(info: LogInfo) -> None:
-    key = _file_key(info.path)
+def _remember(info: LogInfo, key: tuple[int, int] | None) -> None:
+    """Keep ``info`` under ``key`` (``_file_key`` of its file's bytes; None: not kept)."""
     if key is None:
         return
     _INFO_CACHE.pop(key, None)
     _INFO_CACHE[key] = info
     while len(_INFO_CACHE) > _INFO_CACHE_SIZE:
         del _INFO_CACHE[next(iter(_INFO_CACHE))]
-
-
-def _remembered(path: Path) -> LogInfo | None:
-    key = _file_key(path)
-    info = _INFO_CACHE.get(key) if key is not None else None
-    return None if info is None else _copy(info, path)
 
 
 def _copy(info: LogInfo, path: Path) -> LogInfo:
@@ -722,7 +717,7 @@ def merge_logs(parts: list[Path], out: Path) -> Path:
         finally:
             tmp.unlink(missing_ok=True)
         if written is not None:
-            _remember(written.info(out))
+            _remember(written.info(out), _file_key(out))
     finally:
         for plan in plans:
             if plan.scanner is not None:

@@ -330,7 +330,6 @@ class DisturbanceEKF:
         self._p0_diag = np.repeat(
             [c.init_std_pos_m**2, c.init_std_vel_mps**2, c.init_std_att_rad**2, c.init_std_dist_n**2], 3
         )
-        self._slices = {"pos": POS, "vel": VEL, "att": ATT}
         self._r_var = {"pos": np.full(3, c.r_pos_m**2), "vel": np.full(3, c.r_vel_mps**2),
                        "att": np.full(3, c.r_att_rad**2)}  # fmt: skip
         self.counters = EkfCounters()
@@ -341,7 +340,7 @@ class DisturbanceEKF:
         self._u_var = np.zeros(4)  # variance of (realised - commanded) input, from recent command steps
         self._pending = _Pending()
         self._history: list[_Entry] = []
-        self._streak = {"pos": 0, "vel": 0, "att": 0}
+        self._streak = dict.fromkeys(_KINDS, 0)
 
     # ----------------------------------------------------------------- estimates (copies, never views)
     @property
@@ -604,9 +603,10 @@ class DisturbanceEKF:
         kf = self._kf
         lag = self.cfg.input_lag_s
         decay = math.exp(-2.0 * h / lag) if lag > 0.0 else 0.0
+        density_per_var = 2.0 * lag * math.sqrt(decay)  # at the substep's middle
         for _ in range(n):
             # A lag error e^(-t/lag) of variance v is, over this step, white noise of density 2 v lag.
-            kf.predict_step(self._effective_input(), h, self._q_density, 2.0 * lag * self._u_var * math.sqrt(decay))
+            kf.predict_step(self._effective_input(), h, self._q_density, density_per_var * self._u_var)
             self._u_var *= decay
         self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
         self._t_s = t_s
@@ -657,7 +657,7 @@ class DisturbanceEKF:
 
     def _update(self, kind: str, z: np.ndarray, new: bool, live: bool) -> UpdateResult:
         kf = self._kf
-        sl = self._slices[kind]
+        sl = _SLICES[kind]
         innovation = _wrapped_residual(z, kf.x[sl]) if kind == "att" else z - kf.x[sl]
         nis, x_post, p_post = kf.update_block(kind, innovation, self._r_var[kind])
         if nis > self.cfg.gate_nis:
@@ -679,7 +679,7 @@ class DisturbanceEKF:
 
     def _reinit_block(self, kind: str, value: np.ndarray) -> None:
         """The sensor has disagreed too long: believe it, forget the block's correlations."""
-        sl = self._slices[kind]
+        sl = _SLICES[kind]
         kf = self._kf
         x = kf.x.copy()
         x[sl] = value
