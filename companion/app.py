@@ -396,7 +396,7 @@ class Companion:
 
     async def _fly(self) -> FlightOutcome:
         info = await self.link.wait_heartbeat(self.opts.connect_timeout_s)
-        self.profile = select_profile(info)
+        self.profile = select_profile(info, rates_hz=self.mission.stream_rates_hz or None)
         # What the vehicle is doing now (a companion restarted mid-flight finds it armed, airborne, in Hold):
         self._armed = self.profile.armed(info)
         self._offboard = self.profile.is_offboard(info)

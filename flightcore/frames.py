@@ -7,6 +7,7 @@ Quaternions are scalar-first ``[w, x, y, z]`` and rotate body vectors into the w
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -16,6 +17,11 @@ _NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 _FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])
 _R_NED_TO_ENU = Rotation.from_matrix(_NED_TO_ENU)
 _R_FLU_TO_FRD = Rotation.from_matrix(_FRD_TO_FLU)
+
+
+def _floats(values: np.ndarray | Sequence[float]) -> list[float]:
+    """A small vector as Python floats in one call (a generator of float() costs ~1 us per element)."""
+    return np.asarray(values, dtype=float).tolist()
 
 
 def ned_to_enu(vec_ned: np.ndarray) -> np.ndarray:
@@ -62,7 +68,7 @@ def quat_frd_ned_to_flu_enu(q_frd_to_ned_wxyz: np.ndarray) -> np.ndarray:
     q_enu = a * q * b with a the NED->ENU half turn about (1, 1, 0)/sqrt 2 and b the FLU->FRD half turn
     about x, multiplied out (this runs on every message, so no Rotation objects here).
     """
-    w, x, y, z = (float(c) for c in q_frd_to_ned_wxyz)
+    w, x, y, z = _floats(q_frd_to_ned_wxyz)
     q = np.array([-(w + z), -(x + y), y - x, z - w]) * _S
     return q if q[0] >= 0.0 else -q
 
@@ -102,8 +108,8 @@ def wxyz_from_euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def rotate_wxyz(q_wxyz: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """Rotate ``vec`` by the unit quaternion (body -> world for our attitudes), without Rotation objects."""
-    w, x, y, z = (float(c) for c in q_wxyz)
-    vx, vy, vz = (float(c) for c in vec)
+    w, x, y, z = _floats(q_wxyz)
+    vx, vy, vz = _floats(vec)
     # v' = v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
     cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
     return np.array([

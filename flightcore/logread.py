@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import orjson
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -81,7 +82,18 @@ class LogMessage:
 
 Decoder = Callable[[bytes], Any]
 DecoderFactory = Callable[[Schema | None], Decoder]  # for encodings that need the channel's schema
-_DECODERS: dict[str, Decoder] = {"json": json.loads}
+
+
+def _json_loads(data: bytes) -> Any:
+    """orjson first (our logs, ~3x faster); the json module for what orjson refuses but other writers put in JSON
+    (NaN, Infinity, integers past 64 bits), so a log from elsewhere still reads."""
+    try:
+        return orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return json.loads(data)
+
+
+_DECODERS: dict[str, Decoder] = {"json": _json_loads}
 _DECODER_FACTORIES: dict[str, DecoderFactory] = {}
 
 

@@ -10,8 +10,6 @@ import logging
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from flightcore import foxglove as fx
 from flightcore.frames import ned_to_enu, quat_frd_ned_to_flu_enu, rotate_wxyz
 from flightcore.runlog import RunLog, mavlink_payload, mavlink_schema, object_schema, software_versions
@@ -74,7 +72,7 @@ class PlantLog:
             "t_s": t_s, "pos_ned_m": st.pos_ned_m, "vel_ned_mps": st.vel_ned_mps, "q_frd_ned": st.q_frd_ned,
             "omega_frd_radps": st.omega_frd_radps, "rotor_speed_radps": st.rotor_speed_radps,
             "wind_ned_mps": vehicle.wind_ned_mps, "aero_force_ned_n": rotate_wxyz(st.q_frd_ned, vehicle.drag_frd_n),
-            "thrust_n": float(np.sum(vehicle.rotor_thrust_n)), "on_ground": bool(vehicle.on_ground),
+            "thrust_n": sum(vehicle.rotor_thrust_n.tolist()), "on_ground": bool(vehicle.on_ground),
         })  # fmt: skip
         self._log(TF, t_us, fx.frame_transforms(t_us * 1000, ned_to_enu(st.pos_ned_m),
                                                 quat_frd_ned_to_flu_enu(st.q_frd_ned), fx.BASE_FRAME))  # fmt: skip

@@ -77,9 +77,12 @@ def test_ardupilot_profile_over_the_wire() -> None:
             report = await configure_autopilot(link, profile)
             assert report.params == {"GUID_OPTIONS": 9.0}  # bit 3 added, bit 0 kept
             assert peer.params["GUID_OPTIONS"][0] == 9.0
-            intervals = {s.msg_id: 1e6 / s.rate_hz for s in profile.stream_requests()}
+            intervals = {s.msg_id: 1e6 / s.rate_hz if s.rate_hz else -1.0 for s in profile.stream_requests()}
             assert peer.message_intervals == pytest.approx(intervals)
-            assert intervals[mav2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION] == pytest.approx(1e6 / 100.0)
+            assert intervals[mav2.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(1e6 / 50.0)
+            # unread high-rate streams are stopped (interval -1), not left at the autopilot's default
+            unread = (mav2.MAVLINK_MSG_ID_HIGHRES_IMU, mav2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+            assert [intervals[i] for i in unread] == [-1.0, -1.0]
 
     run(main())
 

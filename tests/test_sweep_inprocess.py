@@ -65,3 +65,35 @@ def test_in_process_flight_is_lockstep_only(tmp_path):
     path = _mission(tmp_path, "rt", 20, 20)
     with pytest.raises(ValueError, match="lockstep only"):
         fly_in_process(load_mission(path), path, FlyOptions(realtime=True, log_dir=tmp_path, progress=False))
+
+
+def test_mission_stream_rates_reach_the_autopilot(tmp_path):
+    """The companion stops the high-rate streams nothing reads; a mission's ``stream_rates_hz`` turns one back on
+    (here the IMU at 20 Hz, to have it in the log) and stops another (SYS_STATUS), over the plant's real link."""
+    from flightcore.logread import inspect
+
+    default = _mission(tmp_path, "default_streams", 20, 20)
+    custom = _mission(tmp_path, "custom_streams", 20, 20, stream_rates_hz={"HIGHRES_IMU": 20.0, "SYS_STATUS": 0})
+    counts = {}
+    for path in (default, custom):
+        result = fly_in_process(load_mission(path), path, FlyOptions(log_dir=tmp_path / "logs", progress=False))
+        assert result.returncode == 0, result
+        topics = inspect(result.log_path).topics
+        counts[path.stem] = {name: topics[f"mavlink/{name}"].message_count if f"mavlink/{name}" in topics else 0
+                             for name in ("HIGHRES_IMU", "ATTITUDE_QUATERNION", "ATTITUDE", "SYS_STATUS")}  # fmt: skip
+    flown_s = counts["default_streams"]["ATTITUDE"] / 50.0  # ATTITUDE streams at 50 Hz in both flights
+    assert counts["default_streams"]["HIGHRES_IMU"] < 0.5 * flown_s  # only what came before the request landed
+    assert counts["default_streams"]["ATTITUDE_QUATERNION"] < 0.5 * flown_s
+    assert counts["default_streams"]["SYS_STATUS"] > 1.0 * flown_s
+    assert 15.0 * flown_s < counts["custom_streams"]["HIGHRES_IMU"] < 25.0 * flown_s
+    assert counts["custom_streams"]["SYS_STATUS"] < 0.5 * flown_s
+
+
+@pytest.mark.parametrize(("rates", "needle"), [({"NOT_A_MESSAGE": 1.0}, "not a MAVLink message"),
+                                               ({"HIGHRES_IMU": -1.0}, "must be >= 0")])  # fmt: skip
+def test_mission_stream_rates_validated(tmp_path, rates, needle):
+    from companion.mission.schema import MissionError
+
+    path = _mission(tmp_path, "bad_streams", 20, 20, stream_rates_hz=rates)
+    with pytest.raises(MissionError, match=needle):
+        load_mission(path)

@@ -106,16 +106,24 @@ def _rates(defaults: Mapping[str, float], overrides: Mapping[str, float] | None)
     return tuple(out)
 
 
-# Streams the EKF and the mission logic read; position/velocity and attitude at the rates a mocap + flow
-# + IMU vehicle delivers them. Override per flight with ``rates_hz={"HIGHRES_IMU": 200}``.
+# Streams the EKF and the mission logic read, at the rates a mocap + flow + IMU vehicle delivers them, and the
+# two high-rate streams PX4 sends an onboard link by default that nothing here reads (0 Hz: stopped): the EKF
+# takes its attitude from ATTITUDE and no IMU samples (eq. 2), and every message received is parsed and logged,
+# so two unread 50-100 Hz streams cost a lockstep flight ~13 % of its CPU (and a serial link its bandwidth).
+# Override per flight with the mission's ``stream_rates_hz`` (e.g. ``{HIGHRES_IMU: 100}`` to log the IMU).
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
     "ATTITUDE": 50.0,
-    "ATTITUDE_QUATERNION": 100.0,
     "LOCAL_POSITION_NED": 50.0,
-    "HIGHRES_IMU": 100.0,
     "EXTENDED_SYS_STATE": 5.0,
     "SYS_STATUS": 2.0,
+    "ATTITUDE_QUATERNION": 0.0,
+    "HIGHRES_IMU": 0.0,
 }
+
+
+def check_stream_rates(rates_hz: Mapping[str, float]) -> None:
+    """Raise ValueError naming the stream if a rate override is not a MAVLink message at a finite rate >= 0."""
+    _rates({}, rates_hz)
 
 
 class AutopilotProfile(Protocol):

@@ -45,6 +45,7 @@ class MissionReference(Concatenation):
             lo, hi = self.phase_spans_s.get(label, (float(t0), float(t1)))
             self.phase_spans_s[label] = (min(lo, float(t0)), max(hi, float(t1)))
         self._goal_changes_s = self.goal_changes_s()
+        self._label_array = np.array(labels, dtype="<U10")
 
     @property
     def track_start_s(self) -> float:
@@ -57,8 +58,7 @@ class MissionReference(Concatenation):
     def phase_at(self, t_s: float | np.ndarray) -> np.ndarray:
         """Phase label per time; before 0 is "takeoff", after the end is "end_hold" (the end point, held)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        idx = self.piece_index(np.clip(t, 0.0, self.duration_s))
-        return np.array(self.labels, dtype="<U10")[idx]
+        return self._label_array[self.piece_index(np.minimum(np.maximum(t, 0.0), self.duration_s))]
 
     def sample(self, t_s: float | np.ndarray) -> ReferenceSample:
         s = super().sample(t_s)

@@ -27,6 +27,7 @@ from pydantic import (
     Strict,
     TypeAdapter,
     ValidationError,
+    field_validator,
     model_validator,
 )
 
@@ -317,8 +318,19 @@ class Mission(_Strict):
     faults: FaultsConfig = Field(default_factory=FaultsConfig)
     plant: dict[str, Any] = Field(default_factory=dict)
     seed: Annotated[int, Strict(), Field(ge=0)] = 0
+    # MAVLink stream rates asked of the autopilot, over the companion's defaults (0 Hz stops a stream)
+    stream_rates_hz: dict[Str, Annotated[float, Field(ge=0.0, allow_inf_nan=False)]] = Field(default_factory=dict)
     _trajectory: Trajectory | None = PrivateAttr(default=None)
     _source: Path | None = PrivateAttr(default=None)
+
+    @field_validator("stream_rates_hz")
+    @classmethod
+    def _known_streams(cls, rates_hz: dict[str, float]) -> dict[str, float]:
+        from companion.link.autopilot import check_stream_rates  # pymavlink only when a mission sets rates
+
+        if rates_hz:
+            check_stream_rates(rates_hz)
+        return rates_hz
 
     @model_validator(mode="after")
     def _build(self) -> Mission:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -66,6 +66,12 @@ def _positive(value: float, name: str) -> float:
     return float(value)
 
 
+def _clamp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``np.clip`` for finite bounds without its Python-level dispatch (~10 us a call, here ~1): a controller
+    samples its horizon's reference every tick, through several clips."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 class Trajectory(ABC):
     """A reference p(t), v(t), a(t), yaw(t) on [0, duration_s]."""
 
@@ -97,7 +103,7 @@ class Trajectory(ABC):
             raise ValueError("t_s must be a scalar or a 1-D array of times")
         if not np.all(np.isfinite(t)):
             raise ValueError("t_s must be finite")
-        tc = np.clip(t, 0.0, self.duration_s)
+        tc = _clamp(t, 0.0, self.duration_s)
         pos, vel, acc = self._evaluate(tc)
         outside = (t < 0.0) | (t > self.duration_s)
         vel = np.where(outside[:, None], 0.0, vel)
@@ -172,7 +178,7 @@ class Repeated(Trajectory):
     def _local(self, t_s: np.ndarray) -> np.ndarray:
         period = self.base.duration_s
         idx = np.minimum(np.floor(t_s / period), self.repeats - 1)
-        return np.clip(t_s - idx * period, 0.0, period)
+        return _clamp(t_s - idx * period, 0.0, period)
 
     def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.base._evaluate(self._local(t_s))
@@ -718,28 +724,28 @@ class Concatenation(Trajectory):
     def piece_index(self, t_s: np.ndarray) -> np.ndarray:
         """Index of the piece flown at each time (a boundary belongs to the later piece)."""
         idx = np.searchsorted(self.starts_s, np.asarray(t_s, dtype=float), side="right") - 1
-        return np.clip(idx, 0, len(self.pieces) - 1)
+        return _clamp(idx, 0, len(self.pieces) - 1)
+
+    def _pieces_at(self, t_s: np.ndarray) -> Iterator[tuple[Trajectory, np.ndarray | slice, np.ndarray]]:
+        """(piece, where in ``t_s``, the piece's own times there): one piece, the common case of a horizon, without
+        the boolean selections."""
+        idx = self.piece_index(t_s)
+        first, last = int(idx.min()), int(idx.max())
+        for k in (first,) if first == last else np.unique(idx):
+            sel = slice(None) if first == last else idx == k
+            yield self.pieces[k], sel, _clamp(t_s[sel] - self.starts_s[k], 0.0, self.pieces[k].duration_s)
 
     def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = t_s.shape[0]
         pos, vel, acc = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-        idx = self.piece_index(t_s)
-        for k in np.unique(idx):
-            sel = idx == k
-            p, v, a = self.pieces[k]._evaluate(
-                np.clip(t_s[sel] - self.starts_s[k], 0.0, self.pieces[k].duration_s)
-            )
-            pos[sel], vel[sel], acc[sel] = p, v, a
+        for piece, sel, t_piece in self._pieces_at(t_s):
+            pos[sel], vel[sel], acc[sel] = piece._evaluate(t_piece)
         return pos, vel, acc
 
     def _yaw(self, t_s: np.ndarray) -> np.ndarray:
         out = np.zeros(t_s.shape)
-        idx = self.piece_index(t_s)
-        for k in np.unique(idx):
-            sel = idx == k
-            out[sel] = self.pieces[k]._yaw(
-                np.clip(t_s[sel] - self.starts_s[k], 0.0, self.pieces[k].duration_s)
-            )
+        for piece, sel, t_piece in self._pieces_at(t_s):
+            out[sel] = piece._yaw(t_piece)
         return out
 
     def breakpoints_s(self) -> np.ndarray:
