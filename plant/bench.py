@@ -115,9 +115,10 @@ _COMPONENTS = [
     ("attitude cascade + mixer (alone)", 1),
     ("physics (Multirotor.step)", 0),
     ("sensors (SensorSuite.update)", 0),
-    ("telemetry snapshot (sim._refresh_snapshot)", 0),
+    ("telemetry snapshot (sim._refresh_snapshot)", 0),  # the state fields; the sensor values below, on demand
     ("MAVLink streams (publish_due)", 0),
     ("stream schedule", 1),
+    ("sensor values the due messages read (sim._snapshot_for)", 1),
     ("build + pack frames (telemetry framers)", 1),
     ("sendto (UdpLink.send_frame)", 1),  # the socket's sendto: publish sends straight to it, as send_frame does
 ]
@@ -147,6 +148,7 @@ def _instrument(sim: PlantSim, timers: _Timers) -> None:
     timers.wrap(sim.vehicle, "step", "physics (Multirotor.step)")
     timers.wrap(sim.sensors, "update_floats", "sensors (SensorSuite.update)")
     timers.wrap(sim, "_refresh_snapshot", "telemetry snapshot (sim._refresh_snapshot)")
+    timers.wrap(sim, "_snapshot_for", "sensor values the due messages read (sim._snapshot_for)")
     timers.wrap(sim.endpoint, "publish_due", "MAVLink streams (publish_due)")
     for link in sim.endpoint.links:
         timers.wrap(link.streams, "due", "stream schedule")

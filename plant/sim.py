@@ -29,6 +29,7 @@ from plant.dynamics.multirotor import Multirotor, VehicleState
 from plant.dynamics.wind import WindModel
 from plant.faults.injector import SKIP, FaultInjector
 from plant.flight_log import PlantLog
+from plant.link import telemetry
 from plant.link.mavlink_endpoint import MavlinkEndpoint
 from plant.link.telemetry import HomeLocation, TelemetrySnapshot
 from plant.sensors.sensors import SensorSuite
@@ -129,6 +130,7 @@ class PlantSim:
         self._stop = asyncio.Event()
         self._state: VehicleState = self.vehicle.state
         self._state_rev = self.vehicle.revision
+        self._snapshot_fresh = 0  # telemetry.READS_* bits of the snapshot refreshed at the current plant time
         self._refresh_snapshot()
 
     # ---- VehicleServices for the endpoint -------------------------------------------------------------
@@ -171,7 +173,10 @@ class PlantSim:
         self._setpoint_event.set()
 
     def _on_message(self, link: str, msg: Any) -> None:
-        if self.runlog is not None and msg.get_type() != "SET_ATTITUDE_TARGET":  # those go to /plant/setpoint
+        kind = msg.get_type()
+        if self._snapshot_fresh != telemetry.READS_ALL and kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self._refresh_snapshot()  # a requested message is built from the whole snapshot
+        if self.runlog is not None and kind != "SET_ATTITUDE_TARGET":  # those go to /plant/setpoint
             self.runlog.mavlink_rx(self.t_us, link, msg)
 
     def _preflight(self) -> PreflightStatus:
@@ -212,6 +217,7 @@ class PlantSim:
         free_running = math.isinf(self.opts.speed_factor)
         lockstep = self.opts.lockstep
         stop = self._stop
+        prepare = self._snapshot_for
         while not stop.is_set():
             wall = time.monotonic()
             if wall >= next_hb_wall or self.t_us >= next_hb_sim:
@@ -249,8 +255,12 @@ class PlantSim:
             if faults.enabled:
                 self._faults_step()
             sensors.update_floats(t_next * 1e-6, vehicle.state_floats(), vehicle.specific_force_floats())
-            self._refresh_snapshot()
-            endpoint.publish_due(t_next)
+            if faults.enabled:  # sensor faults count what is read: read everything, every block, as ever
+                self._refresh_snapshot()
+                endpoint.publish_due(t_next)
+            else:  # the sensor values only the due messages read (the same values: read at the same time)
+                self._refresh_snapshot(0)
+                endpoint.publish_due(t_next, prepare)
             if t_next >= next_truth_log:
                 if self.runlog is not None:
                     self.runlog.truth(t_next, self.vehicle, self.stack)
@@ -322,34 +332,57 @@ class PlantSim:
             await asyncio.sleep(0)
 
     # ---- state out ------------------------------------------------------------------------------------
-    def _refresh_snapshot(self) -> None:
+    def _refresh_snapshot(self, reads: int = telemetry.READS_ALL) -> None:
+        """The snapshot at the plant's time: its state fields always, the sensor-sourced ones in ``reads``
+        (``telemetry.READS_*`` bits; the rest stay as they were until a message needs them, ``_snapshot_for``)."""
         s = self.snapshot
-        now_s = self.t_us * 1e-6
         s.time_us = self.t_us
         s.armed = self.stack.commander.armed
         s.custom_mode = self.stack.commander.custom_mode
         s.landed_state = self.stack.landed_state
         s.system_status = mavlink.MAV_STATE_ACTIVE if s.armed else mavlink.MAV_STATE_STANDBY
+        s.q_sp_frd_ned = self.stack.internals.q_sp_frd_ned
+        s.thrust_sp_norm = self.stack.internals.thrust_sp_norm
+        self._snapshot_fresh = 0
+        if reads:
+            self._refresh_sensors(reads)
+
+    def _snapshot_for(self, msg_ids: list[int]) -> None:
+        """The sensor-sourced snapshot fields ``msg_ids`` read, unless already read at this plant time."""
+        need, reads = 0, telemetry.SENSOR_READS
+        for msg_id in msg_ids:
+            need |= reads.get(msg_id, telemetry.READS_ALL)
+        need &= ~self._snapshot_fresh
+        if need:
+            self._refresh_sensors(need)
+
+    def _refresh_sensors(self, reads: int) -> None:
+        """The sensors' newest available samples into the snapshot, for the ``reads`` bits."""
+        s = self.snapshot
+        now_s = self.t_us * 1e-6
         # The samples' float lists, in each sensor's key order (plant.sensors.sensors._MEASURES): no arrays on
         # the way to the wire.
         latest = self.sensors.latest_values  # (t_sample_s, values): no Sample objects on this path
-        att = latest("attitude", now_s)
-        if att is not None:
-            s.q_frd_ned, s.omega_frd_radps = att[1]  # q_frd_ned, omega_frd_radps
-            s.att_time_us = round(att[0] * 1e6)
-        pos = latest("mocap", now_s)
-        if pos is not None:
-            s.pos_ned_m = pos[1][0]  # pos_ned_m
-            s.pos_time_us = round(pos[0] * 1e6)
-        vel = latest("flow", now_s)
-        if vel is not None:
-            s.vel_ned_mps = vel[1][1]  # vel_frd_mps, vel_ned_mps
-        imu = latest("imu", now_s)
-        if imu is not None:
-            s.gyro_frd_radps, s.acc_frd_mps2 = imu[1]  # gyro_frd_radps, accel_frd_mps2
-            s.imu_time_us = round(imu[0] * 1e6)
-        s.q_sp_frd_ned = self.stack.internals.q_sp_frd_ned
-        s.thrust_sp_norm = self.stack.internals.thrust_sp_norm
+        if reads & telemetry.READS_ATTITUDE:
+            att = latest("attitude", now_s)
+            if att is not None:
+                s.q_frd_ned, s.omega_frd_radps = att[1]  # q_frd_ned, omega_frd_radps
+                s.att_time_us = round(att[0] * 1e6)
+        if reads & telemetry.READS_POSITION:
+            pos = latest("mocap", now_s)
+            if pos is not None:
+                s.pos_ned_m = pos[1][0]  # pos_ned_m
+                s.pos_time_us = round(pos[0] * 1e6)
+        if reads & telemetry.READS_VELOCITY:
+            vel = latest("flow", now_s)
+            if vel is not None:
+                s.vel_ned_mps = vel[1][1]  # vel_frd_mps, vel_ned_mps
+        if reads & telemetry.READS_IMU:
+            imu = latest("imu", now_s)
+            if imu is not None:
+                s.gyro_frd_radps, s.acc_frd_mps2 = imu[1]  # gyro_frd_radps, accel_frd_mps2
+                s.imu_time_us = round(imu[0] * 1e6)
+        self._snapshot_fresh |= reads
 
     def _event(self, kind: str, message: str) -> None:
         if self.runlog is not None:

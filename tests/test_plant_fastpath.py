@@ -334,3 +334,51 @@ def test_latest_values_are_the_latest_samples_values_also_through_the_fault_filt
     assert plain.latest_values("baro", 1.0) is None
     with pytest.raises(ValueError, match="unknown sensor"):
         plain.latest_values("gps", 1.0)
+
+
+_READ_FIELDS = {  # the snapshot fields behind each telemetry.READS_* bit, and another value for each
+    telemetry.READS_ATTITUDE: {"q_frd_ned": [0.6, 0.0, 0.8, 0.0], "omega_frd_radps": [0.5, -0.4, 0.3],
+                               "att_time_us": 99_000},
+    telemetry.READS_POSITION: {"pos_ned_m": [7.0, 8.0, -9.0], "pos_time_us": 98_000},
+    telemetry.READS_VELOCITY: {"vel_ned_mps": [-1.0, 2.0, 0.5]},
+    telemetry.READS_IMU: {"gyro_frd_radps": [0.3, 0.2, 0.1], "acc_frd_mps2": [1.0, -1.0, -9.0], "imu_time_us": 97_000},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("msg_id", STREAMED)
+def test_sensor_reads_name_every_sensor_field_a_message_reads(msg_id: int) -> None:
+    """The sim refreshes only the sensor fields the due messages read (telemetry.SENSOR_READS): changing any
+    other sensor field of the snapshot leaves the message's bytes alone."""
+    reads = telemetry.SENSOR_READS.get(msg_id, telemetry.READS_ALL)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    reference = telemetry.frame(mav, msg_id, _snapshot())
+    for bit, fields in _READ_FIELDS.items():
+        for name, value in fields.items():
+            snap = _snapshot()
+            setattr(snap, name, value)
+            if not reads & bit:
+                assert telemetry.frame(mav, msg_id, snap) == reference, f"{msg_id} reads {name}: not in SENSOR_READS"
+    assert set(telemetry.SENSOR_READS) >= set(STREAMED) - {mavlink.MAVLINK_MSG_ID_HEARTBEAT}
+
+
+def test_land_detector_airborne_shortcut_gives_the_full_evaluation() -> None:
+    """In flight with the contact model saying airborne the detector skips its evaluation: over random flights
+    (touchdowns, bounces, slow descents, disarms) the states and stages are those of the full evaluation."""
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        fast, full = LandDetector(ParamTable()), LandDetector(ParamTable())
+        full.airborne_shortcut = False
+        t = 0.0
+        for _ in range(600):
+            t += 0.01
+            vel = rng.choice([0.0, 0.1, 0.6], size=3) * rng.choice([-1.0, 1.0], size=3)
+            thrust = float(rng.choice([0.0, 0.1, 0.3, 0.5, 0.8]))
+            armed = bool(rng.random() > 0.02)
+            hint = [True, False, False, False, None][int(rng.integers(0, 5))]
+            a = fast.update(t, vel, thrust, armed, hint)
+            b = full.update(t, vel, thrust, armed, hint)
+            assert a == b
+            for sa, sb in ((fast.ground_contact, full.ground_contact), (fast.maybe_landed, full.maybe_landed),
+                           (fast.landed, full.landed)):  # fmt: skip
+                assert (sa.state, sa._since_s) == (sb.state, sb._since_s)
+            assert fast._t_takeoff_s == full._t_takeoff_s

@@ -288,6 +288,74 @@ def test_quaternion_helpers_match_scipy() -> None:
         )
 
 
+def _composed_measure(name: str, prev, now, w: float, n: list[float], i: int, std, bias):
+    """A sensor's measure written with the quaternion and interpolation helpers (the form the measures inline)."""
+    m = sensors_mod
+    if name == "mocap":
+        p, b, s = m._lerp3(now.pos_ned_m, prev.pos_ned_m, w), bias["main"], std["main"]
+        return ([p[j] + b[j] + n[i + j] * s[j] for j in range(3)],)
+    if name == "imu":
+        g, f = m._lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), m._lerp3(
+            now.specific_force_frd_mps2, prev.specific_force_frd_mps2, w)
+        bg, ba, sg, sa = bias["gyro"], bias["accel"], std["gyro"], std["accel"]
+        return ([g[j] + bg[j] + n[i + j] * sg[j] for j in range(3)],
+                [f[j] + ba[j] + n[i + 3 + j] * sa[j] for j in range(3)])  # fmt: skip
+    if name == "flow":
+        r = m._rows(m._nlerp(now.q_frd_ned, prev.q_frd_ned, w))
+        v, b, s = m._lerp3(now.vel_ned_mps, prev.vel_ned_mps, w), bias["main"], std["main"]
+        frd = [r[0][j] * v[0] + r[1][j] * v[1] + r[2][j] * v[2] + b[j] + n[i + j] * s[j] for j in range(3)]
+        return frd, [r[j][0] * frd[0] + r[j][1] * frd[1] + r[j][2] * frd[2] for j in range(3)]
+    b, s = bias["main"], std["main"]
+    q = m._qmul(m._nlerp(now.q_frd_ned, prev.q_frd_ned, w), m._qrotvec([b[j] + n[i + j] * s[j] for j in range(3)]))
+    norm = math.sqrt(sum(c * c for c in q)) * (-1.0 if q[0] < 0.0 else 1.0)
+    r, t = m._lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), std["rate"]
+    return [c / norm for c in q], [r[j] + n[i + 3 + j] * t[j] for j in range(3)]
+
+
+def test_measures_are_the_helpers_composed_exactly() -> None:
+    """The measures inline the helpers pinned to scipy above: the same operations, so the same numbers (==)."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        truths = []
+        for _ in range(2):
+            q = rng.normal(size=4)
+            truths.append(sensors_mod._Truth(*(rng.normal(size=3).tolist() for _ in range(2)),
+                                             (q / np.linalg.norm(q)).tolist(),
+                                             *(rng.normal(size=3).tolist() for _ in range(2))))  # fmt: skip
+        w = float(rng.choice([0.0, rng.uniform(), 1.0]))
+        normals, i = rng.normal(size=12).tolist(), int(rng.integers(0, 6))
+        std = {c: tuple(rng.uniform(0.0, 0.1, size=3).tolist()) for c in ("main", "rate", "gyro", "accel")}
+        bias = {c: tuple(rng.normal(0.0, 0.05, size=3).tolist()) for c in ("main", "gyro", "accel")}
+        for name in ("mocap", "flow", "imu", "attitude"):
+            measure = sensors_mod._MEASURES[name][0]
+            got = measure(truths[0], truths[1], w, normals, i, std, bias)
+            assert [list(v) for v in got] == [list(v) for v in _composed_measure(name, *truths, w, normals, i, std,
+                                                                                 bias)], name  # fmt: skip
+
+
+def test_latest_values_is_latest_and_the_kept_state_stays_bounded() -> None:
+    """The per-block read (``latest_values``) gives ``latest``'s sample, with dropouts and long latencies too, and
+    a long run keeps only what a read can still reach (about a second of updates and samples)."""
+    cfg = SensorsConfig.model_validate({"imu": {"dropout_prob": 0.4, "latency_s": 0.03}, "flow": {"latency_s": 0.5},
+                                        "mocap": {"dropout_prob": 0.1}})  # fmt: skip
+    fast, slow = SensorSuite(cfg, seed=9), SensorSuite(cfg, seed=9)
+    for k in range(6000):  # 60 s of 10 ms blocks
+        t = k * DT
+        truth = state(pos=(math.sin(t), 0.0, -1.0), vel=(math.cos(t), 0.0, 0.0), omega=(0.0, 0.0, 0.1 * t))
+        fast.update(t, truth, G_FRD)
+        slow.update(t, truth, G_FRD)
+        if k % 7 == 0:
+            for name in fast.names:
+                got, sample = fast.latest_values(name, t), slow.latest(name, t)
+                assert (got is None) == (sample is None), (name, t)
+                if sample is not None:
+                    assert got[0] == sample.t_sample_s and list(got[1]) == list(sample.raw), (name, t)
+    assert len(fast._updates) <= 210  # _BUFFER_S + the longest latency (0.5 s) + a clean-up period, of 10 ms
+    for s in fast._sensors.values():
+        assert len(s._values) + len(s._samples) < 400 and len(s._normal_blocks) <= 3, s.name
+        assert len(s.dropped_slots) < 2 * s.rate_hz, s.name
+
+
 def test_baro_when_enabled() -> None:
     cfg = quiet(baro={"enabled": True, "bias_m": 0.3})
     s = collect(SensorSuite(cfg, seed=1), "baro", 0.1, state(pos=(0.0, 0.0, -4.0)))[-1]

@@ -66,6 +66,10 @@ class _Hysteresis:
 
 
 class LandDetector:
+    # Flying with the contact model saying airborne, skip the evaluation whose result is known (IN_AIR, every
+    # stage down); tests turn it off to check it against the full evaluation.
+    airborne_shortcut = True
+
     def __init__(self, params: _Params | Mapping[str, float]) -> None:
         self.params = params
         # A ParamTable tells us when a value changes, so its values are read once per change, not per tick;
@@ -135,6 +139,18 @@ class LandDetector:
             self.landed_state = IN_AIR if airborne else ON_GROUND
             return self.landed_state
 
+        previous = self.landed_state
+        if ground_contact_hint is False and previous in (IN_AIR, LANDING) and self.airborne_shortcut:
+            # Airborne by the contact model while flying (every tick of a flight): no ground contact, so every
+            # stage drops and the state is IN_AIR, what the full evaluation below gives, without it.
+            gc, ml, ld = self.ground_contact, self.maybe_landed, self.landed
+            if gc.state or ml.state or ld.state or gc._since_s is not None or ml._since_s is not None \
+                    or ld._since_s is not None:  # fmt: skip
+                for stage in (gc, ml, ld):
+                    stage.update(t_s, False, 0.0)
+            self.landed_state = IN_AIR
+            return IN_AIR
+
         p = self._values()
         trig_s = p["LNDMC_TRIG_TIME"]
         stage_s = trig_s / 3.0
@@ -160,7 +176,6 @@ class LandDetector:
         self.maybe_landed.update(t_s, maybe, stage_s)
         self.landed.update(t_s, self.maybe_landed.state, stage_s)
 
-        previous = self.landed_state
         if self.landed.state:
             state = ON_GROUND
         elif previous == ON_GROUND:

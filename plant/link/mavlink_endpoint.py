@@ -350,8 +350,11 @@ class MavlinkEndpoint:
         snap = self.vehicle.snapshot
         self.send_all(lambda mav: telemetry.heartbeat(mav, snap))
 
-    def publish_due(self, now_us: int) -> None:
-        """Streams due at ``now_us`` on every link (HEARTBEAT is paced on the wall clock by the caller)."""
+    def publish_due(self, now_us: int, prepare: Callable[[list[int]], None] | None = None) -> None:
+        """Streams due at ``now_us`` on every link (HEARTBEAT is paced on the wall clock by the caller).
+
+        ``prepare(msg_ids)``, if given, is called before a link's due messages are built from the snapshot: the
+        owner brings the snapshot up to date for those messages only (``telemetry.SENSOR_READS``)."""
         snap = self.vehicle.snapshot
         suppressed, unhealthy = self.suppressed_msg_ids, self.unhealthy_sensor_bits
         for link in self.links:
@@ -359,6 +362,8 @@ class MavlinkEndpoint:
                 link.release_due(now_us)
             due = link.streams.due(now_us)
             if due:
+                if prepare is not None:
+                    prepare(due)
                 link.publish(due, snap, suppressed, unhealthy)
         if self._param_tx:
             self._drain_param_list()

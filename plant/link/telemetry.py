@@ -400,6 +400,32 @@ _BUILDERS: dict[int, tuple[type, Callable[[TelemetrySnapshot], tuple[Any, ...]]]
 }
 _FRAMERS = {msg_id: _framer(msg_id, cls, args) for msg_id, (cls, args) in _BUILDERS.items()}
 
+# Which of the snapshot's sensor-sourced fields each streamed message reads (bits), so a caller that refreshes the
+# snapshot per block can refresh only what the messages due in that block read (plant.sim). A message not listed
+# reads them all. The other fields (time, arming, mode, setpoints, battery, home) are refreshed every block.
+READS_ATTITUDE = 1  # q_frd_ned, omega_frd_radps, att_time_us (the attitude sensor)
+READS_POSITION = 2  # pos_ned_m, pos_time_us (mocap)
+READS_VELOCITY = 4  # vel_ned_mps (flow)
+READS_IMU = 8  # gyro_frd_radps, acc_frd_mps2, imu_time_us (imu)
+READS_ALL = READS_ATTITUDE | READS_POSITION | READS_VELOCITY | READS_IMU
+SENSOR_READS: dict[int, int] = {
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: READS_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: READS_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: READS_POSITION | READS_VELOCITY,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: READS_IMU | READS_POSITION,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: READS_POSITION | READS_VELOCITY | READS_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: READS_POSITION | READS_VELOCITY,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 0,
+    mavlink.MAVLINK_MSG_ID_TIMESYNC: 0,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE: READS_POSITION,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: READS_ATTITUDE | READS_POSITION | READS_VELOCITY,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 0,
+}
+
 
 def _floats(x: Any) -> list[float]:
     """Python floats (numpy scalars make ``round`` and ``math`` ten times slower); a list is taken as floats

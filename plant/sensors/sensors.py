@@ -18,11 +18,13 @@ its noise, one for its dropout decisions, each drawn in blocks (a seed gives the
 length), and it draws the same numbers whether or not a sample is dropped, so a run is reproducible and changing
 one sensor's dropout leaves every other draw alone.
 
-Samples are lazy: taking one draws its dropout decision and reserves its noise numbers, and keeps what its
-values need (the truth on both sides of it, its weight, its noise, the bias of the time); the values are
-computed on first read, as Python floats (a 3-vector numpy operation costs about as much as the whole sample),
-and become arrays only if asked for (``Sample.values``). Most samples are never read: the plant's telemetry
-reads the newest one per 10 ms block (``latest_values``). The numbers are those of an eager computation.
+Samples are lazy, and taking one costs nothing per sample: everything about slot k follows from k (its instant,
+its dropout draw k and noise numbers k * n onwards of its sensor's two sequences, the update that took it: the
+first whose time reached it). An update keeps its truth (and the one before) and, per sensor, counts the slots
+it took and draws their dropout decisions only while a dropout probability is set. A sample's values are computed
+on first read, as Python floats (a 3-vector numpy operation costs about as much as the whole sample), and become
+arrays only if asked for (``Sample.values``). Most samples are never read: the plant's telemetry reads the newest
+one per 10 ms block (``latest_values``). The numbers are those of an eager computation, sample by sample.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 Vec3 = tuple[float, float, float]
 SENSOR_NAMES = ("mocap", "flow", "imu", "attitude", "baro")  # the index of a name seeds its generator
 _BUFFER_S = 1.0  # samples kept (beyond the latency) for ``since``
+_LET_GO_EVERY = 50  # updates between two clean-ups of what no read can reach
 _DRAW_BLOCK = 512
 
 
@@ -377,6 +380,10 @@ Measure = Callable[..., tuple[list[float], ...]]
 
 @dataclass(slots=True)  # slots: the per-block loop reads and writes a dozen attributes of every sensor
 class _Sensor:
+    """One sensor's sampling state. Slot k is sampled at t0 + k / rate_hz; everything about it (its dropout
+    draw, its noise numbers, the update that took it) follows from k, so taking samples costs nothing per sample:
+    an update only counts the slots it took and their dropouts, a sample is made when it is read."""
+
     name: str
     rate_hz: float
     latency_s: float
@@ -388,58 +395,134 @@ class _Sensor:
     noise_std: dict[str, tuple[float, float, float]]  # per channel, already multiplied by noise_scale
     bias: dict[str, tuple[float, float, float]]  # per channel; replaced, never changed in place (lazy samples)
     n_normals: int  # normals one sample takes (3 per noise channel)
-    # Samples taken, oldest first, each a list [t_available_s, Sample or None, t_sample_s, seq, truth before,
-    # truth after, weight, normals, index of its first normal, bias, values or None]: values are computed when
-    # first read (``values_of``), the Sample object when first asked for (``sample``); most samples are neither.
-    buffer: deque[list[Any]] = field(default_factory=deque)
+    draw_block: int  # dropout draws per Generator call (noise numbers: 3 x as many)
     t0_s: float | None = None
-    k: int = 0
+    k: int = 0  # slots taken so far: 0 .. k - 1
     taken: int = 0
     dropped: int = 0
-    # Random numbers come in blocks (one Generator call per _DRAW_BLOCK samples, not per sample), consumed in
-    # order and never skipped, so the sequence does not depend on the block length. A block list is never
-    # changed once drawn (lazy samples keep it): the unused tail is carried into the next one instead.
-    _normals: list[float] = field(default_factory=list)
-    _uniforms: list[float] = field(default_factory=list)
-    _ni: int = 0
-    _ui: int = 0
+    dropped_slots: set[int] = field(default_factory=set)  # dropped slots not yet let go
+    cutoff_s: float = -math.inf  # samples that became available before this are let go (_BUFFER_S)
+    # (index of the first update it applies to, bias): the bias each sample was taken with
+    bias_history: list[tuple[int, dict[str, tuple[float, float, float]]]] = field(default_factory=list)
+    # Random numbers come in blocks (one Generator call per block, not per sample), slot k using dropout draw k and
+    # noise numbers k * n_normals onwards of its sensor's two sequences, drawn or not, dropped or not: the numbers
+    # do not depend on the block length, and a block list is never changed once drawn (lazy samples keep it).
+    _uniforms: list[float] = field(default_factory=list)  # dropout draws block _u_block
+    _u_block: int = -1
+    _normal_blocks: dict[int, list[float]] = field(default_factory=dict)  # by block index (old ones let go)
+    _n_drawn: int = 0  # noise blocks drawn so far
+    _samples: dict[int, Sample] = field(default_factory=dict)  # slot -> its Sample, made on first request
+    _values: dict[int, tuple[list[float], ...]] = field(default_factory=dict)  # slot -> values, on first read
+    # (first slot, update, bias) of the last two updates that took any slot: the newest samples' own, at hand
+    last_take: tuple[Any, ...] = (math.inf, None, None)
+    prev_take: tuple[Any, ...] = (math.inf, None, None)
 
-    def sample(self, entry: list[Any]) -> Sample:
-        """The Sample of a buffer entry (made once; the same object afterwards)."""
-        out = entry[1]
-        if out is None:
-            t_available, _, t_sample, seq, prev, now, w, normals, i, bias, raw = entry
-            lazy = None if raw is not None else (self.measure, prev, now, w, normals, i, self.noise_std, bias)
-            out = entry[1] = Sample(t_sample, t_available, raw, seq, self.keys, lazy)
-        return out
+    def uniform(self, k: int) -> float:
+        """Slot ``k``'s dropout draw (the slots are visited in order)."""
+        block, i = divmod(k, self.draw_block)
+        while self._u_block < block:
+            self._u_block += 1
+            draws = self.rng_dropout.random(self.draw_block)
+            if self._u_block == block:
+                self._uniforms = draws.tolist()
+        return self._uniforms[i]
 
-    def values_of(self, entry: list[Any]) -> tuple[list[float], ...]:
-        """A buffer entry's values as float lists (computed once, shared with its Sample)."""
-        if entry[1] is not None:
-            return entry[1].raw
-        raw = entry[10]
-        if raw is None:
-            raw = entry[10] = self.measure(*entry[4:9], self.noise_std, entry[9])
-        return raw
+    def normals_at(self, k: int) -> tuple[list[float], int]:
+        """(a list, the index of slot ``k``'s first noise number in it): its n_normals numbers follow."""
+        size, need = 3 * self.draw_block, self.n_normals
+        block, i = divmod(k * need, size)
+        last = block + (i + need - 1) // size  # the block of its last number
+        blocks = self._normal_blocks
+        while self._n_drawn <= last:
+            blocks[self._n_drawn] = self.rng.standard_normal(size).tolist()
+            self._n_drawn += 1
+        if last == block:
+            return blocks[block], i
+        joined = blocks[block][i:]  # a slot across blocks (a block length need does not divide)
+        for b in range(block + 1, last + 1):
+            joined = joined + blocks[b]
+        return joined, 0
 
-    def more_normals(self, normals: list[float], i: int) -> tuple[list[float], int]:
-        """A list with at least one sample's normals from index 0: the unused tail of ``normals`` (from ``i``)
-        followed by fresh blocks, so the sequence goes on exactly where it was."""
-        while i + self.n_normals > len(normals):
-            normals, i = normals[i:] + self.rng.standard_normal(3 * _DRAW_BLOCK).tolist(), 0
-        return normals, i
+    def bias_at(self, update_index: int) -> dict[str, tuple[float, float, float]]:
+        history = self.bias_history
+        if len(history) == 1 or update_index >= history[-1][0]:
+            return history[-1][1]
+        for start, bias in reversed(history):
+            if update_index >= start:
+                return bias
+        return history[0][1]
+
+    def newest(self, t_now_s: float) -> int | None:
+        """The newest kept slot available by ``t_now_s`` and not let go, None if there is none."""
+        k = self.k - 1
+        if k < 0:
+            return None
+        t = t_now_s + 1e-9
+        t0, rate, latency = self.t0_s, self.rate_hz, self.latency_s
+        if t0 + k / rate + latency > t:  # type: ignore[operator]  # the newest slot taken is not available yet
+            k -= 1
+            if k >= 0 and t0 + k / rate + latency > t:  # type: ignore[operator]  # nor the one before: estimate
+                k_last = k
+                k = min(k_last, math.floor((t - latency - t0) * rate))  # type: ignore[operator]
+                while k < k_last and t0 + (k + 1) / rate + latency <= t:  # type: ignore[operator]
+                    k += 1
+                while k >= 0 and t0 + k / rate + latency > t:  # type: ignore[operator]
+                    k -= 1
+        dropped = self.dropped_slots
+        if dropped:
+            while k >= 0 and k in dropped:
+                k -= 1
+        if k < 0 or t0 + k / rate + latency < self.cutoff_s:  # type: ignore[operator]
+            return None
+        return k
+
+    def first_kept_slot(self) -> int:
+        """A slot at or before the first one not let go (what the caches keep from)."""
+        if self.cutoff_s == -math.inf or self.t0_s is None:
+            return 0
+        return max(0, math.floor((self.cutoff_s - self.latency_s - self.t0_s) * self.rate_hz) - 2)
+
+    def let_go(self) -> None:
+        """Forget what belongs to slots let go (memory only: none of them can be read again)."""
+        k_cut = self.first_kept_slot()
+        if self.dropped_slots:
+            self.dropped_slots = {k for k in self.dropped_slots if k >= k_cut}
+        for cache in (self._samples, self._values):
+            for k in [k for k in cache if k < k_cut]:
+                del cache[k]
+        first_block = (k_cut * self.n_normals) // (3 * self.draw_block)
+        for b in [b for b in self._normal_blocks if b < first_block]:
+            del self._normal_blocks[b]
 
 
+# The measures inline the quaternion and interpolation pieces above (the same operations in the same order, so
+# the same numbers): on the per-block path a call costs about as much as the arithmetic it saves.
 def _measure_mocap(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
                    bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
-    p, b, (s0, s1, s2) = _lerp3(now.pos_ned_m, prev.pos_ned_m, w), bias["main"], std["main"]
-    return ([p[0] + b[0] + n[i] * s0, p[1] + b[1] + n[i + 1] * s1, p[2] + b[2] + n[i + 2] * s2],)
+    (p0, p1, p2), b, (s0, s1, s2) = now.pos_ned_m, bias["main"], std["main"]
+    if w > 0.0:  # _lerp3
+        a0, a1, a2 = prev.pos_ned_m
+        p0, p1, p2 = p0 + w * (a0 - p0), p1 + w * (a1 - p1), p2 + w * (a2 - p2)
+    return ([p0 + b[0] + n[i] * s0, p1 + b[1] + n[i + 1] * s1, p2 + b[2] + n[i + 2] * s2],)
 
 
 def _measure_flow(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
                   bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _rows(_nlerp(now.q_frd_ned, prev.q_frd_ned, w))
-    (v0, v1, v2), b, (s0, s1, s2) = _lerp3(now.vel_ned_mps, prev.vel_ned_mps, w), bias["main"], std["main"]
+    qw, qx, qy, qz = now.q_frd_ned
+    (v0, v1, v2), b, (s0, s1, s2) = now.vel_ned_mps, bias["main"], std["main"]
+    if w > 0.0:  # _nlerp, _lerp3
+        a0, a1, a2, a3 = prev.q_frd_ned
+        if a0 * qw + a1 * qx + a2 * qy + a3 * qz < 0.0:  # the same rotation from the other hemisphere
+            a0, a1, a2, a3 = -a0, -a1, -a2, -a3
+        q0, q1, q2, q3 = qw + w * (a0 - qw), qx + w * (a1 - qx), qy + w * (a2 - qy), qz + w * (a3 - qz)
+        norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        qw, qx, qy, qz = q0 / norm, q1 / norm, q2 / norm, q3 / norm
+        u0, u1, u2 = prev.vel_ned_mps
+        v0, v1, v2 = v0 + w * (u0 - v0), v1 + w * (u1 - v1), v2 + w * (u2 - v2)
+    # _rows: body -> world rotation matrix
+    r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
+    r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
+    r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
     f0 = r00 * v0 + r10 * v1 + r20 * v2 + b[0] + n[i] * s0
     f1 = r01 * v0 + r11 * v1 + r21 * v2 + b[1] + n[i + 1] * s1
     f2 = r02 * v0 + r12 * v1 + r22 * v2 + b[2] + n[i + 2] * s2
@@ -449,25 +532,49 @@ def _measure_flow(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, s
 
 def _measure_imu(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
                  bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
-    g, bg, sg = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), bias["gyro"], std["gyro"]
-    f, ba, sa = _lerp3(now.specific_force_frd_mps2, prev.specific_force_frd_mps2, w), bias["accel"], std["accel"]
+    (g0, g1, g2), bg, sg = now.omega_frd_radps, bias["gyro"], std["gyro"]
+    (f0, f1, f2), ba, sa = now.specific_force_frd_mps2, bias["accel"], std["accel"]
+    if w > 0.0:  # _lerp3, twice
+        a0, a1, a2 = prev.omega_frd_radps
+        g0, g1, g2 = g0 + w * (a0 - g0), g1 + w * (a1 - g1), g2 + w * (a2 - g2)
+        a0, a1, a2 = prev.specific_force_frd_mps2
+        f0, f1, f2 = f0 + w * (a0 - f0), f1 + w * (a1 - f1), f2 + w * (a2 - f2)
     return (
-        [g[0] + bg[0] + n[i] * sg[0], g[1] + bg[1] + n[i + 1] * sg[1], g[2] + bg[2] + n[i + 2] * sg[2]],
-        [f[0] + ba[0] + n[i + 3] * sa[0], f[1] + ba[1] + n[i + 4] * sa[1], f[2] + ba[2] + n[i + 5] * sa[2]],
+        [g0 + bg[0] + n[i] * sg[0], g1 + bg[1] + n[i + 1] * sg[1], g2 + bg[2] + n[i + 2] * sg[2]],
+        [f0 + ba[0] + n[i + 3] * sa[0], f1 + ba[1] + n[i + 4] * sa[1], f2 + ba[2] + n[i + 5] * sa[2]],
     )
 
 
 def _measure_attitude(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
                       bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
     b, (s0, s1, s2) = bias["main"], std["main"]
-    q_err = _qrotvec([b[0] + n[i] * s0, b[1] + n[i + 1] * s1, b[2] + n[i + 2] * s2])  # small body rotation
-    q = _qmul(_nlerp(now.q_frd_ned, prev.q_frd_ned, w), q_err)
-    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if q[0] < 0.0:
+    e0, e1, e2 = b[0] + n[i] * s0, b[1] + n[i + 1] * s1, b[2] + n[i + 2] * s2  # a small body rotation, rotvec
+    angle = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)  # _qrotvec
+    if angle < 1e-12:
+        ew, ex, ey, ez = 1.0, 0.5 * e0, 0.5 * e1, 0.5 * e2
+    else:
+        sc = math.sin(0.5 * angle) / angle
+        ew, ex, ey, ez = math.cos(0.5 * angle), sc * e0, sc * e1, sc * e2
+    pw, px, py, pz = now.q_frd_ned
+    (r0, r1, r2), (t0, t1, t2) = now.omega_frd_radps, std["rate"]
+    if w > 0.0:  # _nlerp, _lerp3
+        a0, a1, a2, a3 = prev.q_frd_ned
+        if a0 * pw + a1 * px + a2 * py + a3 * pz < 0.0:  # the same rotation from the other hemisphere
+            a0, a1, a2, a3 = -a0, -a1, -a2, -a3
+        q0, q1, q2, q3 = pw + w * (a0 - pw), px + w * (a1 - px), py + w * (a2 - py), pz + w * (a3 - pz)
+        norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        pw, px, py, pz = q0 / norm, q1 / norm, q2 / norm, q3 / norm
+        u0, u1, u2 = prev.omega_frd_radps
+        r0, r1, r2 = r0 + w * (u0 - r0), r1 + w * (u1 - r1), r2 + w * (u2 - r2)
+    qw = pw * ew - px * ex - py * ey - pz * ez  # _qmul: the truth, then the error in its body frame
+    qx = pw * ex + px * ew + py * ez - pz * ey
+    qy = pw * ey - px * ez + py * ew + pz * ex
+    qz = pw * ez + px * ey - py * ex + pz * ew
+    norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    if qw < 0.0:
         norm = -norm
-    r, (t0, t1, t2) = _lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), std["rate"]
-    return ([q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm],
-            [r[0] + n[i + 3] * t0, r[1] + n[i + 4] * t1, r[2] + n[i + 5] * t2])  # fmt: skip
+    return ([qw / norm, qx / norm, qy / norm, qz / norm],
+            [r0 + n[i + 3] * t0, r1 + n[i + 4] * t1, r2 + n[i + 5] * t2])  # fmt: skip
 
 
 def _measure_baro(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
@@ -526,9 +633,16 @@ class SensorSuite:
                 noise_std={c: tuple(k * x for x in _vec3(v, non_negative=True)) for c, v in stds.items()},
                 bias={c: _vec3(v, non_negative=False) for c, v in biases.items()},
                 n_normals=3 * len(stds),
+                draw_block=_DRAW_BLOCK,
             )
+            sensor = self._sensors[name]
+            sensor.bias_history.append((0, sensor.bias))
         self._t_last_s: float | None = None
         self._truth_last: _Truth | None = None
+        # The updates no read can do without yet, oldest first: (t_s, truth, previous t_s, previous truth, span,
+        # index), what a sample's values are computed from.
+        self._updates: deque[tuple[Any, ...]] = deque()
+        self._n_updates = 0
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -560,52 +674,114 @@ class SensorSuite:
         return t_s
 
     def _take(self, t_s: float, now: _Truth) -> None:
+        """Count the slots due up to ``t_s`` and their dropouts, keep the truth for the samples' values."""
         prev_t, prev = self._t_last_s, self._truth_last
         if prev is None or prev_t is None:
             prev_t, prev = t_s, now
-        span = t_s - prev_t
-        interpolate = span > 1e-12
+        index = self._n_updates
+        update = (t_s, now, prev_t, prev, t_s - prev_t, index)
+        self._updates.append(update)
+        self._n_updates = index + 1
         horizon = t_s + 1e-9
         for s in self._sensors.values():
             if s.t0_s is None:
                 s.t0_s = t_s
-            t0, rate, k = s.t0_s, s.rate_hz, s.k
-            t_k = t0 + k / rate
-            if t_k > horizon:
+            t0, rate, k0 = s.t0_s, s.rate_hz, s.k
+            if t0 + k0 / rate > horizon:
                 continue
-            buffer, latency, p_drop, bias, need = s.buffer, s.latency_s, s.dropout_prob, s.bias, s.n_normals
-            # the two draw streams, as locals for the loop (written back after it)
-            uniforms, ui, normals, ni = s._uniforms, s._ui, s._normals, s._ni
-            n_uniforms, ni_max = len(uniforms), len(normals) - need  # the lists' ends, as ints for the loop
-            k_first, dropped = k, 0
-            while t_k <= horizon:
-                # Fraction of the block back from now to the previous update (0: the truth at this update).
-                w = 0.0
-                if interpolate and t_k < t_s:
-                    w = (t_k - prev_t) / span
-                    w = 1.0 if w <= 0.0 else (0.0 if w >= 1.0 else 1.0 - w)
-                if ui >= n_uniforms:
-                    uniforms, ui = s.rng_dropout.random(_DRAW_BLOCK).tolist(), 0
-                    n_uniforms = len(uniforms)
-                if ni > ni_max:
-                    normals, ni = s.more_normals(normals, ni)
-                    ni_max = len(normals) - need
-                if uniforms[ui] < p_drop:  # the dropout draw; the noise is drawn either way
-                    dropped += 1
-                else:
-                    buffer.append([t_k + latency, None, t_k, k, prev, now, w, normals, ni, bias, None])
-                ui += 1
-                ni += need
+            k = k0 + 1  # this update takes the slots k0 .. k - 1
+            while t0 + k / rate <= horizon:
                 k += 1
-                t_k = t0 + k / rate
-            taken = k - k_first - dropped
-            s._uniforms, s._ui, s._normals, s._ni = uniforms, ui, normals, ni
-            s.k, s.taken, s.dropped = k, s.taken + taken, s.dropped + dropped
-            if taken:
-                oldest = buffer[-1][2] - _BUFFER_S  # from the newest sample taken, what is kept for ``since``
-                while buffer[0][0] < oldest:
-                    buffer.popleft()
+            s.k = k
+            s.prev_take, s.last_take = s.last_take, (k0, update, s.bias)
+            p_drop = s.dropout_prob
+            if p_drop <= 0.0:  # nothing is dropped (a draw is never < 0): the draws need not be looked at
+                s.taken += k - k0
+                s.cutoff_s = t0 + (k - 1) / rate - _BUFFER_S  # from the newest sample taken (``since``)
+                continue
+            newest = -1
+            for j in range(k0, k):
+                if s.uniform(j) < p_drop:
+                    s.dropped_slots.add(j)
+                    s.dropped += 1
+                else:
+                    s.taken += 1
+                    newest = j
+            if newest >= 0:
+                s.cutoff_s = t0 + newest / rate - _BUFFER_S
         self._t_last_s, self._truth_last = t_s, now
+        if index % _LET_GO_EVERY == 0:
+            self._let_go()
+
+    def _let_go(self) -> None:
+        """Forget the updates and samples no read can reach any more (memory only)."""
+        keep_from = math.inf
+        for s in self._sensors.values():
+            s.let_go()
+            keep_from = min(keep_from, s.cutoff_s - s.latency_s - 1e-6)
+        updates = self._updates
+        while len(updates) > 1 and updates[0][0] + 1e-9 < keep_from:
+            updates.popleft()
+
+    def _taking_update(self, t_k: float) -> tuple[Any, ...]:
+        """The update that took a sample at ``t_k``: the first whose horizon reached it."""
+        found = None
+        for u in reversed(self._updates):
+            if u[0] + 1e-9 >= t_k:
+                found = u
+            else:
+                break
+        assert found is not None, "sensors: a sample before the updates kept"
+        return found
+
+    def _measure_args(self, s: _Sensor, k: int, t_k: float) -> tuple[Any, ...]:
+        """``measure``'s arguments for slot ``k`` sampled at ``t_k``: the truth on both sides, the fraction of the
+        update back towards the earlier one, the noise numbers, std and the bias it was taken with."""
+        t_s, now, prev_t, prev, span, index = self._taking_update(t_k)
+        w = 0.0
+        if span > 1e-12 and t_k < t_s:
+            w = (t_k - prev_t) / span
+            w = 1.0 if w <= 0.0 else (0.0 if w >= 1.0 else 1.0 - w)
+        normals, i = s.normals_at(k)
+        return prev, now, w, normals, i, s.noise_std, s.bias_at(index)
+
+    def _values(self, s: _Sensor, k: int, t_k: float) -> tuple[list[float], ...]:
+        """Slot ``k``'s values as float lists (computed once, shared with its Sample); ``_measure_args`` inlined
+        for the common case, a slot of one of the last two updates (the sim reads each sensor's newest sample
+        every block)."""
+        raw = s._values.get(k)
+        if raw is not None:
+            return raw
+        if s._samples and k in s._samples:
+            return s._samples[k].raw
+        take = s.last_take
+        if k < take[0]:
+            take = s.prev_take
+            if k < take[0]:
+                raw = s._values[k] = s.measure(*self._measure_args(s, k, t_k))
+                return raw
+        t_s, now, prev_t, prev, span, _ = take[1]
+        w = 0.0
+        if span > 1e-12 and t_k < t_s:
+            w = (t_k - prev_t) / span
+            w = 1.0 if w <= 0.0 else (0.0 if w >= 1.0 else 1.0 - w)
+        need = s.n_normals
+        block, i = divmod(k * need, 3 * s.draw_block)
+        normals = s._normal_blocks.get(block) if i + need <= 3 * s.draw_block else None
+        if normals is None:
+            normals, i = s.normals_at(k)
+        raw = s._values[k] = s.measure(prev, now, w, normals, i, s.noise_std, take[2])
+        return raw
+
+    def _sample(self, s: _Sensor, k: int) -> Sample:
+        """Slot ``k``'s Sample (made once; the same object afterwards)."""
+        sample = s._samples.get(k)
+        if sample is None:
+            t_k = s.t0_s + k / s.rate_hz  # type: ignore[operator]
+            raw = s._values.get(k)
+            lazy = None if raw is not None else (s.measure, *self._measure_args(s, k, t_k))
+            sample = s._samples[k] = Sample(t_k, t_k + s.latency_s, raw, k, s.keys, lazy)
+        return sample
 
     def _sensor(self, name: str) -> _Sensor | None:
         if name not in SENSOR_NAMES:
@@ -618,33 +794,48 @@ class SensorSuite:
         if s is None:
             self._sensor(name)  # an unknown name is an error, a disabled sensor has no samples
             return None
-        t_now_s += 1e-9
-        for entry in reversed(s.buffer):
-            if entry[0] <= t_now_s:
-                return entry[1] or s.sample(entry)
-        return None
+        k = s.newest(t_now_s)
+        return None if k is None else self._sample(s, k)
 
     def latest_values(self, name: str, t_now_s: float) -> tuple[float, tuple[list[float], ...]] | None:
         """``latest`` as (t_sample_s, values as float lists in the sensor's key order), without a Sample object
-        (the sim's per-block read)."""
+        (the sim's per-block read: the newest or the slot before it, taken by one of the last two updates, is
+        found and computed here; anything else by ``newest`` and ``_values``)."""
         s = self._sensors.get(name)
         if s is None:
             self._sensor(name)
             return None
-        t_now_s += 1e-9
-        for entry in reversed(s.buffer):
-            if entry[0] <= t_now_s:
-                return entry[2], s.values_of(entry)
-        return None
+        k = s.k - 1
+        if k < 0:  # nothing taken yet
+            return None
+        t = t_now_s + 1e-9
+        t0, rate, latency = s.t0_s, s.rate_hz, s.latency_s
+        if t0 + k / rate + latency > t:  # type: ignore[operator]
+            k -= 1
+        t_k = t0 + k / rate  # type: ignore[operator]
+        if k < 0 or t_k + latency > t or s.dropped_slots or t_k + latency < s.cutoff_s:  # the general case
+            k = s.newest(t_now_s)  # type: ignore[assignment]
+            if k is None:
+                return None
+            t_k = t0 + k / rate  # type: ignore[operator]
+        return t_k, self._values(s, k, t_k)
 
     def since(self, name: str, t_after_s: float, t_now_s: float) -> list[Sample]:
         """Samples that became available in (t_after_s, t_now_s], oldest first: polling with the previous
         poll time gives every sample once (the last ~1 s is kept)."""
         s = self._sensor(name)
-        if s is None:
+        if s is None or s.k == 0:
             return []
         lo, hi = t_after_s + 1e-9, t_now_s + 1e-9
-        return [s.sample(e) for e in s.buffer if lo < e[0] <= hi]
+        t0, rate, latency, cutoff, dropped = s.t0_s, s.rate_hz, s.latency_s, s.cutoff_s, s.dropped_slots
+        k_from = max(s.first_kept_slot(), math.floor((lo - latency - t0) * rate) - 1) if math.isfinite(lo) else 0
+        k_to = min(s.k - 1, math.floor((hi - latency - t0) * rate) + 1) if math.isfinite(hi) else s.k - 1
+        out = []
+        for k in range(max(0, k_from), k_to + 1):
+            available = t0 + k / rate + latency  # type: ignore[operator]
+            if lo < available <= hi and available >= cutoff and k not in dropped:
+                out.append(self._sample(s, k))
+        return out
 
     def counts(self, name: str) -> tuple[int, int]:
         """(samples delivered, samples dropped) so far."""
@@ -674,3 +865,4 @@ class SensorSuite:
         except ValueError as exc:
             raise ValueError(f"sensors: bias of {name}: {exc}") from None
         s.bias = {**s.bias, channel: value}  # a new dict: samples taken so far keep the bias of their time
+        s.bias_history.append((self._n_updates, s.bias))  # from the next update on
