@@ -7,9 +7,10 @@ Per row: median / p99 / max of ``ControlOutput.solve_time_s`` (the whole RTI ste
 linearisation, QP assembly and solve, output), OSQP iterations, SQP iterations, the median KKT residual
 (with ``--kkt``: one more linearisation and assembly per step, a diagnostic the flying NMPC does not compute)
 and the tracking RMSE after 2 s. The NMPC runs as compiled C and in CasADi's VM.
-``--breakdown`` times the pieces of one N = 30 step (the reference's trim, the guess shift, the one native
-call that linearises and assembles, OSQP's vector and matrix updates (a refactorisation, no re-scaling: the
-QP is scaled once at set-up) and solve, the output); ``--scenario aggressive`` flies Lissajous (5) with the
+``--breakdown`` times the pieces of one N = 30 step (the reference: exact trim and measured state in one native
+call, the guess shift, the one native call that linearises and assembles, OSQP's vector and matrix updates (a
+refactorisation, no re-scaling: the QP is scaled once at set-up) and solve, the native call after it that
+unscales and forms the plan, the output); ``--scenario aggressive`` flies Lissajous (5) with the
 NMPC and with the LMPC limited to a small-angle tilt of 0.15 rad at several QP iteration caps.
 
     .venv/bin/python bench/bench_nmpc.py [--solves 600] [--horizons 20 30 50] [--breakdown]
@@ -133,16 +134,17 @@ def breakdown(args: argparse.Namespace) -> None:
         nm = NonlinearMpc(model, MpcConfig(rate_hz=20.0, horizon_steps=30), compiled=compiled)
         samples: dict[str, list[float]] = {}
         qp = nm._qp
-        nm.reference = _timed(samples, "reference (exact trim)", nm.reference)
+        nm.reference = _timed(samples, "reference (trim, xi0)", nm.reference)
         nm._prepare_guess = _timed(samples, "shift the guess", nm._prepare_guess)
         qp.set_parameters = _timed(samples, "QP parameters (ref, bounds)", qp.set_parameters)
         qp.assemble = _timed(samples, "linearise + assemble (per call)", qp.assemble)
         qp.solver.update_vectors = _timed(samples, "OSQP update q,l,u", qp.solver.update_vectors)
         qp.solver.update_matrices = _timed(samples, "OSQP update P,A (refactor)", qp.solver.update_matrices)
         qp.solver.solve = _timed(samples, "OSQP solve", qp.solver.solve)
+        nm._solution.eval = _timed(samples, "solution (unscale, plan)", nm._solution.eval)
         if nm.report_kkt or nm.max_sqp_iterations > 1:
             qp.kkt_residual = _timed(samples, "KKT residual", qp.kkt_residual)
-        nm._output = _timed(samples, "output + plan", nm._output)
+        nm._output = _timed(samples, "output", nm._output)
         res = run(nm, ref_fn, (args.solves + 1) / 20.0, args.physics_dt)
         total = np.array([o.solve_time_s for o in res.outputs[1:]])
         kind = "C" if nm._qp.compiled else "VM"

@@ -19,9 +19,9 @@ from companion.control.lmpc import LinearMpc
 from companion.control.mpc_common import shift_stages
 from companion.control.nmpc import NonlinearMpc, reheading
 from companion.control.nmpc_model import PredictionModel
-from companion.control.nmpc_qp import ruiz_equilibration
+from companion.control.nmpc_qp import NMPC_RHO, ruiz_equilibration
 from companion.control.types import ControlOutput, MpcConfig, QpSettings, ReferenceWindow
-from companion.control.yaw import hf_from_world
+from companion.control.yaw import hf_from_world, world_from_hf
 from companion.mission.schema import load_mission
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model, rotation_zyx
 
@@ -121,6 +121,78 @@ def test_reference_trim_holds_eq1_still_against_a_disturbance() -> None:
     # independently: the tilted thrust cancels weight and disturbance
     force = rotation_zyx(xi_ref[0, 6], xi_ref[0, 7], yaw)[:, 2] * u_ref[0, 2]
     np.testing.assert_allclose(force + d, [0.0, 0.0, MODEL.mass_kg * GRAVITY_MPS2], atol=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["full", "position"])
+def test_native_reference_is_the_lmpcs_exact_trim(mode: str) -> None:
+    """The one-call reference equals ``HoverLinearModel.exact_trim`` + eq. 3 + the thrust along body z +
+    ``attitude_command_for``, computed here in numpy, along a moving reference with a disturbance and a yaw."""
+    nm = NonlinearMpc(MODEL, MpcConfig(rate_hz=20.0, horizon_steps=12, reference_mode=mode))
+    ref = window(mission_reference("lissajous_5"), 3.1, nm.dt_s, 14)  # longer than the horizon: first N + 1 used
+    d, yaw = np.array([0.9, -0.6, 2.5]), 2.4
+    xi_ref, u_ref = nm.reference(ref, d, yaw)
+    k = nm.horizon_steps + 1
+    full = mode == "full"
+    vel = ref.vel_enu_mps[:k] if full else np.zeros((k, 3))
+    acc = ref.acc_enu_mps2[:k] if full else np.zeros((k, 3))
+    att_hf, fz, _ = nm.lin.exact_trim(vel, acc, d, yaw)
+    roll, pitch = (np.array(v) for v in zip(*(world_from_hf(a, b, yaw) for a, b in att_hf), strict=True))
+    np.testing.assert_allclose(xi_ref[:, 0:3], ref.pos_enu_m[:k], atol=1e-12)
+    np.testing.assert_allclose(xi_ref[:, 3:6], vel, atol=1e-12)
+    np.testing.assert_allclose(xi_ref[:, 6], roll, atol=1e-12)
+    np.testing.assert_allclose(xi_ref[:, 7], pitch, atol=1e-12)
+    np.testing.assert_allclose(u_ref[:, 2], (fz / (np.cos(roll) * np.cos(pitch)))[:-1], rtol=1e-12)
+    cmd = nm.lin.attitude_command_for(att_hf[:-1], att_hf[1:])  # heading-free, then to the world at the yaw
+    cmd_w = np.array([world_from_hf(a, b, yaw) for a, b in cmd])
+    np.testing.assert_allclose(u_ref[:, 0:2], cmd_w, atol=1e-10)
+
+
+def test_solve_hands_the_qp_the_measured_state_at_the_horizons_yaw() -> None:
+    """xi0 comes out of the reference's native call: position, velocity and ``reheading`` of the tilt."""
+    nm = NonlinearMpc(MODEL, MpcConfig(rate_hz=20.0, horizon_steps=10, yaw_rate_max_radps=0.5))
+    x0 = on_reference(SMALL, 1.0, 0.9) + np.array([0.2, -0.1, 0.05, 0.1, 0.0, 0.0, 0.3, -0.2, 0.0])
+    ref = window(SMALL, 1.0, nm.dt_s, 10, yaw_rad=-0.4)  # the yaw command lags the reference: rate-limited
+    out = nm.solve(x0, np.array([0.3, -0.2, 0.1]), ref)
+    yaw = float(out.att_cmd_rad[2])
+    assert abs(yaw - x0[8]) > 1e-3
+    xi0 = nm._qp.measurement_arrays[0]
+    np.testing.assert_allclose(xi0[:6], x0[:6], atol=0.0)
+    np.testing.assert_allclose(xi0[6:], reheading(x0[6], x0[7], x0[8], yaw), atol=1e-14)
+    np.testing.assert_allclose(nm.solution[0][0], xi0, atol=1e-5)  # the plan starts there (to OSQP's eps)
+
+
+def test_native_solution_function_matches_numpy() -> None:
+    """Unscaling, states/inputs, the step and the plan after OSQP (one native call) against numpy on the QP."""
+    nm = NonlinearMpc(MODEL, MpcConfig(rate_hz=20.0, horizon_steps=10))
+    x0 = on_reference(SMALL, 1.0, 0.4) + np.array([0.2, -0.1, 0.05, 0.1, 0.0, 0.0, 0.03, -0.02, 0.0])
+    out = nm.solve(x0, np.array([0.3, -0.2, 0.1]), window(SMALL, 1.0, nm.dt_s, 10))
+    assert out.status == "solved"
+    qp = nm._qp
+    z, y, status, _ = qp.solve(nm._guess.duals)  # the last assembled QP again, unscaled in numpy
+    assert status == "solved"
+    nm._sol_x[:], nm._sol_y[:] = z / qp.unscaling[0], y * qp.unscaling[1]
+    nm._solution.eval()
+    xi_ref, u_ref = qp.reference_arrays
+    states, inputs = xi_ref + z[: qp.nxs].reshape(-1, 8), u_ref + z[qp.nxs :].reshape(-1, 3)
+    np.testing.assert_allclose(nm._sol_states, states, atol=1e-12)
+    np.testing.assert_allclose(nm._sol_inputs, inputs, atol=1e-12)
+    np.testing.assert_allclose(nm._sol_duals, y, rtol=1e-12, atol=1e-12)
+    assert nm._sol_step[0] == pytest.approx(np.abs(z - qp.dev).max(), abs=1e-12)
+    yaw = float(out.att_cmd_rad[2])
+    np.testing.assert_allclose(nm._sol_plan, NonlinearMpc._plan_of(states, inputs, yaw), atol=1e-12)
+    nm._sol_x[3] = math.nan  # a NaN anywhere shows in the check sum (the step alone would hide it: fmax)
+    nm._solution.eval()
+    assert not math.isfinite(nm._sol_check[0])
+
+
+def test_rho_is_the_nmpcs_and_none_keeps_the_settings() -> None:
+    cfg = MpcConfig(rate_hz=20.0, horizon_steps=10)
+    ours = NonlinearMpc(MODEL, cfg)._qp.prob.settings
+    assert ours.rho == pytest.approx(NMPC_RHO) and bool(ours.adaptive_rho) is cfg.qp.adaptive_rho
+    given = NonlinearMpc(MODEL, cfg, rho=None)._qp.prob.settings
+    assert given.rho == pytest.approx(cfg.qp.rho) and cfg.qp.rho != NMPC_RHO
+    with pytest.raises(ValueError, match="rho"):
+        NonlinearMpc(MODEL, cfg, rho=-1.0)
 
 
 # --- the SQP and its RTI ---------------------------------------------------------------------------------

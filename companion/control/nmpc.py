@@ -4,7 +4,8 @@ State xi_N = [p_enu(3), v_enu(3), roll, pitch] and input u_N = [roll_cmd, pitch_
 frame (Euler angles at the horizon's yaw); the prediction is eq. 1 by RK4 with the EKF disturbance held
 (``nmpc_model``). Yaw is commanded outside the optimiser as for the LMPC (``yaw.YawCommander``) and held at
 that command over the horizon (where a reduced-attitude autopilot such as PX4's points the thrust). Cost,
-weights, terminal P, limits and OSQP settings are the LMPC's (``cfg``); the vehicle's true tilt
+weights, terminal P, limits and OSQP settings are the LMPC's (``cfg``) except the (initial) rho, chosen for
+this QP (``nmpc_qp.NMPC_RHO``; ``rho=None`` keeps the settings'); the vehicle's true tilt
 cos(roll) cos(pitch) >= cos(max_tilt) bounds the predicted attitude, the disc the commands are checked against
 bounds the commands (as its inscribed 16-gon), and the thrust is the thrust along body z, so eq. 9 has nothing
 to do here. ``nmpc_qp`` has the QP.
@@ -13,7 +14,8 @@ Per solve (Algorithm 2): time-shift the last solution (primal and dual) by the r
 linearise the horizon around it and evaluate every row of ONE sparse QP with the pattern fixed at start-up
 (one native CasADi call into preallocated arrays, ``nmpc_qp``), solve it with OSQP warm-started, step. The QP
 is scaled once at set-up (``RtiQp.setup``): OSQP re-equilibrating it after every matrix update was half the
-solve. The reference's trim is the LMPC's (in place), its pointwise rest a native call as well. Further SQP
+solve. The reference (the LMPC's exact trim and its pointwise rest) is one native call, and so is everything
+after OSQP (unscaling, states and inputs, step, the plan handed on: ``_solution_function``). Further SQP
 iterations run while ``max_sqp_iterations``, the solve budget (``cfg.solve_budget_s``) and the KKT threshold
 allow; the first solve after a reset has no previous solution and iterates up to ``cold_iterations`` from
 the reference trim's inputs flown from the measured state, time ignored (the paper's t_k = 0). ``warm_start``
@@ -42,7 +44,7 @@ from companion.control.linear_model import IX_ATT as IX_ATT_HF
 from companion.control.linear_model import HoverLinearModel, TrimWorkspace
 from companion.control.mpc_common import check_reference, check_vector, terminal_cost
 from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NU, NX, PredictionModel
-from companion.control.nmpc_qp import RtiQp
+from companion.control.nmpc_qp import NMPC_RHO, RtiQp
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
 from companion.model.vehicle_model import VehicleModel
@@ -89,6 +91,7 @@ class NonlinearMpc(PlanReplay):
         report_kkt: bool = False,
         substeps: int = 1,
         compiled: bool = True,
+        rho: float | None = NMPC_RHO,
     ) -> None:
         self.model = model
         self.cfg = cfg if cfg is not None else MpcConfig(rate_hz=20.0, horizon_steps=30)
@@ -101,15 +104,15 @@ class NonlinearMpc(PlanReplay):
         self.cold_iterations = int(cold_iterations)
         self.kkt_tol = float(kkt_tol)
         self.report_kkt = bool(report_kkt)
+        self.rho = rho
         self.dt_s = self.cfg.dt_s
         self.horizon_steps = n = self.cfg.horizon_steps
         self.limits = self.cfg.limits(model)
         self.lin = HoverLinearModel.build(model, self.dt_s)  # for the trim and the LMPC's terminal cost
-        self._trim = TrimWorkspace(model, n + 1)  # the reference's trim, in place every tick
-        self._hover_va = np.zeros((n + 1, 3))  # "position" mode: the velocity and acceleration of hover
+        self._trim = TrimWorkspace(model, 1)  # its constants (mass, drag, minimum lift) for the native trim
+        self._full_reference = self.cfg.reference_mode == "full"
         self._a_att = np.diag(self.lin.a[IX_ATT_HF, IX_ATT_HF]).copy()  # attitude_command_for's first-order step
         self._inv_b_att = 1.0 / np.diag(self.lin.b[IX_ATT_HF, IU_ATT_HF])
-        self._step_tmp = np.empty(NX * (n + 1) + NU * n)
         w = self.cfg.weights
         self.p_term = p_term = terminal_cost(self.lin, w)  # the LMPC's
         self.prediction = PredictionModel(model, self.dt_s, n, substeps, compiled)
@@ -118,6 +121,16 @@ class NonlinearMpc(PlanReplay):
                          pm.horizon_function, compiled)  # fmt: skip
         self._bind_reference(compiled)
         self._setup_qp()
+        self._bind_solution(compiled)
+        guess_x, guess_u = self._qp.guess_arrays
+        self._extend_yaw = np.zeros(1)  # the shifted guess's last state, every tick: eq. 12 from the row before
+        self._extend = codegen.Bound(
+            self.prediction.stage_function,
+            [guess_x[n - 1], guess_u[n - 1], self._ref_dist, self._extend_yaw],
+            [guess_x[n]],
+        )
+        self._budget_s = self.cfg.solve_budget_s
+        self._compiled = self.prediction.compiled and self._qp.compiled
         self._yaw = YawCommander(self.cfg.yaw_rate_max_radps, self.dt_s)
         self._grid_s = self.dt_s * np.arange(n + 1)
         self._guess: _Guess | None = None
@@ -128,36 +141,98 @@ class NonlinearMpc(PlanReplay):
         self.solution: tuple[np.ndarray, np.ndarray] | None = None  # last (states, inputs), world, for tests/logs
 
     def _reference_function(self) -> ca.Function:
-        """The reference's pointwise part after the trim: world angles at the yaw, thrust, attitude commands.
+        """The reference after eq. 1's exact trim as one function: world angles at the yaw, thrust, commands.
 
-        Inputs and outputs laid out as the C-order numpy arrays they are bound to (a column per point).
+        ``TrimWorkspace.solve`` (the LMPC's ``HoverLinearModel.exact_trim``) written symbolically, so the whole
+        reference is one native call (the numpy trim was ~30 array calls a tick): the demanded force
+        m a + D v - d, its vertical part kept above the minimum lift, the tilt that points body z along it in
+        the frame of the yaw (these are the world Euler angles at that yaw: eq. 3 there and back is the
+        identity), the thrust along body z, and ``attitude_command_for`` ((next - a now) / b).
+        tests/test_nmpc.py checks it against ``exact_trim``. The same call hands the measured state ``x0`` to
+        the horizon's yaw (``reheading``) as the QP's first state ``xi0``. Inputs and outputs laid out as the
+        C-order numpy arrays they are bound to (a column per point).
         """
         k = self.horizon_steps + 1
-        pos, vel, att_hf = ca.SX.sym("pos", 3, k), ca.SX.sym("vel", 3, k), ca.SX.sym("att_hf", 2, k)
-        fz, yaw = ca.SX.sym("fz", 1, k), ca.SX.sym("yaw")
+        trim = self._trim
+        pos, vel, acc = ca.SX.sym("pos", 3, k), ca.SX.sym("vel", 3, k), ca.SX.sym("acc", 3, k)
+        dist, yaw = ca.SX.sym("dist", 3), ca.SX.sym("yaw")
+        force = acc * trim.mass_kg + vel * ca.repmat(ca.DM(trim.drag), 1, k) - ca.repmat(dist, 1, k)
+        fx, fy = force[0, :], force[1, :]
+        fz = ca.fmax(force[2, :] + trim.m_g, trim.min_lift_n)  # no trim for free fall: keep some lift
         c, s = ca.cos(yaw), ca.sin(yaw)
-        roll = att_hf[0, :] * c + att_hf[1, :] * s  # yaw.world_from_hf
-        pitch = att_hf[0, :] * -s + att_hf[1, :] * c
+        norm = ca.sqrt(fx * fx + fy * fy + fz * fz)
+        roll = ca.asin(-(fy * c - fx * s) / norm)
+        pitch = ca.atan2(fx * c + fy * s, fz)
         thrust = fz / (ca.cos(roll) * ca.cos(pitch))
         att = ca.vertcat(roll, pitch)
         a_att, inv_b = ca.DM(self._a_att), ca.DM(self._inv_b_att)
         u_att = (att[:, 1:] - att[:, :-1] * ca.repmat(a_att, 1, k - 1)) * ca.repmat(inv_b, 1, k - 1)
         xi_ref = ca.vertcat(pos, vel, att)
         u_ref = ca.vertcat(u_att, thrust[:, :-1])
-        return ca.Function(f"nmpc_ref_n{k - 1}", [pos, vel, att_hf, fz, yaw], [xi_ref, u_ref],
-                           ["pos", "vel", "att_hf", "fz", "yaw"], ["xi_ref", "u_ref"])  # fmt: skip
+        x0 = ca.SX.sym("x0", 9)  # reheading(x0 roll, pitch, yaw -> the horizon's yaw)
+        cr, sr, cp, sp = ca.cos(x0[6]), ca.sin(x0[6]), ca.cos(x0[7]), ca.sin(x0[7])
+        bx, by, bz = sp * cr, -sr, cp * cr  # body z in the frame of the measured yaw
+        cd, sd = ca.cos(x0[8] - yaw), ca.sin(x0[8] - yaw)
+        hx, hy = cd * bx - sd * by, sd * bx + cd * by  # ... and in the frame of the horizon's yaw
+        xi0 = ca.vertcat(x0[:6], ca.asin(ca.fmax(-1.0, ca.fmin(1.0, -hy))), ca.atan2(hx, bz))
+        return ca.Function(f"nmpc_ref_n{k - 1}", [pos, vel, acc, dist, yaw, x0], [xi_ref, u_ref, xi0],
+                           ["pos", "vel", "acc", "dist", "yaw", "x0"], ["xi_ref", "u_ref", "xi0"])  # fmt: skip
 
     def _bind_reference(self, compiled: bool) -> None:
-        """The reference function bound to the trim's outputs and the QP's reference parameters (no copies)."""
+        """The reference function bound to its inputs and the QP's reference parameters (no copies)."""
         fn = self._reference_function()
         native = codegen.compile_functions([fn], f"nmpc_ref_{self.horizon_steps}") if compiled else None
         if native is not None:
             fn = native[fn.name()]
-        n, trim = self.horizon_steps, self._trim
+        n = self.horizon_steps
         xi_ref, u_ref = self._qp.reference_arrays
-        args = [np.zeros(3 * (n + 1)), np.zeros(3 * (n + 1)), trim.att_hf.reshape(-1), trim.fz, np.zeros(1)]
-        self._ref_bound = codegen.Bound(fn, args, [xi_ref.reshape(-1), u_ref.reshape(-1)])
-        self._ref_args = [args[0].reshape(n + 1, 3), args[1].reshape(n + 1, 3), *args[2:]]
+        xi0, dist, yaw = self._qp.measurement_arrays  # shared with the QP's data function: set once, read by both
+        self._x0 = np.zeros(9)
+        args = [np.zeros(3 * (n + 1)), np.zeros(3 * (n + 1)), np.zeros(3 * (n + 1)), dist, yaw, self._x0]
+        self._ref_bound = codegen.Bound(fn, args, [xi_ref.reshape(-1), u_ref.reshape(-1), xi0])
+        self._ref_pos, self._ref_vel, self._ref_acc = (a.reshape(n + 1, 3) for a in args[:3])
+        self._ref_dist, self._ref_yaw, self._xi0 = dist, yaw, xi0
+
+    def _solution_function(self) -> ca.Function:
+        """Everything after OSQP as one function: unscale x and y (``RtiQp.unscaling``), the states and inputs
+        they stand for (deviations from the reference), the step from the guess (inf-norm), the plan in the
+        heading-free, vertical-thrust form (eq. 3 inverse, eq. 9) and a sum that is NaN/inf if x is not finite.
+        """
+        n, qp = self.horizon_steps, self._qp
+        # MX: its C code loops over the vectors (SX would unroll ~3000 scalar lines, slow from a cold cache)
+        x_s, y_s = ca.MX.sym("x_s", qp.nz), ca.MX.sym("y_s", qp.m)
+        sd, se_c, dev = ca.MX.sym("sd", qp.nz), ca.MX.sym("se_c", qp.m), ca.MX.sym("dev", qp.nz)
+        xi_ref, u_ref, yaw = ca.MX.sym("xi_ref", NX, n + 1), ca.MX.sym("u_ref", NU, n), ca.MX.sym("yaw")
+        z = x_s * sd
+        states = xi_ref + ca.reshape(z[: qp.nxs], NX, n + 1)
+        inputs = u_ref + ca.reshape(z[qp.nxs :], NU, n)
+        c, s = ca.cos(yaw), ca.sin(yaw)
+        roll, pitch = inputs[IU_ATT.start, :], inputs[IU_ATT.start + 1, :]
+        tilt_cos = ca.cos(states[IX_ATT.start, :n]) * ca.cos(states[IX_ATT.start + 1, :n])
+        plan = ca.vertcat(c * roll - s * pitch, s * roll + c * pitch, inputs[IU_THRUST, :] * tilt_cos)  # hf_from_world
+        step = ca.mmax(ca.fabs(z - dev))
+        names_in = ["x_s", "y_s", "sd", "se_c", "dev", "xi_ref", "u_ref", "yaw"]
+        return ca.Function(f"nmpc_solution_n{n}", [x_s, y_s, sd, se_c, dev, xi_ref, u_ref, yaw],
+                           [states, inputs, plan, y_s / se_c, states[0:3, :], step, ca.sum1(z)], names_in,
+                           ["states", "inputs", "plan", "y", "pos", "step", "check"])  # fmt: skip
+
+    def _bind_solution(self, compiled: bool) -> None:
+        """The solution function bound to OSQP's copied-in x and y, the QP's scaling, deviation and reference."""
+        fn = self._solution_function()
+        native = codegen.compile_functions([fn], f"nmpc_solution_{self.horizon_steps}") if compiled else None
+        if native is not None:
+            fn = native[fn.name()]
+        n, qp = self.horizon_steps, self._qp
+        sd, se_c = qp.unscaling
+        xi_ref, u_ref = qp.reference_arrays
+        self._sol_x, self._sol_y, self._sol_yaw = np.zeros(qp.nz), np.zeros(qp.m), np.zeros(1)
+        args = [self._sol_x, self._sol_y, sd, se_c, qp.dev, xi_ref.reshape(-1), u_ref.reshape(-1), self._sol_yaw]
+        self._sol_states, self._sol_inputs, self._sol_plan = np.zeros((n + 1, NX)), np.zeros((n, NU)), np.zeros((n, NU))
+        self._sol_duals, self._sol_pos = np.zeros(qp.m), np.zeros((n + 1, 3))
+        self._sol_step, self._sol_check = np.zeros(1), np.zeros(1)
+        res = [self._sol_states, self._sol_inputs, self._sol_plan, self._sol_duals, self._sol_pos, self._sol_step,
+               self._sol_check]  # fmt: skip
+        self._solution = codegen.Bound(fn, [a.reshape(-1) for a in args], [a.reshape(-1) for a in res])
 
     def _setup_qp(self) -> None:
         """OSQP set up on the hover problem, so its scaling sees the values flight will bring."""
@@ -167,7 +242,7 @@ class NonlinearMpc(PlanReplay):
         qp.set_parameters(xi_ref[0], xi_ref, u_ref, np.zeros(3), 0.0, qp.bounds(xi_ref[0]))
         if not qp.assemble(xi_ref, u_ref, qp.y):
             raise ValueError("the hover QP is not finite: check the vehicle model")
-        self._qp.setup(self.cfg.osqp_kwargs())
+        self._qp.setup(self.cfg.osqp_kwargs(), self.rho)
 
     # --- Controller protocol -------------------------------------------------------------------------
 
@@ -186,21 +261,22 @@ class NonlinearMpc(PlanReplay):
         check_reference(ref, self.horizon_steps, self.dt_s, self._grid_s)  # the LMPC's grid contract
         t_start = time.perf_counter()
         yaw_ref = None if ref.yaw_rad is None else float(ref.yaw_rad[0])
-        yaw = self._yaw.update(float(x0[8]), yaw_ref)
-        roll, pitch = reheading(float(x0[6]), float(x0[7]), float(x0[8]), yaw)
-        xi0 = np.empty(NX)
-        xi0[:6] = x0[:6]
-        xi0[6], xi0[7] = roll, pitch
+        yaw = self._yaw.update(x0[8].item(), yaw_ref)
+        self._x0[:] = x0
         xi_ref, u_ref = self.reference(ref, dist, yaw)
-        guess, source = self._prepare_guess(xi0, dist, yaw, float(ref.t_s[0]), xi_ref, u_ref)
+        xi0, dist = self._xi0, self._ref_dist  # x0 at the horizon's yaw (``reheading``), the QP's own storage
+        t0_s = ref.t_s[0].item()
+        guess, source = self._prepare_guess(xi0, dist, yaw, t0_s, xi_ref, u_ref)
         states, inputs, y = guess.states, guess.inputs, guess.duals
         cold = source == "reference"
-        budget = math.inf if cold else self.cfg.solve_budget_s
+        budget = math.inf if cold else self._budget_s
         max_it = self.cold_iterations if cold else self.max_sqp_iterations
         qp = self._qp
         qp.set_parameters(xi0, xi_ref, u_ref, dist, yaw, qp.bounds(xi0))
         status, qp_iters, sqp_iters, kkt, step = "solved", 0, 0, math.nan, math.nan
-        assembled_at_final = False
+        assembled_at_final = solved = False
+        sol_x, sol_y, accepted_statuses = self._sol_x, self._sol_y, self.cfg.accepted_statuses
+        self._sol_yaw[0] = yaw  # the plan's heading-free frame
         for it in range(max_it):
             t_it = time.perf_counter()
             if not qp.assemble(states, inputs, y):
@@ -211,33 +287,41 @@ class NonlinearMpc(PlanReplay):
                 kkt = qp.kkt_residual(y)
                 if kkt <= self.kkt_tol:
                     break
-            z, y_new, status, iters = qp.solve(y)
+            x_s, y_s, status, iters = qp.solve_scaled(y)
             qp_iters += iters
             sqp_iters += 1
-            if not np.isfinite(z).all():
-                z = np.full_like(z, np.nan)
-            step = float(np.abs(np.subtract(z, qp.dev, out=self._step_tmp), out=self._step_tmp).max())
-            states = xi_ref + z[: qp.nxs].reshape(-1, NX)  # the QP's variables are deviations from the reference
-            inputs = u_ref + z[qp.nxs :].reshape(-1, NU)
-            if status not in self.cfg.accepted_statuses or not np.isfinite(step):
-                assembled_at_final = False  # reported, but never kept as the next guess
-                break
-            y = y_new
+            sol_x[:] = x_s
+            sol_y[:] = y_s
+            self._solution.eval()  # unscaled: states, inputs, duals, plan, step (buffers, until the next eval)
+            states, inputs, solved = self._sol_states, self._sol_inputs, True
+            step = float(self._sol_step[0]) if math.isfinite(self._sol_check[0]) else math.nan
+            if not math.isfinite(step):
+                states.fill(math.nan)
+                inputs.fill(math.nan)
             assembled_at_final = False
-            now = time.perf_counter()
-            if (now - t_start) + (now - t_it) > budget:  # another iteration like this one would overrun
-                break
-        accepted = status in self.cfg.accepted_statuses
+            if status not in accepted_statuses or not math.isfinite(step):
+                break  # reported, but never kept as the next guess
+            y = self._sol_duals
+            if it + 1 < max_it:
+                now = time.perf_counter()
+                if (now - t_start) + (now - t_it) > budget:  # another iteration like this one would overrun
+                    break
+        accepted = status in accepted_statuses
         if accepted and self.report_kkt and not assembled_at_final:
             qp.assemble(states, inputs, y)
             kkt = qp.kkt_residual(y)
+        if solved:  # out of the solution function's buffers, which the next solve overwrites
+            states, inputs, plan = self._sol_states.copy(), self._sol_inputs.copy(), self._sol_plan.copy()
+            y_kept, pos = self._sol_duals.copy(), self._sol_pos.copy()
+        else:
+            plan, y_kept, pos = self._plan_of(states, inputs, yaw), y, states[:, 0:3].copy()
         if accepted:
-            self._guess = _Guess(states, inputs, yaw, float(ref.t_s[0]), y)
+            self._guess = _Guess(states, inputs, yaw, t0_s, y_kept)
         elif status == "error":
             self._guess = None  # the guess itself is broken: start again from the reference
         elif source == "warm_start":
             self._guess = guess  # a failed QP keeps the seed (the next solve shifts it); a shifted guess stays too
-        out = self._output(states, inputs, yaw)
+        out, finite = self._output(inputs, plan, pos, yaw)
         out.status = status
         out.solver_iterations = qp_iters
         out.solve_time_s = time.perf_counter() - t_start
@@ -246,10 +330,10 @@ class NonlinearMpc(PlanReplay):
             "kkt_residual": kkt,
             "guess": source,
             "step_inf_norm": step,
-            "compiled": self.prediction.compiled and qp.compiled,
+            "compiled": self._compiled,
         }
-        if accepted and out.is_finite:
-            self._plan = out.predicted_inputs
+        if accepted and finite:
+            self._plan = plan
             self._plan_tick = self._tick
             self.solution = (states, inputs)
         return out
@@ -264,17 +348,15 @@ class NonlinearMpc(PlanReplay):
         The same trim as the LMPC's (``HoverLinearModel.exact_trim``, compensating d), with the thrust along
         body z instead of its vertical part; in "position" mode velocity and acceleration are hover's.
         """
-        n = self.horizon_steps
-        full = self.cfg.reference_mode == "full"
-        vel, acc = (ref.vel_enu_mps[: n + 1], ref.acc_enu_mps2[: n + 1]) if full else (self._hover_va, self._hover_va)
-        # HoverLinearModel.exact_trim in place, then eq. 3 to world angles, the thrust along body z and
-        # HoverLinearModel.attitude_command_for ((next - a now) / b) in one native call (``_reference_function``)
-        self._trim.solve(vel, acc, np.asarray(dist_enu_n, dtype=float), yaw_rad)
-        args = self._ref_args
-        args[0][:] = ref.pos_enu_m[: n + 1]
-        args[1][:] = vel
-        args[4][0] = yaw_rad
-        self._ref_bound.eval()
+        n1 = self.horizon_steps + 1
+        self._ref_pos[:] = ref.pos_enu_m[:n1]
+        if self._full_reference:  # "position": velocity and acceleration stay hover's zeros
+            self._ref_vel[:] = ref.vel_enu_mps[:n1]
+            self._ref_acc[:] = ref.acc_enu_mps2[:n1]
+        if dist_enu_n is not self._ref_dist:
+            self._ref_dist[:] = dist_enu_n
+        self._ref_yaw[0] = yaw_rad
+        self._ref_bound.eval()  # and the QP's xi0 from the measured state ``solve`` put in ``_x0``
         xi_ref, u_ref = self._qp.reference_arrays
         return xi_ref, u_ref
 
@@ -365,13 +447,16 @@ class NonlinearMpc(PlanReplay):
         if g is None or shift is None or shift < 0 or shift >= n:  # the reference trim's inputs, flown from xi0
             states = self.prediction.rollout(xi0, u_ref, dist, yaw)
             return _Guess(states, u_ref.copy(), yaw, t0_s, np.zeros(self._qp.m)), "reference"
-        inputs = np.empty_like(g.inputs)
+        states, inputs = self._qp.guess_arrays  # straight into the QP's parameters (assemble reads them there)
         inputs[: n - shift] = g.inputs[shift:]
         inputs[n - shift :] = g.inputs[-1]
-        states = np.empty_like(g.states)
         states[: n + 1 - shift] = g.states[shift:]
-        for k in range(n + 1 - shift, n + 1):  # extend the horizon with the last input held
-            states[k] = self.prediction.step(states[k - 1], g.inputs[-1], dist, g.yaw_rad)
+        if shift == 1 and dist is self._ref_dist:  # extend the horizon with the last input held
+            self._extend_yaw[0] = g.yaw_rad
+            self._extend.eval()  # bound to these rows
+        else:
+            for k in range(n + 1 - shift, n + 1):
+                self.prediction.step_into(states[k], states[k - 1], g.inputs[-1], dist, g.yaw_rad)
         if yaw != g.yaw_rad:  # same heading-free tilt, new heading (eq. 3 both ways)
             for arr, sl in ((states, IX_ATT), (inputs, IU_ATT)):
                 roll_hf, pitch_hf = hf_from_world(arr[:, sl.start], arr[:, sl.start + 1], g.yaw_rad)
@@ -379,27 +464,37 @@ class NonlinearMpc(PlanReplay):
         states[0] = xi0
         return _Guess(states, inputs, yaw, t0_s, self._qp.shift_duals(g.duals, shift)), "shifted"
 
-    def _output(self, states: np.ndarray, inputs: np.ndarray, yaw: float) -> ControlOutput:
-        """The first input as the command on the wire and the plan in the heading-free, vertical-thrust form."""
-        lim = self.limits
-        u0 = inputs[0]
-        roll_cmd, pitch_cmd = clip_tilt(float(u0[0]), float(u0[1]), lim.max_tilt_rad)
-        thrust = float(u0[IU_THRUST])
-        if math.isfinite(thrust):
-            thrust = min(max(thrust, lim.min_thrust_n), lim.max_thrust_n)
-        thrust_norm = self.model.thrust_n_to_norm(thrust) if math.isfinite(thrust) else math.nan
+    @staticmethod
+    def _plan_of(states: np.ndarray, inputs: np.ndarray, yaw: float) -> np.ndarray:
+        """The plan in the heading-free, vertical-thrust form (what ``_solution_function`` computes natively)."""
         plan = np.empty_like(inputs)
         plan[:, 0], plan[:, 1] = hf_from_world(inputs[:, 0], inputs[:, 1], yaw)
         plan[:, 2] = inputs[:, IU_THRUST] * np.cos(states[:-1, 6]) * np.cos(states[:-1, 7])
-        return ControlOutput(
+        return plan
+
+    def _output(
+        self, inputs: np.ndarray, plan: np.ndarray, pos_enu_m: np.ndarray, yaw: float
+    ) -> tuple[ControlOutput, bool]:
+        """The first input as the command on the wire, with ``plan`` (``_plan_of``) as the predicted inputs and
+        ``pos_enu_m`` (N + 1, 3) as the predicted positions (both kept as they are).
+
+        -> (output, whether its command is finite: ``ControlOutput.is_finite`` from the floats at hand)."""
+        lim = self.limits
+        roll_u0, pitch_u0, thrust = inputs[0].tolist()  # [roll_cmd, pitch_cmd, thrust_n] as floats
+        roll_cmd, pitch_cmd = clip_tilt(roll_u0, pitch_u0, lim.max_tilt_rad)
+        if math.isfinite(thrust):
+            thrust = min(max(thrust, lim.min_thrust_n), lim.max_thrust_n)
+        thrust_norm = self.model.thrust_n_to_norm(thrust) if math.isfinite(thrust) else math.nan
+        finite = math.isfinite(roll_cmd) and math.isfinite(pitch_cmd) and math.isfinite(yaw) and math.isfinite(thrust)
+        out = ControlOutput(
             att_cmd_rad=np.array([roll_cmd, pitch_cmd, yaw]),
             thrust_n=thrust,
             thrust_norm=thrust_norm,
-            predicted_pos_enu_m=states[:, 0:3].copy(),
+            predicted_pos_enu_m=pos_enu_m,
             predicted_inputs=plan,
             status="",
             solver_iterations=0,
             solve_time_s=0.0,
             controller=self.name,
         )
-
+        return out, finite

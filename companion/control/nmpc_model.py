@@ -71,6 +71,7 @@ class PredictionModel:
         self.compiled = native is not None
         if native is not None:
             stage, horizon = native[stage.name()], native[horizon.name()]
+        self.stage_function = stage  # (native) eq. 12 for one stage, for callers binding their own arrays
         self._stage = codegen.Bound(stage)  # called per step of a rollout: no conversion per call
         self._stage_xi, self._stage_u, self._stage_d, self._stage_yaw = self._stage.args
         self._stage_next = self._stage.res[0]
@@ -86,6 +87,17 @@ class PredictionModel:
         self._stage_yaw[0] = yaw_rad
         self._stage.eval()
         return self._stage_next.copy()
+
+    def step_into(
+        self, out: np.ndarray, xi: np.ndarray, u: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float
+    ) -> None:
+        """``step`` written into ``out`` (8,) (no copy made)."""
+        self._stage_xi[:] = xi
+        self._stage_u[:] = u
+        self._stage_d[:] = dist_enu_n
+        self._stage_yaw[0] = yaw_rad
+        self._stage.eval()
+        out[:] = self._stage_next
 
     def linearise(
         self, states: np.ndarray, inputs: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float

@@ -43,6 +43,12 @@ DISC_NORMALS = np.column_stack([np.cos(np.arange(8) * np.pi / 8.0), np.sin(np.ar
 DISC_INSCRIBED = math.cos(math.pi / 16.0)
 N_STATE_ROWS = 3 + 4 + 1  # speed, octagon, true tilt
 N_INPUT_ROWS = 8 + 1  # 16-gon, thrust
+# OSQP's (initial) rho for this QP as scaled at set-up. Along bench_problem's Lissajous at 20 Hz, N = 30 (400
+# solves, every 5th iteration checked): the LMPC's 0.2 took 5 iterations at a median KKT residual of 1.4e-4 (max
+# 20), 0.1 5 at 4.0e-5 (max 10), 0.05 5 at 2.2e-5 but 5 % more RMSE, 0.4 10. Adaptive rho stays as configured:
+# it never acts within these 5 iterations, but the saturated QPs of tests/test_nmpc.py (~1000 iterations) need
+# it (a fixed rho of 0.05-0.2 left them at max_iter).
+NMPC_RHO = 0.1
 
 
 def true_tilt_support(max_tilt_rad: float) -> np.ndarray:
@@ -185,6 +191,7 @@ class RtiQp:
         self._nominal_bounds = QpBounds(np.broadcast_to(np.asarray(limits.max_speed_mps, dtype=float), 3).copy(),
                                         true_tilt_support(tilt), (1.0 - math.cos(tilt)) / self._sin_tilt)  # fmt: skip
         self._n_a = len(a_pattern[0])
+        self._bounds_set: QpBounds | None = None  # the bounds in the data function's parameters
         self._a_pattern, self._b_pattern = a_pattern, b_pattern
         self._build_a(a_pattern, b_pattern)
         self._build_p()
@@ -248,12 +255,25 @@ class RtiQp:
             raise AssertionError("the QP data function's A values do not match the pattern")
 
     @property
+    def measurement_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The storage of the first state xi0 (8,), the disturbance (3,) and the yaw (1,): fill them in place."""
+        return self._par.xi0, self._par.dist, self._par.yaw
+
+    @property
+    def guess_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The storage of the guess (states (N+1, 8), inputs (N, 3)) ``assemble`` linearises at: fill it in place
+        and pass it, and nothing is copied."""
+        return self._par.states, self._par.inputs
+
+    @property
     def reference_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """The storage of the reference parameters (xi_ref (N+1, 8), u_ref (N, 3)): fill them in place."""
         return self._par.xi_ref, self._par.u_ref
 
-    def setup(self, osqp_settings: dict) -> None:
+    def setup(self, osqp_settings: dict, rho: float | None = NMPC_RHO) -> None:
         """Create the OSQP instance from the data assembled once, scaled here once and for all.
+
+        ``rho`` (default ``NMPC_RHO``) replaces the settings' rho; None keeps it.
 
         OSQP's own scaling (``scaling`` Ruiz passes) would rerun on every matrix update, i.e. every solve (~30 us
         a pass at N = 30, 10 passes by default: half the solve). The same passes are computed here once, on this
@@ -282,6 +302,10 @@ class RtiQp:
         p_s = sp.csc_matrix((self._s_p, self.p_mat.indices, self.p_mat.indptr), shape=self.p_mat.shape)
         a_s = sp.csc_matrix((self.a_mat.data * fa, self.a_mat.indices, self.a_mat.indptr), shape=self.a_mat.shape)
         settings["scaling"] = 0
+        if rho is not None:
+            if not (math.isfinite(rho) and rho > 0.0):
+                raise ValueError(f"rho: must be finite and > 0, got {rho!r}")
+            settings["rho"] = float(rho)
         self.solver.setup(p_s, self._s_q, a_s, self._lo_s, self._hi_s, settings)
         self._p_dirty = self._q_dirty = False
 
@@ -364,12 +388,12 @@ class RtiQp:
     def bounds(self, xi0: np.ndarray) -> QpBounds:
         """Limits never tighter than the measured state, so a state already past them keeps the QP feasible."""
         lim = self.limits
-        speed_now = np.abs(xi0[IX_VEL])
+        vx, vy, vz, roll, pitch = xi0[IX_VEL.start : IX_ATT.stop].tolist()  # plain floats: called every tick
         tilt = lim.max_tilt_rad
-        now = math.acos(min(1.0, math.cos(xi0[6]) * math.cos(xi0[7])))
-        if now <= tilt and bool((speed_now <= lim.max_speed_mps).all()):
+        now = math.acos(min(1.0, math.cos(roll) * math.cos(pitch)))
+        if now <= tilt and max(abs(vx), abs(vy), abs(vz)) <= lim.max_speed_mps:
             return self._nominal_bounds
-        speed = np.maximum(lim.max_speed_mps, speed_now)
+        speed = np.maximum(lim.max_speed_mps, np.abs(xi0[IX_VEL]))
         if now > tilt:
             tilt = min(now, 0.5 * math.pi - 1e-3)
         return QpBounds(speed, true_tilt_support(tilt), (1.0 - math.cos(tilt)) / self._sin_tilt)
@@ -387,17 +411,21 @@ class RtiQp:
         if yaw_rad != self.yaw_rad:
             self._set_cost_matrices(yaw_rad)
             self._p_dirty = True
-        p = self._par
-        p.xi0[:] = xi0
+        p = self._par  # arrays passed in that are this storage already (``*_arrays``) are not copied
+        if xi0 is not p.xi0:
+            p.xi0[:] = xi0
         if xi_ref is not p.xi_ref:
             p.xi_ref[:] = xi_ref
         if u_ref is not p.u_ref:
             p.u_ref[:] = u_ref
-        p.dist[:] = dist_enu_n
+        if dist_enu_n is not p.dist:
+            p.dist[:] = dist_enu_n
         p.yaw[0] = yaw_rad
-        p.speed[:] = bounds.speed_mps
-        p.support[:] = bounds.state_support
-        p.tilt_max[0] = bounds.state_tilt_max
+        if bounds is not self._bounds_set:  # mostly the nominal ones, tick after tick
+            p.speed[:] = bounds.speed_mps
+            p.support[:] = bounds.state_support
+            p.tilt_max[0] = bounds.state_tilt_max
+            self._bounds_set = bounds
 
     def assemble(self, states: np.ndarray, inputs: np.ndarray, duals: np.ndarray) -> bool:
         """The QP at the guess (states (N+1, 8), inputs (N, 3)) for the parameters set last: one native call
@@ -409,8 +437,10 @@ class RtiQp:
         limit (it ignores that the limit is round); with it the Hessian stays convex (convex rows, mu >= 0).
         """
         p = self._par
-        p.states[:] = states
-        p.inputs[:] = inputs
+        if states is not p.states:
+            p.states[:] = states
+        if inputs is not p.inputs:
+            p.inputs[:] = inputs
         self._data.eval()
         if not math.isfinite(self._check[0]):
             return False
@@ -524,6 +554,14 @@ class RtiQp:
 
         -> (deviation from the reference (nz,), y, status, iterations), unscaled.
         """
+        x, y, status, iters = self.solve_scaled(y_warm)
+        x *= self._sd
+        y /= self._se_c
+        return x, y, status, iters
+
+    def solve_scaled(self, y_warm: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, int]:
+        """``solve`` with OSQP's x and y as OSQP returns them, in the scaled QP's units (``unscaling`` undoes it:
+        the NMPC does that in its native solution function, with the rest of its post-processing)."""
         solver = self.solver
         q_s = np.multiply(self.q, self._fq, out=self._s_q) if self._q_dirty else None
         solver.update_vectors(q=q_s, lo=self._lo_s, hi=self._hi_s)
@@ -531,10 +569,12 @@ class RtiQp:
         solver.update_matrices(px=px, ax=self._a_vals_s, ax_idx=self._a_var)
         self._p_dirty = self._q_dirty = False
         solver.warm_start(self._dev_s, np.multiply(y_warm, self._se_c, out=self._s_y))
-        x, y, status, iters = solver.solve()
-        x *= self._sd
-        y /= self._se_c
-        return x, y, status, iters
+        return solver.solve()
+
+    @property
+    def unscaling(self) -> tuple[np.ndarray, np.ndarray]:
+        """(D, c / E) of the fixed scaling (``setup``): x = D x_scaled, y = y_scaled / (c / E)."""
+        return self._sd, self._se_c
 
     def _refresh_a(self) -> None:
         if self._a_stale:  # A's unscaled values: OSQP gets the scaled ones, only diagnostics read these
