@@ -14,12 +14,19 @@ import contextlib
 import gc
 from collections.abc import Iterator
 
+_depth = 0  # nested freezes (the plant and the companion on one event loop): one collection, one unfreeze
+
 
 @contextlib.contextmanager
 def frozen_heap() -> Iterator[None]:
-    gc.collect()
-    gc.freeze()
+    global _depth
+    if _depth == 0:
+        gc.collect()  # a full collection walks the whole heap (~50 ms): once per flight, not once per side
+        gc.freeze()
+    _depth += 1
     try:
         yield
     finally:
-        gc.unfreeze()
+        _depth -= 1
+        if _depth == 0:
+            gc.unfreeze()
