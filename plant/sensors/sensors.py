@@ -510,13 +510,8 @@ def _measure_flow(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, s
                   bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
     qw, qx, qy, qz = now.q_frd_ned
     (v0, v1, v2), b, (s0, s1, s2) = now.vel_ned_mps, bias["main"], std["main"]
-    if w > 0.0:  # _nlerp, _lerp3
-        a0, a1, a2, a3 = prev.q_frd_ned
-        if a0 * qw + a1 * qx + a2 * qy + a3 * qz < 0.0:  # the same rotation from the other hemisphere
-            a0, a1, a2, a3 = -a0, -a1, -a2, -a3
-        q0, q1, q2, q3 = qw + w * (a0 - qw), qx + w * (a1 - qx), qy + w * (a2 - qy), qz + w * (a3 - qz)
-        norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        qw, qx, qy, qz = q0 / norm, q1 / norm, q2 / norm, q3 / norm
+    if w > 0.0:  # _lerp3 inline
+        qw, qx, qy, qz = _nlerp(now.q_frd_ned, prev.q_frd_ned, w)
         u0, u1, u2 = prev.vel_ned_mps
         v0, v1, v2 = v0 + w * (u0 - v0), v1 + w * (u1 - v1), v2 + w * (u2 - v2)
     # _rows: body -> world rotation matrix
@@ -557,13 +552,8 @@ def _measure_attitude(prev: _Truth, now: _Truth, w: float, n: list[float], i: in
         ew, ex, ey, ez = math.cos(0.5 * angle), sc * e0, sc * e1, sc * e2
     pw, px, py, pz = now.q_frd_ned
     (r0, r1, r2), (t0, t1, t2) = now.omega_frd_radps, std["rate"]
-    if w > 0.0:  # _nlerp, _lerp3
-        a0, a1, a2, a3 = prev.q_frd_ned
-        if a0 * pw + a1 * px + a2 * py + a3 * pz < 0.0:  # the same rotation from the other hemisphere
-            a0, a1, a2, a3 = -a0, -a1, -a2, -a3
-        q0, q1, q2, q3 = pw + w * (a0 - pw), px + w * (a1 - px), py + w * (a2 - py), pz + w * (a3 - pz)
-        norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        pw, px, py, pz = q0 / norm, q1 / norm, q2 / norm, q3 / norm
+    if w > 0.0:  # _lerp3 inline
+        pw, px, py, pz = _nlerp(now.q_frd_ned, prev.q_frd_ned, w)
         u0, u1, u2 = prev.omega_frd_radps
         r0, r1, r2 = r0 + w * (u0 - r0), r1 + w * (u1 - r1), r2 + w * (u2 - r2)
     qw = pw * ew - px * ex - py * ey - pz * ez  # _qmul: the truth, then the error in its body frame
