@@ -80,6 +80,8 @@ def test_flow_dropout_is_velocity_unknown_and_flown_through_on_position(tmp_path
         "trajectory": {"type": "hover", "position_enu_m": [0.0, 0.0, 1.0], "duration_s": 6.0},
         "takeoff_altitude_m": 1.0, "start_hold_s": 0.5, "end_hold_s": 0.2,
         "plant": {"airframe": "default_quad", "seed": 4},
+        # the GPS-style streams the companion does not read, asked for to see what the plant sends in them
+        "stream_rates_hz": {"GLOBAL_POSITION_INT": 50.0, "GPS_RAW_INT": 5.0},
     }  # fmt: skip
     log = _flight(tmp_path, data, ["sensor_dropout@3.5+2:sensor=flow"], realtime=False)
     t_on, t_off = _fault_window(log)

@@ -107,10 +107,11 @@ def _rates(defaults: Mapping[str, float], overrides: Mapping[str, float] | None)
 
 
 # Streams the EKF and the mission logic read, at the rates a mocap + flow + IMU vehicle delivers them, and the
-# two high-rate streams PX4 sends an onboard link by default that nothing here reads (0 Hz: stopped): the EKF
-# takes its attitude from ATTITUDE and no IMU samples (eq. 2), and every message received is parsed and logged,
-# so two unread 50-100 Hz streams cost a lockstep flight ~13 % of its CPU (and a serial link its bandwidth).
-# Override per flight with the mission's ``stream_rates_hz`` (e.g. ``{HIGHRES_IMU: 100}`` to log the IMU).
+# streams PX4 sends an onboard link by default that nothing here reads (0 Hz: stopped): the EKF takes position
+# and velocity from LOCAL_POSITION_NED and attitude from ATTITUDE (eq. 2), no IMU samples, no GPS. Every message
+# received is parsed and logged, so these unread streams (~330 messages/s) cost a lockstep flight about a fifth
+# of its CPU, and a serial link its bandwidth. Override per flight with the mission's ``stream_rates_hz`` (e.g.
+# ``{HIGHRES_IMU: 100}`` to have the IMU in the log).
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
     "ATTITUDE": 50.0,
     "LOCAL_POSITION_NED": 50.0,
@@ -118,6 +119,11 @@ DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
     "SYS_STATUS": 2.0,
     "ATTITUDE_QUATERNION": 0.0,
     "HIGHRES_IMU": 0.0,
+    "GLOBAL_POSITION_INT": 0.0,
+    "GPS_RAW_INT": 0.0,
+    "ALTITUDE": 0.0,
+    "VFR_HUD": 0.0,
+    "ATTITUDE_TARGET": 0.0,
 }
 
 
