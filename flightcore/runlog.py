@@ -203,14 +203,12 @@ def mavlink_schema(msg: Any) -> dict[str, Any]:
 
 
 def mavlink_payload(msg: Any) -> dict[str, Any]:
-    """A decoded MAVLink message's fields: char arrays as text, NaN as None (null in JSON)."""
+    """A decoded MAVLink message's fields, char arrays as text (NaN stays NaN: the run log writes it as null)."""
     out: dict[str, Any] = {}
     for name in msg.fieldnames:
         value = getattr(msg, name)
         if isinstance(value, bytes | bytearray):
             value = value.decode("ascii", "replace").rstrip("\x00")
-        elif isinstance(value, float) and not math.isfinite(value):
-            value = None  # here rather than in the encoder's slow path: unused MAVLink floats are often NaN
         out[name] = value
     return out
 

@@ -255,12 +255,11 @@ class PlantSim:
             if faults.enabled:
                 self._faults_step()
             sensors.update_floats(t_next * 1e-6, vehicle.state_floats(), vehicle.specific_force_floats())
-            if faults.enabled:  # sensor faults count what is read: read everything, every block, as ever
-                self._refresh_snapshot()
-                endpoint.publish_due(t_next)
-            else:  # the sensor values only the due messages read (the same values: read at the same time)
-                self._refresh_snapshot(0)
-                endpoint.publish_due(t_next, prepare)
+            # The sensor values only the due messages read (the same values: read at the same time); sensor faults
+            # count what is read, so under faults everything is read every block, as ever (``prepare`` then finds
+            # the snapshot fresh).
+            self._refresh_snapshot(telemetry.READS_ALL if faults.enabled else 0)
+            endpoint.publish_due(t_next, prepare)
             if t_next >= next_truth_log:
                 if self.runlog is not None:
                     self.runlog.truth(t_next, self.vehicle, self.stack)

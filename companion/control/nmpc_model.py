@@ -79,25 +79,24 @@ class PredictionModel:
         self.n_a = len(self.a_pattern[0])
         self.n_b = len(self.b_pattern[0])
 
-    def step(self, xi: np.ndarray, u: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float) -> np.ndarray:
-        """One stage of eq. 12 (a copy)."""
+    def _eval_stage(self, xi: np.ndarray, u: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float) -> np.ndarray:
+        """One stage of eq. 12 in the bound result buffer (valid until the next call)."""
         self._stage_xi[:] = xi
         self._stage_u[:] = u
         self._stage_d[:] = dist_enu_n
         self._stage_yaw[0] = yaw_rad
         self._stage.eval()
-        return self._stage_next.copy()
+        return self._stage_next
+
+    def step(self, xi: np.ndarray, u: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float) -> np.ndarray:
+        """One stage of eq. 12 (a copy)."""
+        return self._eval_stage(xi, u, dist_enu_n, yaw_rad).copy()
 
     def step_into(
         self, out: np.ndarray, xi: np.ndarray, u: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float
     ) -> None:
         """``step`` written into ``out`` (8,) (no copy made)."""
-        self._stage_xi[:] = xi
-        self._stage_u[:] = u
-        self._stage_d[:] = dist_enu_n
-        self._stage_yaw[0] = yaw_rad
-        self._stage.eval()
-        out[:] = self._stage_next
+        out[:] = self._eval_stage(xi, u, dist_enu_n, yaw_rad)
 
     def linearise(
         self, states: np.ndarray, inputs: np.ndarray, dist_enu_n: np.ndarray, yaw_rad: float

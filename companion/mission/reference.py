@@ -18,6 +18,7 @@ from companion.mission.trajectories import (
     PolynomialTrajectory,
     Trajectory,
     TrajectorySample,
+    clamp,
 )
 
 if TYPE_CHECKING:
@@ -58,7 +59,7 @@ class MissionReference(Concatenation):
     def phase_at(self, t_s: float | np.ndarray) -> np.ndarray:
         """Phase label per time; before 0 is "takeoff", after the end is "end_hold" (the end point, held)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        return self._label_array[self.piece_index(np.minimum(np.maximum(t, 0.0), self.duration_s))]
+        return self._label_array[self.piece_index(clamp(t, 0.0, self.duration_s))]
 
     def sample(self, t_s: float | np.ndarray) -> ReferenceSample:
         s = super().sample(t_s)

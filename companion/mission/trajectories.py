@@ -66,7 +66,7 @@ def _positive(value: float, name: str) -> float:
     return float(value)
 
 
-def _clamp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+def clamp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """``np.clip`` for finite bounds without its Python-level dispatch (~10 us a call, here ~1): a controller
     samples its horizon's reference every tick, through several clips."""
     return np.minimum(np.maximum(x, lo), hi)
@@ -103,7 +103,7 @@ class Trajectory(ABC):
             raise ValueError("t_s must be a scalar or a 1-D array of times")
         if not np.all(np.isfinite(t)):
             raise ValueError("t_s must be finite")
-        tc = _clamp(t, 0.0, self.duration_s)
+        tc = clamp(t, 0.0, self.duration_s)
         pos, vel, acc = self._evaluate(tc)
         outside = (t < 0.0) | (t > self.duration_s)
         vel = np.where(outside[:, None], 0.0, vel)
@@ -178,7 +178,7 @@ class Repeated(Trajectory):
     def _local(self, t_s: np.ndarray) -> np.ndarray:
         period = self.base.duration_s
         idx = np.minimum(np.floor(t_s / period), self.repeats - 1)
-        return _clamp(t_s - idx * period, 0.0, period)
+        return clamp(t_s - idx * period, 0.0, period)
 
     def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.base._evaluate(self._local(t_s))
@@ -724,7 +724,7 @@ class Concatenation(Trajectory):
     def piece_index(self, t_s: np.ndarray) -> np.ndarray:
         """Index of the piece flown at each time (a boundary belongs to the later piece)."""
         idx = np.searchsorted(self.starts_s, np.asarray(t_s, dtype=float), side="right") - 1
-        return _clamp(idx, 0, len(self.pieces) - 1)
+        return clamp(idx, 0, len(self.pieces) - 1)
 
     def _pieces_at(self, t_s: np.ndarray) -> Iterator[tuple[Trajectory, np.ndarray | slice, np.ndarray]]:
         """(piece, where in ``t_s``, the piece's own times there): one piece, the common case of a horizon, without
@@ -733,7 +733,7 @@ class Concatenation(Trajectory):
         first, last = int(idx.min()), int(idx.max())
         for k in (first,) if first == last else np.unique(idx):
             sel = slice(None) if first == last else idx == k
-            yield self.pieces[k], sel, _clamp(t_s[sel] - self.starts_s[k], 0.0, self.pieces[k].duration_s)
+            yield self.pieces[k], sel, clamp(t_s[sel] - self.starts_s[k], 0.0, self.pieces[k].duration_s)
 
     def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = t_s.shape[0]

@@ -143,11 +143,8 @@ class LandDetector:
         if ground_contact_hint is False and previous in (IN_AIR, LANDING) and self.airborne_shortcut:
             # Airborne by the contact model while flying (every tick of a flight): no ground contact, so every
             # stage drops and the state is IN_AIR, what the full evaluation below gives, without it.
-            gc, ml, ld = self.ground_contact, self.maybe_landed, self.landed
-            if gc.state or ml.state or ld.state or gc._since_s is not None or ml._since_s is not None \
-                    or ld._since_s is not None:  # fmt: skip
-                for stage in (gc, ml, ld):
-                    stage.update(t_s, False, 0.0)
+            for stage in (self.ground_contact, self.maybe_landed, self.landed):
+                stage.update(t_s, False, 0.0)  # a false input drops a stage at once
             self.landed_state = IN_AIR
             return IN_AIR
 
