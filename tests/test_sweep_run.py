@@ -58,12 +58,15 @@ def resumed(sweep_file):
            "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     store = ResultStore(out)
+    missions = out / "missions"
     deadline = time.monotonic() + 240.0
-    while not store.records():
-        assert proc.poll() is None, f"the sweep ended before a run finished:\n{proc.stdout.read()}"
-        assert time.monotonic() < deadline, "no run finished in 240 s"
-        time.sleep(0.2)
-    time.sleep(1.0)  # the worker is on its second flight now
+    # a worker writes a run's mission just before flying it: the second one there means the second flight has
+    # just taken off, with about a second of flying left (a fixed sleep lost that race once flights got faster)
+    while not (store.records() and len(list(missions.glob("*.yaml"))) >= 2):
+        assert proc.poll() is None, f"the sweep ended before a second run started:\n{proc.stdout.read()}"
+        assert time.monotonic() < deadline, "no second run started in 240 s"
+        time.sleep(0.01)
+    in_air = {p.stem for p in missions.glob("*.yaml")} - set(store.records())
     proc.send_signal(signal.SIGTERM)
     text, _ = proc.communicate(timeout=60)
     first = store.records()
@@ -71,8 +74,8 @@ def resumed(sweep_file):
     left = _processes_using(out)
     lines: list[str] = []
     outcome = run_sweep(load_sweep(sweep_file), out, workers=2, progress=False, echo=lines.append)
-    return {"rc": proc.returncode, "text": text, "first": first, "left": left, "outcome": outcome, "lines": lines,
-            "out": out}  # fmt: skip
+    return {"rc": proc.returncode, "text": text, "first": first, "in_air": in_air, "left": left, "outcome": outcome,
+            "lines": lines, "out": out}  # fmt: skip
 
 
 def test_killed_sweep_resumes_with_only_the_missing_runs(resumed, sweep_file):
@@ -81,6 +84,7 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(resumed, sweep_file):
     assert resumed["left"] == [], f"processes of the killed sweep still running: {resumed['left']}"
     first = resumed["first"]
     assert len(first) == 1
+    assert len(resumed["in_air"]) == 1 and not resumed["in_air"] & set(first)  # killed in the air: no record
     outcome = resumed["outcome"]
     assert outcome.complete and outcome.already_done == 1 and outcome.flown == 3, outcome.report
     assert outcome.failed == 0, [c.errors for c in outcome.cells]
