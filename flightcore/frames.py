@@ -121,4 +121,6 @@ def rotate_wxyz(q_wxyz: np.ndarray, vec: np.ndarray) -> np.ndarray:
 
 def wrap_pi(angle_rad: float | np.ndarray) -> float | np.ndarray:
     """Wrap to [-pi, pi)."""
+    if type(angle_rad) is float:  # a float every controller tick: the same remainder without numpy's dispatch
+        return (angle_rad + math.pi) % math.tau - math.pi
     return (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi

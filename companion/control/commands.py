@@ -6,6 +6,8 @@ guarantees that the commanded tilt and thrust respect the limits.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from companion.control.types import ResolvedLimits
@@ -19,7 +21,7 @@ def clip_tilt(roll_rad: float, pitch_rad: float, max_tilt_rad: float) -> tuple[f
     For Z-Y-X Euler angles cos(tilt) = cos(roll) cos(pitch) and tilt <= hypot(roll, pitch) (spherical
     Pythagoras), so the disc bounds the true tilt; eq. 3 is a rotation, so it preserves the disc.
     """
-    norm = float(np.hypot(roll_rad, pitch_rad))
+    norm = math.hypot(roll_rad, pitch_rad)  # every tick, on floats: np.hypot costs ten times more
     if norm > max_tilt_rad:
         scale = max_tilt_rad / norm
         return roll_rad * scale, pitch_rad * scale

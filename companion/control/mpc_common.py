@@ -8,6 +8,7 @@ without the generic wrapper's per-call work (see its docstring).
 
 from __future__ import annotations
 
+import math
 import signal
 from collections.abc import Sequence
 
@@ -55,7 +56,7 @@ def check_vector(name: str, value: np.ndarray, size: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (size,):
         raise ValueError(f"{name}: expected shape ({size},), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not all(map(math.isfinite, arr.tolist())):  # every tick: a third of np.isfinite(arr).all() on 9 floats
         raise ValueError(f"{name}: contains non-finite values {arr}")
     return arr
 
@@ -67,8 +68,8 @@ def check_reference(ref: ReferenceWindow, horizon_steps: int, dt_s: float, grid_
     if ref.steps < horizon_steps:
         raise ValueError(f"ReferenceWindow.t_s: {ref.steps + 1} points, the horizon needs {horizon_steps + 1}")
     t = ref.t_s
-    offsets = t[: horizon_steps + 1] - t[0]
-    if np.abs(offsets - grid_s).max() > 1e-6 + 1e-3 * dt_s:
+    lag = (t[: horizon_steps + 1] - grid_s).tolist()  # t_k - k dt; every tick: max/min on floats, not ndarrays
+    if max(max(lag) - lag[0], lag[0] - min(lag)) > 1e-6 + 1e-3 * dt_s:  # ReferenceWindow has checked t_s is finite
         raise ValueError(
             f"ReferenceWindow.t_s: not sampled at the controller's dt {dt_s:.6f} s (first spacing {t[1] - t[0]:.6f} s)"
         )

@@ -526,7 +526,7 @@ class RtiQp:
     def _add_curvature(self, states: np.ndarray, duals: np.ndarray) -> None:
         """The state tilt rows' curvature (weighted by their multipliers) into P, its linear term -H (guess - ref)."""
         mu_tilt = duals[self.m_eq + N_STATE_ROWS - 1 : self.m_eq + self.m_x : N_STATE_ROWS]
-        curved = bool(mu_tilt.max() > 0.0)
+        curved = max(mu_tilt.tolist()) > 0.0  # every tick, mostly False: a third of ndarray.max on a strided view
         if not (curved or self._curved):
             return
         mu_x = np.maximum(mu_tilt, 0.0)
