@@ -702,3 +702,40 @@ def test_shifted_duals_gather_equals_the_generic_shift() -> None:
     nominal, relaxed = qp.bounds(inside), qp.bounds(fast)
     np.testing.assert_array_equal(nominal.speed_mps, np.full(3, lim.max_speed_mps))
     assert relaxed.speed_mps[0] == fast[3] and relaxed.state_tilt_max == nominal.state_tilt_max
+
+
+@pytest.mark.parametrize("horizon_steps", [2, 12])  # N = 1 never shifts (the guess would be all new)
+def test_native_shift_equals_the_numpy_shift(horizon_steps: int) -> None:
+    """The usual tick's guess (one native call from the kept solution) is the numpy path's, to the bit."""
+    nm = NonlinearMpc(MODEL, MpcConfig(rate_hz=20.0, horizon_steps=horizon_steps))
+    ref_fn = lissajous((1.0, 0.8, 0.3), (0.9, 1.3, 0.7), (0.0, 0.0, 1.5))
+    x = np.array([0.1, -0.1, 1.4, 0.2, 0.1, 0.0, 0.05, -0.03, 0.2])
+    dist = np.array([0.3, -0.2, 0.1])
+    dt = nm.dt_s
+    for k in range(6):  # kept solutions from real solves (the first one cold)
+        out = nm.solve(x + 0.01 * k, dist, window(ref_fn, k * dt, dt, horizon_steps))
+        assert out.status == "solved"
+    g = nm._guess
+    assert g is not None and g.states is nm._kept_states
+    ref = window(ref_fn, 6 * dt, dt, horizon_steps)
+    nm._x0[:] = x
+    xi_ref, u_ref = nm.reference(ref, dist, g.yaw_rad)
+    copy = type(g)(g.states.copy(), g.inputs.copy(), g.yaw_rad, g.t0_s, g.duals.copy())  # not kept: numpy path
+    nm._guess = copy
+    slow, source = nm._prepare_guess(nm._xi0, nm._ref_dist, g.yaw_rad, 6 * dt, xi_ref, u_ref)
+    slow_states, slow_inputs, slow_duals = slow.states.copy(), slow.inputs.copy(), slow.duals.copy()
+    assert source == "shifted"
+    nm._guess = g
+    for arr in nm._qp.guess_arrays:
+        arr.fill(np.nan)  # everything the native call leaves would show
+    fast, source = nm._prepare_guess(nm._xi0, nm._ref_dist, g.yaw_rad, 6 * dt, xi_ref, u_ref)
+    assert source == "shifted"
+    np.testing.assert_array_equal(fast.states, slow_states)
+    np.testing.assert_array_equal(fast.inputs, slow_inputs)
+    np.testing.assert_array_equal(fast.duals, slow_duals)
+    np.testing.assert_array_equal(fast.states[0], nm._xi0)
+    # the kept solution is a copy: solving on leaves ``solution`` a snapshot
+    kept = nm.solution
+    assert kept is not None
+    nm.solve(x, dist, window(ref_fn, 7 * dt, dt, horizon_steps))
+    assert not np.array_equal(kept[0], nm.solution[0])

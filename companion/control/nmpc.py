@@ -43,7 +43,7 @@ from companion.control.linear_model import IU_ATT as IU_ATT_HF
 from companion.control.linear_model import IX_ATT as IX_ATT_HF
 from companion.control.linear_model import HoverLinearModel, TrimWorkspace
 from companion.control.mpc_common import check_reference, check_vector, terminal_cost
-from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NU, NX, PredictionModel
+from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NMPC_CFLAGS, NU, NX, PredictionModel, stage_expr
 from companion.control.nmpc_qp import NMPC_RHO, RtiQp
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
@@ -116,6 +116,7 @@ class NonlinearMpc(PlanReplay):
         w = self.cfg.weights
         self.p_term = p_term = terminal_cost(self.lin, w)  # the LMPC's
         self.prediction = PredictionModel(model, self.dt_s, n, substeps, compiled)
+        self._substeps = substeps
         pm = self.prediction
         self._qp = RtiQp(n, self.limits, w.q_diag, w.r_diag, p_term, pm.a_pattern, pm.b_pattern,
                          pm.horizon_function, compiled)  # fmt: skip
@@ -129,6 +130,11 @@ class NonlinearMpc(PlanReplay):
             [guess_x[n - 1], guess_u[n - 1], self._ref_dist, self._extend_yaw],
             [guess_x[n]],
         )
+        # the last accepted solution, kept here (the solution function's buffers are rewritten by every solve)
+        self._kept_states, self._kept_inputs, self._kept_duals = np.zeros((n + 1, NX)), np.zeros((n, NU)), np.zeros(
+            self._qp.m
+        )
+        self._bind_shift(compiled)
         self._budget_s = self.cfg.solve_budget_s
         self._compiled = self.prediction.compiled and self._qp.compiled
         self._yaw = YawCommander(self.cfg.yaw_rate_max_radps, self.dt_s)
@@ -138,7 +144,7 @@ class NonlinearMpc(PlanReplay):
         self._plan: np.ndarray | None = None
         self._plan_tick = 0
         self._tick = 0
-        self.solution: tuple[np.ndarray, np.ndarray] | None = None  # last (states, inputs), world, for tests/logs
+        self._has_solution = False
 
     def _reference_function(self) -> ca.Function:
         """The reference after eq. 1's exact trim as one function: world angles at the yaw, thrust, commands.
@@ -192,6 +198,36 @@ class NonlinearMpc(PlanReplay):
         self._ref_bound = codegen.Bound(fn, args, [xi_ref.reshape(-1), u_ref.reshape(-1), xi0])
         self._ref_pos, self._ref_vel, self._ref_acc = (a.reshape(n + 1, 3) for a in args[:3])
         self._ref_dist, self._ref_yaw, self._xi0 = dist, yaw, xi0
+
+    @property
+    def solution(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The last accepted solution (states (N+1, 8), inputs (N, 3)), world Euler angles: copies, for tests/logs."""
+        return (self._kept_states.copy(), self._kept_inputs.copy()) if self._has_solution else None
+
+    def _shift_function(self) -> ca.Function:
+        """Algorithm 2 step 1 for the usual tick (one step on, same yaw) as one function: every stage one step on,
+        the last input held, the last state eq. 12 from the one before under it, the first state the measured one.
+        The numbers of the numpy path in ``_prepare_guess`` (the same expression for the new last state). The
+        multipliers stay a numpy gather (``RtiQp.shift_duals``): as SX it unrolls to one line per row, slower from
+        a cold cache."""
+        n = self.horizon_steps
+        xs, us = ca.SX.sym("states", NX, n + 1), ca.SX.sym("inputs", NU, n)
+        dist, yaw, xi0 = ca.SX.sym("dist", 3), ca.SX.sym("yaw"), ca.SX.sym("xi0", NX)
+        last = stage_expr(self.model, xs[:, n], us[:, n - 1], dist, yaw, self.dt_s, self._substeps)
+        states = ca.horzcat(xi0, xs[:, 2:], last)
+        inputs = ca.horzcat(us[:, 1:], us[:, n - 1])
+        return ca.Function(f"nmpc_shift_n{n}", [xs, us, dist, yaw, xi0], [states, inputs],
+                           ["states", "inputs", "dist", "yaw", "xi0"], ["guess_states", "guess_inputs"])  # fmt: skip
+
+    def _bind_shift(self, compiled: bool) -> None:
+        """The shift function from the kept solution into the QP's guess storage, at this tick's dist, yaw, xi0."""
+        fn = self._shift_function()
+        native = codegen.compile_functions([fn], f"nmpc_shift_{self.horizon_steps}", NMPC_CFLAGS) if compiled else None
+        if native is not None:
+            fn = native[fn.name()]
+        guess_x, guess_u = self._qp.guess_arrays
+        args = [self._kept_states.reshape(-1), self._kept_inputs.reshape(-1), self._ref_dist, self._ref_yaw, self._xi0]
+        self._shift = codegen.Bound(fn, args, [guess_x.reshape(-1), guess_u.reshape(-1)])
 
     def _solution_function(self) -> ca.Function:
         """Everything after OSQP as one function: unscale x and y (``RtiQp.unscaling``), the states and inputs
@@ -252,7 +288,7 @@ class NonlinearMpc(PlanReplay):
         self._guess = None
         self._pending = None
         self._plan = None
-        self.solution = None
+        self._has_solution = False
 
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
         self._tick += 1  # a tick elapses even when the input is rejected, so shifted plans stay aligned
@@ -310,13 +346,16 @@ class NonlinearMpc(PlanReplay):
         if accepted and self.report_kkt and not assembled_at_final:
             qp.assemble(states, inputs, y)
             kkt = qp.kkt_residual(y)
-        if solved:  # out of the solution function's buffers, which the next solve overwrites
-            states, inputs, plan = self._sol_states.copy(), self._sol_inputs.copy(), self._sol_plan.copy()
-            y_kept, pos = self._sol_duals.copy(), self._sol_pos.copy()
+        if solved:  # the plan and positions leave with the output: out of the buffers the next solve overwrites
+            plan, pos = self._sol_plan.copy(), self._sol_pos.copy()
         else:
-            plan, y_kept, pos = self._plan_of(states, inputs, yaw), y, states[:, 0:3].copy()
+            plan, pos = self._plan_of(states, inputs, yaw), states[:, 0:3].copy()
         if accepted:
-            self._guess = _Guess(states, inputs, yaw, t0_s, y_kept)
+            np.copyto(self._kept_states, states)  # kept for the next tick's shift (and ``solution``)
+            np.copyto(self._kept_inputs, inputs)
+            np.copyto(self._kept_duals, y)
+            states, inputs = self._kept_states, self._kept_inputs
+            self._guess = _Guess(states, inputs, yaw, t0_s, self._kept_duals)
         elif status == "error":
             self._guess = None  # the guess itself is broken: start again from the reference
         elif source == "warm_start":
@@ -332,10 +371,11 @@ class NonlinearMpc(PlanReplay):
             "step_inf_norm": step,
             "compiled": self._compiled,
         }
+        if accepted:
+            self._has_solution = True
         if accepted and finite:
             self._plan = plan
             self._plan_tick = self._tick
-            self.solution = (states, inputs)
         return out
 
     # --- pieces, public for tests, the app and the benchmark ------------------------------------------
@@ -448,6 +488,9 @@ class NonlinearMpc(PlanReplay):
             states = self.prediction.rollout(xi0, u_ref, dist, yaw)
             return _Guess(states, u_ref.copy(), yaw, t0_s, np.zeros(self._qp.m)), "reference"
         states, inputs = self._qp.guess_arrays  # straight into the QP's parameters (assemble reads them there)
+        if shift == 1 and g.states is self._kept_states and yaw == g.yaw_rad and dist is self._ref_dist:
+            self._shift.eval()  # the usual tick: the numpy path below in one native call
+            return _Guess(states, inputs, yaw, t0_s, self._qp.shift_duals(g.duals, 1)), "shifted"
         inputs[: n - shift] = g.inputs[shift:]
         inputs[n - shift :] = g.inputs[-1]
         states[: n + 1 - shift] = g.states[shift:]
