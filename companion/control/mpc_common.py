@@ -140,7 +140,7 @@ class QpSolver:
             kw = {k: v for k, v in (("q", q), ("l", lo), ("u", hi)) if v is not None}
             self.prob.update(**kw)
         else:
-            self._solver.update_data_vec(q=q, l=lo, u=hi)
+            self._solver.update_data_vec(q, lo, hi)  # positional: pybind11 matches keywords by name per call
 
     def update_matrices(
         self, px: np.ndarray | None = None, ax: np.ndarray | None = None, ax_idx: np.ndarray | None = None
@@ -151,7 +151,7 @@ class QpSolver:
             kw = {k: v for k, v in (("Px", px), ("Ax", ax), ("Ax_idx", ax_idx)) if v is not None}
             self.prob.update(**kw)
         else:
-            self._solver.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=ax_idx)
+            self._solver.update_data_mat(px, None, ax, ax_idx)  # (P_x, P_i, A_x, A_i)
 
     def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
         if self._solver is None:
