@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -38,6 +39,16 @@ if TYPE_CHECKING:
     from plant.sim import PlantSim
 
 PLANT_START_TIMEOUT_S = 60.0  # a first run on a machine compiles the physics
+PORT_ATTEMPTS = 3  # an in-process flight whose picked port was taken meanwhile flies again on new ones
+
+
+class PortTaken(OSError):
+    """A UDP port picked free (``free_udp_port``) was bound by someone else before this flight's socket bound it.
+
+    Picking a port and binding it are two steps, and other processes (a sweep's other workers, any program
+    sending UDP) get ports from the same pool in between: about one flight in a few hundred of a two-worker
+    Table I sweep lost that race. Nothing has flown yet when it happens, so ``fly_in_process`` flies again.
+    """
 
 
 @dataclass
@@ -222,17 +233,41 @@ def _flight_logging() -> Iterator[None]:
 async def _fly_tasks(mission_path: Path, conditions: Path, parts: Path, opts: FlyOptions) -> tuple[int, int]:
     """Plant and companion as ``python -m plant --lockstep`` and ``mpcflight run --lockstep`` would run them;
     their return codes."""
-    from companion.app import CompanionOptions
     from companion.commands.common import load_mission_or_report
-    from flightcore import px4
     from flightcore.signing import load_signing_key
-    from plant.config import load_plant_config
-    from plant.sim import PlantSim, SimOptions
 
     mission = load_mission_or_report(mission_path)  # as the companion process reads it
     if mission is None:
         return 2, 0
     key = load_signing_key(opts.signing_key_file) if opts.signing_key_file is not None else None
+    for attempt in range(1, PORT_ATTEMPTS + 1):
+        try:
+            return await _fly_once(mission, conditions, parts, opts, key)
+        except PortTaken as exc:
+            if attempt == PORT_ATTEMPTS:
+                print(f"fly: {exc} ({attempt} attempts, each on new ports)", file=sys.stderr)
+                return 1, 2
+            print(f"fly: {exc}; flying again on new ports", file=sys.stderr)
+    raise AssertionError("unreachable")
+
+
+def _port_taken(exc: BaseException | None) -> bool:
+    """Whether ``exc`` (or what caused it) is a bind that found its address in use."""
+    while exc is not None:
+        if isinstance(exc, OSError) and exc.errno == errno.EADDRINUSE:
+            return True
+        exc = exc.__cause__
+    return False
+
+
+async def _fly_once(mission: Mission, conditions: Path, parts: Path, opts: FlyOptions, key: bytes | None
+                    ) -> tuple[int, int]:  # fmt: skip
+    """One attempt of ``_fly_tasks`` on fresh ports; ``PortTaken`` if either side could not bind its port."""
+    from companion.app import CompanionOptions
+    from flightcore import px4
+    from plant.config import load_plant_config
+    from plant.sim import PlantSim, SimOptions
+
     client_port, plant_port = free_udp_port(), free_udp_port()
     rate = mission.controller.pair("lmpc" if mission.controller.type == "auto" else mission.controller.type)[0]
     sim = PlantSim(load_plant_config(conditions), SimOptions(
@@ -247,9 +282,13 @@ async def _fly_tasks(mission_path: Path, conditions: Path, parts: Path, opts: Fl
         companion_task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await companion_task
+        plant_task.result()  # PortTaken goes up from here
         print("companion: the plant stopped before the flight ended", file=sys.stderr)
         return 1, plant_task.result()
     sim.stop()
+    if companion_task.exception() is not None:  # PortTaken (anything else is rc 1 in _companion_rc)
+        await plant_task
+        companion_task.result()
     return companion_task.result(), await plant_task
 
 
@@ -258,6 +297,8 @@ async def _plant_rc(sim: PlantSim, stats_path: Path) -> int:
     try:
         await sim.run()
     except OSError as exc:
+        if _port_taken(exc):
+            raise PortTaken(errno.EADDRINUSE, f"plant: {exc}") from exc
         print(f"plant: {exc}", file=sys.stderr)
         return 2
     stats_path.write_text(json.dumps(sim.stats(), default=str, indent=2))
@@ -274,7 +315,9 @@ async def _companion_rc(mission: Mission, copts: CompanionOptions) -> int:
     except TimeoutError as exc:
         print(f"companion: {exc}", file=sys.stderr)
         outcome = FlightOutcome(False, str(exc))
-    except Exception:
+    except Exception as exc:
+        if _port_taken(exc):
+            raise PortTaken(errno.EADDRINUSE, f"companion: {exc}") from exc
         traceback.print_exc()
         return 1
     return report_outcome(outcome)

@@ -97,3 +97,42 @@ def test_mission_stream_rates_validated(tmp_path, rates, needle):
     path = _mission(tmp_path, "bad_streams", 20, 20, stream_rates_hz=rates)
     with pytest.raises(MissionError, match=needle):
         load_mission(path)
+
+
+@pytest.mark.parametrize("side", ["companion", "plant"])
+def test_in_process_flight_flies_again_when_a_picked_port_is_taken(tmp_path, capfd, monkeypatch, side):
+    """Another process binds the port picked for one side before that side's socket does: the flight is flown
+    again on new ports, with the same numbers as a flight that never met the race."""
+    import socket
+
+    import companion.fly as fly_module
+
+    path = _mission(tmp_path, f"clash_{side}", 20, 20)
+    clean = fly_in_process(load_mission(path), path, FlyOptions(log_dir=tmp_path / "clean", progress=False))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", 0))  # the other process's socket, on the port this flight was given
+        taken = holder.getsockname()[1]
+        real = fly_module.free_udp_port
+        picks = iter([taken, real()] if side == "companion" else [real(), taken])  # (client port, plant port)
+        monkeypatch.setattr(fly_module, "free_udp_port", lambda: next(picks, None) or real())
+        result = fly_in_process(load_mission(path), path, FlyOptions(log_dir=tmp_path / "raced", progress=False))
+    err = capfd.readouterr().err
+    assert f"fly: [Errno 98] {side}:" in err and "flying again on new ports" in err, err
+    assert _numbers(result) == _numbers(clean)
+    assert result.summary.log_complete
+
+
+def test_in_process_flight_gives_up_after_three_taken_ports(tmp_path, capfd, monkeypatch):
+    import socket
+
+    import companion.fly as fly_module
+
+    path = _mission(tmp_path, "clash_always", 20, 20)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", 0))
+        taken = holder.getsockname()[1]
+        monkeypatch.setattr(fly_module, "free_udp_port", lambda: taken)  # every pick: the held port
+        result = fly_in_process(load_mission(path), path, FlyOptions(log_dir=tmp_path, progress=False))
+    err = capfd.readouterr().err
+    assert result.returncode != 0
+    assert err.count("flying again on new ports") == 2 and "(3 attempts, each on new ports)" in err, err
