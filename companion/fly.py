@@ -282,14 +282,12 @@ async def _fly_once(mission: Mission, conditions: Path, parts: Path, opts: FlyOp
         companion_task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await companion_task
-        plant_task.result()  # PortTaken goes up from here
+        plant_rc = plant_task.result()  # PortTaken goes up from here
         print("companion: the plant stopped before the flight ended", file=sys.stderr)
-        return 1, plant_task.result()
+        return 1, plant_rc
     sim.stop()
-    if companion_task.exception() is not None:  # PortTaken (anything else is rc 1 in _companion_rc)
-        await plant_task
-        companion_task.result()
-    return companion_task.result(), await plant_task
+    plant_rc = await plant_task
+    return companion_task.result(), plant_rc  # the plant has stopped when the companion's PortTaken goes up
 
 
 async def _plant_rc(sim: PlantSim, stats_path: Path) -> int:

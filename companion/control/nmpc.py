@@ -43,7 +43,7 @@ from companion.control.linear_model import IU_ATT as IU_ATT_HF
 from companion.control.linear_model import IX_ATT as IX_ATT_HF
 from companion.control.linear_model import HoverLinearModel, TrimWorkspace
 from companion.control.mpc_common import check_reference, check_vector, terminal_cost
-from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NMPC_CFLAGS, NU, NX, PredictionModel, stage_expr
+from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NMPC_CFLAGS, NU, NX, PredictionModel
 from companion.control.nmpc_qp import NMPC_RHO, RtiQp
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
@@ -116,24 +116,16 @@ class NonlinearMpc(PlanReplay):
         w = self.cfg.weights
         self.p_term = p_term = terminal_cost(self.lin, w)  # the LMPC's
         self.prediction = PredictionModel(model, self.dt_s, n, substeps, compiled)
-        self._substeps = substeps
         pm = self.prediction
         self._qp = RtiQp(n, self.limits, w.q_diag, w.r_diag, p_term, pm.a_pattern, pm.b_pattern,
                          pm.horizon_function, compiled)  # fmt: skip
         self._bind_reference(compiled)
         self._setup_qp()
         self._bind_solution(compiled)
-        guess_x, guess_u = self._qp.guess_arrays
-        self._extend_yaw = np.zeros(1)  # the shifted guess's last state, every tick: eq. 12 from the row before
-        self._extend = codegen.Bound(
-            self.prediction.stage_function,
-            [guess_x[n - 1], guess_u[n - 1], self._ref_dist, self._extend_yaw],
-            [guess_x[n]],
-        )
         # the last accepted solution, kept here (the solution function's buffers are rewritten by every solve)
-        self._kept_states, self._kept_inputs, self._kept_duals = np.zeros((n + 1, NX)), np.zeros((n, NU)), np.zeros(
-            self._qp.m
-        )
+        self._kept_states = np.zeros((n + 1, NX))
+        self._kept_inputs = np.zeros((n, NU))
+        self._kept_duals = np.zeros(self._qp.m)
         self._bind_shift(compiled)
         self._budget_s = self.cfg.solve_budget_s
         self._compiled = self.prediction.compiled and self._qp.compiled
@@ -207,13 +199,13 @@ class NonlinearMpc(PlanReplay):
     def _shift_function(self) -> ca.Function:
         """Algorithm 2 step 1 for the usual tick (one step on, same yaw) as one function: every stage one step on,
         the last input held, the last state eq. 12 from the one before under it, the first state the measured one.
-        The numbers of the numpy path in ``_prepare_guess`` (the same expression for the new last state). The
+        The numbers of the numpy path in ``_prepare_guess`` (the prediction model's stage for the new last state). The
         multipliers stay a numpy gather (``RtiQp.shift_duals``): as SX it unrolls to one line per row, slower from
         a cold cache."""
         n = self.horizon_steps
         xs, us = ca.SX.sym("states", NX, n + 1), ca.SX.sym("inputs", NU, n)
         dist, yaw, xi0 = ca.SX.sym("dist", 3), ca.SX.sym("yaw"), ca.SX.sym("xi0", NX)
-        last = stage_expr(self.model, xs[:, n], us[:, n - 1], dist, yaw, self.dt_s, self._substeps)
+        last = self.prediction.stage_symbolic(xs[:, n], us[:, n - 1], dist, yaw)
         states = ca.horzcat(xi0, xs[:, 2:], last)
         inputs = ca.horzcat(us[:, 1:], us[:, n - 1])
         return ca.Function(f"nmpc_shift_n{n}", [xs, us, dist, yaw, xi0], [states, inputs],
@@ -356,6 +348,7 @@ class NonlinearMpc(PlanReplay):
             np.copyto(self._kept_duals, y)
             states, inputs = self._kept_states, self._kept_inputs
             self._guess = _Guess(states, inputs, yaw, t0_s, self._kept_duals)
+            self._has_solution = True
         elif status == "error":
             self._guess = None  # the guess itself is broken: start again from the reference
         elif source == "warm_start":
@@ -371,8 +364,6 @@ class NonlinearMpc(PlanReplay):
             "step_inf_norm": step,
             "compiled": self._compiled,
         }
-        if accepted:
-            self._has_solution = True
         if accepted and finite:
             self._plan = plan
             self._plan_tick = self._tick
@@ -494,12 +485,8 @@ class NonlinearMpc(PlanReplay):
         inputs[: n - shift] = g.inputs[shift:]
         inputs[n - shift :] = g.inputs[-1]
         states[: n + 1 - shift] = g.states[shift:]
-        if shift == 1 and dist is self._ref_dist:  # extend the horizon with the last input held
-            self._extend_yaw[0] = g.yaw_rad
-            self._extend.eval()  # bound to these rows
-        else:
-            for k in range(n + 1 - shift, n + 1):
-                self.prediction.step_into(states[k], states[k - 1], g.inputs[-1], dist, g.yaw_rad)
+        for k in range(n + 1 - shift, n + 1):  # extend the horizon with the last input held
+            self.prediction.step_into(states[k], states[k - 1], g.inputs[-1], dist, g.yaw_rad)
         if yaw != g.yaw_rad:  # same heading-free tilt, new heading (eq. 3 both ways)
             for arr, sl in ((states, IX_ATT), (inputs, IU_ATT)):
                 roll_hf, pitch_hf = hf_from_world(arr[:, sl.start], arr[:, sl.start + 1], g.yaw_rad)

@@ -65,6 +65,7 @@ class PredictionModel:
         horizon = lin1.map(f"nmpc_lin_n{horizon_steps}", "serial", horizon_steps, [2, 3], [])
         self.horizon_steps = horizon_steps
         self.horizon_function = horizon  # symbolic, for ``nmpc_qp``'s data function (which compiles it in)
+        symbolic_stage = stage
         native = None
         if compiled:
             native = codegen.compile_functions([stage, horizon], f"nmpc_{horizon_steps}", NMPC_CFLAGS)
@@ -72,6 +73,7 @@ class PredictionModel:
         if native is not None:
             stage, horizon = native[stage.name()], native[horizon.name()]
         self.stage_function = stage  # (native) eq. 12 for one stage, for callers binding their own arrays
+        self.stage_symbolic = symbolic_stage  # the same as an SX function, for callers building their own
         self._stage = codegen.Bound(stage)  # called per step of a rollout: no conversion per call
         self._stage_xi, self._stage_u, self._stage_d, self._stage_yaw = self._stage.args
         self._stage_next = self._stage.res[0]
