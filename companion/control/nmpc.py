@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -51,17 +52,18 @@ from companion.model.vehicle_model import VehicleModel
 from flightcore import codegen
 
 
-def reheading(roll_rad: float, pitch_rad: float, yaw_from_rad: float, yaw_to_rad: float) -> tuple[float, float]:
+def reheading(roll_rad: Any, pitch_rad: Any, yaw_from_rad: Any, yaw_to_rad: Any) -> tuple[Any, Any]:
     """World Euler roll/pitch at ``yaw_to`` that point the body z axis where (roll, pitch) did at ``yaw_from``.
 
-    Hands the measured tilt to the horizon's (commanded) yaw without changing the thrust direction.
+    Hands the measured tilt to the horizon's (commanded) yaw without changing the thrust direction. On floats
+    (floats out) or CasADi symbols: the reference function builds the QP's first state with it.
     """
-    cr, sr, cp, sp = math.cos(roll_rad), math.sin(roll_rad), math.cos(pitch_rad), math.sin(pitch_rad)
+    cr, sr, cp, sp = ca.cos(roll_rad), ca.sin(roll_rad), ca.cos(pitch_rad), ca.sin(pitch_rad)
     bx, by, bz = sp * cr, -sr, cp * cr  # body z in the frame of yaw_from
     dy = yaw_from_rad - yaw_to_rad
-    c, s = math.cos(dy), math.sin(dy)
+    c, s = ca.cos(dy), ca.sin(dy)
     hx, hy = c * bx - s * by, s * bx + c * by  # ... and in the frame of yaw_to
-    return math.asin(max(-1.0, min(1.0, -hy))), math.atan2(hx, bz)
+    return ca.asin(ca.fmax(-1.0, ca.fmin(1.0, -hy))), ca.atan2(hx, bz)
 
 
 @dataclass
@@ -167,12 +169,8 @@ class NonlinearMpc(PlanReplay):
         u_att = (att[:, 1:] - att[:, :-1] * ca.repmat(a_att, 1, k - 1)) * ca.repmat(inv_b, 1, k - 1)
         xi_ref = ca.vertcat(pos, vel, att)
         u_ref = ca.vertcat(u_att, thrust[:, :-1])
-        x0 = ca.SX.sym("x0", 9)  # reheading(x0 roll, pitch, yaw -> the horizon's yaw)
-        cr, sr, cp, sp = ca.cos(x0[6]), ca.sin(x0[6]), ca.cos(x0[7]), ca.sin(x0[7])
-        bx, by, bz = sp * cr, -sr, cp * cr  # body z in the frame of the measured yaw
-        cd, sd = ca.cos(x0[8] - yaw), ca.sin(x0[8] - yaw)
-        hx, hy = cd * bx - sd * by, sd * bx + cd * by  # ... and in the frame of the horizon's yaw
-        xi0 = ca.vertcat(x0[:6], ca.asin(ca.fmax(-1.0, ca.fmin(1.0, -hy))), ca.atan2(hx, bz))
+        x0 = ca.SX.sym("x0", 9)
+        xi0 = ca.vertcat(x0[:6], *reheading(x0[6], x0[7], x0[8], yaw))  # the measured tilt at the horizon's yaw
         return ca.Function(f"nmpc_ref_n{k - 1}", [pos, vel, acc, dist, yaw, x0], [xi_ref, u_ref, xi0],
                            ["pos", "vel", "acc", "dist", "yaw", "x0"], ["xi_ref", "u_ref", "xi0"])  # fmt: skip
 
