@@ -28,6 +28,8 @@ fly: $(STAMP)
 # tests alone. TEST_WORKERS=1 runs the first pass in one process too.
 TEST_WORKERS ?= auto
 
+# the suite installs the peers extra, so the peer tests fail rather than skip when it is broken
+test: export MPCFLIGHT_REQUIRE_PEERS := 1
 test: $(STAMP) $(MCAP_READER)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -p xdist -n $(TEST_WORKERS) -m "not serial"

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
+import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +19,10 @@ from companion.cli import main
 from companion.control.closed_loop import window
 
 ROOT = Path(__file__).resolve().parent.parent
-needs_dompc = pytest.mark.skipif(available_peers()["do-mpc"] is not None, reason="do-mpc not installed")
+# `make test` sets MPCFLIGHT_REQUIRE_PEERS: there a broken `[peers]` install fails these tests instead of skipping them
+REQUIRE_PEERS = os.environ.get("MPCFLIGHT_REQUIRE_PEERS") == "1"
+needs_dompc = pytest.mark.skipif(available_peers()["do-mpc"] is not None and not REQUIRE_PEERS,
+                                 reason="do-mpc not installed")  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -24,21 +30,50 @@ def problem():
     return bench_problem()
 
 
-@needs_dompc
-@pytest.mark.filterwarnings("ignore::UserWarning", "ignore::FutureWarning")
-def test_both_peers_find_the_same_solution_of_the_same_ocp(problem):
-    """do-mpc and Opti share nothing but the OCP's data and IPOPT: the same commands, tick after tick."""
+@pytest.fixture(scope="module")
+def same_ocp_runs(problem):
+    """Every controller, peers and ours, flying the bench problem's closed loop on one OCP (20 Hz, 12 steps)."""
     cfg = problem.config(20.0, 12)
-    runs = {name: run_closed_loop(problem, PEERS[name](problem.model, cfg), 12)[0] for name in PEERS}
-    a, b = runs["do-mpc"].outputs, runs["casadi-opti"].outputs
-    assert all(o.status == "solved" for o in a + b)
-    for oa, ob in zip(a, b, strict=True):
-        assert np.max(np.abs(oa.att_cmd_rad - ob.att_cmd_rad)) < 2e-3
-        assert abs(oa.thrust_n - ob.thrust_n) < 2e-2
-        assert np.max(np.abs(oa.predicted_pos_enu_m - ob.predicted_pos_enu_m)) < 2e-3
+    makers = {**{name: PEERS[name] for name in PEERS if available_peers()[name] is None}, **our_controllers()}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # do-mpc and IPOPT talk about their options
+        return {name: run_closed_loop(problem, make(problem.model, cfg), 12)[0] for name, make in makers.items()}
+
+
+def _largest_gaps(runs, a: str, b: str) -> tuple[float, float, float]:
+    """Largest attitude [rad], thrust [N] and predicted position [m] gaps between two runs, over every tick."""
+    pairs = list(zip(runs[a].outputs, runs[b].outputs, strict=True))
+    assert all(oa.status == "solved" and ob.status == "solved" for oa, ob in pairs)
+    return (max(float(np.max(np.abs(oa.att_cmd_rad - ob.att_cmd_rad))) for oa, ob in pairs),
+            max(abs(oa.thrust_n - ob.thrust_n) for oa, ob in pairs),
+            max(float(np.max(np.abs(oa.predicted_pos_enu_m - ob.predicted_pos_enu_m))) for oa, ob in pairs),
+            )  # fmt: skip
+
+
+@needs_dompc
+def test_both_peers_find_the_same_solution_of_the_same_ocp(same_ocp_runs, problem):
+    """do-mpc and Opti share nothing but the OCP's data and IPOPT: the same commands, tick after tick."""
+    att, thrust, pred = _largest_gaps(same_ocp_runs, "do-mpc", "casadi-opti")
+    assert att < 2e-3 and thrust < 2e-2 and pred < 2e-3
     # and the closed loop they fly tracks like ours does on the same problem
-    lmpc = run_closed_loop(problem, our_controllers()["lmpc"](problem.model, cfg), 12)[0]
-    assert runs["casadi-opti"].rmse_m(0.3) < max(2.0 * lmpc.rmse_m(0.3), 0.005)
+    assert same_ocp_runs["casadi-opti"].rmse_m(0.3) < max(2.0 * same_ocp_runs["lmpc"].rmse_m(0.3), 0.005)
+
+
+@needs_dompc
+def test_our_controllers_solve_the_peers_ocp(same_ocp_runs):
+    """The ratios compare like with like: IPOPT's converged solution of the peers' OCP is what ours command.
+
+    The NMPC takes one SQP step per tick (RTI) from the shifted guess, so it sits within a hair of IPOPT's
+    optimum (measured: 5e-5 rad, 1e-3 N on the cold first ticks, a fifth of that after); the LMPC solves the
+    OCP linearised at hover, a few percent of the commands' range away (measured: 9e-4 rad, 8e-3 N).
+    """
+    commands = np.array([o.att_cmd_rad[:2] for o in same_ocp_runs["do-mpc"].outputs])
+    assert np.ptp(commands, axis=0).max() > 5e-3  # the commands do move: the gaps below are not trivially small
+    if "nmpc" in same_ocp_runs:
+        att, thrust, pred = _largest_gaps(same_ocp_runs, "nmpc", "do-mpc")
+        assert att < 2e-4 and thrust < 4e-3 and pred < 5e-5, (att, thrust, pred)
+    att, thrust, pred = _largest_gaps(same_ocp_runs, "lmpc", "do-mpc")
+    assert att < 3e-3 and thrust < 3e-2 and pred < 1e-3, (att, thrust, pred)
 
 
 def test_peer_keeps_the_limits_on_a_far_step(problem):
@@ -96,13 +131,26 @@ def test_bench_without_do_mpc_skips_it_with_a_message(capsys, monkeypatch):
     assert "casadi-opti" in out and "peer / ours" in out
 
 
+@pytest.mark.skipif(not REQUIRE_PEERS, reason="only `make test` promises the peers extra")
+def test_make_test_has_the_peers_installed():
+    assert importlib.util.find_spec("do_mpc") is not None, "pip install -e '.[peers]' (the Makefile does)"
+    assert available_peers() == {name: None for name in PEERS}
+
+
 @pytest.mark.slow
-def test_bench_short_end_to_end():
+@pytest.mark.timeout(600)
+def test_bench_short_end_to_end(tmp_path):
     """What CI runs: every part in its short mode, lockstep flights included."""
-    proc = subprocess.run([sys.executable, "-m", "companion", "bench", "--short"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=600)  # fmt: skip
+    proc = subprocess.run([sys.executable, "-m", "companion", "bench", "--short", "--out", str(tmp_path)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
     out = proc.stdout
     assert "solver timing" in out and "real-time factor" in out and "peers on the same OCP" in out
     assert "peer / ours" in out
     assert "FAILED" not in out
+    for name in our_controllers():  # each flight keeps its own output and log
+        assert len(list((tmp_path / name / "output").glob("*.txt"))) == 1
+        assert len(list((tmp_path / name / "logs").glob("*.mcap"))) == 1
+    ratios = out[out.index("peer / ours"):]
+    for name, problem in available_peers().items():
+        assert (name in ratios) == (problem is None), ratios  # every installed peer is timed against ours

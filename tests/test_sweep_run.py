@@ -9,7 +9,9 @@ same sweep on a Dask LocalCluster must give identical results (lockstep, same se
 from __future__ import annotations
 
 import json
+import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -128,3 +130,63 @@ def test_dask_local_cluster_gives_identical_results(resumed, sweep_file):
         got, want = ({k: r.get(k) for k in DETERMINISTIC} for r in (dask[run_id], rec))
         assert got == want, (run_id, got, want, dask[run_id].get("output"), rec.get("output"))
         assert dask[run_id]["worker"] != rec["worker"]
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A scheduler and two workers as users start them (`dask scheduler`, `dask worker`), each its own process."""
+    dask = [sys.executable, "-m", "dask"]
+    address = f"tcp://127.0.0.1:{_free_tcp_port()}"
+    log = (tmp_path / "dask.log").open("w")
+    procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1],
+                               "--dashboard-address", ":0", "--no-show"], cwd=tmp_path, stdout=log,
+                              stderr=subprocess.STDOUT)]  # fmt: skip
+    for _ in range(2):
+        procs.append(subprocess.Popen([*dask, "worker", address, "--nthreads", "1", "--no-nanny",
+                                       "--local-directory", str(tmp_path)], cwd=ROOT, stdout=log,
+                                      stderr=subprocess.STDOUT))  # fmt: skip
+    try:
+        yield address
+    finally:
+        for proc in reversed(procs):  # workers first: one that lost its scheduler waits to reconnect
+            proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        log.close()
+
+
+def test_sweep_on_a_dask_scheduler_address_gives_identical_results(resumed, sweep_file, dask_cluster):
+    """`mpcflight sweep --cluster tcp://...` from the command line, on a scheduler with its own workers."""
+    out = sweep_file.parent / "scheduler"
+    cmd = [sys.executable, "-m", "companion", "sweep", str(sweep_file), "--out", str(out), "--cluster", dask_cluster,
+           "--no-progress"]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"on dask {dask_cluster}" in proc.stdout, proc.stdout
+    local, remote = ResultStore(resumed["out"]).records(), ResultStore(out).records()
+    assert set(local) == set(remote)
+    for run_id, rec in local.items():
+        got, want = ({k: r.get(k) for k in DETERMINISTIC} for r in (remote[run_id], rec))
+        assert got == want, (run_id, got, want)
+    assert len({rec["worker"] for rec in remote.values()}) == 2  # both workers flew
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(sweep_file):
+    address = f"tcp://127.0.0.1:{_free_tcp_port()}"
+    out = sweep_file.parent / "nowhere"
+    env = {**os.environ, "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "3s"}  # dask's setting, as a user's
+    proc = subprocess.run([sys.executable, "-m", "companion", "sweep", str(sweep_file), "--out", str(out),
+                           "--cluster", address, "--no-progress"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120, env=env)  # fmt: skip
+    assert proc.returncode != 0
+    assert f"--cluster {address}: cannot reach the Dask scheduler" in proc.stdout + proc.stderr
+    assert not ResultStore(out).records()

@@ -19,6 +19,7 @@ import io
 import json
 import os
 import platform
+import shutil
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator
@@ -97,11 +98,17 @@ def run_bench(opts: BenchOptions, echo: Callable[[str], None] = print) -> BenchR
                            report.solvers))  # fmt: skip
     if "realtime" in opts.parts:
         track = opts.flight_track_s if opts.flight_track_s is not None else (2.0 if opts.short else None)
-        with contextlib.ExitStack() as stack:
-            out = opts.out_dir or Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="mpcflight-bench-")))
-            for name in ours:
-                report.realtime.append(lockstep_realtime(name, out, opts.flight_mission, track))
+        out = opts.out_dir or Path(tempfile.mkdtemp(prefix="mpcflight-bench-"))
+        for name in ours:
+            report.realtime.append(lockstep_realtime(name, out / name, opts.flight_mission, track))  # own folder
         echo(_realtime_table(report.realtime))
+        failed = [r for r in report.realtime if r.error]
+        for r in failed:  # in full: the table cuts it short
+            echo(f"{r.controller} flight FAILED: {r.error}")
+        if opts.out_dir is None and not failed:
+            shutil.rmtree(out, ignore_errors=True)
+        elif failed:
+            echo(f"the flights' output, missions and logs are kept in {out}")
     if "peers" in opts.parts and problem is not None:
         _peers(opts, problem, ours, report, echo)
     for line in _stand_in_estimates(report):

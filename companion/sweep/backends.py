@@ -92,7 +92,8 @@ class DaskBackend(Backend):
             self.name = f"dask LocalCluster ({n} workers)"
         else:
             try:
-                self._client = Client(address, timeout="20s")
+                # dask's own connect timeout (distributed.comm.timeouts.connect, 30 s unless configured)
+                self._client = Client(address)
             except (OSError, TimeoutError) as exc:
                 raise RuntimeError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from exc
             self.name = f"dask {address}"
