@@ -53,9 +53,8 @@ def sweep_file(tmp_path_factory) -> Path:
     return path
 
 
-@pytest.fixture(scope="module")
-def resumed(sweep_file):
-    out = sweep_file.parent / "local"
+def _kill_in_the_second_flight(sweep_file: Path, out: Path, sig: signal.Signals) -> tuple[subprocess.Popen, set[str]]:
+    """Start the sweep on one worker; send ``sig`` once its first run is recorded and its second is flying."""
     cmd = [sys.executable, "-m", "companion", "sweep", str(sweep_file), "--out", str(out), "--workers", "1",
            "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -69,7 +68,15 @@ def resumed(sweep_file):
         assert time.monotonic() < deadline, "no second run started in 240 s"
         time.sleep(0.01)
     in_air = {p.stem for p in missions.glob("*.yaml")} - set(store.records())
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
+    return proc, in_air
+
+
+@pytest.fixture(scope="module")
+def resumed(sweep_file):
+    out = sweep_file.parent / "local"
+    store = ResultStore(out)
+    proc, in_air = _kill_in_the_second_flight(sweep_file, out, signal.SIGTERM)
     text, _ = proc.communicate(timeout=60)
     first = store.records()
     time.sleep(2.0)
@@ -190,3 +197,25 @@ def test_an_unreachable_scheduler_is_a_clear_error(sweep_file):
     assert proc.returncode != 0
     assert f"--cluster {address}: cannot reach the Dask scheduler" in proc.stdout + proc.stderr
     assert not ResultStore(out).records()
+
+
+def test_a_hard_killed_sweep_takes_its_flights_with_it_and_resumes(tmp_path):
+    """SIGKILL leaves no handler to run: the workers go by the parent-death signal, the runs on record stay."""
+    sweep_file = tmp_path / "pair.yaml"
+    sweep_file.write_text(yaml.safe_dump({**TINY, "name": "pair", "grid": {"controller.rate_hz": [20, 60]}},
+                                         sort_keys=False))  # fmt: skip
+    out = tmp_path / "out"
+    proc, in_air = _kill_in_the_second_flight(sweep_file, out, signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    deadline = time.monotonic() + 10.0
+    while (left := _processes_using(out)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert left == [], f"processes of the killed sweep still running: {left}"
+    first = ResultStore(out).records()
+    assert len(first) == 1 and len(in_air) == 1 and not in_air & set(first)
+    outcome = run_sweep(load_sweep(sweep_file), out, workers=1, progress=False, echo=lambda _: None)
+    assert outcome.complete and outcome.already_done == 1 and outcome.flown == 1 and outcome.failed == 0
+    records = ResultStore(out).records()
+    assert set(records) == {r.run_id for r in load_sweep(sweep_file).runs()}
+    assert all(records[run_id] == rec for run_id, rec in first.items())

@@ -66,16 +66,22 @@ def preload() -> None:
 
 
 def init_worker() -> None:
-    """Local worker start-up: die with the sweep (Linux parent-death signal) and take the flight with it;
-    then import the flight's modules once."""
-    signal.signal(signal.SIGTERM, _on_term)
+    """Local worker start-up: die with the sweep, the flight with it (it flies in this process); then import
+    the flight's modules once.
+
+    The parent-death signal is SIGKILL, not a SIGTERM for ``_on_term``: the kernel may hand a process signal to
+    any of the worker's threads, and a Python handler runs only when the main thread next runs bytecode, which
+    never happens while it sits in the pool's blocking read between runs (a hard-killed sweep left its worker
+    waiting there for ever).
+    """
+    signal.signal(signal.SIGTERM, _on_term)  # the pool's own terminate: take any child process along
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to handle, not each worker's
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             import ctypes
 
             libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
             if os.getppid() == 1:  # the sweep died before we got here
                 os._exit(1)
     preload()
