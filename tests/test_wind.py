@@ -168,3 +168,15 @@ def test_bad_wind_config_is_rejected(tmp_path: Path) -> None:
         WindConfig.model_validate({"mean_ned_mps": (0, 0, 0), "gust": {}})
     with pytest.raises(ValidationError, match="mean_ned_mps"):
         WindConfig(mean_ned_mps=(float("nan"), 0.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    "length_m, airspeed_mps", [((50.0, 50.0, 10.0), 7.651434070853533e36), ((1e-9, 1.0, 1.0), 5.0)]
+)
+def test_gusts_faster_than_any_real_air_are_refused_by_name(length_m, airspeed_mps) -> None:
+    """Found by the conditions fuzz: an absurd airspeed made the Dryden filter infinite, a bare numpy error."""
+    with pytest.raises(ValidationError, match=r"length_uvw_m / airspeed_mps: correlation time .* is under"):
+        DrydenConfig(sigma_uvw_mps=(0.5, 0.5, 0.2), length_uvw_m=length_m, airspeed_mps=airspeed_mps)
+    ok = DrydenConfig(sigma_uvw_mps=(0.5, 0.5, 0.2), length_uvw_m=(0.05, 0.05, 0.05), airspeed_mps=50.0)
+    model = WindModel(WindConfig(gusts=ok), seed=1)
+    assert np.all(np.isfinite(model.velocity_ned_mps(3.0)))

@@ -36,6 +36,9 @@ class _Strict(BaseModel):
 
 
 MAX_GUST_CORRELATION_S = 1000.0
+# below this L/V the gusts are white at any sample rate we run, and far below it the filter's coefficients
+# (1/tau^2) overflow: an airspeed of 1e36 m/s once made scipy's tf2ss return infinities
+MIN_GUST_CORRELATION_S = 1e-3
 
 
 class DrydenConfig(_Strict):
@@ -66,6 +69,12 @@ class DrydenConfig(_Strict):
             raise ValueError(
                 f"length_uvw_m / airspeed_mps: correlation time L/V = {tau_s:.3g} s exceeds "
                 f"{MAX_GUST_CORRELATION_S:g} s"
+            )
+        tau_min_s = min(self.length_uvw_m) / self.airspeed_mps
+        if not tau_min_s >= MIN_GUST_CORRELATION_S:
+            raise ValueError(
+                f"length_uvw_m / airspeed_mps: correlation time L/V = {tau_min_s:.3g} s is under "
+                f"{MIN_GUST_CORRELATION_S:g} s (an airspeed or length scale out of any real range)"
             )
         return self
 
