@@ -17,6 +17,7 @@ from flightcore.runlog import RunLog, mavlink_payload, mavlink_schema, object_sc
 TRUTH = "/plant/truth"
 ATTITUDE_LOOP = "/plant/attitude_loop"
 SETPOINT = "/plant/setpoint"
+SETPOINT_REJECTED = "/plant/setpoint_rejected"
 COMMANDS = "/plant/commands"
 EVENTS = "/plant/events"
 TF = "/plant/tf"
@@ -36,12 +37,23 @@ _SCHEMAS = {
     }, "The emulated autopilot's 100 Hz attitude loop: setpoint in force, rate setpoint, mixer output, mode."),
     SETPOINT: object_schema("mpcflight.plant.Setpoint", {
         "t_s": "number", "stamp_ms": "integer", "type_mask": "integer", "q_frd_ned": ("number", 4),
-        "thrust_norm": "number", "body_rates_frd_radps": ("number", 3),
-    }, "SET_ATTITUDE_TARGET as the plant received it (stamp_ms echoes the lockstep tick)."),
+        "thrust_norm": "number", "body_rates_frd_radps": ("number", 3), "thrust_body_norm_frd": ("number", 3),
+        "source": ("integer", 2),
+    }, "SET_ATTITUDE_TARGET the plant accepted, as received (stamp_ms echoes the lockstep tick; what the type_mask "
+       "ignores is as sent, NaN as null; thrust_body is the extension field, zeros when absent)."),
+    SETPOINT_REJECTED: object_schema("mpcflight.plant.SetpointRejected", {
+        "t_s": "number", "stamp_ms": "integer", "type_mask": "integer", "q_frd_ned": ("number", 4),
+        "thrust_norm": "number", "body_rates_frd_radps": ("number", 3), "thrust_body_norm_frd": ("number", 3),
+        "source": ("integer", 2), "target": ("integer", 2), "link": "string", "reason": "string",
+    }, "SET_ATTITUDE_TARGET the plant refused, as received, and why: not for this vehicle, a source the allow-list "
+       "does not name, or unusable as its type_mask reads (non-finite, non-unit, thrust out of range, nothing to "
+       "fly)."),
     COMMANDS: object_schema("mpcflight.plant.Command", {
         "t_s": "number", "command": "integer", "params": ("number", 0), "source": ("integer", 2),
-        "result": "integer", "text": "string",
-    }, "Every MAVLink command the plant answered, with its MAV_RESULT."),
+        "result": "integer", "text": "string", "link": "string", "kind": "string", "confirmation": "integer",
+        "retry": "boolean",
+    }, "Every MAVLink command the plant answered (COMMAND_LONG, COMMAND_INT, legacy SET_MODE), with its MAV_RESULT; "
+       "retry: a retry answered from the acknowledgement cache, not executed again."),
 }  # fmt: skip
 
 
@@ -85,15 +97,18 @@ class PlantLog:
         })  # fmt: skip
 
     def command(self, t_us: int, cmd: int, params: tuple[float, ...], source: tuple[int, int], result: int,
-                text: str) -> None:  # fmt: skip
+                text: str, *, link: str = "", kind: str = "COMMAND_LONG", confirmation: int = 0,
+                retry: bool = False) -> None:  # fmt: skip
         self._log(COMMANDS, t_us, {"t_s": t_us * 1e-6, "command": cmd, "params": list(params),
-                                   "source": list(source), "result": result, "text": text})  # fmt: skip
+                                   "source": list(source), "result": result, "text": text, "link": link,
+                                   "kind": kind, "confirmation": int(confirmation), "retry": bool(retry)})  # fmt: skip
 
-    def setpoint(self, t_us: int, msg: Any) -> None:
-        self._log(SETPOINT, t_us, {
-            "t_s": t_us * 1e-6, "stamp_ms": int(msg.time_boot_ms), "type_mask": int(msg.type_mask),
-            "q_frd_ned": list(msg.q), "thrust_norm": float(msg.thrust),
-            "body_rates_frd_radps": [msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate],
+    def setpoint(self, t_us: int, msg: Any, source: tuple[int, int] = (0, 0)) -> None:
+        self._log(SETPOINT, t_us, _attitude_target_record(t_us, msg, source))
+
+    def setpoint_rejected(self, t_us: int, link: str, msg: Any, source: tuple[int, int], reason: str) -> None:
+        self._log(SETPOINT_REJECTED, t_us, _attitude_target_record(t_us, msg, source) | {
+            "target": [int(msg.target_system), int(msg.target_component)], "link": link, "reason": reason,
         })  # fmt: skip
 
     def mavlink_rx(self, t_us: int, link: str, msg: Any) -> None:
@@ -108,3 +123,13 @@ class PlantLog:
     def event(self, t_us: int, kind: str, message: str, level: int = logging.INFO) -> None:
         self._log(EVENTS, t_us, fx.log_line(t_us * 1000, f"plant.{kind}", message, level))
 
+
+def _attitude_target_record(t_us: int, msg: Any, source: tuple[int, int]) -> dict[str, Any]:
+    """A SET_ATTITUDE_TARGET's fields for the log (NaN stays NaN: written as null)."""
+    return {
+        "t_s": t_us * 1e-6, "stamp_ms": int(msg.time_boot_ms), "type_mask": int(msg.type_mask),
+        "q_frd_ned": [float(c) for c in msg.q], "thrust_norm": float(msg.thrust),
+        "body_rates_frd_radps": [float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate)],
+        "thrust_body_norm_frd": [float(c) for c in getattr(msg, "thrust_body", (0.0, 0.0, 0.0))],
+        "source": [int(source[0]), int(source[1])],
+    }  # fmt: skip

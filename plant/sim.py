@@ -41,6 +41,8 @@ TRUTH_LOG_PERIOD_US = 10_000
 WALL_HEARTBEAT_S = 1.0
 FROZEN_PUBLISH_S = 0.02
 FREE_RUN_YIELD_S = 0.001  # free-running: let the receive path run about once per wall millisecond
+PREARM_REQUIRED_SENSORS = ("imu", "attitude")  # a dropout of one of these fails the pre-arm checks in every mode
+_SYS_STATUS_ID = mavlink.MAVLINK_MSG_ID_SYS_STATUS
 
 
 @dataclass
@@ -139,10 +141,9 @@ class PlantSim:
 
     def command(self, cmd: int, params: tuple[float, ...], source: tuple[int, int]) -> tuple[int, str]:
         result, text = self.stack.command(cmd, params, self.t_us, self._preflight())
-        if self.runlog is not None:
-            self.runlog.command(self.t_us, cmd, params, source, result, text)
         self._drain_events()
         self._refresh_snapshot()
+        self._refresh_prearm()  # a requested SYS_STATUS after an arm or mode command says the new verdict
         return result, text
 
     def attitude_target(self, msg: Any, source: tuple[int, int]) -> None:
@@ -152,7 +153,19 @@ class PlantSim:
         self._first_setpoint = True
         self._setpoint_event.set()
         if self.runlog is not None:
-            self.runlog.setpoint(self.t_us, msg)
+            self.runlog.setpoint(self.t_us, msg, source)
+
+    def setpoint_rejected(self, link: str, msg: Any, source: tuple[int, int], reason: str) -> None:
+        """A SET_ATTITUDE_TARGET the endpoint refused (not for us, a source not allowed, unusable): logged."""
+        if self.runlog is not None:
+            self.runlog.setpoint_rejected(self.t_us, link, msg, source, reason)
+
+    def command_answered(self, link: str, kind: str, cmd: int, params: tuple[float, ...], source: tuple[int, int],
+                         result: int, text: str, confirmation: int, retry: bool) -> None:  # fmt: skip
+        """Every command the endpoint answered (``retry``: a retry answered from its cache, not executed)."""
+        if self.runlog is not None:
+            self.runlog.command(self.t_us, cmd, params, source, result, text, link=link, kind=kind,
+                                confirmation=confirmation, retry=retry)  # fmt: skip
 
     def setpoint_withheld(self, stamp_ms: int) -> None:
         """A link fault dropped or delayed a setpoint: the lockstep instant it answers is released all the same
@@ -176,12 +189,31 @@ class PlantSim:
         kind = msg.get_type()
         if self._snapshot_fresh != telemetry.READS_ALL and kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._refresh_snapshot()  # a requested message is built from the whole snapshot
-        if self.runlog is not None and kind != "SET_ATTITUDE_TARGET":  # those go to /plant/setpoint
+        if self.runlog is not None and kind != "SET_ATTITUDE_TARGET":  # /plant/setpoint or /plant/setpoint_rejected
             self.runlog.mavlink_rx(self.t_us, link, msg)
 
+    def gcs_heartbeat(self, source: tuple[int, int]) -> None:
+        """A ground station's HEARTBEAT (MAV_TYPE_GCS) on either link: feeds the data-link-loss check."""
+        self.stack.commander.gcs_heartbeat(self.t_us * 1e-6)
+
     def _preflight(self) -> PreflightStatus:
+        """What the pre-arm checks see. A sensor in dropout fails them as on PX4: the IMU and the attitude estimate
+        always, mocap (the local position) in the modes that fly on a position; flow is not required (position
+        comes from mocap)."""
+        failed: tuple[str, ...] = ()
+        position_valid = True
+        faulty = self.faults.sensors
+        if faulty is not None:
+            failed = tuple(name for name in PREARM_REQUIRED_SENSORS if faulty.dropped(name))
+            position_valid = not faulty.dropped("mocap")
         return PreflightStatus(sensors_healthy=self.snapshot.sensors_healthy, q_frd_ned=self.vehicle.state.q_frd_ned,
-                               battery_ok=self.snapshot.battery_remaining_pct > 10)  # fmt: skip
+                               battery_ok=self.snapshot.battery_remaining_pct > 10, position_valid=position_valid,
+                               failed_sensors=failed)  # fmt: skip
+
+    def _refresh_prearm(self) -> None:
+        """SYS_STATUS's PREARM_CHECK health bit: the pre-arm checks' verdict now (always healthy when armed)."""
+        c = self.stack.commander
+        self.snapshot.prearm_ok = c.armed or not c.prearm_problem(self.t_us * 1e-6, self._preflight())
 
     # ---- the loop -------------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -347,7 +379,10 @@ class PlantSim:
             self._refresh_sensors(reads)
 
     def _snapshot_for(self, msg_ids: list[int]) -> None:
-        """The sensor-sourced snapshot fields ``msg_ids`` read, unless already read at this plant time."""
+        """The sensor-sourced snapshot fields ``msg_ids`` read, unless already read at this plant time (and the
+        pre-arm verdict for a SYS_STATUS: computed at its rate, not per block)."""
+        if _SYS_STATUS_ID in msg_ids:
+            self._refresh_prearm()
         need, reads = 0, telemetry.SENSOR_READS
         for msg_id in msg_ids:
             need |= reads.get(msg_id, telemetry.READS_ALL)

@@ -26,6 +26,8 @@ SERIAL_TESTS = {
     "test_fly_e2e.py::test_realtime_flight_counts_and_logs_every_deadline_miss",
     "test_companion_faults.py::test_real_time_hold_that_cannot_get_through_is_done_by_the_autopilot_failsafe_then_resumed",
     "test_delayed_link_flights.py::test_realtime_latency_on_a_moving_reference_needs_no_ekf_reset",
+    # binds PX4 SITL's own ports (14540, 14550, 14580, 18570): alone, so no parallel plant can want them
+    "test_plant_defaults.py::test_python_m_plant_with_no_arguments_talks_px4_sitl_on_the_default_ports",
 }
 
 

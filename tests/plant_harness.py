@@ -126,6 +126,13 @@ class MavClient:
             if msg.get_type() in kinds and (condition is None or condition(msg)):
                 return msg
 
+    def next_message(self, timeout_s: float = 5.0) -> Any:
+        """The next message of any type, in arrival order (None after ``timeout_s``)."""
+        try:
+            return self._inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
     def drain(self) -> None:
         """Forget what has queued up (the next recv sees only newer messages)."""
         while True:

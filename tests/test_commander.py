@@ -74,9 +74,10 @@ class Rig:
         return [e.message for e in self.events + self.cmd.pop_events() if kind is None or e.kind == kind]
 
 
-def flying_offboard(**overrides: float) -> Rig:
-    """Armed in Offboard, in the air at 2 m, setpoints streaming."""
+def flying_offboard(*, gcs: bool = False, **overrides: float) -> Rig:
+    """Armed in Offboard, in the air at 2 m, setpoints streaming (``gcs``: ground-station heartbeats too)."""
     rig = Rig(**overrides)
+    rig.gcs = gcs
     rig.start_stream()
     rig.run(0.2)
     assert rig.cmd.set_mode(rig.t, px4.OFFBOARD_MODE).result == ACCEPTED
@@ -371,9 +372,8 @@ def test_position_mode_with_manual_control_holds() -> None:
 
 # ---- other failsafes ---------------------------------------------------------------------------------
 def test_gcs_link_loss_lands_when_configured() -> None:
-    rig = flying_offboard(NAV_DLL_ACT=3)
+    rig = flying_offboard(gcs=True, NAV_DLL_ACT=3)  # with an action set, arming needs the GCS link
     rig.cmd.set_mode(rig.t, px4.HOLD_MODE)
-    rig.gcs = True
     rig.run(1.0)
     rig.gcs = False
     loss_s = float(rig.params.get("COM_DL_LOSS_T"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 
 import numpy as np
@@ -14,6 +15,9 @@ from flightcore.logread import read_messages
 from tests.plant_harness import MavClient, level_q, running_plant
 
 pytestmark = pytest.mark.slow
+# MAVSDK's Health: health_all_ok() is the calibration and position flags; is_armable the PREARM_CHECK bit.
+HEALTH_FLAGS = ("is_gyrometer_calibration_ok", "is_accelerometer_calibration_ok", "is_magnetometer_calibration_ok",
+                "is_local_position_ok", "is_global_position_ok", "is_home_position_ok", "is_armable")
 
 
 def _altitude_thrust(hover: float, z_ned_m: float, vz_ned_mps: float, target_alt_m: float) -> float:
@@ -81,13 +85,19 @@ async def _mavsdk_flight(port: int) -> dict:
         assert drone is not None, "MAVSDK found the autopilot"
         telemetry, action, offboard = TelemetryAsync(drone), ActionAsync(drone), OffboardAsync(drone)
 
-        async def health_ok() -> bool:
-            async for health in telemetry.subscribe_health():
-                if health.is_global_position_ok and health.is_home_position_ok and health.is_armable:
-                    return True
-            return False
+        async def all_flags_ok() -> dict[str, bool]:
+            """The health flags once every one is OK (or as they stood when the wait ran out)."""
+            flags: dict[str, bool] = {}
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(20.0):
+                    async for health in telemetry.subscribe_health():
+                        flags = {name: bool(getattr(health, name)) for name in HEALTH_FLAGS}
+                        if all(flags.values()):
+                            break
+            return flags
 
-        result["health_all_ok"] = await asyncio.wait_for(health_ok(), 20.0)
+        result["health"] = await all_flags_ok()
+        result["health_all_ok"] = await telemetry.health_all_ok()  # MAVSDK's own verdict
         await action.arm()
         await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.0))
         await offboard.start()
@@ -129,7 +139,8 @@ async def _mavsdk_flight(port: int) -> dict:
 def test_mavsdk_flies_offboard_attitude(tmp_path):
     with running_plant(tmp_path) as plant:
         result = asyncio.run(_mavsdk_flight(plant.client_port))
-    assert result["health_all_ok"]
+    assert result["health"] == dict.fromkeys(HEALTH_FLAGS, True), result["health"]
+    assert result["health_all_ok"] is True, "MAVSDK's telemetry.health_all_ok()"
     assert result["offboard_active"]
     assert 1.6 < result["alt_hold"] < 2.4
     assert 1.4 < result["alt_after_stop"] < 2.6, "offboard stop -> Hold keeps altitude"

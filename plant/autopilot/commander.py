@@ -17,6 +17,9 @@ PX4 behaviour kept on purpose:
   Return is not emulated and lands at the current position instead.
 * If setpoints come back during that Hold the pending action is dropped and the vehicle stays in Hold: PX4
   never switches back to Offboard by itself; the client must ask again.
+* Data-link loss: a ground station's HEARTBEAT (MAV_TYPE_GCS, on any link: ``gcs_heartbeat``) keeps the link
+  alive; none for COM_DL_LOSS_T runs NAV_DLL_ACT (PX4 default 0: disabled), not while landing. With an action
+  set, arming needs a GCS heard within COM_DL_LOSS_T (the link counts as lost from boot, as on PX4).
 * Auto-disarm COM_DISARM_LAND s after landing, or COM_DISARM_PRFLT s after arming without a takeoff.
 * On disarm a mode that forbids arming (Land) or Takeoff reverts to the last mode the user chose that allows
   arming (PX4's UserModeIntention::onDisarm).
@@ -39,7 +42,6 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore import px4
-from flightcore.frames import wxyz_to_rotation
 from plant.autopilot.params import ParamTable
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -358,6 +360,11 @@ class Commander:
             self._update_auto_disarm(t_s)
         return self.pop_events()
 
+    def prearm_problem(self, t_s: float, preflight: PreflightStatus) -> str:
+        """Why arming (unforced) would be denied now, '' if it would pass; no event, no state change (what
+        SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit reports while disarmed, as PX4's)."""
+        return self._prearm_problem(float(t_s), preflight)
+
     # ---- arming ---------------------------------------------------------------------------------------
     def _arm(self, t_s: float, force: bool, pre: PreflightStatus) -> CommandOutcome:
         if self.armed:
@@ -388,8 +395,11 @@ class Commander:
             q = np.asarray(pre.q_frd_ned, dtype=float).reshape(-1)
             if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 0.5:
                 return "attitude estimate invalid"
-            body_z_ned = wxyz_to_rotation(q / np.linalg.norm(q)).apply([0.0, 0.0, 1.0])
-            tilt = math.acos(float(np.clip(body_z_ned[2], -1.0, 1.0)))
+            # the body z axis's NED down component, R[2][2] of the normalised q (no rotation object: SYS_STATUS's
+            # pre-arm bit runs this check at 5 Hz)
+            w, x, y, z = q.tolist()
+            cos_tilt = 1.0 - 2.0 * (x * x + y * y) / (w * w + x * x + y * y + z * z)
+            tilt = math.acos(max(-1.0, min(1.0, cos_tilt)))
             if tilt > MAX_ARM_TILT_RAD:
                 return f"vehicle not level (tilt {math.degrees(tilt):.0f} deg)"
         frac = pre.battery_remaining_frac
@@ -404,6 +414,10 @@ class Commander:
             return f"{self.mode_name} mode needs a local position estimate"
         if self.custom_mode == px4.OFFBOARD_MODE and not self.offboard_stream_ok(t_s, ENGAGE_MIN_COUNT):
             return "no offboard setpoints"
+        if int(self.params.get("NAV_DLL_ACT")) > 0 and (self._gcs_last_s is None or self._gcs_lost(t_s)):
+            # PX4 (rcAndDataLinkCheck): the link counts as lost from boot until a GCS heartbeat arrives, and with a
+            # data-link-loss action configured arming needs it
+            return "no connection to the ground station (NAV_DLL_ACT > 0)"
         return ""
 
     def _disarm(self, t_s: float, message: str) -> None:
@@ -519,7 +533,8 @@ class Commander:
         gcs_lost = self._gcs_lost(t_s)
         if gcs_lost and not self._gcs_was_lost:  # on the edge, as PX4 (the action is read there, not per tick)
             gcs_action = self._gcs_loss_action()
-            if gcs_action is not None:
+            # PX4 ignores a GCS loss while the user's mode is Land (failsafe.cpp): a landing is not interrupted
+            if gcs_action is not None and self.custom_mode != px4.LAND_MODE:
                 self._trigger(t_s, "gcs", "no connection to the ground station", gcs_action)
         self._gcs_was_lost = gcs_lost
         self._update_battery(t_s, vehicle.battery_remaining_frac)

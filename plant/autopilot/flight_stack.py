@@ -30,6 +30,15 @@ from plant.autopilot.position_control import (
 )
 from plant.dynamics.airframe import Airframe
 from plant.dynamics.multirotor import VehicleState
+from plant.link.mavlink_endpoint import (
+    ATTITUDE_IGNORE,
+    PITCH_RATE_IGNORE,
+    ROLL_RATE_IGNORE,
+    THROTTLE_IGNORE,
+    THRUST_BODY_SET,
+    YAW_RATE_IGNORE,
+    decode_thrust_body,
+)
 
 FORCE_DISARM_MAGIC = 21196.0
 _PositionInputs = tuple[np.ndarray, np.ndarray, float, float | None]  # pos_sp, vel_sp, yaw_sp, climb limit
@@ -95,21 +104,38 @@ class FlightStack:
         self.position.set_params(values)
 
     # ---- inputs from the link -------------------------------------------------------------------------
-    def attitude_target(self, msg: Any, t_now_us: int, delay_us: int) -> None:
+    def attitude_target(self, msg: Any, t_now_us: int, delay_us: int) -> bool:
+        """SET_ATTITUDE_TARGET (checked by ``attitude_target_problem``) as PX4's mavlink receiver reads its type_mask
+        for a multicopter (docs/architecture.md, "SET_ATTITUDE_TARGET"):
+
+        * attitude not ignored: the quaternion, and the collective thrust from ``-thrust_body[2]`` with
+          THRUST_BODY_SET, else from ``thrust``, else (THROTTLE_IGNORE) zero: PX4 publishes a new setpoint whose
+          thrust it never filled in, it does not keep the previous one. Body rates are not used.
+        * attitude ignored, roll and pitch rates not: body rates; an ignored yaw rate holds the vehicle's yaw
+          rate (PX4's rate controller takes the measured rate for a NaN axis); thrust from ``thrust`` unless
+          ignored (zero then); THRUST_BODY_SET is not read in this branch (nor by PX4).
+        * otherwise nothing: False (PX4 drops such a message; it does not count as an offboard signal)."""
         mask = int(msg.type_mask)
-        sp = OffboardSetpoint(t_effective_us=t_now_us + delay_us)
-        sp.thrust_norm = (
-            self.setpoint.thrust_norm if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE else float(msg.thrust)
-        )
-        if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
-            sp.kind = "rates"
-            sp.rates_frd_radps = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
-        else:
+        sp = OffboardSetpoint(t_effective_us=t_now_us + delay_us)  # thrust_norm 0 unless filled in below
+        if not mask & ATTITUDE_IGNORE:
             sp.kind = "attitude"
             q = np.asarray(msg.q, dtype=float)
             sp.q_frd_ned = q / np.linalg.norm(q)
+            if mask & THRUST_BODY_SET:
+                sp.thrust_norm = -decode_thrust_body(msg)[2]
+            elif not mask & THROTTLE_IGNORE:
+                sp.thrust_norm = float(msg.thrust)
+        elif not mask & (ROLL_RATE_IGNORE | PITCH_RATE_IGNORE):
+            sp.kind = "rates"
+            yaw_rate = math.nan if mask & YAW_RATE_IGNORE else float(msg.body_yaw_rate)
+            sp.rates_frd_radps = np.array([msg.body_roll_rate, msg.body_pitch_rate, yaw_rate], dtype=float)
+            if not mask & THROTTLE_IGNORE:
+                sp.thrust_norm = float(msg.thrust)
+        else:
+            return False
         self.pending.append(sp)
         self.commander.offboard_setpoint(t_now_us * 1e-6)
+        return True
 
     def position_target(self, msg: Any, t_now_us: int, delay_us: int) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED: position and/or velocity, yaw."""
@@ -198,9 +224,10 @@ class FlightStack:
             internals.saturated = False
             return internals.motor_cmd
         if source == "offboard" and self.setpoint.kind == "rates":
-            out = self.attitude.update_rates(
-                self.setpoint.rates_frd_radps, self.setpoint.thrust_norm, truth.omega_frd_radps, ATTITUDE_DT_S
-            )
+            rate_sp = self.setpoint.rates_frd_radps
+            if np.isnan(rate_sp).any():  # an ignored axis (NaN) holds the measured rate, as PX4's rate controller
+                rate_sp = np.where(np.isnan(rate_sp), truth.omega_frd_radps, rate_sp)
+            out = self.attitude.update_rates(rate_sp, self.setpoint.thrust_norm, truth.omega_frd_radps, ATTITUDE_DT_S)
             internals.q_sp_frd_ned = truth.q_frd_ned
             internals.thrust_sp_norm = self.setpoint.thrust_norm
         else:

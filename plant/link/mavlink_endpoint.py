@@ -27,15 +27,27 @@ from plant.link.streams import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamTable
 
 log = logging.getLogger(__name__)
 
+# A retry (the same command with the same parameters from the same source, confirmation > 0) within this window
+# gets the first answer again, not a second execution.
 ACK_CACHE_S = 2.0
+_ACK_CACHE_PRUNE = 256  # above this many remembered answers, the expired ones are forgotten
 _FINITE_PARAMS = {  # how many leading parameters a command needs finite
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: 2,
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: 1,
     mavlink.MAV_CMD_REQUEST_MESSAGE: 1,
     mavlink.MAV_CMD_COMPONENT_ARM_DISARM: 1,
     mavlink.MAV_CMD_DO_SET_MODE: 2,
-}  # retried commands within this window get the first answer again, not a second execution
+}
 UNIT_QUAT_TOL = 1e-2
+# SET_ATTITUDE_TARGET type_mask bits (docs/architecture.md, "SET_ATTITUDE_TARGET"). THRUST_BODY_SET and the
+# thrust_body extension field are gone from pymavlink's common dialect; PX4 (v1.12 on) still reads them.
+ROLL_RATE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE  # 1
+PITCH_RATE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE  # 2
+YAW_RATE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE  # 4
+THRUST_BODY_SET = 32
+THROTTLE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE  # 64
+ATTITUDE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # 128
+_SET_ATTITUDE_TARGET_BASE_LEN = 39  # payload bytes before the thrust_body extension (float[3])
 _MESSAGE_ID_COMMANDS = {  # commands whose param1 is a message id: its largest value (MESSAGE_INTERVAL has 16 bits)
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: 2**24 - 1,
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: 2**16 - 1,
@@ -325,7 +337,8 @@ class MavlinkEndpoint:
         if gcs_port > 0:
             self.links.append(UdpLink("gcs", self, (host, gcs_local_port), (remote, gcs_port), GCS_RATES_HZ,
                                       signing_key=signing_key, link_id=1))  # fmt: skip
-        self._ack_cache: dict[tuple[int, int, int], tuple[float, int, str]] = {}
+        # (source system, source component, command, parameters' bytes) -> (loop time, result, text)
+        self._ack_cache: dict[tuple[int, int, int, bytes], tuple[float, int, str]] = {}
         self._next_heartbeat_wall = 0.0
         self._param_tx: list[tuple[UdpLink, int]] = []
         self._after_ack: list[mavlink.MAVLink_message] = []
@@ -404,22 +417,12 @@ class MavlinkEndpoint:
         if self.on_message is not None:
             self.on_message(link.name, msg)
         source = (msg.get_srcSystem(), msg.get_srcComponent())
-        if kind in CONTROL_MESSAGES and not self.source_allowed(source):
-            link.stats.rx_foreign_source += 1
-            if source not in self._warned_sources:
-                self._warned_sources.add(source)
-                log.warning("%s: ignoring %s from %d:%d, not an allowed source", link.name, kind, *source)
-            return
         if kind == "SET_ATTITUDE_TARGET":
-            if not self._for_us(msg, link):
-                return
-            reason = attitude_target_problem(msg)
-            if reason:
-                link.stats.setpoints_rejected[reason] += 1
-                return
-            link.stats.setpoints_accepted += 1
-            self.vehicle.attitude_target(msg, source)
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._attitude_target(link, msg, source)
+            return
+        if self._source_refused(link, kind, source):
+            return
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
             if self._for_us(msg, link):
                 self.vehicle.position_target(msg, source)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
@@ -448,15 +451,59 @@ class MavlinkEndpoint:
                 answer = getattr(self.vehicle, "lockstep_answer", None)
                 if answer is not None:
                     answer(int(msg.time_boot_ms))
+        elif kind == "HEARTBEAT":
+            # A ground station's heartbeat on either link, from any system, feeds the data-link-loss check (PX4's
+            # mavlink_receiver: MAV_TYPE_GCS -> telemetry_status.heartbeat_type_gcs -> NAV_DLL_ACT / COM_DL_LOSS_T).
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                heard = getattr(self.vehicle, "gcs_heartbeat", None)
+                if heard is not None:
+                    heard(source)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:  # a request: answer with our clock in ns, echoing theirs
                 link.send(link.mav.timesync_encode(self.vehicle.now_us() * 1000, msg.ts1))
         elif kind == "SET_MODE" and self._for_us(msg, link):
             # Legacy message, no ACK in the protocol; PX4 still answers with COMMAND_ACK for DO_SET_MODE.
-            self.vehicle.command(
-                mavlink.MAV_CMD_DO_SET_MODE, (float(msg.base_mode), float(msg.custom_mode >> 16 & 0xFF),
-                                              float(msg.custom_mode >> 24 & 0xFF), 0, 0, 0, 0), source
-            )  # fmt: skip
+            params = (float(msg.base_mode), float(msg.custom_mode >> 16 & 0xFF), float(msg.custom_mode >> 24 & 0xFF),
+                      0.0, 0.0, 0.0, 0.0)  # fmt: skip
+            result, text = self.vehicle.command(mavlink.MAV_CMD_DO_SET_MODE, params, source)
+            self._answered(link, kind, mavlink.MAV_CMD_DO_SET_MODE, params, source, result, text)
+
+    def _source_refused(self, link: UdpLink, kind: str, source: tuple[int, int]) -> bool:
+        """A control message from a source the allow-list does not name: counted, warned about once."""
+        if kind not in CONTROL_MESSAGES or self.source_allowed(source):
+            return False
+        link.stats.rx_foreign_source += 1
+        if source not in self._warned_sources:
+            self._warned_sources.add(source)
+            log.warning("%s: ignoring %s from %d:%d, not an allowed source", link.name, kind, *source)
+        return True
+
+    def _attitude_target(self, link: UdpLink, msg: Any, source: tuple[int, int]) -> None:
+        """SET_ATTITUDE_TARGET: to the vehicle if it is for us, from an allowed source and usable as its type_mask
+        reads; otherwise refused, and the vehicle told why (``setpoint_rejected``, for the run log)."""
+        decode_thrust_body(msg)
+        if self._source_refused(link, "SET_ATTITUDE_TARGET", source):
+            reason = "source not allowed"
+        elif not self._for_us(msg, link):
+            reason = "foreign target"
+        else:
+            reason = attitude_target_problem(msg)
+            if reason:
+                link.stats.setpoints_rejected[reason] += 1
+        if reason:
+            rejected = getattr(self.vehicle, "setpoint_rejected", None)
+            if rejected is not None:
+                rejected(link.name, msg, source, reason)
+            return
+        link.stats.setpoints_accepted += 1
+        self.vehicle.attitude_target(msg, source)
+
+    def _answered(self, link: UdpLink, kind: str, cmd: int, params: tuple[float, ...], source: tuple[int, int],
+                  result: int, text: str, confirmation: int = 0, retry: bool = False) -> None:  # fmt: skip
+        """Tell the vehicle (its run log) about a command it was answered for; ``retry``: from the cache."""
+        answered = getattr(self.vehicle, "command_answered", None)
+        if answered is not None:
+            answered(link.name, kind, cmd, params, source, result, text, confirmation, retry)
 
     def _handle_command(self, link: UdpLink, msg: Any, source: tuple[int, int]) -> None:
         cmd = int(msg.command)
@@ -466,14 +513,20 @@ class MavlinkEndpoint:
         else:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
             confirmation = int(msg.confirmation)
-        key = (source[0], source[1], cmd)
+        # A retry repeats the command bit for bit but for the confirmation (MAVSDK, QGC): the same parameters
+        # from the same source. A different command with a confirmation > 0 (its first attempt lost) executes.
+        key = (source[0], source[1], cmd, struct.pack("<7d", *params))
         now = asyncio.get_running_loop().time()
         cached = self._ack_cache.get(key)
-        if confirmation > 0 and cached is not None and now - cached[0] < ACK_CACHE_S:
+        retry = confirmation > 0 and cached is not None and now - cached[0] < ACK_CACHE_S
+        if retry:
             result, text = cached[1], cached[2]  # a retry of a command we already executed
         else:
             result, text = self._execute(link, cmd, params, source)
             self._ack_cache[key] = (now, result, text)
+            if len(self._ack_cache) > _ACK_CACHE_PRUNE:
+                self._ack_cache = {k: v for k, v in self._ack_cache.items() if now - v[0] < ACK_CACHE_S}
+        self._answered(link, msg.get_type(), cmd, params, source, result, text, confirmation, retry)
         link.send(link.mav.command_ack_encode(cmd, result, 0, 0, source[0], source[1]))
         for msg in self._after_ack:  # requested messages follow their acknowledgement, as on PX4
             link.send(msg)
@@ -590,26 +643,55 @@ def _param_name(raw: Any) -> str:
     return str(raw).split("\x00", 1)[0]
 
 
+def decode_thrust_body(msg: Any) -> tuple[float, float, float]:
+    """SET_ATTITUDE_TARGET's ``thrust_body`` extension (float[3] after the 39 base bytes of the payload), read
+    from the received frame and kept on ``msg.thrust_body``: pymavlink's common dialect no longer declares it, so
+    it decodes the base fields only. A frame without it (MAVLink 1, or trailing zeros cut by MAVLink 2) gives
+    zeros, as MAVLink 2's zero-extension does. A message that already has the field keeps it."""
+    have = getattr(msg, "thrust_body", None)
+    if have is None:
+        have = (0.0, 0.0, 0.0)
+        buf = msg.get_msgbuf() if hasattr(msg, "get_msgbuf") else None
+        if buf is not None and len(buf) > 10 and buf[0] == mavlink.PROTOCOL_MARKER_V2:
+            payload = bytes(buf[10:10 + buf[1]])  # MAVLink 2: 10 header bytes, then the payload
+            if len(payload) > _SET_ATTITUDE_TARGET_BASE_LEN:
+                have = struct.unpack_from("<3f", payload.ljust(_SET_ATTITUDE_TARGET_BASE_LEN + 12, b"\0"),
+                                          _SET_ATTITUDE_TARGET_BASE_LEN)  # fmt: skip
+        msg.thrust_body = have
+    return tuple(float(x) for x in have)  # type: ignore[return-value]
+
+
 def attitude_target_problem(msg: Any) -> str:
-    """Why a SET_ATTITUDE_TARGET must be refused, or '' if it is usable (as PX4 reads it)."""
+    """Why a SET_ATTITUDE_TARGET must be refused, or '' if it is usable.
+
+    The fields are read as PX4's mavlink receiver reads them for a multicopter (docs/architecture.md,
+    "SET_ATTITUDE_TARGET"); what the type_mask tells it to ignore is not looked at, so a NaN there is fine. What is
+    read must be finite, the quaternion unit, the collective thrust in [0, 1]. A message that carries nothing PX4
+    would fly (attitude ignored and a roll or pitch rate ignored: PX4 drops it) is refused too."""
     mask = int(msg.type_mask)
-    ignore_att = bool(mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-    ignore_thrust = bool(mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
-    rates_ignored = (mask & 0b111) == 0b111
-    if not ignore_att:
+    if not mask & ATTITUDE_IGNORE:
         q = msg.q
         if not all(math.isfinite(c) for c in q):
             return "non-finite quaternion"
         norm = math.sqrt(sum(c * c for c in q))
         if abs(norm - 1.0) > UNIT_QUAT_TOL:
             return "non-unit quaternion"
-    elif rates_ignored:
-        return "attitude and rates both ignored"
-    if not rates_ignored:
-        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        # Roll and pitch rates are not read with an attitude; the yaw rate would be PX4's yaw feed-forward,
+        # which the plant does not model, so it is not read either.
+        if mask & THRUST_BODY_SET:  # the 3D body thrust instead of the throttle; a multicopter flies its z
+            thrust_body = decode_thrust_body(msg)
+            if not all(math.isfinite(c) for c in thrust_body):
+                return "non-finite thrust_body"
+            if not -1.0 - 1e-6 <= thrust_body[2] <= 1e-6:
+                return "thrust_body z outside [-1, 0]"
+            return ""
+    else:
+        if mask & (ROLL_RATE_IGNORE | PITCH_RATE_IGNORE):
+            return "attitude and a roll or pitch rate ignored"
+        rates = (msg.body_roll_rate, msg.body_pitch_rate) + (() if mask & YAW_RATE_IGNORE else (msg.body_yaw_rate,))
         if not all(math.isfinite(r) for r in rates):
             return "non-finite body rate"
-    if not ignore_thrust:
+    if not mask & THROTTLE_IGNORE:
         if not math.isfinite(msg.thrust):
             return "non-finite thrust"
         if not -1e-6 <= msg.thrust <= 1.0 + 1e-6:

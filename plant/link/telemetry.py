@@ -76,6 +76,7 @@ class TelemetrySnapshot:
     landed_state: int = mavlink.MAV_LANDED_STATE_ON_GROUND
     system_status: int = mavlink.MAV_STATE_STANDBY
     sensors_healthy: bool = True
+    prearm_ok: bool = True  # the pre-arm checks pass now (always when armed): SYS_STATUS's PREARM_CHECK health bit
     q_frd_ned: Vector = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
     omega_frd_radps: Vector = field(default_factory=lambda: np.zeros(3))
     att_time_us: int = 0
@@ -326,7 +327,8 @@ def _gps_raw_int(s: TelemetrySnapshot) -> tuple[Any, ...]:
 
 
 def _sys_status(s: TelemetrySnapshot) -> tuple[Any, ...]:
-    health = SENSOR_BITS if s.sensors_healthy else SENSOR_BITS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    ok = s.sensors_healthy and s.prearm_ok
+    health = SENSOR_BITS if ok else SENSOR_BITS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     return (
         SENSOR_BITS, SENSOR_BITS, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
         -1, s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
