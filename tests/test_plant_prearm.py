@@ -29,6 +29,24 @@ def _conditions(tmp_path) -> str:
     return str(path)
 
 
+def _statustexts(received: list) -> list[tuple[float, str]]:
+    """STATUSTEXTs as a MAVLink 2 client reads them: the chunks of one id (chunk_seq 0, 1, ...) joined."""
+    texts: list[tuple[float, str]] = []
+    pending: dict[int, list[str]] = {}
+    for r in received:
+        m = r.msg
+        if m.id == 0:
+            texts.append((r.t_block_us * 1e-6, m.text))
+            continue
+        parts = pending.setdefault(m.id, [])
+        assert m.chunk_seq == len(parts), "chunks in order"
+        parts.append(m.text)
+        if len(m.text) < 50:  # the last chunk (null-terminated, or the empty terminator)
+            texts.append((r.t_block_us * 1e-6, "".join(pending.pop(m.id))))
+    assert not pending, pending
+    return texts
+
+
 def test_a_sensor_dropout_fails_the_prearm_checks_and_arming(tmp_path):
     with running_plant(tmp_path, "--lockstep", "--lockstep-period-us", str(ls.PERIOD_US),
                        "--conditions", _conditions(tmp_path), log=False) as plant:  # fmt: skip
@@ -58,9 +76,9 @@ def test_a_sensor_dropout_fails_the_prearm_checks_and_arming(tmp_path):
         mavlink.MAV_RESULT_ACCEPTED,
     ], strict=True)), answers  # fmt: skip
 
-    texts = [(r.t_block_us * 1e-6, r.msg.text) for r in rx if r.kind == "STATUSTEXT" and r.t_block_us]
+    texts = _statustexts([r for r in rx if r.kind == "STATUSTEXT" and r.t_block_us])
     for sensor, why in [("imu", "sensors unhealthy (imu)"), ("attitude", "sensors unhealthy (attitude)"),
-                        ("mocap", "Hold mode needs a local position")]:  # fmt: skip (50-char STATUSTEXT)
+                        ("mocap", "Hold mode needs a local position estimate")]:  # fmt: skip (two chunks)
         t_arm = ARM_AT[sensor]
         said = [text for t, text in texts if t_arm < t <= t_arm + 0.02]
         assert any("Arming denied" in text and why in text for text in said), (sensor, said)

@@ -39,6 +39,7 @@ _FINITE_PARAMS = {  # how many leading parameters a command needs finite
     mavlink.MAV_CMD_DO_SET_MODE: 2,
 }
 UNIT_QUAT_TOL = 1e-2
+STATUSTEXT_LEN = 50  # bytes of text per STATUSTEXT; longer texts go in chunks (id, chunk_seq)
 # SET_ATTITUDE_TARGET type_mask bits (docs/architecture.md, "SET_ATTITUDE_TARGET"). THRUST_BODY_SET and the
 # thrust_body extension field are gone from pymavlink's common dialect; PX4 (v1.12 on) still reads them.
 ROLL_RATE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE  # 1
@@ -339,6 +340,7 @@ class MavlinkEndpoint:
                                       signing_key=signing_key, link_id=1))  # fmt: skip
         # (source system, source component, command, parameters' bytes) -> (loop time, result, text)
         self._ack_cache: dict[tuple[int, int, int, bytes], tuple[float, int, str]] = {}
+        self._statustext_id = 0  # the last chunked STATUSTEXT's id (1..65535)
         self._next_heartbeat_wall = 0.0
         self._param_tx: list[tuple[UdpLink, int]] = []
         self._after_ack: list[mavlink.MAVLink_message] = []
@@ -389,8 +391,32 @@ class MavlinkEndpoint:
         link.send(link.mav.system_time_encode(snap.unix_epoch_us + now_us, now_us // 1000), fault_exempt=True)
 
     def status_text(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        data = text.encode("ascii", "replace")[:50]
-        self.send_all(lambda mav: mav.statustext_encode(severity, data, 0, 0))
+        chunks = self._statustext_chunks(text)
+        for link in self.links:
+            self._send_statustext(link, severity, chunks)
+
+    def _statustext_chunks(self, text: str) -> tuple[int, list[bytes]]:
+        """``text`` as MAVLink 2 STATUSTEXT chunks of 50 bytes, as PX4 sends a long one: the chunks share a
+        non-zero ``id`` and count up in ``chunk_seq``; a text that fills its last chunk exactly is followed by an
+        empty one, the terminator. A text that fits one message goes as one with id 0."""
+        data = text.encode("ascii", "replace")
+        if len(data) <= STATUSTEXT_LEN:
+            return 0, [data]
+        self._statustext_id = self._statustext_id % 0xFFFF + 1
+        chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
+        if len(chunks[-1]) == STATUSTEXT_LEN:
+            chunks.append(b"")
+        return self._statustext_id, chunks
+
+    @staticmethod
+    def _send_statustext(link: UdpLink, severity: int, chunks: tuple[int, list[bytes]]) -> None:
+        text_id, parts = chunks
+        for seq, part in enumerate(parts):
+            link.send(link.mav.statustext_encode(severity, part, text_id, seq))
+
+    def _warn(self, link: UdpLink, text: str) -> None:
+        """A warning STATUSTEXT to the client on ``link`` (a refused command or parameter, and why)."""
+        self._send_statustext(link, mavlink.MAV_SEVERITY_WARNING, self._statustext_chunks(text))
 
     # ---- incoming -------------------------------------------------------------------------------------
     def setpoints_withheld(self, data: bytes) -> None:
@@ -532,7 +558,7 @@ class MavlinkEndpoint:
             link.send(msg)
         self._after_ack.clear()
         if text and result != mavlink.MAV_RESULT_ACCEPTED:
-            link.send(link.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, text.encode()[:50], 0, 0))
+            self._warn(link, text)
 
     def _execute(self, link: UdpLink, cmd: int, p: tuple[float, ...], source: tuple[int, int]) -> tuple[int, str]:
         # NaN means "unused / keep the default" in MAVLink commands (MAVSDK sends it); each command checks
@@ -614,13 +640,12 @@ class MavlinkEndpoint:
         name = _param_name(msg.param_id)
         names = self.params.names()
         if name not in names:
-            text = f"unknown param {name}".encode()[:50]
-            link.send(link.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, text, 0, 0))
+            self._warn(link, f"unknown param {name}")
             return
         try:
             self.params.set(name, decode_param_bytewise(float(msg.param_value), self.params.param_type(name)))
         except ValueError as exc:  # out of range / wrong type: PX4 answers with the unchanged value
-            link.send(link.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, str(exc).encode()[:50], 0, 0))
+            self._warn(link, str(exc))
         self._param_value(link, names.index(name))
 
 
