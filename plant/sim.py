@@ -28,11 +28,12 @@ from plant.dynamics.airframe import Airframe, load_airframe
 from plant.dynamics.multirotor import Multirotor, VehicleState
 from plant.dynamics.wind import WindModel
 from plant.faults.injector import SKIP, FaultInjector
+from plant.faults.sensors import HEALTH_BITS
 from plant.flight_log import PlantLog
 from plant.link import telemetry
 from plant.link.mavlink_endpoint import MavlinkEndpoint
 from plant.link.telemetry import HomeLocation, TelemetrySnapshot
-from plant.sensors.sensors import SensorSuite
+from plant.sensors.sensors import SENSOR_NAMES, SensorSuite
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +103,13 @@ class PlantSim:
         self.sensors = self.faults.wrap_sensors(SensorSuite(cfg.sensors, seed=cfg.seed))
         self.stack = FlightStack(self.airframe, self.params, home_alt_amsl_m=cfg.home.alt_amsl_m)
         self.snapshot = TelemetrySnapshot(home=HomeLocation(**cfg.home.model_dump()))
+        # a sensor disabled in the conditions is one the vehicle does not have: not present in SYS_STATUS, and a
+        # required one fails the pre-arm checks for good (as PX4 with no IMU, no attitude or no position source)
+        missing = [name for name in SENSOR_NAMES if name not in self.sensors.names]
+        self._missing_required = tuple(name for name in PREARM_REQUIRED_SENSORS if name in missing)
+        self._has_mocap = "mocap" not in missing
+        for name in missing:  # (the barometer, off by default, has no bit of its own here: PX4 SITL reports one)
+            self.snapshot.sensors_present &= ~HEALTH_BITS.get(name, 0)
         self.snapshot.unix_epoch_us = int(time.time() * 1e6)
         self.t_us = 0
         self.endpoint = MavlinkEndpoint(
@@ -197,15 +205,15 @@ class PlantSim:
         self.stack.commander.gcs_heartbeat(self.t_us * 1e-6)
 
     def _preflight(self) -> PreflightStatus:
-        """What the pre-arm checks see. A sensor in dropout fails them as on PX4: the IMU and the attitude estimate
-        always, mocap (the local position) in the modes that fly on a position; flow is not required (position
-        comes from mocap)."""
-        failed: tuple[str, ...] = ()
-        position_valid = True
+        """What the pre-arm checks see. A sensor in dropout, or one the vehicle does not have, fails them as on PX4:
+        the IMU and the attitude estimate always, mocap (the local position) in the modes that fly on a position;
+        flow is not required (position comes from mocap)."""
+        failed: tuple[str, ...] = self._missing_required
+        position_valid = self._has_mocap
         faulty = self.faults.sensors
         if faulty is not None:
-            failed = tuple(name for name in PREARM_REQUIRED_SENSORS if faulty.dropped(name))
-            position_valid = not faulty.dropped("mocap")
+            failed += tuple(name for name in PREARM_REQUIRED_SENSORS if faulty.dropped(name))
+            position_valid = position_valid and not faulty.dropped("mocap")
         return PreflightStatus(sensors_healthy=self.snapshot.sensors_healthy, q_frd_ned=self.vehicle.state.q_frd_ned,
                                battery_ok=self.snapshot.battery_remaining_pct > 10, position_valid=position_valid,
                                failed_sensors=failed)  # fmt: skip

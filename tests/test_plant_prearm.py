@@ -102,3 +102,41 @@ def test_a_sensor_dropout_fails_the_prearm_checks_and_arming(tmp_path):
             assert not health & HEALTH_BITS[sensor], (t, sensor, hex(health))
     for sensor in WINDOWS:  # each window was seen by at least two SYS_STATUS
         assert sum(window_of(t) == sensor for t, _ in status) >= 2, sensor
+
+
+@pytest.mark.parametrize("missing, why", [("imu", "sensors unhealthy (imu)"), ("flow", None)])
+def test_a_sensor_the_vehicle_lacks_is_not_reported_and_a_required_one_denies_arming(tmp_path, missing, why):
+    """A sensor disabled in the conditions is one the vehicle does not have: SYS_STATUS leaves its bits out of
+    present, enabled and health; without an IMU arming is refused for good, without flow it is not."""
+    path = tmp_path / "conditions.yaml"
+    path.write_text(yaml.safe_dump({"seed": 1, "sensors": {missing: {"enabled": False}}}))
+    done: set = set()
+
+    def control(t_s: float, _rx: list) -> tuple[list[float], float]:
+        if ls.once(t_s, 0.3, done):
+            ls.arm(client)
+        return ls.idle(t_s)
+
+    with running_plant(tmp_path, "--lockstep", "--lockstep-period-us", str(ls.PERIOD_US), "--conditions", str(path),
+                       log=False) as plant:  # fmt: skip
+        client = MavClient(plant.client_port)
+        try:
+            rx = ls.fly(client, 0.6, control)
+        finally:
+            client.close()
+    status = [r.msg for r in rx if r.kind == "SYS_STATUS" and r.t_block_us is not None]
+    assert status
+    bits = HEALTH_BITS[missing]
+    for m in status:
+        assert not m.onboard_control_sensors_present & bits and not m.onboard_control_sensors_enabled & bits
+        assert not m.onboard_control_sensors_health & bits
+        others = HEALTH_BITS["mocap"] | HEALTH_BITS["attitude"]
+        assert m.onboard_control_sensors_present & others == others  # the ones it has are still there
+    (_, result), = ls.acks(rx, ARM)  # fmt: skip
+    if why is None:
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        return
+    assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert any("Arming denied" in text and why in text for _, text in _statustexts(
+        [r for r in rx if r.kind == "STATUSTEXT" and r.t_block_us]))  # fmt: skip
+    assert all(not m.onboard_control_sensors_health & PREARM for m in status if m is not status[0])

@@ -77,6 +77,7 @@ class TelemetrySnapshot:
     system_status: int = mavlink.MAV_STATE_STANDBY
     sensors_healthy: bool = True
     prearm_ok: bool = True  # the pre-arm checks pass now (always when armed): SYS_STATUS's PREARM_CHECK health bit
+    sensors_present: int = SENSOR_BITS  # SYS_STATUS present/enabled bits: less those of sensors the vehicle lacks
     q_frd_ned: Vector = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
     omega_frd_radps: Vector = field(default_factory=lambda: np.zeros(3))
     att_time_us: int = 0
@@ -328,9 +329,10 @@ def _gps_raw_int(s: TelemetrySnapshot) -> tuple[Any, ...]:
 
 def _sys_status(s: TelemetrySnapshot) -> tuple[Any, ...]:
     ok = s.sensors_healthy and s.prearm_ok
-    health = SENSOR_BITS if ok else SENSOR_BITS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    present = s.sensors_present
+    health = present if ok else present & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     return (
-        SENSOR_BITS, SENSOR_BITS, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
+        present, present, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
         -1, s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
     )  # fmt: skip
 
