@@ -246,3 +246,22 @@ def test_truth_pairing_keeps_bounded_history_and_interpolates() -> None:
     truth.finish()
     assert truth.dropped["track"] == 1
     assert all(x[0] == pytest.approx(2.0 * t) for t, x in got)
+
+
+def test_a_crashed_companion_was_alive_until_the_last_of_its_setpoints_the_plant_logged() -> None:
+    """Accepted or refused, a setpoint the plant received says the companion was still running then."""
+    from dataclasses import replace
+
+    from companion.analysis.summary import _seen_until
+    from flightcore.logread import LogInfo, TopicInfo
+
+    def topic(name: str, last_s: float) -> TopicInfo:
+        return TopicInfo(name, 1, "s", "jsonschema", "json", first_ns=0, last_ns=int(last_s * 1e9))
+
+    info = LogInfo(Path("x.mcap"), False, 0, 0, None, "mpcflight-plant", "", {}, 0, 0, {}, [], 0, None)
+    topics = {t.topic: t for t in (topic("/plant/setpoint", 4.0), topic("/plant/mavlink_rx/HEARTBEAT", 4.5),
+                                   topic("/plant/truth", 9.0), topic("mavlink/ATTITUDE", 8.0))}  # fmt: skip
+    assert _seen_until(replace(info, topics=topics), "companion") == 4.5
+    topics["/plant/setpoint_rejected"] = topic("/plant/setpoint_rejected", 6.0)
+    assert _seen_until(replace(info, topics=topics), "companion") == 6.0
+    assert _seen_until(replace(info, topics=topics), "plant") == 8.0  # what the companion logged receiving

@@ -73,6 +73,7 @@ __all__ = [
 TRUTH_TOPIC = "/plant/truth"
 ATTITUDE_LOOP_TOPIC = "/plant/attitude_loop"
 SETPOINT_TOPIC = "/plant/setpoint"
+SETPOINT_REJECTED_TOPIC = "/plant/setpoint_rejected"  # the companion's setpoints the plant refused: it was alive
 REFERENCE_TOPIC = "/companion/reference"
 CONTROL_TOPIC = "/companion/control"
 ESTIMATE_TOPIC = "/companion/estimate"
@@ -577,7 +578,7 @@ def _seen_until(info: LogInfo, process: str) -> float | None:
     """How long the other process saw this one alive: the last of what it logged receiving from it."""
     if process == "companion":
         ends = [i.last_ns for t, i in info.topics.items()
-                if t == SETPOINT_TOPIC or t.startswith("/plant/mavlink_rx/")]  # fmt: skip
+                if t in (SETPOINT_TOPIC, SETPOINT_REJECTED_TOPIC) or t.startswith("/plant/mavlink_rx/")]  # fmt: skip
     elif process == "plant":
         ends = [i.last_ns for t, i in info.topics.items() if t.startswith("mavlink/")]
     else:
