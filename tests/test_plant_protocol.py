@@ -104,6 +104,11 @@ def test_request_message(plant):
     version = struct.unpack("<H", frame[10:12])[0]  # MAVLink 2 header is 10 bytes
     assert version == 200
     assert client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 12345) == mavlink.MAV_RESULT_UNSUPPORTED
+    # a retry (the answer was lost on the way: MAVSDK sends it again, confirmation + 1) gets the message again
+    for confirmation in (1, 2):
+        assert client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                              confirmation=confirmation) == 0  # fmt: skip
+        assert client.recv("AUTOPILOT_VERSION", 2.0) is not None, confirmation
 
 
 def test_parameter_protocol(plant):

@@ -31,6 +31,12 @@ log = logging.getLogger(__name__)
 # gets the first answer again, not a second execution.
 ACK_CACHE_S = 2.0
 _ACK_CACHE_PRUNE = 256  # above this many remembered answers, the expired ones are forgotten
+# Requests whose answer is a message (and the interval settings, harmless to repeat) run again on a retry: the
+# client retries because the answer did not arrive, and an ACK without the message it asked for helps nobody.
+_RUN_AGAIN_ON_RETRY = frozenset({
+    mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION,
+})  # fmt: skip
 _FINITE_PARAMS = {  # how many leading parameters a command needs finite
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: 2,
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: 1,
@@ -544,7 +550,8 @@ class MavlinkEndpoint:
         key = (source[0], source[1], cmd, struct.pack("<7d", *params))
         now = asyncio.get_running_loop().time()
         cached = self._ack_cache.get(key)
-        retry = confirmation > 0 and cached is not None and now - cached[0] < ACK_CACHE_S
+        retry = (confirmation > 0 and cached is not None and now - cached[0] < ACK_CACHE_S
+                 and cmd not in _RUN_AGAIN_ON_RETRY)  # fmt: skip
         if retry:
             result, text = cached[1], cached[2]  # a retry of a command we already executed
         else:
