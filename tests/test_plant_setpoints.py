@@ -335,7 +335,8 @@ def test_every_setpoint_and_command_received_is_in_the_run_log(tmp_path) -> None
     assert by_command == [
         (31999, "COMMAND_LONG", mavlink.MAV_RESULT_UNSUPPORTED, 0, False),
         (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, "COMMAND_LONG", mavlink.MAV_RESULT_ACCEPTED, 0, False),
-        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, "COMMAND_LONG", mavlink.MAV_RESULT_ACCEPTED, 1, True),
+        # its retry runs again (an interval setting, harmless to repeat), so it is logged as executed, not cached
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, "COMMAND_LONG", mavlink.MAV_RESULT_ACCEPTED, 1, False),
         (mavlink.MAV_CMD_REQUEST_MESSAGE, "COMMAND_LONG", mavlink.MAV_RESULT_ACCEPTED, 0, False),
         (ARM, "COMMAND_LONG", mavlink.MAV_RESULT_ACCEPTED, 0, False),
         (31996, "COMMAND_INT", mavlink.MAV_RESULT_UNSUPPORTED, 0, False),
