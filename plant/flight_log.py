@@ -13,6 +13,7 @@ from typing import Any
 from flightcore import foxglove as fx
 from flightcore.frames import ned_to_enu, quat_frd_ned_to_flu_enu, rotate_wxyz
 from flightcore.runlog import RunLog, mavlink_payload, mavlink_schema, object_schema, software_versions
+from plant.link.mavlink_endpoint import decode_thrust_body
 
 TRUTH = "/plant/truth"
 ATTITUDE_LOOP = "/plant/attitude_loop"
@@ -130,6 +131,6 @@ def _attitude_target_record(t_us: int, msg: Any, source: tuple[int, int]) -> dic
         "t_s": t_us * 1e-6, "stamp_ms": int(msg.time_boot_ms), "type_mask": int(msg.type_mask),
         "q_frd_ned": [float(c) for c in msg.q], "thrust_norm": float(msg.thrust),
         "body_rates_frd_radps": [float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate)],
-        "thrust_body_norm_frd": [float(c) for c in getattr(msg, "thrust_body", (0.0, 0.0, 0.0))],
+        "thrust_body_norm_frd": list(decode_thrust_body(msg)),
         "source": [int(source[0]), int(source[1])],
     }  # fmt: skip

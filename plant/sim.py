@@ -151,7 +151,6 @@ class PlantSim:
         result, text = self.stack.command(cmd, params, self.t_us, self._preflight())
         self._drain_events()
         self._refresh_snapshot()
-        self._refresh_prearm()  # a requested SYS_STATUS after an arm or mode command says the new verdict
         return result, text
 
     def attitude_target(self, msg: Any, source: tuple[int, int]) -> None:
@@ -195,8 +194,10 @@ class PlantSim:
 
     def _on_message(self, link: str, msg: Any) -> None:
         kind = msg.get_type()
-        if self._snapshot_fresh != telemetry.READS_ALL and kind in ("COMMAND_LONG", "COMMAND_INT"):
-            self._refresh_snapshot()  # a requested message is built from the whole snapshot
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):  # a requested message is built from the whole snapshot
+            if self._snapshot_fresh != telemetry.READS_ALL:
+                self._refresh_snapshot()
+            self._refresh_prearm()  # SYS_STATUS's pre-arm bit with it
         if self.runlog is not None and kind != "SET_ATTITUDE_TARGET":  # /plant/setpoint or /plant/setpoint_rejected
             self.runlog.mavlink_rx(self.t_us, link, msg)
 
@@ -214,7 +215,7 @@ class PlantSim:
         if faulty is not None:
             failed += tuple(name for name in PREARM_REQUIRED_SENSORS if faulty.dropped(name))
             position_valid = position_valid and not faulty.dropped("mocap")
-        return PreflightStatus(sensors_healthy=self.snapshot.sensors_healthy, q_frd_ned=self.vehicle.state.q_frd_ned,
+        return PreflightStatus(q_frd_ned=self.vehicle.state.q_frd_ned,
                                battery_ok=self.snapshot.battery_remaining_pct > 10, position_valid=position_valid,
                                failed_sensors=failed)  # fmt: skip
 

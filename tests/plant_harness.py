@@ -12,7 +12,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -161,13 +161,18 @@ class MavClient:
         self.setpoints_sent += 1
         self.last_setpoint_wall = time.monotonic()
 
-    def start_stream(self, rate_hz: float = 50.0) -> None:
+    def start_stream(self, rate_hz: float = 50.0, send: Callable[[], None] | None = None) -> None:
+        """Setpoints on a thread at ``rate_hz``, as an offboard program streams them: ``self.setpoint`` as
+        SET_ATTITUDE_TARGET, or whatever ``send()`` sends."""
         self._stream_stop.clear()
 
-        def loop() -> None:
+        def send_setpoint() -> None:
+            sp = self.setpoint
+            self.send_attitude(sp["q"], sp["thrust"])
+
+        def loop(send: Callable[[], None] = send or send_setpoint) -> None:
             while not self._stream_stop.is_set():
-                sp = self.setpoint
-                self.send_attitude(sp["q"], sp["thrust"])
+                send()
                 time.sleep(1.0 / rate_hz)
 
         self._stream = threading.Thread(target=loop, daemon=True)

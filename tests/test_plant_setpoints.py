@@ -14,9 +14,8 @@ import contextlib
 import json
 import math
 import struct
-import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import pytest
@@ -82,25 +81,6 @@ def _as_source(client: MavClient, component: int) -> Iterator[None]:
     finally:
         with client._lock:
             client.conn.mav.srcComponent = saved
-
-
-class _Stream:
-    """Frames from ``make()`` at a fixed rate on a thread, as an offboard program streams its setpoints."""
-
-    def __init__(self, client: MavClient, make: Callable[[mavlink.MAVLink], bytes], rate_hz: float = 50.0) -> None:
-        self.client, self.make, self.rate_hz = client, make, rate_hz
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            _send(self.client, self.make(self.client.conn.mav))
-            time.sleep(1.0 / self.rate_hz)
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
 
 
 # ------------------------------------------------------------------------------------------------ type_mask
@@ -234,11 +214,10 @@ def test_type_mask_over_udp_thrust_body_climb_then_yaw_ignored_rates(tmp_path) -
 
     with running_plant(tmp_path, log=False) as plant:
         client = MavClient(plant.client_port)
-        stream: _Stream | None = None
         try:
             client.wait_heartbeat()
             hover = client.param("MPC_THR_HOVER")
-            stream = _Stream(client, thrust_body)
+            client.start_stream(send=lambda: _send(client, thrust_body(client.conn.mav)))
             time.sleep(0.8)
             assert client.arm() == mavlink.MAV_RESULT_ACCEPTED
             assert client.set_mode(px4.OFFBOARD_MODE) == mavlink.MAV_RESULT_ACCEPTED
@@ -246,16 +225,14 @@ def test_type_mask_over_udp_thrust_body_climb_then_yaw_ignored_rates(tmp_path) -
             time.sleep(1.5)
             lp = client.local_position()
             assert lp is not None and -lp.z > 0.3 and lp.vz < -0.2, "climbing on -thrust_body[2]"
-            stream.stop()
-            stream = _Stream(client, lambda mav: attitude_target_frame(mav, 0, ATTITUDE | YAW, rates=(0.0, 0.0, NAN),
-                                                                       thrust=hover))  # fmt: skip
+            client.stop_stream()
+            client.start_stream(send=lambda: _send(client, attitude_target_frame(
+                client.conn.mav, 0, ATTITUDE | YAW, rates=(0.0, 0.0, NAN), thrust=hover)))  # fmt: skip
             time.sleep(1.6)  # past COM_OF_LOSS_T: a refused stream would have ended Offboard
             state = client.heartbeat_mode()
             assert state is not None and state == (True, px4.OFFBOARD_MODE)
         finally:
-            if stream is not None:
-                stream.stop()
-            client.close()
+            client.close()  # the stream with it
     stats = json.loads(plant.stats_path.read_text())["links"]["offboard"]
     assert stats["setpoints_rejected"] == {}
     assert stats["setpoints_accepted"] > 100

@@ -513,7 +513,6 @@ class MavlinkEndpoint:
     def _attitude_target(self, link: UdpLink, msg: Any, source: tuple[int, int]) -> None:
         """SET_ATTITUDE_TARGET: to the vehicle if it is for us, from an allowed source and usable as its type_mask
         reads; otherwise refused, and the vehicle told why (``setpoint_rejected``, for the run log)."""
-        decode_thrust_body(msg)
         if self._source_refused(link, "SET_ATTITUDE_TARGET", source):
             reason = "source not allowed"
         elif not self._for_us(msg, link):

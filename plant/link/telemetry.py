@@ -75,7 +75,6 @@ class TelemetrySnapshot:
     custom_mode: int = 0
     landed_state: int = mavlink.MAV_LANDED_STATE_ON_GROUND
     system_status: int = mavlink.MAV_STATE_STANDBY
-    sensors_healthy: bool = True
     prearm_ok: bool = True  # the pre-arm checks pass now (always when armed): SYS_STATUS's PREARM_CHECK health bit
     sensors_present: int = SENSOR_BITS  # SYS_STATUS present/enabled bits: less those of sensors the vehicle lacks
     q_frd_ned: Vector = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
@@ -328,9 +327,8 @@ def _gps_raw_int(s: TelemetrySnapshot) -> tuple[Any, ...]:
 
 
 def _sys_status(s: TelemetrySnapshot) -> tuple[Any, ...]:
-    ok = s.sensors_healthy and s.prearm_ok
     present = s.sensors_present
-    health = present if ok else present & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    health = present if s.prearm_ok else present & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     return (
         present, present, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
         -1, s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
