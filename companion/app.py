@@ -54,9 +54,21 @@ from companion.control.selection import ControllerSelection
 from companion.control.types import MpcConfig, ReferenceWindow
 from companion.estimation.clock import SYNC_PERIOD_S, PlantClock
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig
-from companion.estimation.health import Freshness, HealthVerdict, InnovationMonitor, RecentEvents
+from companion.estimation.health import Freshness, HealthVerdict, RecentEvents
+from companion.estimation.sources import MOCAP_EKF, Detection, SourceDetector, measurement_model
 from companion.flight_log import CompanionLog
-from companion.link.autopilot import CommandSpec, configure_autopilot, select_profile
+from companion.link.autopilot import (
+    HOVER_THRUST_WARN_FRACTION,
+    READY_TIMEOUT_S,
+    CommandSpec,
+    ConfigureReport,
+    ParamWrite,
+    Readiness,
+    configure_autopilot,
+    hover_thrust_disagreement,
+    restore_params,
+    select_profile,
+)
 from companion.link.connection import DEFAULT_URL, LinkEvent, LinkEventKind, MavlinkLink
 from companion.link.measurements import (
     AttitudeMeasurement,
@@ -65,6 +77,7 @@ from companion.link.measurements import (
     VelocityMeasurement,
     attitude_target_from_enu,
 )
+from companion.link.self_faults import SelfFault, SelfFaults
 from companion.mission.reference import MissionReference, mission_reference
 from companion.mission.schema import Mission
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model
@@ -81,10 +94,10 @@ LOCKSTEP_TICK_POLL_S = 0.25
 LOCKSTEP_DEAD_AFTER_S = 2.0
 LINK_GIVE_UP_S = 30.0  # a lost link that has not come back by then ends the companion (the vehicle is the
 # autopilot's: its failsafe holds and lands it)
-# In flight the disturbance is not constant: quadratic drag in wind changes it with the speed along the path.
-# A faster random walk than the estimator's default follows that (Lissajous (2) in 1.2 m/s wind: RMSE 0.8 cm
-# with 0.07 N/sqrt(s), 0.4 cm with 0.3) at the price of a noisier estimate (~0.04 N rms in hover).
-FLIGHT_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3)
+# The EKF's noise and divergence tests per position source: companion/estimation/sources.py (mission
+# `estimation`); motion capture's is the one flown until `auto` has decided.
+FLIGHT_EKF: EkfConfig = MOCAP_EKF
+CLOCK_LOG_PERIOD_S = 1.0  # /companion/clock this often (companion's clock) in real time
 RECOVER_CONFIRM_S = 0.5  # a cleared fault must stay cleared this long before the companion re-engages
 RESUME_STREAM_S = 0.5  # setpoints streamed before asking for Offboard again (PX4 wants > 2 Hz for 1 s... of
 # which the stream kept up during the fault already counts)
@@ -100,7 +113,19 @@ COMMAND_RETRY_S = 1.0  # a Hold that did not take is asked again this often
 # about 2 s, less than the setpoint stream + switch + settling a takeover needs, and the land detector may
 # disarm mid-switch; ground effect is strongest there too. Let the landing finish.
 LAND_TAKEOVER_MIN_ALT_M = 1.5
+HOME_POSITION_WAIT_S = 1.5  # an airborne takeover asks where the vehicle took off; without an answer: the origin
 PREARM_STATE_WAIT_S = 10.0  # a state that does not become fresh by then ends the companion before take-off
+# Readiness (docs/architecture.md, "Autopilot profiles"): ArduCopter sends no position until its EKF origin is
+# set (~42 s after the first connection) and refuses to arm for ~25 s after boot, so the wait is long and says
+# what it waits for (READY_TIMEOUT_S, `run --ready-timeout`); arming refused while the pre-arm checks settle is
+# asked again until the same deadline.
+READY_PROGRESS_S = 5.0  # a progress line (and an event when what is missing changes) this often while waiting
+ARM_RETRY_S = 1.0
+# The input model on the ground: a vehicle held by the ground rises only once its thrust exceeds the weight;
+# until the measured climb rate passes this (or the autopilot's land detector says in air) the EKF's input is
+# the ground-held one (level, the weight), whatever was commanded.
+LIFTOFF_VZ_MPS = 0.1
+PARAM_RESTORE_TIMEOUT_S = 10.0
 SANE_DIST_FRACTION = 0.5  # a disturbance estimate above this fraction of the weight is not "sane"
 
 
@@ -137,6 +162,8 @@ class CompanionOptions:
     connect_timeout_s: float = 30.0
     progress: bool = True
     signing_key: bytes | None = None  # MAVLink 2 signing secret (flightcore.signing.load_signing_key)
+    ready_timeout_s: float = READY_TIMEOUT_S  # wall seconds to wait for the autopilot to be ready to fly
+    self_faults: tuple[SelfFault, ...] = ()  # faults injected inside the companion (``run --inject-fault``)
 
 
 @dataclass
@@ -156,8 +183,14 @@ class Companion:
         self.opts = opts
         self.model: VehicleModel = load_vehicle_model(mission.vehicle_model_path())
         self.selection = ControllerSelection(mission, self.model, opts.lockstep)
-        self.ekf = DisturbanceEKF(self.model, FLIGHT_EKF)
+        estimation = mission.estimation
+        # the position/velocity source's model; `auto` flies motion capture's until SourceDetector decides
+        self.measurement = measurement_model("mocap" if estimation.source == "auto" else estimation.source,
+                                             estimation)  # fmt: skip
+        self._detector: SourceDetector | None = None  # set at connect for `auto`, None once decided
+        self.ekf = DisturbanceEKF(self.model, self.measurement.ekf)
         self.decoder = MeasurementDecoder()
+        self.self_faults = SelfFaults(opts.self_faults)
         self.link = MavlinkLink(opts.url, opts.source_system, opts.source_component, signing_key=opts.signing_key)
         self.runlog: CompanionLog | None = None
         self.phase = Phase.CONNECT
@@ -190,7 +223,10 @@ class Companion:
         self.progress: MissionProgress | None = None
         self._end_reason = ""
         self.freshness = Freshness(mission.faults.stale_after_s)
-        self.innovations = InnovationMonitor()
+        self.innovations = self.measurement.monitor.monitor()
+        self._t_clock_log_mono = -math.inf
+        self._clock_rate_logged = False
+        self._clock_reanchors_logged = 0
         self.safe = SafeHover(self.model, self.cfg.limits(self.model))
         self._latest_vel: VelocityMeasurement | None = None
         self._fault = FaultState.NONE
@@ -219,6 +255,16 @@ class Companion:
         self.setpoints_bounded = 0
         self._prearm_wait_logged = False
         self._t_bounded_logged_s = -math.inf
+        # the autopilot profile's sequence: readiness, arming, motor start, parameters written and restored
+        self.readiness = Readiness()
+        self.config_report = ConfigureReport()
+        self._ready_deadline_mono = math.inf
+        self._t_next_arm_s = -math.inf
+        self._t_armed_s: float | None = None  # when we armed it (None: not by us, or not yet)
+        self._t_motors_ready_s = -math.inf  # from then on the motors give the commanded thrust
+        self._ground_z_m: float | None = None  # the EKF's height of the ground under the disarmed vehicle
+        self._in_control = False  # the companion flies the vehicle (what may be streamed depends on it)
+        self._prearm_bit_logged = False
 
     # ---- events and measurements ----------------------------------------------------------------------
     def _event(self, kind: str, message: str, level: int = logging.INFO) -> None:
@@ -248,10 +294,65 @@ class Companion:
         self._t_sync_mono = mono
         with contextlib.suppress(OSError):
             self.link.send_message(self.link.mav.timesync_encode(0, self.clock.request(mono)))
+        self._log_clock(mono)
+
+    def _log_clock(self, mono: float) -> None:
+        """The clock model in the log: an event when the rate is first measured and at each restart of its
+        window, ``/companion/clock`` once a second."""
+        clock = self.clock
+        if clock.rate_measured and not self._clock_rate_logged:
+            self._clock_rate_logged = True
+            st = clock.status(mono)
+            self._event("clock", f"autopilot clock synced: rate {st.rate:.4f} of the companion's, offset "
+                                 f"{st.offset_s:.3f} s, shortest round trip {1e3 * st.rtt_min_s:.1f} ms, uplink "
+                                 f"{1e3 * st.uplink_delay_s:.1f} ms")  # fmt: skip
+        if clock.reanchors > self._clock_reanchors_logged:
+            self._clock_reanchors_logged = clock.reanchors
+            self._event("clock", f"autopilot clock jumped or left the sane rate band: its model restarts "
+                                 f"(#{clock.reanchors}, rate kept {clock.rate:.4f})", logging.WARNING)  # fmt: skip
+        if self.runlog is not None and mono - self._t_clock_log_mono >= CLOCK_LOG_PERIOD_S and clock.synced:
+            self._t_clock_log_mono = mono
+            self.runlog.clock(self._now_s(), clock.status(mono))
+
+    def _detect_source(self, m: PositionMeasurement) -> None:
+        """``estimation.source: auto``: positions on the ground until the detector can decide; airborne, armed
+        or flying it decides at once on what it has (too little: the autopilot-estimate model, the safe side)."""
+        detector = self._detector
+        if detector is None:
+            return
+        on_ground = not self._armed and self.phase in (Phase.CONNECT, Phase.PREARM)
+        if on_ground:
+            detector.note(m.t_s, m.pos_enu_m)
+            if not detector.ready:
+                return
+        self._use_source(detector.decide())
+
+    def _use_source(self, detection: Detection) -> None:
+        self._detector = None
+        self.measurement = measurement_model(detection.source, self.mission.estimation)
+        self.ekf.retune(self.measurement.ekf)
+        self.innovations = self.measurement.monitor.monitor()
+        self._event("estimation", f"position source: {detection.reason}; measurement model "
+                                  f"{self.measurement.describe()}")  # fmt: skip
 
     @property
     def _airborne(self) -> bool:
-        return self.ekf.initialized and float(self.ekf.pos_enu_m[2]) > AIRBORNE_ALT_M
+        """Above the ground the disarmed vehicle stood on (PX4's local z at rest is not 0: -0.39 .. +0.39 m
+        between runs), or, with no such ground seen (an airborne takeover), above the local frame's 0."""
+        ground_z_m = self._ground_z_m if self._ground_z_m is not None else 0.0
+        return self.ekf.initialized and float(self.ekf.pos_enu_m[2]) - ground_z_m > AIRBORNE_ALT_M
+
+    def _note_ground(self) -> None:
+        """Disarmed and not in the air: where the EKF is now is the ground (the input model's reference)."""
+        if self.ekf.initialized and not self._armed and self._landed_state != mavlink.MAV_LANDED_STATE_IN_AIR:
+            self._ground_z_m = float(self.ekf.pos_enu_m[2])
+
+    def _lifting_off(self) -> bool:
+        """The vehicle measurably leaves the ground: climbing, or the autopilot's land detector says in air."""
+        if self._landed_state in (mavlink.MAV_LANDED_STATE_IN_AIR, mavlink.MAV_LANDED_STATE_TAKEOFF):
+            return True
+        vz_mps = float(self._latest_vel.vel_enu_mps[2]) if self._latest_vel is not None else math.nan
+        return math.isfinite(vz_mps) and vz_mps > LIFTOFF_VZ_MPS
 
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
@@ -277,24 +378,43 @@ class Companion:
             return
         if kind == "EXTENDED_SYS_STATE":
             self._landed_state = msg.landed_state
+            self.readiness.on_message(msg)
+            return
+        if kind in ("SYS_STATUS", "EKF_STATUS_REPORT", "STATUSTEXT"):
+            text = self.readiness.on_message(msg)
+            if text:  # the autopilot's own words (pre-arm reasons, failsafes, mode changes): all in the log
+                severity = int(getattr(msg, "severity", mavlink.MAV_SEVERITY_INFO))
+                self._event("autopilot", f"{self.profile.name if self.profile else 'autopilot'}: {text}",
+                            logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO)  # fmt: skip
             return
         if kind == "SYSTEM_TIME" and self.opts.lockstep:
             self._ticks_q.put_nowait(int(msg.time_boot_ms))
             return
         if kind not in ("LOCAL_POSITION_NED", "ATTITUDE"):
             return  # the EKF's measurements (eq. 2): position, velocity, attitude
+        mission_t_s = self._mission_time_s()
+        if self.self_faults and self.self_faults.drops(kind, mission_t_s):
+            return  # an injected fault (``--inject-fault``): the measurement never reached us
         try:
             measurements = self.decoder.decode(msg)
         except ValueError as exc:
             self._event("measurement", f"rejected {kind}: {exc}", logging.WARNING)
             return
+        offset_up_m = self.self_faults.position_offset_up_m(mission_t_s) if self.self_faults else 0.0
         for m in measurements:
+            if offset_up_m and isinstance(m, PositionMeasurement):
+                m = PositionMeasurement(m.t_s, m.pos_enu_m + np.array([0.0, 0.0, offset_up_m]))
             self._ingest(m)
+
+    def _mission_time_s(self) -> float | None:
+        """Seconds since the companion took control (None before): the clock of ``--inject-fault``."""
+        return self._now_s() - self.t_fly0_s if self.phase in (Phase.FLY, Phase.LAND) else None
 
     def _ingest(self, m: Any) -> None:
         if isinstance(m, PositionMeasurement):
             self._latest_pos = m
             self.freshness.note_position(m.t_s)
+            self._detect_source(m)
             if not self.ekf.initialized:
                 if self._latest_att is None:
                     return
@@ -307,7 +427,7 @@ class Companion:
                 # The ground's reaction is outside eq. 1: lift-off and touch-down are not divergence.
                 self.innovations.clear()
                 return
-            self.innovations.note(result.nis, result.reason)
+            self.innovations.note(result.nis, result.reason, m.pos_enu_m)
             verdict = self.innovations.verdict()
             if not verdict.ok and self._ekf_trusted and self._reset_ekf(f"EKF diverged ({verdict.reason})"):
                 self._divergences.note(m.t_s)
@@ -315,6 +435,9 @@ class Companion:
             self._latest_vel = m
             if self.ekf.initialized:
                 self.ekf.update_velocity(m.t_s, m.vel_enu_mps)
+                pos = self._latest_pos
+                if self.phase == Phase.FLY and self._airborne and pos is not None and pos.t_s == m.t_s:
+                    self.innovations.note_pair(m.t_s, pos.pos_enu_m, m.vel_enu_mps)  # one LOCAL_POSITION_NED
         elif isinstance(m, AttitudeMeasurement):
             self._latest_att = m
             self.freshness.note_attitude(m.t_s)
@@ -352,7 +475,7 @@ class Companion:
             self._event("link", "link regained")
         elif ev.kind == LinkEventKind.TIME_RESET:
             self._event("link", f"autopilot restarted ({ev.detail}): state is stale", logging.ERROR)
-            self.ekf = DisturbanceEKF(self.model, FLIGHT_EKF)
+            self.ekf = DisturbanceEKF(self.model, self.measurement.ekf)
             self.decoder.reset()
             self.freshness.reset()
             self.innovations.clear()
@@ -387,7 +510,10 @@ class Companion:
             self.runlog.attach("mpc_config.txt", configs.encode(), "text/plain")
         try:
             async with self.link:
-                return await self._fly()
+                try:
+                    return await self._fly()
+                finally:
+                    await self._restore_params()
         finally:
             if self.progress is not None:
                 self.progress.close()
@@ -397,6 +523,10 @@ class Companion:
     async def _fly(self) -> FlightOutcome:
         info = await self.link.wait_heartbeat(self.opts.connect_timeout_s)
         self.profile = select_profile(info, rates_hz=self.mission.stream_rates_hz or None)
+        if self.mission.estimation.source == "auto":
+            self._detector = SourceDetector(self.profile)
+        else:
+            self._event("estimation", f"position source set by the mission: {self.measurement.describe()}")
         # What the vehicle is doing now (a companion restarted mid-flight finds it armed, airborne, in Hold):
         self._armed = self.profile.armed(info)
         self._offboard = self.profile.is_offboard(info)
@@ -405,12 +535,19 @@ class Companion:
         self._event("connect", f"connected to {self.profile.name} (system {info.system_id}) at {self.opts.url}")
         self.link.subscribe("*", self._on_message)
         self.link.on_event(self._on_link_event)
-        await configure_autopilot(self.link, self.profile)  # stream rates; ArduPilot's GUID_OPTIONS
+        self.readiness = self.profile.readiness()
+        # stream rates, ArduPilot's GUID_OPTIONS and GCS failsafe, the hover thrust: every write an event, each
+        # recorded in self.config_report as it is made so that the end restores it even if this raises
+        await configure_autopilot(self.link, self.profile, companion_sysid=self.opts.source_system,
+                                  report=self.config_report, on_write=self._on_param_write)  # fmt: skip
+        for note in self.config_report.notes:
+            self._event("params", note, logging.WARNING)
+        self._adopt_hover_thrust(self.config_report.hover_thrust)
         if self.opts.lockstep:
             await self.link.param_set("SIM_LKS_PER_US", round(1e6 / self.cfg.rate_hz),
                                       mavlink.MAV_PARAM_TYPE_INT32)  # fmt: skip
         self.phase = Phase.PREARM
-        await self._wait_for_state(wall_timeout_s=10.0)
+        await self._wait_for_state(wall_timeout_s=self.opts.ready_timeout_s)
         await self._prepare_flight()
         with frozen_heap():
             if self.opts.lockstep:
@@ -427,7 +564,15 @@ class Companion:
     async def _prepare_flight(self) -> None:
         """The reference from where the vehicle sits, and the recipe's plan: done before the setpoint stream
         starts, because the recipe measures solve times (seconds), in a worker thread so the link stays served."""
-        self.reference = mission_reference(self.mission, home_enu_m=self.ekf.pos_enu_m.copy())
+        takeoff_enu_m = await self._takeoff_point_enu_m()
+        heading_rad = self.ekf.yaw_wrapped_rad  # no mission yaw: hold the heading it has (no turn on take-off)
+        self.reference = mission_reference(self.mission, home_enu_m=self.ekf.pos_enu_m.copy(),
+                                           takeoff_enu_m=takeoff_enu_m, heading_rad=heading_rad)  # fmt: skip
+        frame = "the autopilot's local frame" if self.mission.frame == "local" else (
+            f"the take-off point {np.round(takeoff_enu_m, 3).tolist()} m (local ENU)")  # fmt: skip
+        yaw = self.mission.trajectory.yaw_rad
+        self._event("mission", f"mission placed relative to {frame}, yaw " + (
+            f"{yaw:.3f} rad (mission)" if yaw is not None else f"{heading_rad:.3f} rad (heading held)"))  # fmt: skip
         plan = await asyncio.to_thread(self.selection.plan_segments, self.reference.track_start_s,
                                        self.reference.duration_s)  # fmt: skip
         for seg in plan:
@@ -435,12 +580,131 @@ class Companion:
             if self.runlog is not None:
                 self.runlog.recipe(self._now_s(), seg.details)
 
+    async def _takeoff_point_enu_m(self) -> np.ndarray:
+        """The origin of the mission's positions (``frame: takeoff``; docs/missions.md, "Placement").
+
+        On the ground (or armed, not yet airborne): where the vehicle stands. Taking over an airborne vehicle:
+        where it took off, the autopilot's HOME_POSITION (PX4 sets it at arming, on the ground; asked for now,
+        so that a mission flown by a previous companion keeps its place), else the local frame's origin (the
+        ground level the autopilot's frame was started at; ArduPilot reports home at its origin)."""
+        if not (self._armed and self._airborne) or self.mission.frame == "local":
+            return self.ekf.pos_enu_m.copy()
+        from flightcore.frames import ned_to_enu
+
+        info = self.link.autopilot
+        waiter = asyncio.ensure_future(self.link.recv_match(
+            "HOME_POSITION", lambda m: info is None or m.get_srcSystem() == info.system_id,
+            timeout_s=HOME_POSITION_WAIT_S))  # fmt: skip
+        if info is not None:
+            with contextlib.suppress(OSError):
+                self.link.send_message(self.link.mav.command_long_encode(
+                    info.system_id, info.component_id, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                    mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))  # fmt: skip
+        home = await waiter
+        point = None if home is None else ned_to_enu(np.array([home.x, home.y, home.z], dtype=float))
+        if point is None or not np.all(np.isfinite(point)):
+            self._event("mission", "no HOME_POSITION from the autopilot: the mission is placed relative to the "
+                                   "local frame's origin", logging.WARNING)  # fmt: skip
+            return np.zeros(3)
+        return point
+
+    def _not_ready(self) -> list[str]:
+        """What the autopilot still lacks before the companion may arm (an armed vehicle: only a state)."""
+        have_pos = self.ekf.initialized or self._latest_pos is not None
+        have_att = self.ekf.initialized or self._latest_att is not None
+        if self._armed:
+            return self.readiness.missing(have_pos, have_att)[: int(not have_pos) + int(not have_att)]
+        missing = self.readiness.missing(have_pos, have_att, prearm=not self.profile.mode_before_arming)
+        if have_pos and have_att and not self.ekf.initialized:
+            missing.append("EKF not initialised")
+        return missing
+
     async def _wait_for_state(self, wall_timeout_s: float) -> None:
-        deadline = time.monotonic() + wall_timeout_s
-        while not self.ekf.initialized:
-            if time.monotonic() > deadline:
-                raise TimeoutError("no position and attitude from the autopilot: cannot initialise the EKF")
-            await asyncio.sleep(0.01)
+        """Wait (wall clock, ``--ready-timeout``) until the EKF runs and the autopilot reports itself ready:
+        position and attitude, its EKF's flags (ArduPilot), SYS_STATUS's pre-arm bit. A progress line every
+        READY_PROGRESS_S says what is missing; each change of it, and the autopilot's STATUSTEXT, is an event.
+        The same deadline bounds the arming retries (``_prearm_commands``)."""
+        t0 = time.monotonic()
+        self._ready_deadline_mono = t0 + wall_timeout_s
+        last: list[str] | None = None
+        next_line = t0 + READY_PROGRESS_S
+        while True:
+            self._note_ground()
+            missing = self._not_ready()
+            if not missing:
+                break
+            now = time.monotonic()
+            if now > self._ready_deadline_mono:
+                why = "; ".join(missing)
+                what = ": cannot initialise the EKF" if not self.ekf.initialized else ""
+                raise TimeoutError(f"the autopilot was not ready within {wall_timeout_s:g} s ({why}){what}")
+            if missing != last:
+                last = missing
+                self._event("ready", f"waiting for the autopilot: {'; '.join(missing)}")
+            if now >= next_line:
+                next_line += READY_PROGRESS_S
+                if self.opts.progress:
+                    print(f"companion: waiting for {self.profile.name} ({now - t0:3.0f} s of {wall_timeout_s:g} s): "
+                          f"{'; '.join(missing)}", file=sys.stderr, flush=True)  # fmt: skip
+            await asyncio.sleep(0.05)
+        if last is not None:
+            self._event("ready", f"{self.profile.name} ready after {time.monotonic() - t0:.1f} s")
+
+    def _adopt_hover_thrust(self, hover_thrust: float | None) -> None:
+        """Calibrate the linear thrust map (``thrust_n = u m g / hover``) with the autopilot's hover thrust.
+
+        The autopilot's value (PX4's MPC_THR_HOVER, ArduCopter's MOT_THST_HOVER, both learnt in flight by
+        default) is what holds this vehicle up, battery, payload and motors included; the model's is what held
+        the identified one. With the model's, a safe hover on ArduCopter (0.39) commanded 0.515 and climbed to
+        6-8.5 m. The newtons stay the model's (mass, drag): an error there is the disturbance estimate's."""
+        name = self.profile.hover_thrust_param
+        model_hover = self.model.hover_thrust
+        if hover_thrust is None:
+            self._event("model", f"no {name} from the autopilot: the thrust map is the vehicle model's "
+                                 f"(hover {model_hover:.3f})", logging.WARNING)  # fmt: skip
+            return
+        off = hover_thrust_disagreement(hover_thrust, model_hover)
+        warn = off > HOVER_THRUST_WARN_FRACTION
+        check = ": more than 10 %, check the model (mass, motors)" if warn else ""
+        self._event("model", f"{name} = {hover_thrust:.3f}, the vehicle model's hover_thrust {model_hover:.3f} "
+                             f"({100 * off:.0f} % apart{check}): thrust map and safe hover from the autopilot's",
+                    logging.WARNING if warn else logging.INFO)  # fmt: skip
+        if hover_thrust == model_hover:
+            return
+        self.model = self.model.with_hover_thrust(hover_thrust)
+        self.selection = ControllerSelection(self.mission, self.model, self.opts.lockstep)
+        self.safe = SafeHover(self.model, self.cfg.limits(self.model))
+        self.ekf.model = self.model  # newtons in, newtons out: its dynamics do not change, the log's model does
+
+    def _on_param_write(self, write: ParamWrite) -> None:
+        self._event("params", f"parameter written: {write.describe()}; restored when the companion ends",
+                    logging.WARNING)  # fmt: skip
+
+    async def _restore_params(self) -> None:
+        """Put back every parameter the companion wrote (normal end, fault end, Ctrl-C, a refusal), unless the
+        vehicle is still armed: then it flies on them (GUIDED's thrust semantics, the GCS failsafe that lands it
+        once the companion's heartbeat stops), and they stay, said in the log."""
+        writes = self.config_report.writes
+        if not writes or not self.link.is_open:
+            return
+        names = ", ".join(w.describe() for w in writes)
+        if self._armed or self._link_lost:
+            why = "the vehicle is still armed and flies on them" if self._armed else "the link is lost"
+            self._event("params", f"parameters not restored ({why}): {names}", logging.WARNING)
+            return
+
+        def restored(write: ParamWrite, echoed: float | None) -> None:
+            if echoed is not None and math.isclose(echoed, write.old_value, abs_tol=1e-6):
+                self._event("params", f"parameter restored: {write.name} = {write.old_value:g}")
+            else:
+                self._event("params", f"parameter NOT restored: {write.name} (wanted {write.old_value:g}, "
+                                      f"autopilot says {echoed})", logging.ERROR)  # fmt: skip
+
+        try:
+            await asyncio.wait_for(restore_params(self.link, self.profile, self.config_report, restored),
+                                   PARAM_RESTORE_TIMEOUT_S)  # fmt: skip
+        except (TimeoutError, OSError) as exc:
+            self._event("params", f"parameters not restored ({type(exc).__name__}): {names}", logging.ERROR)
 
     async def _run_lockstep(self) -> None:
         while self.phase != Phase.DONE:
@@ -752,12 +1016,22 @@ class Companion:
                 self._send_default(stamp_ms)
 
     async def _prearm_commands(self, t_s: float, stamp_ms: int) -> None:
+        """The profile's sequence: PX4 streams, arms, switches to OFFBOARD; ArduCopter switches to GUIDED, then
+        arms (asked again while its pre-arm checks settle, until the readiness deadline). The take-off starts
+        once the motors give thrust (the profile's arming delay + spool-up), so its reference is not run
+        away from a vehicle still sitting on the ground."""
         if self._t_stream_start_s is None:
             self._t_stream_start_s = t_s
         if self._stop_requested:
+            if self._t_armed_s is not None and not self._airborne:
+                await self._command(self.profile.arm_command(False))  # we armed it, it never left the ground
             self._end("stopped before take-off")
             return
-        if t_s - self._t_stream_start_s < STREAM_BEFORE_OFFBOARD_S:
+        if self.profile.stream_before_control and t_s - self._t_stream_start_s < STREAM_BEFORE_OFFBOARD_S:
+            return
+        if self._t_armed_s is not None and self._offboard:  # armed by us: waiting for the motors
+            if t_s >= self._t_motors_ready_s:
+                await self._begin_flight(t_s, stamp_ms)
             return
         verdict = self._state_verdict(t_s)
         if not verdict.ok:  # never arm, take off or take over on a state that is not fresh
@@ -774,22 +1048,60 @@ class Companion:
             self._event("takeover", refusal, logging.WARNING)
             self._end("not taking over a landing")
             return
-        if self._armed and self._airborne:
+        if self._armed and self._airborne and self._t_armed_s is None:
             where = np.round(self.ekf.pos_enu_m, 2).tolist()
             self._event("takeover", f"the vehicle is armed and airborne at {where} m "
                                     f"({self.profile.mode_name(self.link.autopilot)}): taking over without arming or "
                                     "taking off, the mission starts from here")  # fmt: skip
         if not self._armed:
+            self._note_ground()
+            if self.profile.mode_before_arming and not self._offboard:
+                spec = self.profile.offboard_mode_command()
+                result = await self._command(spec)
+                if result != mavlink.MAV_RESULT_ACCEPTED:
+                    self._end(f"offboard refused (MAV_RESULT {result}): {spec.description} before arming")
+                    return
+                self._offboard = True
+            if not self.readiness.prearm_ok and time.monotonic() < self._ready_deadline_mono:
+                if not self._prearm_bit_logged:  # in the mode it arms in, its pre-arm checks are what is left
+                    self._prearm_bit_logged = True
+                    why = f": {self.readiness.last_prearm_text}" if self.readiness.last_prearm_text else ""
+                    self._event("prearm", f"waiting for the autopilot's pre-arm checks{why}", logging.WARNING)
+                return
+            if t_s < self._t_next_arm_s:
+                return
             result = await self._command(self.profile.arm_command(True))
             if result != mavlink.MAV_RESULT_ACCEPTED:
-                self._end(f"arming refused (MAV_RESULT {result})")
+                why = f": {self.readiness.last_prearm_text}" if self.readiness.last_prearm_text else ""
+                settling = result in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED,
+                                      mavlink.MAV_RESULT_FAILED)  # fmt: skip
+                if settling and time.monotonic() < self._ready_deadline_mono:
+                    self._t_next_arm_s = t_s + ARM_RETRY_S
+                    self._event("prearm", f"arming refused (MAV_RESULT {result}{why}): asking again in "
+                                          f"{ARM_RETRY_S:g} s", logging.WARNING)  # fmt: skip
+                    return
+                self._end(f"arming refused (MAV_RESULT {result}{why})")
                 return
             self._armed = True
-        result = await self._command(self.profile.offboard_mode_command())
-        if result != mavlink.MAV_RESULT_ACCEPTED:
-            self._end(f"offboard refused (MAV_RESULT {result})")
-            return
-        self._offboard = True
+            self._t_armed_s = t_s
+            self._t_motors_ready_s = t_s + self.profile.motor_start_delay_s
+            if self.profile.motor_start_delay_s > 0.0:
+                self._event("arm", f"armed: the motors give thrust in {self.profile.motor_start_delay_s:.1f} s "
+                                   "(arming delay + spool-up); the take-off starts then")  # fmt: skip
+        if not self._offboard:
+            result = await self._command(self.profile.offboard_mode_command())
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                self._end(f"offboard refused (MAV_RESULT {result})")
+                return
+            self._offboard = True
+        self._in_control = True
+        if t_s < self._t_motors_ready_s:
+            return  # idle (level, no thrust) until the motors run: what the vehicle on the ground is doing
+        await self._begin_flight(t_s, stamp_ms)
+
+    async def _begin_flight(self, t_s: float, stamp_ms: int) -> None:
+        """Armed, in the offboard mode, motors running (or airborne): the mission's clock starts now."""
+        self._in_control = True
         assert self.reference is not None
         if self.runlog is not None:
             self.runlog.reference_path(t_s, self.reference)
@@ -897,14 +1209,24 @@ class Companion:
             att = self._latest_att.att_rad
             tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), 0.5)
             self.ekf.set_input(t_s, att / self.model.gain, self.model.mass_kg * GRAVITY_MPS2 / tilt_cos)
-        elif self._airborne or thrust_n > self.model.mass_kg * GRAVITY_MPS2:
+        elif self._airborne or (self._produced_thrust_n(self._effect_time_s(t_s), thrust_n)
+                                > self.model.mass_kg * GRAVITY_MPS2 and self._lifting_off()):  # fmt: skip
             # eq. 1 gets the command when the vehicle does: a delayed uplink delays it (queued in the EKF)
             self.ekf.set_input(self._effect_time_s(t_s), np.asarray(att_cmd_rad, dtype=float), float(thrust_n))
         else:
             # On the ground the ground carries the weight: feed eq. 1 a hover input so the disturbance
-            # estimate does not swallow the ground reaction.
+            # estimate does not swallow the ground reaction. Also while more than the weight is commanded
+            # but not produced (disarmed, ArduCopter's arming delay and spool-up: it ran the disturbance to
+            # -9.9 N and reset the EKF) or not yet lifting the vehicle (measured climb, land detector).
             self.ekf.set_input(self._effect_time_s(t_s), np.array([0.0, 0.0, att_cmd_rad[2]]),
                                self.model.mass_kg * GRAVITY_MPS2)  # fmt: skip
+
+    def _produced_thrust_n(self, t_s: float, thrust_n: float) -> float:
+        """The thrust the vehicle gives at ``t_s`` for a command of ``thrust_n``: none while disarmed or
+        before its motors run (the profile's arming delay + spool-up after our arming), else the command."""
+        if not self._armed or t_s < self._t_motors_ready_s:
+            return 0.0
+        return float(thrust_n)
 
     def _send_idle(self, stamp_ms: int) -> None:
         yaw = float(self.ekf.att_rad[2]) if self.ekf.initialized else 0.0
@@ -916,7 +1238,16 @@ class Companion:
 
     def _send_default(self, stamp_ms: int) -> None:
         """What answers a tick when nothing else did: the safe hover if the vehicle may be flying on it
-        (armed and airborne, in or possibly in Offboard), else idle (level, zero thrust)."""
+        (armed and airborne, in or possibly in Offboard), else idle (level, zero thrust).
+
+        Not on an airborne vehicle the companion does not control yet, if the profile says setpoints are obeyed
+        outside its offboard mode (ArduCopter's GUIDED: a safe hover streamed while preparing a takeover climbed
+        0.99 -> 3.61 m in 1.1 s): nothing then, or in lockstep the tick's SYSTEM_TIME echo."""
+        if (self.phase == Phase.PREARM and self._armed and self._airborne and not self._in_control
+                and self.profile is not None and not self.profile.stream_before_control):
+            if self.opts.lockstep:
+                self._answer_tick(stamp_ms)
+            return
         if self._armed and (self._airborne or self.phase == Phase.FLY):
             if self.phase == Phase.PREARM and self.ekf.initialized:
                 self.safe.yaw_rad = float(self.ekf.att_rad[2])  # taking over: hold the yaw the vehicle has

@@ -26,6 +26,7 @@ ESTIMATE = "/companion/estimate"
 COVARIANCE = "/companion/covariance"
 TRACKING_ERROR = "/companion/tracking_error"
 RECIPE = "/companion/recipe"
+CLOCK = "/companion/clock"
 EVENTS = "/companion/events"
 TF = "/companion/tf"
 ESTIMATE_POSE = "/companion/estimate_pose"
@@ -62,6 +63,13 @@ _SCHEMAS = {
     TRACKING_ERROR: object_schema("mpcflight.companion.TrackingError", {
         "t_s": "number", "error_enu_m": ("number", 3), "error_norm_m": "number",
     }, "EKF estimate minus reference: the error as the companion sees it (truth is the plant's)."),
+    CLOCK: object_schema("mpcflight.companion.Clock", {
+        "t_s": "number", "synced": "boolean", "rate": "number", "rate_measured": "boolean", "offset_s": "number",
+        "rtt_min_s": "number", "uplink_delay_s": "number", "samples": "integer", "answers": "integer",
+        "rejected": "integer", "reanchors": "integer",
+    }, "The companion's model of the autopilot's clock (real time): autopilot = offset + rate x companion.",
+        units={"rate": "autopilot s per companion s", "offset_s": "autopilot - companion clock now, s",
+               "uplink_delay_s": "a setpoint's travel, autopilot s"}),
     RECIPE: {"title": "mpcflight.companion.RecipeDecision", "type": "object",
              "description": "A recipe decision: feasibility (AF, PFM) per controller and the choice made",
              "properties": {"t_s": {"type": "number"}, "chosen": {"type": "string"}, "reason": {"type": "string"},
@@ -115,6 +123,12 @@ class CompanionLog:
 
     def event(self, t_s: float, kind: str, message: str, level: int = logging.INFO) -> None:
         self._log(EVENTS, t_s, fx.log_line(self._ns(t_s), f"companion.{kind}", message, level))
+
+    def clock(self, t_s: float, status: Any) -> None:
+        """The clock model (``estimation.clock.ClockStatus``); NaN (no round trip yet) is written as null."""
+        fields = {name: getattr(status, name) for name in status.__slots__}
+        self._log(CLOCK, t_s, {"t_s": t_s, **{k: (None if isinstance(v, float) and v != v else v)
+                                              for k, v in fields.items()}})  # fmt: skip
 
     def recipe(self, t_s: float, decision: Mapping[str, Any]) -> None:
         """A recipe decision (before or during the flight): af_/pfm_<controller>, chosen, reason, anything else."""

@@ -140,8 +140,10 @@ def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
                  "--log", str(parts / "plant.mcap"), "--stats", str(parts / "plant_stats.json")]  # fmt: skip
     if not opts.realtime:
         plant_cmd += ["--lockstep", "--lockstep-period-us", str(round(1e6 / rate))]
+    # --no-summary: the merged log's summary is printed here, after the flight
     companion_cmd = [opts.python, "-m", "companion", "run", str(mission_path), "--url",
-                     f"udpin:127.0.0.1:{client_port}", "--log", str(parts / "companion.mcap")]  # fmt: skip
+                     f"udpin:127.0.0.1:{client_port}", "--log", str(parts / "companion.mcap"),
+                     "--no-summary"]  # fmt: skip
     if not opts.realtime:
         companion_cmd.append("--lockstep")
     if not opts.progress:
@@ -166,7 +168,7 @@ def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
 
 def _finish(run_name: str, parts: Path, opts: FlyOptions, companion_rc: int, plant_rc: int) -> FlyResult:
     """Merge the two parts into the run's log, print its summary (kept in the result: read the log once)."""
-    from companion.analysis.summary import format_summary, summarize
+    from companion.analysis.summary import print_summary
     from flightcore.logread import LogError, merge_logs
 
     out = opts.log_dir / f"{run_name}.mcap"
@@ -175,12 +177,7 @@ def _finish(run_name: str, parts: Path, opts: FlyOptions, companion_rc: int, pla
     except LogError as exc:
         print(f"fly: could not merge the run's logs ({exc}); parts kept in {parts}", file=sys.stderr)
         return FlyResult(1, None, companion_rc, plant_rc)
-    summary = None
-    try:
-        summary = summarize(out)
-        print(format_summary(summary))
-    except (LogError, ValueError) as exc:
-        print(f"fly: could not summarise {out}: {exc}", file=sys.stderr)
+    summary = print_summary(out, "fly")
     print(f"log: {out}")
     if not opts.keep_parts and companion_rc == 0:
         shutil.rmtree(parts, ignore_errors=True)

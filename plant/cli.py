@@ -33,6 +33,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", type=Path, help="write the plant's MCAP run log here")
     p.add_argument("--duration", type=float, help="stop after this many seconds of plant time")
     p.add_argument("--speed", type=float, default=1.0, help="real time only: run this many times faster")
+    p.add_argument("--clock-rate", type=float, metavar="R",
+                   help="real time: plant seconds per wall second, as PX4 SITL's 0.85-0.99 (conditions clock.rate)")
+    p.add_argument("--clock-jitter", type=float, metavar="STD",
+                   help="relative std of that rate, redrawn every --clock-period (clock.jitter)")
+    p.add_argument("--clock-period", type=float, metavar="S", help="plant seconds per rate draw (clock.period_s)")
+    p.add_argument("--clock-step-jitter-ms", type=float, metavar="MS",
+                   help="std of each pacing step's wall-time jitter (clock.step_jitter_ms)")
+    p.add_argument("--position-source", choices=("mocap", "estimator"),
+                   help="LOCAL_POSITION_NED from mocap or a PX4-EKF2-like estimator (sensors.local_position.source)")
     p.add_argument("--check", action="store_true", help="validate the conditions and exit")
     p.add_argument("--stats", type=Path, help="write link and timing statistics as JSON on exit")
     p.add_argument("--signing-key", type=Path, metavar="FILE",
@@ -42,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fault", action="append", default=[], metavar="KIND@START+DURATION[:key=value,...]",
                    help="inject a fault (repeatable; added to the conditions' faults, docs/faults.md), "
                         "e.g. packet_loss@2+3:loss_pct=30")  # fmt: skip
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="personality: PX4 SITL (UDP 14540/14550) or ArduCopter SITL (TCP --tcp-port)")
+    p.add_argument("--tcp-port", type=int, default=5760, help="ardupilot: TCP port to serve MAVLink on (5760)")
+    p.add_argument("--origin-delay", type=float, metavar="S",
+                   help="ardupilot: EKF origin (position, arming in position modes) S s after the first connection "
+                        "(default 42, SIM_ORIGIN_S; the EKF-ready delay, 25 s, is capped at it)")  # fmt: skip
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -65,6 +80,14 @@ def resolve_config(args: argparse.Namespace) -> PlantConfig:
         overrides["airframe"] = args.airframe
     if args.seed is not None:
         overrides["seed"] = args.seed
+    clock = {name: value for name, value in (("rate", args.clock_rate), ("jitter", args.clock_jitter),
+             ("period_s", args.clock_period), ("step_jitter_ms", args.clock_step_jitter_ms)) if value is not None}
+    if clock:  # over the file's clock section, field by field
+        overrides["clock"] = cfg.clock.model_dump() | clock
+    if args.position_source:
+        sensors = cfg.sensors.model_dump()
+        sensors["local_position"]["source"] = args.position_source
+        overrides["sensors"] = sensors
     if args.fault:  # merged after the file's own list: "#i" in errors and events counts across both
         overrides["faults"] = [*cfg.model_dump()["faults"], *args.fault]
     if overrides:
@@ -107,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         offboard_local_port=args.offboard_local_port, gcs_local_port=args.gcs_local_port,
         log_path=args.log, speed_factor=args.speed, lockstep_period_us=args.lockstep_period_us,
         signing_key=signing_key, allowed_sources=tuple(args.allow_source),
+        autopilot=args.autopilot, tcp_port=args.tcp_port, origin_delay_s=args.origin_delay,
     )  # fmt: skip
     return asyncio.run(_run(cfg, opts, args.stats))
 
@@ -120,10 +144,14 @@ async def _run(cfg: PlantConfig, opts, stats_path: Path | None) -> int:
         with contextlib.suppress(NotImplementedError):
             loop.add_signal_handler(sig, sim.stop)
     mode = "lockstep" if opts.lockstep else "real time"
-    logging.getLogger("plant").info(
-        "%s vehicle (%s) on %s: offboard -> %d, gcs -> %d", cfg.airframe, mode, opts.host,
-        opts.offboard_port, opts.gcs_port,
-    )  # fmt: skip
+    if opts.autopilot == "ardupilot":
+        logging.getLogger("plant").info("%s vehicle (%s), ArduCopter on TCP %s:%d", cfg.airframe, mode, opts.host,
+                                        opts.tcp_port)  # fmt: skip
+    else:
+        logging.getLogger("plant").info(
+            "%s vehicle (%s) on %s: offboard -> %d, gcs -> %d", cfg.airframe, mode, opts.host,
+            opts.offboard_port, opts.gcs_port,
+        )  # fmt: skip
     try:
         await sim.run()
     except OSError as exc:

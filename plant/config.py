@@ -31,8 +31,11 @@ class HomeConfig(_Strict):
 
 
 class InitialState(_Strict):
+    """Where the vehicle stands at start. ``yaw_rad`` is the NED heading (0 = north, pi/2 = east): PX4 SITL
+    starts facing north, so 0 is PX4's start."""
+
     pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    yaw_rad: float = 0.0
+    yaw_rad: float = Field(default=0.0, allow_inf_nan=False)
 
 
 class Mismatch(_Strict):
@@ -43,6 +46,28 @@ class Mismatch(_Strict):
     thrust_scale: float = Field(default=1.0, gt=0.2, lt=5.0)
 
 
+class ClockConfig(_Strict):
+    """The plant clock against the wall in real time. PX4 lockstep SITL runs at 0.85-0.993 of wall time,
+    depending on load (issue 13): a companion that assumes the autopilot's clock keeps up with its own must
+    meet one that does not. The rate is drawn per ``period_s`` of plant time, ``rate * (1 + jitter * n)`` with
+    n standard normal (cut at +-3, seeded), and each pacing step's wall target is moved by a normal of std
+    ``step_jitter_ms`` (noise, not drift). Ignored in lockstep (until the wall-clock fallback paces) and when
+    free-running; ``--speed`` multiplies the rate."""
+
+    rate: float = Field(default=1.0, ge=0.05, le=20.0, allow_inf_nan=False, description="plant s per wall s")
+    jitter: float = Field(default=0.0, ge=0.0, le=0.3, allow_inf_nan=False,
+                          description="relative std of the rate, redrawn every period_s")
+    period_s: float = Field(default=2.0, ge=0.05, le=3600.0, allow_inf_nan=False,
+                            description="plant seconds between two draws of the rate")
+    step_jitter_ms: float = Field(default=0.0, ge=0.0, le=50.0, allow_inf_nan=False,
+                                  description="std of each pacing step's wall-time jitter")
+
+    @property
+    def is_wall(self) -> bool:
+        """The default: the plant clock is the wall clock (times ``--speed``)."""
+        return self.rate == 1.0 and self.jitter == 0.0 and self.step_jitter_ms == 0.0
+
+
 class PlantConfig(_Strict):
     airframe: str = "default_quad"
     mismatch: Mismatch = Field(default_factory=Mismatch)
@@ -51,6 +76,7 @@ class PlantConfig(_Strict):
     seed: int = Field(default=0, ge=0)
     home: HomeConfig = Field(default_factory=HomeConfig)
     initial: InitialState = Field(default_factory=InitialState)
+    clock: ClockConfig = Field(default_factory=ClockConfig)
     params: dict[str, float] = Field(default_factory=dict, description="autopilot parameter overrides")
     faults: list[FaultConfig] = Field(default_factory=list, description="injected faults (docs/faults.md)")
 
@@ -78,12 +104,25 @@ def plant_config_from_mapping(data: Any, source: str = "plant conditions", base_
         raise PlantConfigError(f"{source}: {problems}") from None
 
 
+CONDITIONS_DIR = Path(__file__).resolve().parent / "conditions"  # packaged presets, e.g. px4_sih
+
+
+def packaged_conditions() -> list[str]:
+    """The names of the packaged conditions presets (``plant/conditions/<name>.yaml``)."""
+    return sorted(p.stem for p in CONDITIONS_DIR.glob("*.yaml"))
+
+
 def load_plant_config(path: str | Path) -> PlantConfig:
+    """A conditions file, or a packaged preset by name (``px4_sih``) when no such file exists."""
     path = Path(path)
+    packaged = CONDITIONS_DIR / f"{path.name}.yaml"
+    if not path.exists() and path.name == str(path) and not path.suffix and packaged.is_file():
+        path = packaged
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise PlantConfigError(f"{path}: cannot read: {exc.strerror}") from None
+        names = ", ".join(packaged_conditions())
+        raise PlantConfigError(f"{path}: cannot read: {exc.strerror} (packaged conditions: {names})") from None
     except ValueError as exc:  # not UTF-8 text, a NUL in the name
         raise PlantConfigError(f"{path}: cannot read: {exc}") from None
     try:

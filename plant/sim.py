@@ -33,6 +33,7 @@ from plant.flight_log import PlantLog
 from plant.link import telemetry
 from plant.link.mavlink_endpoint import MavlinkEndpoint
 from plant.link.telemetry import HomeLocation, TelemetrySnapshot
+from plant.pacing import ClockPacer
 from plant.sensors.sensors import SENSOR_NAMES, SensorSuite
 
 log = logging.getLogger(__name__)
@@ -44,6 +45,7 @@ FROZEN_PUBLISH_S = 0.02
 FREE_RUN_YIELD_S = 0.001  # free-running: let the receive path run about once per wall millisecond
 PREARM_REQUIRED_SENSORS = ("imu", "attitude")  # a dropout of one of these fails the pre-arm checks in every mode
 _SYS_STATUS_ID = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+_FUSED_READS = telemetry.READS_POSITION | telemetry.READS_VELOCITY  # what local_position.source: estimator gives
 
 
 @dataclass
@@ -62,6 +64,9 @@ class SimOptions:
     lockstep_period_us: int | None = None  # overrides SIM_LKS_PER_US at start
     signing_key: bytes | None = None  # MAVLink 2 signing on every link (flightcore.signing)
     allowed_sources: tuple[tuple[int, int], ...] = ()  # (system, component) obeyed; empty: anyone, as PX4
+    autopilot: str = "px4"  # or "ardupilot": the ArduCopter personality (plant.autopilot.ardupilot, TCP)
+    tcp_port: int = 5760  # ardupilot: the TCP server port (ArduPilot SITL's 5760)
+    origin_delay_s: float | None = None  # ardupilot: EKF origin this long after the first connection
 
 
 def build_airframe(cfg: PlantConfig) -> Airframe:
@@ -86,10 +91,17 @@ class PlantSim:
         self.cfg = cfg
         self.opts = opts
         self.airframe = build_airframe(cfg)
+        self.copter = None  # the ArduCopter personality's setup (plant.autopilot.ardupilot), None for PX4
+        if opts.autopilot == "ardupilot":
+            from plant.autopilot.ardupilot import ArduCopterSetup
+
+            self.copter = ArduCopterSetup(cfg.params, opts.tcp_port, opts.origin_delay_s)
+            self.airframe = self.copter.airframe(self.airframe)
         self.params = ParamTable()
         self.params.set("MPC_THR_HOVER", round(self.airframe.hover_thrust_norm, 4))
         for name, value in cfg.params.items():
-            self.params.set(name, value)
+            if self.copter is None or not self.copter.takes_param(name):
+                self.params.set(name, value)
         if opts.lockstep_period_us:
             self.params.set("SIM_LKS_PER_US", opts.lockstep_period_us)
         self.faults = FaultInjector(cfg.faults, n_rotors=len(self.airframe.rotors), seed=cfg.seed,
@@ -101,7 +113,13 @@ class PlantSim:
         )
         self.vehicle.prepare()  # a first-time compile must not stall the running loop
         self.sensors = self.faults.wrap_sensors(SensorSuite(cfg.sensors, seed=cfg.seed))
-        self.stack = FlightStack(self.airframe, self.params, home_alt_amsl_m=cfg.home.alt_amsl_m)
+        self._fused_position = cfg.sensors.local_position.source == "estimator"
+        # the plant clock against the wall in real time (None: the wall itself, times --speed)
+        self._pacer = ClockPacer.for_run(cfg.clock, cfg.seed, opts.speed_factor)
+        if self.copter is None:
+            self.stack = FlightStack(self.airframe, self.params, home_alt_amsl_m=cfg.home.alt_amsl_m)
+        else:
+            self.stack = self.copter.flight_stack(self.airframe, self.params, cfg.home.alt_amsl_m)
         self.snapshot = TelemetrySnapshot(home=HomeLocation(**cfg.home.model_dump()))
         # a sensor disabled in the conditions is one the vehicle does not have: not present in SYS_STATUS, and a
         # required one fails the pre-arm checks for good (as PX4 with no IMU, no attitude or no position source)
@@ -114,7 +132,7 @@ class PlantSim:
         self.t_us = 0
         self.endpoint = MavlinkEndpoint(
             self,
-            _ParamAdapter(self.params),
+            _ParamAdapter(self.params) if self.copter is None else self.copter.param_store(self.params),
             host=opts.host,
             remote_host=opts.remote_host,
             offboard_port=opts.offboard_port,
@@ -124,8 +142,11 @@ class PlantSim:
             on_message=self._on_message,
             signing_key=opts.signing_key,
             allowed_sources=opts.allowed_sources,
+            **({} if self.copter is None else self.copter.endpoint_options()),
         )
         self.faults.attach(self.endpoint)
+        if self.copter is not None:
+            self.copter.attach(self)
         if opts.lockstep:  # the tick markers replace the periodic SYSTEM_TIME on the offboard link
             self.endpoint.links[0].streams.set_rate(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 0.0, 0)
         self.runlog: PlantLog | None = None
@@ -230,6 +251,8 @@ class PlantSim:
 
     async def run(self) -> None:
         await self.endpoint.open()
+        if self.copter is not None:  # ArduPilot SITL: the simulation starts at the first TCP connection
+            await self.copter.wait_for_client(self)
         if self.opts.log_path is not None:
             self.runlog = PlantLog(self.opts.log_path, {"plant": {
                 "airframe": self.cfg.airframe, "seed": str(self.cfg.seed), "lockstep": str(self.opts.lockstep)}})
@@ -362,7 +385,11 @@ class PlantSim:
                 self._next_yield_wall = now + FREE_RUN_YIELD_S
                 await asyncio.sleep(0)
             return
-        target = wall0 + (self.t_us - sim_at_wall0) * 1e-6 / self.opts.speed_factor
+        pacer = self._pacer
+        if pacer is None:
+            target = wall0 + (self.t_us - sim_at_wall0) * 1e-6 / self.opts.speed_factor
+        else:  # the set clock rate (varying, seeded) and its per-step jitter
+            target = wall0 + pacer.wall_between_s(sim_at_wall0, self.t_us)
         delay = target - time.monotonic()
         if delay > 0:
             await asyncio.sleep(delay)
@@ -406,6 +433,12 @@ class PlantSim:
         # The samples' float lists, in each sensor's key order (plant.sensors.sensors._MEASURES): no arrays on
         # the way to the wire.
         latest = self.sensors.latest_values  # (t_sample_s, values): no Sample objects on this path
+        fresh = reads
+        if self._fused_position and reads & _FUSED_READS:  # position and velocity: the estimator's output
+            fused = self.sensors.local_position()
+            if fused is not None:
+                s.pos_time_us, s.pos_ned_m, s.vel_ned_mps = round(fused[0] * 1e6), fused[1], fused[2]
+            reads &= ~_FUSED_READS
         if reads & telemetry.READS_ATTITUDE:
             att = latest("attitude", now_s)
             if att is not None:
@@ -425,7 +458,7 @@ class PlantSim:
             if imu is not None:
                 s.gyro_frd_radps, s.acc_frd_mps2 = imu[1]  # gyro_frd_radps, accel_frd_mps2
                 s.imu_time_us = round(imu[0] * 1e6)
-        self._snapshot_fresh |= reads
+        self._snapshot_fresh |= fresh
 
     def _event(self, kind: str, message: str) -> None:
         if self.runlog is not None:

@@ -37,7 +37,9 @@ def _flight(tmp_path: Path, data: dict, specs: list[str], realtime: bool) -> Pat
 
 
 def _events(log: Path, topic: str) -> list[tuple[float, str]]:
-    return [(m.log_time_ns * 1e-9, m.data["message"]) for m in read_messages(log, {topic})]
+    """The process's own events (not the autopilot's STATUSTEXT the companion relays as companion.autopilot)."""
+    return [(m.log_time_ns * 1e-9, m.data["message"]) for m in read_messages(log, {topic})
+            if m.data.get("name") != "companion.autopilot"]  # fmt: skip
 
 
 def _fault_window(log: Path) -> tuple[float, float]:

@@ -1,7 +1,10 @@
 """End-to-end flights: `fly` starts the plant and the companion as two processes over real UDP (lockstep unless
 said), then the tests judge the merged MCAP log against the ground truth.
 
-Model mismatch: the plant's true mass and drag are 10 % above the companion's identified model.
+Model mismatch: the plant's true mass and drag are 10 % above the companion's identified model. The companion
+calibrates its thrust map with the autopilot's MPC_THR_HOVER, which would absorb the mass error; where a test
+wants the observer to see it, the plant's MPC_THR_HOVER stays the model's (an autopilot whose hover thrust was
+not re-learnt after the payload was added).
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ def _fly(tmp_path: Path, mission_path: Path, realtime: bool = False):
 
 def test_hover_with_model_mismatch(tmp_path):
     path = _variant(tmp_path, "hover", "hover_mismatch", plant={"airframe": "default_quad", "seed": 2,
-                                                                 "mismatch": MISMATCH})  # fmt: skip
+                                                                 "mismatch": MISMATCH,
+                                                                 "params": {"MPC_THR_HOVER": 0.6051}})  # fmt: skip
     log_path, s = _fly(tmp_path, path)
     assert s.log_complete
     assert s.track is not None and s.track.rmse_m <= 0.01, f"hover RMS error {100 * s.track.rmse_m:.2f} cm"

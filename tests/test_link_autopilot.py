@@ -56,7 +56,10 @@ def test_px4_profile_over_the_wire() -> None:
 
 
 def test_ardupilot_profile_over_the_wire() -> None:
-    params = {"GUID_OPTIONS": (1.0, mav2.MAV_PARAM_TYPE_INT32)}  # some other option already set
+    params = {"GUID_OPTIONS": (1.0, mav2.MAV_PARAM_TYPE_INT32),  # some other option already set
+              "MAV_GCS_SYSID": (255.0, mav2.MAV_PARAM_TYPE_INT16), "FS_GCS_ENABLE": (0.0, mav2.MAV_PARAM_TYPE_INT8),
+              "MOT_THST_HOVER": (0.39, mav2.MAV_PARAM_TYPE_REAL32),
+              "MOT_SPOOL_TIME": (0.5, mav2.MAV_PARAM_TYPE_REAL32)}  # fmt: skip
 
     async def main() -> None:
         async with linked(autopilot=ARDUPILOT, params=params) as (link, peer):
@@ -64,10 +67,10 @@ def test_ardupilot_profile_over_the_wire() -> None:
             assert isinstance(profile, ArduCopterProfile)
             assert not profile.setpoint_stream_required_before_offboard
             assert "climb" in profile.thrust_semantics
-            # ArduCopter custom modes (ArduCopter/mode.h): GUIDED 4, LOITER 5, LAND 9
+            # ArduCopter custom modes (ArduCopter/mode.h): GUIDED 4, BRAKE 17 (holds without a pilot), LAND 9
             for spec, number, name in (
                 (profile.offboard_mode_command(), 4, "GUIDED"),
-                (profile.hold_mode_command(), 5, "LOITER"),
+                (profile.hold_mode_command(), 17, "BRAKE"),
                 (profile.land_command(), 9, "LAND"),
             ):
                 assert spec.params[:2] == (CUSTOM, float(number))
@@ -75,8 +78,9 @@ def test_ardupilot_profile_over_the_wire() -> None:
                 await wait_until(lambda n=name: profile.mode_name(link.autopilot) == n, what=name)
                 assert profile.is_offboard(link.autopilot) == (name == "GUIDED")
             report = await configure_autopilot(link, profile)
-            assert report.params == {"GUID_OPTIONS": 9.0}  # bit 3 added, bit 0 kept
+            assert report.params["GUID_OPTIONS"] == 9.0  # bit 3 added, bit 0 kept
             assert peer.params["GUID_OPTIONS"][0] == 9.0
+            assert report.hover_thrust == pytest.approx(0.39)
             intervals = {s.msg_id: 1e6 / s.rate_hz if s.rate_hz else -1.0 for s in profile.stream_requests()}
             assert peer.message_intervals == pytest.approx(intervals)
             assert intervals[mav2.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(1e6 / 50.0)

@@ -29,6 +29,7 @@ import heapq
 import io
 import json
 import math
+import sys
 from array import array
 from collections import Counter
 from collections.abc import Callable
@@ -51,7 +52,7 @@ from companion.analysis.metrics import (
 )
 from flightcore.frames import ned_to_enu
 from flightcore.logread import MERGE_METADATA, LogError, LogInfo, LogMessage, inspect, read_messages
-from flightcore.px4 import mode_name
+from flightcore.px4 import mode_name as px4_mode_name
 
 __all__ = [
     "CONTROL_TOPIC",
@@ -67,6 +68,7 @@ __all__ = [
     "StepResult",
     "SummaryObserver",
     "format_summary",
+    "print_summary",
     "summarize",
 ]
 
@@ -89,6 +91,11 @@ STEP_WINDOW_MAX_S = 120.0
 _TRUTH_HISTORY = 1024  # truth samples kept for instants that arrive after the truth passed them (~10 s)
 MAX_EVENTS = 10_000
 MAX_MODE_CHANGES = 1000
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_INVALID = 8  # a ground station's or a companion's heartbeat: it names no autopilot's modes
+COMPANION_EVENTS_TOPIC = "/companion/events"
+MAVLINK_PREFIX = "mavlink/"
 
 
 @dataclass(frozen=True)
@@ -357,6 +364,8 @@ class _Collector:
         self.events: list[FlightEvent] = []
         self.mode_changes: list[ModeChange] = []
         self._mode: tuple[int, bool] | None = None
+        self._modes: list[tuple[float, int, bool, tuple[int, int] | None]] = []  # named at the end (autopilot)
+        self.autopilot: tuple[int, int] | None = None  # (MAV_AUTOPILOT, MAV_TYPE) of the first autopilot heartbeat
         self.armed_ticks = 0
         self.saturated_ticks = 0
         self.airborne_s = 0.0
@@ -366,9 +375,7 @@ class _Collector:
 
     # -- what to read
     def wants(self, topic: str) -> bool:
-        if topic == HEARTBEAT_TOPIC:
-            return not self.has_loop
-        return topic in self.fields
+        return topic in self.fields  # heartbeats always: they say which autopilot's modes the log holds
 
     def add(self, msg: LogMessage) -> None:
         data, topic = msg.data, msg.topic
@@ -388,8 +395,15 @@ class _Collector:
                 self.armed_ticks += 1
                 self.saturated_ticks += data.get("saturated") is True
         elif topic == HEARTBEAT_TOPIC:
-            base = data.get("base_mode")
-            self._mode_sample(t, data.get("custom_mode"), isinstance(base, int) and bool(base & 128))
+            autopilot, mav_type = data.get("autopilot"), data.get("type")
+            if not isinstance(autopilot, int) or autopilot == MAV_AUTOPILOT_INVALID:
+                return
+            if self.autopilot is None:
+                self.autopilot = (autopilot, mav_type if isinstance(mav_type, int) else 2)
+            if not self.has_loop:
+                base = data.get("base_mode")
+                self._mode_sample(t, data.get("custom_mode"), isinstance(base, int) and bool(base & 128),
+                                  (autopilot, mav_type if isinstance(mav_type, int) else 2))  # fmt: skip
         elif topic == RECIPE_TOPIC:
             self.recipe = {k: v for k, v in data.items() if k in FEASIBILITY_KEYS and isinstance(v, int | float)}
         elif len(self.events) < MAX_EVENTS:
@@ -492,13 +506,21 @@ class _Collector:
         if d is not None and self.phase == TRACK_PHASE:
             self.truth.query(t, "disturbance", d)
 
-    def _mode_sample(self, t: float, custom_mode: Any, armed: Any) -> None:
+    def _mode_sample(self, t: float, custom_mode: Any, armed: Any, sender: tuple[int, int] | None = None) -> None:
+        """A mode sample; its name waits for the end of the pass, when the log's autopilot is known (the
+        plant's attitude loop may come before the first heartbeat)."""
         if not isinstance(custom_mode, int) or not isinstance(armed, bool):
             return
         state = (custom_mode, armed)
-        if state != self._mode and len(self.mode_changes) < MAX_MODE_CHANGES:
-            self.mode_changes.append(ModeChange(t, mode_name(custom_mode), armed))
+        if state != self._mode and len(self._modes) < MAX_MODE_CHANGES:
+            self._modes.append((t, custom_mode, armed, sender))
         self._mode = state
+
+    def name_modes(self, default: tuple[int, int] | None) -> None:
+        """Mode changes named by the autopilot that sent them (else the log's): PX4 and ArduPilot differ."""
+        fallback = self.autopilot or default or (MAV_AUTOPILOT_PX4, 2)
+        self.mode_changes = [ModeChange(t, autopilot_mode_name(*(sender or fallback), mode), armed)
+                             for t, mode, armed, sender in self._modes]  # fmt: skip
 
     # -- paired with truth
     def _paired(self, tag: str, t: float, payload: Any, x: np.ndarray) -> None:
@@ -522,8 +544,40 @@ class _Collector:
 
     def finish(self) -> None:
         self.truth.finish()
+        self.name_modes(None)
         if self.open_step is not None:
             self._close_step()
+
+
+def autopilot_mode_name(autopilot: int, mav_type: int, custom_mode: int) -> str:
+    """A HEARTBEAT's custom mode as its autopilot names it: ArduPilot's mode numbers by vehicle type (copter:
+    STABILIZE, GUIDED, LAND, ...; pymavlink's tables), PX4's main/sub mode otherwise."""
+    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+        from pymavlink import mavutil  # only for an ArduPilot log (its import costs ~0.2 s)
+
+        names = mavutil.mode_mapping_bynumber(mav_type) or mavutil.mode_mapping_acm
+        return str(names.get(custom_mode, f"MODE_{custom_mode}"))
+    return px4_mode_name(custom_mode)
+
+
+def flight_span_s(info: LogInfo) -> float:
+    """The flight's duration: the topics' first to last message, where a message at log time 0 on the
+    companion's events or its received MAVLink does not open the span. The companion stamps with the
+    autopilot's clock, which is 0 until its first stamped message: a companion connecting to a PX4 booted an
+    hour ago logs its first events and heartbeats at 0 and the rest from ~3458 s on (its boot time)."""
+    firsts = [i.first_ns for i in info.topics.values() if i.first_ns is not None]
+    lasts = [i.last_ns for i in info.topics.values() if i.last_ns is not None]
+    if not firsts or not lasts:
+        return info.duration_s
+    clocked = [i.first_ns for topic, i in info.topics.items()
+               if i.first_ns is not None and (i.first_ns > 0 or not _stamped_before_clock(topic))]  # fmt: skip
+    start = min(clocked) if clocked else min(firsts)
+    return max(0.0, (max(lasts) - start) * 1e-9)
+
+
+def _stamped_before_clock(topic: str) -> bool:
+    """Topics the companion may write before it knows the autopilot's clock (at log time 0)."""
+    return topic == COMPANION_EVENTS_TOPIC or topic.startswith(MAVLINK_PREFIX)
 
 
 def _event(topic: str, data: dict[str, Any], t: float) -> FlightEvent:
@@ -690,7 +744,7 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
         path=path,
         log_complete=info.complete and not incomplete,
         incomplete_parts=incomplete,
-        duration_s=info.duration_s,
+        duration_s=flight_span_s(info),
         is_hover=is_hover,
         track=track,
         track_duration_s=max(0.0, c.track_t[1] - c.track_t[0]) if c.track_t[0] < math.inf else 0.0,
@@ -830,3 +884,15 @@ def format_summary(summary: FlightSummary) -> str:
     out = io.StringIO()
     Console(file=out, width=120, color_system=None, force_terminal=False, highlight=False).print(table)
     return out.getvalue()
+
+
+def print_summary(path: Path, verb: str) -> FlightSummary | None:
+    """Summarise a run's log and print it (stdout) as ``fly`` and ``run`` do after a flight; an unreadable log
+    is one line on stderr naming ``verb``, not a crash: the flight itself is over."""
+    try:
+        summary = summarize(path)
+    except (LogError, ValueError, OSError) as exc:
+        print(f"{verb}: could not summarise {path}: {exc}", file=sys.stderr)
+        return None
+    print(format_summary(summary))
+    return summary

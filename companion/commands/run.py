@@ -1,15 +1,23 @@
-"""`mpcflight run MISSION --url URL`: the companion alone, against an autopilot that is already running."""
+"""`mpcflight run MISSION --url URL`: the companion alone, against an autopilot that is already running.
+
+Every run is logged (``logs/<mission>-<time>-<pid>.mcap`` unless ``--log`` names the file, ``--no-log`` for
+none) and ends with the flight summary ``fly`` prints, from that log (``companion.analysis.summary``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from companion.commands.common import load_mission_or_report
+from companion.link.autopilot import READY_TIMEOUT_S
 from companion.link.connection import DEFAULT_URL
+from companion.link.self_faults import SelfFault, parse_self_fault
 from flightcore.signing import SigningKeyError, load_signing_key
 
 if TYPE_CHECKING:
@@ -27,10 +35,26 @@ def run(args: argparse.Namespace) -> int:
     except SigningKeyError as exc:
         print(f"companion: {exc}", file=sys.stderr)
         return 2
-    opts = CompanionOptions(url=args.url, lockstep=args.lockstep, log_path=args.log, progress=not args.no_progress,
+    log_path = None if args.no_log else (args.log or default_log_path(mission.name))
+    if log_path is not None:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+    opts = CompanionOptions(url=args.url, lockstep=args.lockstep, log_path=log_path, progress=not args.no_progress,
                             source_system=args.sysid, source_component=args.compid,
-                            signing_key=signing_key)  # fmt: skip
-    return report_outcome(asyncio.run(run_companion(mission, opts)))
+                            signing_key=signing_key, ready_timeout_s=args.ready_timeout,
+                            self_faults=tuple(args.inject_fault))  # fmt: skip
+    rc = report_outcome(asyncio.run(run_companion(mission, opts)))
+    if log_path is not None and log_path.exists():
+        if not args.no_summary:
+            from companion.analysis.summary import print_summary
+
+            print_summary(log_path, "run")
+        print(f"log: {log_path}")
+    return rc
+
+
+def default_log_path(mission_name: str, log_dir: Path = Path("logs")) -> Path:
+    """Where a run is logged when ``--log`` is not given: named as ``fly`` names its merged logs."""
+    return log_dir / f"{mission_name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.mcap"
 
 
 def report_outcome(outcome: FlightOutcome) -> int:
@@ -42,15 +66,41 @@ def report_outcome(outcome: FlightOutcome) -> int:
     return 0 if outcome.ok else 1
 
 
+def _positive_s(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (value > 0.0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be > 0 s, got {text}")
+    return value
+
+
+def _self_fault(text: str) -> SelfFault:
+    try:
+        return parse_self_fault(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="run the companion against an autopilot that is already running")
     r.add_argument("mission", type=Path)
     r.add_argument("--url", default=DEFAULT_URL, help="pymavlink connection string")
     r.add_argument("--lockstep", action="store_true", help="the autopilot is our plant in lockstep")
-    r.add_argument("--log", type=Path, help="MCAP run log to write")
+    r.add_argument("--log", type=Path, help="MCAP run log to write (default: logs/<mission>-<time>-<pid>.mcap)")
+    r.add_argument("--no-log", action="store_true", help="write no run log (and so print no flight summary)")
+    r.add_argument("--no-summary", action="store_true", help="do not print the flight summary after the flight")
     r.add_argument("--sysid", type=int, default=1)
     r.add_argument("--compid", type=int, default=191)
     r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--inject-fault", type=_self_fault, action="append", default=[],
+                   metavar="KIND[:ARG]@START+DURATION",
+                   help="a fault inside the companion, on the mission clock (repeatable): stale, position_stale, "
+                        "position_offset:M (companion/link/self_faults.py), e.g. stale@8+3")  # fmt: skip
+    r.add_argument("--ready-timeout", type=_positive_s, default=READY_TIMEOUT_S, metavar="S",
+                   help="wall seconds to wait for the autopilot to report position, EKF and pre-arm ready "
+                        f"(ArduCopter SITL takes ~45 s after boot; default {READY_TIMEOUT_S:g})")  # fmt: skip
     r.add_argument("--signing-key", type=Path, metavar="FILE",
                    help="MAVLink 2 signing key file (32 raw bytes or 64 hex); off by default (MAVSDK cannot sign)")
     r.set_defaults(func=run)

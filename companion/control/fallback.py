@@ -234,6 +234,11 @@ class SafeHover:
     averaged over the last ``HOVER_THRUST_TAU_S`` of trusted flight: what actually held the vehicle up, wind,
     mass and thrust-map errors included, without asking the (now untrusted) EKF. Never the last command, which
     may have been an aggressive manoeuvre. Bounded to a band around the model's m g.
+
+    Newtons become the normalised thrust through ``model``'s thrust map, which the companion calibrates with the
+    autopilot's own hover thrust at connect (``VehicleModel.with_hover_thrust``: MPC_THR_HOVER, MOT_THST_HOVER),
+    so m g asks for the autopilot's hover. With the model file's map (0.605) it asked ArduCopter (0.39) for 0.515
+    and every fault hold climbed to 6-8.5 m.
     """
 
     def __init__(self, model: VehicleModel, limits: ResolvedLimits) -> None:

@@ -114,6 +114,7 @@ class UpdateResult:
     accepted: bool
     nis: float
     reason: str  # "ok", "gated", "reset", "initialized", "non-finite", "late-dropped", "not-initialized"
+    innovation: np.ndarray | None = None  # measured - predicted (the block's units) when ``nis`` was computed
 
 
 @dataclass
@@ -323,15 +324,8 @@ class DisturbanceEKF:
     def __init__(self, model: VehicleModel, cfg: EkfConfig | None = None) -> None:
         self.model = model
         self.cfg = cfg if cfg is not None else EkfConfig()
-        c = self.cfg
         self._kf = _ExtendedStateKF(_kernels(model))
-        q_std = [c.q_pos_m_per_sqrt_s, c.q_vel_mps_per_sqrt_s, c.q_att_rad_per_sqrt_s, c.q_dist_n_per_sqrt_s]
-        self._q_density = np.repeat(np.square(q_std), 3)
-        self._p0_diag = np.repeat(
-            [c.init_std_pos_m**2, c.init_std_vel_mps**2, c.init_std_att_rad**2, c.init_std_dist_n**2], 3
-        )
-        self._r_var = {"pos": np.full(3, c.r_pos_m**2), "vel": np.full(3, c.r_vel_mps**2),
-                       "att": np.full(3, c.r_att_rad**2)}  # fmt: skip
+        self._set_noise(self.cfg)
         self.counters = EkfCounters()
         self.initialized = False
         self._t_s = 0.0
@@ -341,6 +335,21 @@ class DisturbanceEKF:
         self._pending = _Pending()
         self._history: list[_Entry] = []
         self._streak = dict.fromkeys(_KINDS, 0)
+
+    def _set_noise(self, c: EkfConfig) -> None:
+        q_std = [c.q_pos_m_per_sqrt_s, c.q_vel_mps_per_sqrt_s, c.q_att_rad_per_sqrt_s, c.q_dist_n_per_sqrt_s]
+        self._q_density = np.repeat(np.square(q_std), 3)
+        self._p0_diag = np.repeat(
+            [c.init_std_pos_m**2, c.init_std_vel_mps**2, c.init_std_att_rad**2, c.init_std_dist_n**2], 3
+        )
+        self._r_var = {"pos": np.full(3, c.r_pos_m**2), "vel": np.full(3, c.r_vel_mps**2),
+                       "att": np.full(3, c.r_att_rad**2)}  # fmt: skip
+
+    def retune(self, cfg: EkfConfig) -> None:
+        """Change the noise model (and gates) from now on, keeping the state and its covariance: the source of
+        the position and velocity is known once the companion has watched it for a while (``sources``)."""
+        self.cfg = cfg
+        self._set_noise(cfg)
 
     # ----------------------------------------------------------------- estimates (copies, never views)
     @property
@@ -667,15 +676,15 @@ class DisturbanceEKF:
                 self._streak[kind] += 1
                 if self._streak[kind] >= self.cfg.max_consecutive_rejects:
                     self._reinit_block(kind, kf.x[sl] + innovation)
-                    return UpdateResult(True, nis, "reset")
-            return UpdateResult(False, nis, "gated")
+                    return UpdateResult(True, nis, "reset", innovation)
+            return UpdateResult(False, nis, "gated", innovation)
         if live:
             self._streak[kind] = 0
         kf.x = x_post.copy()
         self._condition(p_post)
         if new:
             self.counters.accepted += 1
-        return UpdateResult(True, nis, "ok")
+        return UpdateResult(True, nis, "ok", innovation)
 
     def _reinit_block(self, kind: str, value: np.ndarray) -> None:
         """The sensor has disagreed too long: believe it, forget the block's correlations."""

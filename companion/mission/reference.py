@@ -1,11 +1,14 @@
 """A mission's whole reference timeline: takeoff to the start point, start hold, track (x repeats), end hold.
 
 Mission time 0 is the moment the companion takes over (armed, offboard). Each sample carries its phase label
-so that tracking metrics can be computed over the "track" phase only.
+so that tracking metrics can be computed over the "track" phase only. The mission's positions are relative to
+the take-off point and its yaw defaults to the vehicle's heading there (``frame: takeoff``, docs/missions.md,
+"Placement"): the reference itself is in the autopilot's local ENU frame, as the EKF and the log are.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -15,6 +18,7 @@ from companion.mission.minsnap import min_snap_within_limits
 from companion.mission.trajectories import (
     Concatenation,
     Hover,
+    Placed,
     PolynomialTrajectory,
     Trajectory,
     TrajectorySample,
@@ -97,23 +101,34 @@ def mission_reference(
     home_enu_m: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0),
     transit_speed_mps: float = 0.8,
     transit_acc_mps2: float = 1.0,
+    *,
+    takeoff_enu_m: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0),
+    heading_rad: float = 0.0,
 ) -> MissionReference:
     """Takeoff (vertical climb to ``takeoff_altitude_m``, then a straight leg to the trajectory's start, both
     rest-to-rest minimum-snap within the transit limits), start hold, the trajectory, end hold.
 
-    ``home_enu_m`` is where the vehicle is when the companion takes over; if it is already at or above the
-    takeoff altitude the climb is skipped.
+    ``home_enu_m`` is where the vehicle is when the companion takes over (the climb starts there; if it is
+    already at or above the take-off altitude the climb is skipped). ``takeoff_enu_m`` is the take-off point,
+    the origin of the mission's positions and of ``takeoff_altitude_m`` (``frame: takeoff``; ignored for
+    ``frame: local``), and ``heading_rad`` the vehicle's heading there, flown when the trajectory gives no
+    ``yaw_rad``. Both default to the local origin facing east, for consumers that know no vehicle (plan,
+    check, analysis): the reference the companion flies is the same shape moved by the take-off point.
     """
-    track = mission.trajectory_obj()
-    home = np.asarray(home_enu_m, dtype=float).reshape(3)
-    if not np.all(np.isfinite(home)):
-        raise ValueError("home_enu_m must be finite")
+    home = _finite3(home_enu_m, "home_enu_m")
+    origin = _finite3(takeoff_enu_m, "takeoff_enu_m") if mission.frame == "takeoff" else np.zeros(3)
+    if not math.isfinite(heading_rad):
+        raise ValueError("heading_rad must be finite")
+    track: Trajectory = mission.trajectory_obj()
+    yaw = None if mission.trajectory.yaw_rad is not None else float(heading_rad)
+    if yaw is not None or np.any(origin != 0.0):
+        track = Placed(track, origin, yaw)
     start, end = track.start_pos_enu_m, track.end_pos_enu_m
     yaw0 = float(track.sample(0.0).yaw_rad[0])
     yaw1 = float(track.sample(track.duration_s).yaw_rad[0])
     pieces: list[Trajectory] = []
     labels: list[str] = []
-    top = np.array([home[0], home[1], max(home[2], mission.takeoff_altitude_m)])
+    top = np.array([home[0], home[1], max(home[2], origin[2] + mission.takeoff_altitude_m)])
     if top[2] - home[2] > _MIN_MOVE_M:
         pieces.append(_leg(home, top, transit_speed_mps, transit_acc_mps2, yaw0))
         labels.append("takeoff")
@@ -129,3 +144,10 @@ def mission_reference(
         pieces.append(Hover(end, mission.end_hold_s, yaw1))
         labels.append("end_hold")
     return MissionReference(pieces, labels)
+
+
+def _finite3(value: np.ndarray | tuple[float, float, float], name: str) -> np.ndarray:
+    out = np.asarray(value, dtype=float).reshape(3)
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{name} must be finite")
+    return out

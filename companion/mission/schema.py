@@ -36,7 +36,7 @@ from companion.model.vehicle_model import _PACKAGED as _PACKAGED_VEHICLE_MODELS
 
 MAX_HORIZON_S = 5.0  # a prediction horizon longer than this is a typo, not a tuning
 MAX_TRACK_S = 3600.0  # no battery lasts longer
-MIN_ALTITUDE_M = 0.1  # references below this (ENU z above home) would fly into the ground
+MIN_ALTITUDE_M = 0.1  # references below this (ENU z above the take-off point) would fly into the ground
 PAPER_PAIRS: dict[str, tuple[float, int]] = {"lmpc": (40.0, 70), "nmpc": (20.0, 30)}  # {rate Hz, steps}
 
 # Bounds keep every derived quantity finite (no NaN reaches a controller), far beyond any real flight.
@@ -142,7 +142,8 @@ class ControllerConfig(_Strict):
 # ---------------------------------------------------------------------------------------------- trajectories
 class _TrajBase(_Strict):
     repeats: Annotated[int, Strict(), Field(ge=1, le=1000)] = 1
-    yaw_rad: Annotated[float, Strict(), Field(ge=-2.0 * math.pi, le=2.0 * math.pi)] = 0.0
+    # Constant heading of the reference (ENU, 0 = east); None: hold the vehicle's heading at take-off
+    yaw_rad: Annotated[float, Strict(), Field(ge=-2.0 * math.pi, le=2.0 * math.pi)] | None = None
 
 
 class HoverConfig(_TrajBase):
@@ -303,6 +304,25 @@ class FaultsConfig(_Strict):
     hold_s: Annotated[float, Strict(), Field(ge=0.0, le=10.0)] = 1.0  # safe setpoint, then the autopilot's Hold
 
 
+# ---------------------------------------------------------------------------------------------- estimation
+NoiseM = Annotated[float, Strict(), Field(gt=0.0, le=10.0)]
+
+
+class EstimationConfig(_Strict):
+    """Where the position and velocity come from, and the EKF's noise for them (docs/missions.md, `estimation`;
+    companion/estimation/sources.py). Unset numbers keep the source's model."""
+
+    # auto: decided from the autopilot and the first positions on the ground; mocap: motion capture through the
+    # autopilot; autopilot_estimate: the autopilot's own fused estimate (PX4 EKF2, ArduPilot EKF3)
+    source: Literal["auto", "mocap", "autopilot_estimate"] = "auto"
+    position_noise_m: NoiseM | None = None  # 1 sigma of the measured position
+    velocity_noise_mps: NoiseM | None = None  # 1 sigma of the measured velocity
+    process_noise_m_per_sqrt_s: NoiseM | None = None  # position kinematics not explained by the velocity
+    nis_window: Annotated[int, Strict(), Field(ge=1, le=1000)] | None = None  # position updates in the mean NIS
+    mean_nis_bound: Annotated[float, Strict(), Field(gt=0.0, le=1000.0)] | None = None  # over nis_window
+    max_departure_mps: NoiseM | None = None  # position vs integrated velocity over 2 s (autopilot_estimate)
+
+
 # ---------------------------------------------------------------------------------------------- mission
 class Mission(_Strict):
     name: Annotated[str, Strict(), Field(min_length=1, max_length=100, pattern=r"^[^/\\]+$")]
@@ -315,7 +335,11 @@ class Mission(_Strict):
     end_hold_s: Annotated[float, Strict(), Field(ge=0.0, le=600.0)] = 2.0
     land: Bool = True
     time_critical: Bool = False
+    # Where positions are: "takeoff" relative to the take-off point (where the vehicle stands when the companion
+    # prepares the flight), "local" in the autopilot's local frame as it is (docs/missions.md, "Placement")
+    frame: Literal["takeoff", "local"] = "takeoff"
     faults: FaultsConfig = Field(default_factory=FaultsConfig)
+    estimation: EstimationConfig = Field(default_factory=EstimationConfig)
     plant: dict[str, Any] = Field(default_factory=dict)
     seed: Annotated[int, Strict(), Field(ge=0)] = 0
     # MAVLink stream rates asked of the autopilot, over the companion's defaults (0 Hz stops a stream)
@@ -362,7 +386,7 @@ class Mission(_Strict):
                     (
                         ("trajectory",),
                         f"goes down to z = {z[k]:.2f} m at t = {times[k]:.2f} s: references must stay above "
-                        f"{MIN_ALTITUDE_M} m (ENU z above home)",
+                        f"{MIN_ALTITUDE_M} m (ENU z above the take-off point)",
                     )
                 ]
             )

@@ -668,16 +668,23 @@ class Step(Trajectory):
 
 
 # Builders from validated config objects (companion.mission.schema); one per `type`.
+def _heading(cfg: Any) -> float:
+    """The config's constant yaw; 0 when the mission leaves it out (``None``: hold the vehicle's heading, which
+    ``mission_reference`` applies through ``Placed`` once the heading is known)."""
+    yaw = getattr(cfg, "yaw_rad", None)
+    return 0.0 if yaw is None else float(yaw)
+
+
 def _gate_list(cfg: Any) -> list[Gate]:
     return [Gate(_vec3(g.centre_enu_m, "centre_enu_m"), float(g.yaw_rad)) for g in cfg.gates]
 
 
 _BUILDERS: dict[str, Callable[[Any], Trajectory]] = {
-    "hover": lambda c: Hover(c.position_enu_m, c.duration_s, c.yaw_rad),
+    "hover": lambda c: Hover(c.position_enu_m, c.duration_s, _heading(c)),
     "lissajous": lambda c: Lissajous(
-        c.centre_enu_m, c.amplitude_m, c.omega_radps, c.phase_rad, c.duration_s, c.yaw_rad
+        c.centre_enu_m, c.amplitude_m, c.omega_radps, c.phase_rad, c.duration_s, _heading(c)
     ),
-    "figure_eight": lambda c: figure_eight(c.centre_enu_m, c.size_m, c.period_s, c.vertical_m, c.yaw_rad),
+    "figure_eight": lambda c: figure_eight(c.centre_enu_m, c.size_m, c.period_s, c.vertical_m, _heading(c)),
     "circle": lambda c: circle(
         c.centre_enu_m,
         c.radius_m,
@@ -686,23 +693,23 @@ _BUILDERS: dict[str, Callable[[Any], Trajectory]] = {
         c.turns,
         c.start_angle_rad,
         c.clockwise,
-        c.yaw_rad,
+        _heading(c),
     ),
     "helix": lambda c: Helix(
-        c.centre_enu_m, c.radius_m, c.climb_m, c.turns, c.speed_mps, c.start_angle_rad, c.clockwise, c.yaw_rad
+        c.centre_enu_m, c.radius_m, c.climb_m, c.turns, c.speed_mps, c.start_angle_rad, c.clockwise, _heading(c)
     ),
     "polygon": lambda c: polygon(
-        c.vertices, c.speed_mps, c.acc_mps2, c.stop_s, c.closed, c.profile, c.yaw_rad
+        c.vertices, c.speed_mps, c.acc_mps2, c.stop_s, c.closed, c.profile, _heading(c)
     ),
-    "zigzag": lambda c: zigzag(c.vertices, c.speed_mps, c.corner_acc_mps2, c.profile, c.yaw_rad),
+    "zigzag": lambda c: zigzag(c.vertices, c.speed_mps, c.corner_acc_mps2, c.profile, _heading(c)),
     "waypoints": lambda c: waypoints(
-        c.waypoints_enu_m, c.durations_s, c.max_speed_mps, c.max_acc_mps2, c.yaw_rad
+        c.waypoints_enu_m, c.durations_s, c.max_speed_mps, c.max_acc_mps2, _heading(c)
     ),
     "gates": lambda c: gates(
-        c.start_enu_m, _gate_list(c), c.end_enu_m, c.max_speed_mps, c.max_acc_mps2, c.yaw_rad
+        c.start_enu_m, _gate_list(c), c.end_enu_m, c.max_speed_mps, c.max_acc_mps2, _heading(c)
     ),
     "step": lambda c: Step(
-        c.from_enu_m, c.to_enu_m, c.step_at_s, c.duration_s, c.back_at_s, c.yaw_rad, c.preview
+        c.from_enu_m, c.to_enu_m, c.step_at_s, c.duration_s, c.back_at_s, _heading(c), c.preview
     ),
 }
 _BUILDERS["screw"] = _BUILDERS["helix"]
@@ -755,3 +762,34 @@ class Concatenation(Trajectory):
     def goal_changes_s(self) -> np.ndarray:
         parts = [p.goal_changes_s() + s for p, s in zip(self.pieces, self.starts_s[:-1], strict=True)]
         return np.unique(np.concatenate(parts))
+
+
+class Placed(Trajectory):
+    """A trajectory moved by ``offset_enu_m`` (the take-off point) and, when ``yaw_rad`` is given, flown at that
+    constant heading instead of its own.
+
+    Only positions shift; velocity and acceleration are unchanged and the axes stay ENU: the geometry is not
+    rotated with the heading, so a mission's x is east wherever the vehicle faces (docs/missions.md).
+    """
+
+    def __init__(self, base: Trajectory, offset_enu_m: Sequence[float] | np.ndarray, yaw_rad: float | None = None):
+        self.base = base
+        self.offset_enu_m = _vec3(offset_enu_m, "offset_enu_m")
+        if yaw_rad is not None and not math.isfinite(yaw_rad):
+            raise TrajectoryError("yaw_rad must be finite", ("yaw_rad",))
+        self.heading_rad = None if yaw_rad is None else float(yaw_rad)
+        self.duration_s = base.duration_s
+        self.yaw_const_rad = base.yaw_const_rad if self.heading_rad is None else self.heading_rad
+
+    def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pos, vel, acc = self.base._evaluate(t_s)
+        return pos + self.offset_enu_m, vel, acc
+
+    def _yaw(self, t_s: np.ndarray) -> np.ndarray:
+        return self.base._yaw(t_s) if self.heading_rad is None else np.full(t_s.shape, self.heading_rad)
+
+    def breakpoints_s(self) -> np.ndarray:
+        return self.base.breakpoints_s()
+
+    def goal_changes_s(self) -> np.ndarray:
+        return self.base.goal_changes_s()

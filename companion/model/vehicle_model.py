@@ -69,6 +69,11 @@ class VehicleModel(_Strict):
     def thrust_norm_to_n(self, thrust_norm: float) -> float:
         return float(thrust_norm) * self.max_thrust_full_n
 
+    def with_hover_thrust(self, hover_thrust: float) -> VehicleModel:
+        """This model with the thrust map calibrated to an autopilot's own hover thrust (MPC_THR_HOVER,
+        MOT_THST_HOVER), validated as a file's value would be; mass, drag and attitude unchanged."""
+        return VehicleModel.model_validate(self.model_dump() | {"hover_thrust": float(hover_thrust)})
+
     @property
     def tau_s(self) -> np.ndarray:
         return np.array([self.roll.tau_s, self.pitch.tau_s, self.yaw.tau_s])

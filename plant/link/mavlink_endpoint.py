@@ -122,6 +122,8 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 class UdpLink:
     """One MAVLink instance: its own parser, sequence numbers, stream table and remote address."""
 
+    stream = False  # datagrams: a frame never spans two (plant.link.tcp_server's link is a stream)
+
     def __init__(
         self,
         name: str,
@@ -284,7 +286,7 @@ class UdpLink:
             self.stats.rx_bad += 1
             log.debug("%s: unparsable datagram: %s", self.name, exc)
             msgs = []
-        if self.mav.buf_len():
+        if self.mav.buf_len() and not self.stream:
             # A frame never spans datagrams: what is left is a cut frame, which must not swallow the next one.
             self.stats.rx_bad += 1
             self.mav.buf, self.mav.buf_index = bytearray(), 0
@@ -325,10 +327,13 @@ class MavlinkEndpoint:
         on_message: Callable[[str, Any], None] | None = None,
         signing_key: bytes | None = None,
         allowed_sources: Iterable[tuple[int, int]] | None = None,
+        personality: Any = None,
+        tcp_port: int | None = None,
     ) -> None:
         """``signing_key``: sign every message and accept only signed ones (one link id per link).
         ``allowed_sources``: (system, component) pairs whose commands and setpoints are obeyed; None or empty
-        obeys anyone, as PX4 does."""
+        obeys anyone, as PX4 does. ``personality``: another autopilot's wire conventions (plant.link.ardupilot;
+        None: PX4's). ``tcp_port``: one TCP server link on that port instead of the UDP links (ArduPilot SITL)."""
         self.vehicle = vehicle
         self.params = params
         self.sysid = sysid
@@ -337,10 +342,23 @@ class MavlinkEndpoint:
         self.allowed_sources = frozenset(allowed_sources or ())
         self._warned_sources: set[tuple[int, int]] = set()
         remote = remote_host or (host if host not in ("0.0.0.0", "") else "127.0.0.1")
-        self.links: list[UdpLink] = [
-            UdpLink("offboard", self, (host, offboard_local_port), (remote, offboard_port), ONBOARD_RATES_HZ,
-                    signing_key=signing_key, link_id=0),
-        ]  # fmt: skip
+        self.personality = personality
+        self.param_bytewise = personality is None or personality.param_bytewise
+        self.withheld_msg_ids: frozenset[int] = frozenset()  # not available now (ArduPilot: no position yet)
+        self.not_ready_bits = 0  # SYS_STATUS health bits the autopilot clears while it is not ready
+        self.heartbeat_listener: Callable[[tuple[int, int]], None] | None = None  # every HEARTBEAT's source
+        if tcp_port is not None:
+            from plant.link.tcp_server import TcpServerLink
+
+            rates = dict(personality.rates_hz) if personality is not None else ONBOARD_RATES_HZ
+            tcp = TcpServerLink("offboard", self, (host, tcp_port), rates, signing_key=signing_key)
+            self.links: list[UdpLink] = [tcp]
+            gcs_port = 0
+        else:
+            self.links = [
+                UdpLink("offboard", self, (host, offboard_local_port), (remote, offboard_port), ONBOARD_RATES_HZ,
+                        signing_key=signing_key, link_id=0),
+            ]  # fmt: skip
         if gcs_port > 0:
             self.links.append(UdpLink("gcs", self, (host, gcs_local_port), (remote, gcs_port), GCS_RATES_HZ,
                                       signing_key=signing_key, link_id=1))  # fmt: skip
@@ -369,7 +387,8 @@ class MavlinkEndpoint:
 
     def heartbeat(self) -> None:
         snap = self.vehicle.snapshot
-        self.send_all(lambda mav: telemetry.heartbeat(mav, snap))
+        build = telemetry.heartbeat if self.personality is None else self.personality.heartbeat
+        self.send_all(lambda mav: build(mav, snap))
 
     def publish_due(self, now_us: int, prepare: Callable[[list[int]], None] | None = None) -> None:
         """Streams due at ``now_us`` on every link (HEARTBEAT is paced on the wall clock by the caller).
@@ -378,6 +397,9 @@ class MavlinkEndpoint:
         owner brings the snapshot up to date for those messages only (``telemetry.SENSOR_READS``)."""
         snap = self.vehicle.snapshot
         suppressed, unhealthy = self.suppressed_msg_ids, self.unhealthy_sensor_bits
+        if self.withheld_msg_ids:
+            suppressed = suppressed | self.withheld_msg_ids
+        unhealthy |= self.not_ready_bits
         for link in self.links:
             if link.shim is not None:
                 link.release_due(now_us)
@@ -486,10 +508,15 @@ class MavlinkEndpoint:
         elif kind == "HEARTBEAT":
             # A ground station's heartbeat on either link, from any system, feeds the data-link-loss check (PX4's
             # mavlink_receiver: MAV_TYPE_GCS -> telemetry_status.heartbeat_type_gcs -> NAV_DLL_ACT / COM_DL_LOSS_T).
+            if self.heartbeat_listener is not None:  # ArduPilot: SYSID_MYGCS's heartbeats, any type
+                self.heartbeat_listener(source)
             if msg.type == mavlink.MAV_TYPE_GCS:
                 heard = getattr(self.vehicle, "gcs_heartbeat", None)
                 if heard is not None:
                     heard(source)
+        elif kind == "REQUEST_DATA_STREAM" and self.personality is not None:
+            if self._for_us(msg, link) and not self._source_refused(link, kind, source):
+                self.personality.request_data_stream(link, msg, self.vehicle.now_us())
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:  # a request: answer with our clock in ns, echoing theirs
                 link.send(link.mav.timesync_encode(self.vehicle.now_us() * 1000, msg.ts1))
@@ -497,6 +524,8 @@ class MavlinkEndpoint:
             # Legacy message, no ACK in the protocol; PX4 still answers with COMMAND_ACK for DO_SET_MODE.
             params = (float(msg.base_mode), float(msg.custom_mode >> 16 & 0xFF), float(msg.custom_mode >> 24 & 0xFF),
                       0.0, 0.0, 0.0, 0.0)  # fmt: skip
+            if self.personality is not None:
+                params = self.personality.set_mode_params(msg)
             result, text = self.vehicle.command(mavlink.MAV_CMD_DO_SET_MODE, params, source)
             self._answered(link, kind, mavlink.MAV_CMD_DO_SET_MODE, params, source, result, text)
 
@@ -577,7 +606,13 @@ class MavlinkEndpoint:
             return mavlink.MAV_RESULT_DENIED, f"command {cmd}: param1 must be a message id 0..{top_id}"
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p[0]), p[1]
-            if interval_us == 0:  # default rate
+            refusal = None if self.personality is None else self.personality.interval_refusal(msg_id)
+            if refusal is not None:  # ArduPilot: no ap_message for that id (its STATUSTEXT follows the ACK)
+                self._after_ack.append(link.mav.statustext_encode(mavlink.MAV_SEVERITY_INFO, refusal[1].encode(), 0, 0))
+                return refusal[0], ""
+            if interval_us == 0 and self.personality is not None:
+                link.streams.set_rate(msg_id, self.personality.rates_hz.get(msg_id, 0.0), self.vehicle.now_us())
+            elif interval_us == 0:  # default rate
                 default = (ONBOARD_RATES_HZ if link.name == "offboard" else GCS_RATES_HZ).get(msg_id, 0.0)
                 link.streams.set_rate(msg_id, default, self.vehicle.now_us())
             elif interval_us < 0:
@@ -602,15 +637,21 @@ class MavlinkEndpoint:
         return self.vehicle.command(cmd, p, source)
 
     def _streamable(self, msg_id: int) -> bool:
+        if self.personality is not None and not self.personality.streamable(msg_id):
+            return False
         return telemetry.build(self.links[0].mav.__class__(None), msg_id, self.vehicle.snapshot) is not None
 
     def _request_message(self, link: UdpLink, msg_id: int) -> tuple[int, str]:
+        if msg_id in self.withheld_msg_ids:  # not available yet: acknowledged, nothing to send (ArduPilot)
+            return mavlink.MAV_RESULT_ACCEPTED, ""
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            msg = telemetry.autopilot_version(link.mav)
+            version = telemetry.autopilot_version if self.personality is None else self.personality.autopilot_version
+            msg = version(link.mav)
         elif msg_id == PROTOCOL_VERSION_MSG_ID:
             msg = ProtocolVersionMessage()
         elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            msg = telemetry.heartbeat(link.mav, self.vehicle.snapshot)
+            build = telemetry.heartbeat if self.personality is None else self.personality.heartbeat
+            msg = build(link.mav, self.vehicle.snapshot)
         else:
             msg = telemetry.build(link.mav, msg_id, self.vehicle.snapshot)
             if msg is None:
@@ -623,7 +664,8 @@ class MavlinkEndpoint:
         names = self.params.names()
         name = names[index]
         ptype = self.params.param_type(name)
-        wire = encode_param_bytewise(self.params.get(name), ptype)
+        value = self.params.get(name)
+        wire = encode_param_bytewise(value, ptype) if self.param_bytewise else float(value)
         link.send(link.mav.param_value_encode(name.encode(), wire, ptype, len(names), index))
 
     def _drain_param_list(self, batch: int = 20) -> None:
@@ -649,7 +691,9 @@ class MavlinkEndpoint:
             self._warn(link, f"unknown param {name}")
             return
         try:
-            self.params.set(name, decode_param_bytewise(float(msg.param_value), self.params.param_type(name)))
+            wire = float(msg.param_value)
+            ptype = self.params.param_type(name)
+            self.params.set(name, decode_param_bytewise(wire, ptype) if self.param_bytewise else wire)
         except ValueError as exc:  # out of range / wrong type: PX4 answers with the unchanged value
             self._warn(link, str(exc))
         self._param_value(link, names.index(name))

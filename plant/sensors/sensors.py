@@ -10,6 +10,10 @@ Sensors (names used by ``SensorSuite.latest``):
   body-frame error (bias + noise, rad per axis), and the body rates ``omega_frd_radps`` it reports with it.
 * ``baro`` (off by default): ``alt_m`` height up from the NED origin.
 
+``local_position`` is not a sensor but the choice of what LOCAL_POSITION_NED carries: ``mocap`` (mocap's
+position, flow's velocity) or ``estimator``, a fused output as PX4's EKF2 (``SensorSuite.local_position``,
+``plant/sensors/estimator.py``).
+
 Sampling: sensor k samples at t0 + k / rate_hz (t0 = first update), whatever the caller's update period; a
 sample due between two updates uses the truth interpolated between them (linear, quaternion nlerp), so a
 250 Hz IMU fed by 10 ms physics blocks still has 250 Hz stamps. A sample becomes available at
@@ -33,10 +37,12 @@ import math
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from plant.sensors.estimator import FusedPositionOutput
 
 Vec3 = tuple[float, float, float]
 SENSOR_NAMES = ("mocap", "flow", "imu", "attitude", "baro")  # the index of a name seeds its generator
@@ -148,12 +154,41 @@ class BaroSpec(_Timing):
     bias_m: float = Field(default=0.0, allow_inf_nan=False)
 
 
+class LocalPositionSpec(_Strict):
+    """Where LOCAL_POSITION_NED's position and velocity come from (and the global position messages' with them).
+
+    ``mocap``: mocap's position and flow's velocity, each a sensor of its own (consistent to the mm). ``estimator``:
+    a fused estimator's output as PX4's EKF2 gives it, smooth but not the integral of its velocity, with a z
+    origin offset per seed (``plant/sensors/estimator.py``, the model and what its parameters give). The
+    estimator's parameters are read only with ``source: estimator``.
+    """
+
+    source: Literal["mocap", "estimator"] = "mocap"
+    pos_drift_std_mps: Vec3 = (0.07, 0.07, 0.05)  # std of the position's own drift rate, m/s per NED axis
+    pos_drift_tau_s: float = Field(default=0.3, gt=0.0, le=600.0, allow_inf_nan=False)
+    pos_wander_tau_s: float = Field(default=3.0, gt=0.0, le=600.0, allow_inf_nan=False,
+                                    description="time the estimator takes to pull its position back")
+    vel_error_std_mps: Vec3 = (0.035, 0.035, 0.03)  # Gauss-Markov velocity error, m/s per NED axis
+    vel_error_tau_s: float = Field(default=1.0, gt=0.0, le=600.0, allow_inf_nan=False)
+    vel_lag_s: float = Field(default=0.02, ge=0.0, le=1.0, allow_inf_nan=False, description="velocity lag")
+    z_offset_max_m: float = Field(default=0.39, ge=0.0, le=10.0, allow_inf_nan=False,
+                                  description="z origin offset drawn per seed, uniform in +-this")
+    z_offset_m: float | None = Field(default=None, ge=-10.0, le=10.0, allow_inf_nan=False,
+                                     description="a fixed z origin offset instead of the drawn one")
+
+    @field_validator("pos_drift_std_mps", "vel_error_std_mps", mode="before")
+    @classmethod
+    def _std(cls, v: Any) -> Vec3:
+        return _vec3(v, non_negative=True)
+
+
 class SensorsConfig(_Strict):
     mocap: MocapSpec = Field(default_factory=MocapSpec)
     flow: FlowSpec = Field(default_factory=FlowSpec)
     imu: ImuSpec = Field(default_factory=ImuSpec)
     attitude: AttitudeSpec = Field(default_factory=AttitudeSpec)
     baro: BaroSpec = Field(default_factory=BaroSpec)
+    local_position: LocalPositionSpec = Field(default_factory=LocalPositionSpec)
     noise_scale: float = Field(default=1.0, ge=0.0, le=100.0, description="multiplies every noise std")
 
 
@@ -627,6 +662,10 @@ class SensorSuite:
             )
             sensor = self._sensors[name]
             sensor.bias_history.append((0, sensor.bias))
+        # LOCAL_POSITION_NED as an estimator's output (None: mocap's position and flow's velocity, as ever)
+        self.fused: FusedPositionOutput | None = None
+        if cfg.local_position.source == "estimator":
+            self.fused = FusedPositionOutput(cfg.local_position, self.seed, noise_scale=k)
         self._t_last_s: float | None = None
         self._truth_last: _Truth | None = None
         # The updates no read can do without yet, oldest first: (t_s, truth, previous t_s, previous truth, span,
@@ -700,6 +739,8 @@ class SensorSuite:
             if newest >= 0:
                 s.cutoff_s = t0 + newest / rate - _BUFFER_S
         self._t_last_s, self._truth_last = t_s, now
+        if self.fused is not None:
+            self.fused.update(t_s, now.pos_ned_m, now.vel_ned_mps)
         if index % _LET_GO_EVERY == 0:
             self._let_go()
 
@@ -809,6 +850,14 @@ class SensorSuite:
                 return None
             t_k = t0 + k / rate  # type: ignore[operator]
         return t_k, self._values(s, k, t_k)
+
+    def local_position(self) -> tuple[float, list[float], list[float]] | None:
+        """The estimator's newest output (t_s, pos_ned_m, vel_ned_mps) with ``local_position.source: estimator``
+        (the output predictor's: at the newest update, no latency); None with mocap or before the first update."""
+        fused = self.fused
+        if fused is None or fused.t_s == -math.inf:
+            return None
+        return fused.t_s, fused.pos_ned_m, fused.vel_ned_mps
 
     def since(self, name: str, t_after_s: float, t_now_s: float) -> list[Sample]:
         """Samples that became available in (t_after_s, t_now_s], oldest first: polling with the previous

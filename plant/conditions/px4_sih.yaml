@@ -1,0 +1,29 @@
+# PX4 SITL SIH (sihsim_quadx) as measured for issue 13, on the plant: what the companion meets on a real PX4.
+#   python -m plant --conditions px4_sih            (a packaged name: plant/conditions/<name>.yaml; or a path)
+#   mission:  plant: {...}  copies these fields (a mission's plant block is this document)
+# docs/conditions.md describes every field.
+
+# PX4 lockstep SITL runs at 0.85-0.993 of wall time depending on load (TIMESYNC): 0.9 around which the rate
+# wanders by 4 % (redrawn every 2 s), and 2 ms of per-step timing jitter. Real time only.
+clock: {rate: 0.9, jitter: 0.04, period_s: 2.0, step_jitter_ms: 2.0}
+
+# LOCAL_POSITION_NED is EKF2's output: smooth position and velocity, 5-14 cm/s apart from each other, the local
+# z at rest up to +-0.39 m off the ground (drawn per seed). The parameters are the defaults (docs/conditions.md).
+sensors:
+  local_position: {source: estimator}
+
+# PX4 starts facing north: NED yaw 0.
+initial: {pos_ned_m: [0.0, 0.0, 0.0], yaw_rad: 0.0}
+
+# SIH hovers at MPC_THR_HOVER 0.5; the packaged vehicle model (and default_quad) says 0.605. More thrust per
+# unit command: 0.605 / 0.5. The plant reports MPC_THR_HOVER 0.5 from the scaled airframe.
+mismatch: {thrust_scale: 1.21}
+
+params:
+  # SIH's attitude loop answers in tau 0.17-0.19 s (the default 0.153 s): a lower attitude P gain gives
+  # tau 0.182 s with the scaled thrust (python -m plant.autopilot.step_response's fit).
+  MC_ROLL_P: 5.4
+  MC_PITCH_P: 5.4
+  # ~90 ms of dead time between a setpoint and its effect. The plant applies it in lockstep only
+  # (SIM_LKS_DELAY_US); in real time the link's own delay is all there is.
+  SIM_LKS_DELAY_US: 90000
