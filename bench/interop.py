@@ -404,13 +404,14 @@ def run_autopilot(ap: Autopilot, args: argparse.Namespace, out: Path) -> list[di
     sitl = ns.popen(ap.cmd, cwd=ap.cwd, env={**os.environ, **ap.env}, stdout=sitl_log, stderr=subprocess.STDOUT,
                     stdin=subprocess.DEVNULL)  # fmt: skip
     print(f"{ap.name}: started (pid {sitl.pid}, namespace {ns.holder.pid}), logs in {out}", file=sys.stderr)
+    work: subprocess.Popen | None = None
     try:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--name", ap.name, "--url", ap.url,
                "--out", str(out), "--missions", args.missions, "--repeats", str(args.repeats)]  # fmt: skip
         if args.failsafe:
             cmd.append("--failsafe")
         rows = []
-        work = ns.popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
+        work = ns.popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True, start_new_session=True)
         assert work.stdout is not None
         for line in work.stdout:
             with contextlib.suppress(json.JSONDecodeError):
@@ -422,6 +423,14 @@ def run_autopilot(ap: Autopilot, args: argparse.Namespace, out: Path) -> list[di
             print(f"{ap.name}: the autopilot exited with {sitl.returncode} during the runs", file=sys.stderr)
         return rows
     finally:
+        if work is not None and work.poll() is None:  # interrupted: the worker's companion holds and lands first
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(work.pid, signal.SIGINT)
+            try:
+                work.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(work.pid, signal.SIGKILL)
+                work.wait()
         with contextlib.suppress(ProcessLookupError):
             sitl.send_signal(signal.SIGTERM)
         try:
@@ -488,6 +497,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--name", help=argparse.SUPPRESS)
     p.add_argument("--url", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    # SIGTERM unwinds like Ctrl-C: the autopilots, their namespaces and the companions are stopped (finally)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if args.repeats < 1:
         p.error("--repeats must be >= 1")
     if args.worker:

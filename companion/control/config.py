@@ -9,6 +9,10 @@ from companion.mission.schema import PAPER_PAIRS, Mission
 from companion.recipe.achievable import small_angle_tilt_rad
 
 CONTROLLERS = ("lmpc", "nmpc")
+# Real time: the LMPC's OSQP stops here, well inside the 15 ms budget of 40 Hz even at PX4 SITL's ~40 us per
+# iteration on a loaded machine, and its iterate is flown when valid ("solved_capped", MpcConfig). On our plant
+# the QP needs 10-25; PX4 SIH's tilt-saturated Lissajous (2) asked for thousands (bench/replay_lmpc_log.py).
+LMPC_REALTIME_MAX_ITER = 200
 
 
 def controller_config(mission: Mission, kind: str, *, lockstep: bool = False) -> MpcConfig:
@@ -30,5 +34,7 @@ def controller_config(mission: Mission, kind: str, *, lockstep: bool = False) ->
     extra: dict = {"solve_budget_fraction": math.inf} if lockstep else {"qp": QpSettings(time_limit_s="budget")}
     if kind == "lmpc":
         extra["max_tilt_rad"] = small_angle_tilt_rad()
+        if not lockstep:
+            extra["qp"] = QpSettings(time_limit_s="budget", max_iter=LMPC_REALTIME_MAX_ITER)
     return MpcConfig(rate_hz=float(rate), horizon_steps=int(steps), weights=weights,
                      reference_mode=ctrl.reference_mode, **extra)  # fmt: skip

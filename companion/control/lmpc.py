@@ -45,6 +45,8 @@ from companion.model.vehicle_model import VehicleModel
 __all__ = ["DEFAULT_FORMULATION", "Formulation", "LinearMpc", "osqp_status"]
 
 Formulation = Literal["condensed", "sparse"]
+# OSQP stopped by its caps (max_iter, time limit), with or without its own "inaccurate" verdict on the iterate
+_CAPPED_STATUSES = frozenset({"max_iter", "time_limit", "solved_inaccurate"})
 DEFAULT_FORMULATION: Formulation = "sparse"
 
 
@@ -56,9 +58,17 @@ def _polygon_rows(max_tilt_rad: float) -> tuple[np.ndarray, float]:
 
 
 class _Constraints:
-    """Per-step rows on absolute states (k = 1..N) and inputs (k = 0..N-1), shared by both forms."""
+    """Per-step rows on absolute states (k = 1..N) and inputs (k = 0..N-1), shared by both forms.
 
-    def __init__(self, limits: ResolvedLimits, n: int) -> None:
+    The attitude follows its command with the model's gain k (steady state k * cmd), so the state's tilt
+    octagon is the command's scaled by the larger of the roll/pitch gains: a command held at its bound
+    reaches it, and the state rows never bind together with the command rows. With both at the same bound
+    (k = 1.012 on default_quad) a tilt-saturated plan makes every stage's state row active just inside its
+    command row, a degenerate active set along which OSQP needed thousands of iterations (PX4 SIH Lissajous
+    (2): 463 of 1391 ticks at 300 or more; bench/replay_lmpc_log.py).
+    """
+
+    def __init__(self, limits: ResolvedLimits, n: int, att_gain: float = 1.0) -> None:
         poly, bound = _polygon_rows(limits.max_tilt_rad)
         # states: speed box on v, tilt octagon on (roll_hf, pitch_hf)
         cx = np.zeros((3 + 4, NX))
@@ -66,7 +76,8 @@ class _Constraints:
         cx[3:7, IX_ATT] = poly
         self.cx = cx
         self.cx_t = np.ascontiguousarray(cx.T)
-        self.ux = np.concatenate([np.full(3, limits.max_speed_mps), np.full(4, bound)])
+        state_bound = bound * max(float(att_gain), 1.0)
+        self.ux = np.concatenate([np.full(3, limits.max_speed_mps), np.full(4, state_bound)])
         self.lx = -self.ux
         # inputs: tilt octagon on the commands, thrust range
         cu = np.zeros((4 + 1, NU))
@@ -269,7 +280,7 @@ class LinearMpc(PlanReplay):
         self.limits = self.cfg.limits(model)
         self.lin = HoverLinearModel.build(model, self.dt_s)
         self.p_term = terminal_cost(self.lin, self.cfg.weights)
-        self._cons = _Constraints(self.limits, n)
+        self._cons = _Constraints(self.limits, n, float(max(model.roll.gain, model.pitch.gain)))
         qp_cls = _SparseQp if formulation == "sparse" else _CondensedQp
         self._qp = qp_cls(self.lin, self.cfg, self._cons, self.p_term)
         self._yaw = YawCommander(self.cfg.yaw_rate_max_radps, self.dt_s)
@@ -315,6 +326,10 @@ class LinearMpc(PlanReplay):
         self._affine_into(self._qp.r_affine)
         du, dxi, status, iters = self._qp.solve(np.subtract(xi0, xi_ref[0], out=self._dxi0), xi_ref, u_ref, xi0)
         solve_time = time.perf_counter() - t_start
+        info: dict[str, float | int | str | bool] = {}
+        if status in _CAPPED_STATUSES and self._capped_ok(iters):
+            info["osqp_status"] = status
+            status = "solved_capped"
 
         u_plan = du + u_ref
         if status in self.cfg.accepted_statuses:
@@ -333,7 +348,14 @@ class LinearMpc(PlanReplay):
             solver_iterations=iters,
             solve_time_s=solve_time,
             controller=self.name,
+            info=info,
         )
+
+    def _capped_ok(self, iters: int) -> bool:
+        """A solve stopped by the iteration or time cap is a valid plan when it ran long enough from its warm
+        start and its primal residual (dynamics, limits) is small (``MpcConfig.capped_prim_res_max``)."""
+        cfg = self.cfg
+        return iters >= cfg.capped_min_iter and self._qp.solver.prim_res <= cfg.capped_prim_res_max
 
     # --- pieces, public for tests, the fallback and the NMPC ---------------------------------------------
 

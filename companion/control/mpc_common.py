@@ -113,6 +113,7 @@ class QpSolver:
         self.prob = osqp.OSQP()
         self._solver: object | None = None
         self._pending_time_limit: float | None = None
+        self.prim_res = math.inf  # the last solve's primal residual (unscaled; inf before the first)
 
     def setup(
         self, p: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, lo: np.ndarray, hi: np.ndarray, settings: dict
@@ -164,12 +165,14 @@ class QpSolver:
         if self._solver is None:
             res = self.prob.solve(raise_error=False)
             out = res.x, res.y, osqp_status(res.info.status_val), int(res.info.iter)
+            self.prim_res = float(res.info.prim_res)
         else:
             s = self._solver
             s.solve()
             info = s.info
             sol = s.solution
             out = sol.x, sol.y, osqp_status(info.status_val), int(info.iter)
+            self.prim_res = float(info.prim_res)
         if self._pending_time_limit is not None:
             self.prob.update_settings(time_limit=self._pending_time_limit)
             self._pending_time_limit = None

@@ -113,6 +113,9 @@ class QpSettings:
     check_termination: int = Field(default=5, ge=1)
     check_dualgap: bool = Field(default=True, description="OSQP 1.x's duality-gap test on top of the residuals")
     adaptive_rho: bool = True
+    # OSQP's default (0) picks the interval from the measured setup time: iteration counts, and the solution at
+    # a cap, then depend on how loaded the machine is. A fixed interval keeps a lockstep flight deterministic.
+    adaptive_rho_interval: int = Field(default=25, ge=1, description="ADMM iterations between rho updates")
     scaling: int = Field(default=10, ge=0, le=100, description="OSQP's Ruiz equilibration iterations (0 = none)")
     rho: float = Field(default=0.2, gt=0.0)
     alpha: float = Field(default=1.2, gt=0.0, lt=2.0, description="ADMM over-relaxation")
@@ -138,6 +141,7 @@ class QpSettings:
             "check_termination": self.check_termination,
             "check_dualgap": self.check_dualgap,
             "adaptive_rho": self.adaptive_rho,
+            "adaptive_rho_interval": self.adaptive_rho_interval,
             "scaling": self.scaling,
             "rho": self.rho,
             "alpha": self.alpha,
@@ -165,6 +169,15 @@ class MpcConfig:
     offset, and the Lissajous (2) RMSE is ~4 mm instead of ~0.1 mm (tests/test_lmpc.py, bench/bench_lmpc.py).
 
     Limits left as ``None`` come from the vehicle model's ``limits``; values given here may only tighten them.
+
+    ``capped_min_iter`` / ``capped_prim_res_max`` (LMPC): a solve that OSQP stopped at ``max_iter`` or its time
+    limit (or called "solved_inaccurate" there) after at least ``capped_min_iter`` warm-started iterations, with
+    a primal residual (dynamics and limit violation, m, m/s, rad, N) of at most ``capped_prim_res_max``, is a
+    valid plan: status ``"solved_capped"``. On tilt-saturated QPs OSQP's last digits of eps 1e-4 take
+    thousands of iterations while the first input has long settled: replaying PX4 SIH's Lissajous (2) capped
+    at 200 iterations, every such iterate's first command was within 7 mrad (0.4 deg) of the exact optimum
+    (OSQP's own "solved" at eps 1e-4: 1.5 mrad), far closer than the fallback's stale plan or LQR hover.
+    The commands are clipped to the limits whatever the plan (``commands.command_from_plan_input``).
     """
 
     rate_hz: float = Field(default=40.0, gt=0.0, le=1000.0)
@@ -181,7 +194,13 @@ class MpcConfig:
     solve_budget_fraction: float = Field(
         default=0.6, ge=0.0, description="solve time allowed as a fraction of the sample time (paper: 60 %)"
     )
-    accepted_statuses: tuple[str, ...] = ("solved",)
+    accepted_statuses: tuple[str, ...] = ("solved", "solved_capped")
+    capped_min_iter: int = Field(
+        default=100, ge=1, description="ADMM iterations before a capped LMPC iterate may count as solved_capped"
+    )
+    capped_prim_res_max: float = Field(
+        default=1e-2, ge=0.0, description="largest primal residual of an accepted capped LMPC iterate (0 = never)"
+    )
 
     @property
     def dt_s(self) -> float:

@@ -14,8 +14,8 @@ The EKF's noise and the divergence tests must fit where LOCAL_POSITION_NED comes
   density of about 0.04 m/sqrt(s)), the velocity is trusted at 0.2 m/s, and the position measures the state
   the autopilot flies on (4 mm). Its tests: mean NIS over 50 updates (1 s) above 6, 10 gated in a row, and a
   model-free consistency test (``InnovationMonitor``: the position's displacement less the velocity's integral
-  over 2 s above 0.25 m/s), which a biased velocity or a position drifting from it cannot hide from (a
-  healthy estimate: ~0.05 m/s std over 2 s, 0.18 m/s the largest in 10 synthetic minutes).
+  over 2 s above 1.2 m/s), which a position running away from its velocity cannot hide from (PX4 SIH's healthy
+  EKF2 departed by up to 0.87 m/s over 2 s, its velocity biased by up to 0.5 m/s for seconds).
 
 Both catch a position that steps by tens of cm and stays (the gated streak), a stuck sensor (identical
 values in a row; or the gate once the vehicle moves).
@@ -48,7 +48,10 @@ SOURCES: tuple[SourceName, ...] = ("mocap", "autopilot_estimate")
 # A faster random walk than the estimator's default follows that (Lissajous (2) in 1.2 m/s wind: RMSE 0.8 cm
 # with 0.07 N/sqrt(s), 0.4 cm with 0.3) at the price of a noisier estimate (~0.04 N rms in hover).
 MOCAP_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3)
-ESTIMATE_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3, r_pos_m=0.004, r_vel_mps=0.2, q_pos_m_per_sqrt_s=0.04)
+# On PX4 SIH the velocity is the less trustworthy half: it read +0.3..0.5 m/s for seconds while the position held
+# (bench/interop.py): trusted at 0.5 m/s (hover there: RMSE 4.9 cm, no reset). The position kinematics keep 40
+# mm/sqrt(s): at 5 the drift bursts of a fused position are gated as outliers (tests/test_ekf_sources.py).
+ESTIMATE_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3, r_pos_m=0.004, r_vel_mps=0.5, q_pos_m_per_sqrt_s=0.04)
 
 DETECT_MIN_SAMPLES = 40  # positions on the ground before ``auto`` decides (0.8 s at 50 Hz)
 DETECT_MIN_SPAN_S = 0.7
@@ -78,8 +81,10 @@ class MonitorConfig:
 
 
 MOCAP_MONITOR = MonitorConfig()
+# The position-vs-velocity test fires only past what a healthy PX4 EKF2 shows (up to 0.87 m/s over 2 s on SIH):
+# a position running away from its velocity, not a biased velocity.
 ESTIMATE_MONITOR = MonitorConfig(window=50, mean_nis_bound=6.0, max_gated=10, max_frozen=25,
-                                 consistency_window_s=2.0, max_departure_mps=0.25)  # fmt: skip
+                                 consistency_window_s=2.0, max_departure_mps=1.2)  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,11 @@
 clock: {rate: 0.9, jitter: 0.04, period_s: 2.0, step_jitter_ms: 2.0}
 
 # LOCAL_POSITION_NED is EKF2's output: smooth position and velocity, 5-14 cm/s apart from each other, the local
-# z at rest up to +-0.39 m off the ground (drawn per seed). The parameters are the defaults (docs/conditions.md).
+# z at rest up to +-0.39 m off the ground (drawn per seed). The horizontal velocity error is SIH's as measured by
+# bench/interop.py: biased by up to 0.3-0.5 m/s for seconds while the position held (a 2 s window of position
+# against integrated velocity departed by up to 0.87 m/s); the rest are the defaults (docs/conditions.md).
 sensors:
-  local_position: {source: estimator}
+  local_position: {source: estimator, vel_error_std_mps: [0.35, 0.35, 0.05], vel_error_tau_s: 4.0}
 
 # PX4 starts facing north: NED yaw 0.
 initial: {pos_ned_m: [0.0, 0.0, 0.0], yaw_rad: 0.0}
