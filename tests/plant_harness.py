@@ -74,9 +74,11 @@ def running_plant(tmp_path: Path, *extra: str, log: bool = True) -> Iterator[Pla
 class MavClient:
     """A small offboard client in the style of a pymavlink script written for PX4 SITL."""
 
-    def __init__(self, port: int, source_system: int = 1, source_component: int = px4.COMPANION_COMPID) -> None:
+    def __init__(self, port: int, source_system: int = 1, source_component: int = px4.COMPANION_COMPID,
+                 url: str | None = None) -> None:  # fmt: skip
         self.conn = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{port}", source_system=source_system, source_component=source_component, dialect="common"
+            url or f"udpin:127.0.0.1:{port}", source_system=source_system, source_component=source_component,
+            dialect="common",
         )
         # A reader thread drains the socket all the time, as a real client does: a client that stops reading
         # lets the OS buffer fill, and then the plant's answers are dropped by the kernel.

@@ -8,7 +8,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import queue
 import socket
 import subprocess
 import sys
@@ -19,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from tests.plant_harness import REPO, MavClient
@@ -48,18 +46,7 @@ class TcpClient(MavClient):
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.2)
-        self.conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=source_system,
-                                               source_component=source_component, dialect="common")  # fmt: skip
-        self._inbox: queue.Queue = queue.Queue()
-        self._closed = threading.Event()
-        self._reader = threading.Thread(target=self._read_loop, daemon=True)
-        self._reader.start()
-        self._stream: threading.Thread | None = None
-        self._stream_stop = threading.Event()
-        self.setpoint: dict[str, Any] = {"q": [1.0, 0.0, 0.0, 0.0], "thrust": 0.0}
-        self.setpoints_sent = 0
-        self.last_setpoint_wall = 0.0
-        self._lock = threading.Lock()
+        super().__init__(port, source_system, source_component, url=f"tcp:127.0.0.1:{port}")
 
     def copter_mode(self, mode: int) -> int | None:
         return self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(mode))

@@ -139,21 +139,12 @@ class FlightStack:
 
     def position_target(self, msg: Any, t_now_us: int, delay_us: int) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED: position and/or velocity, yaw."""
-        if int(msg.coordinate_frame) != mavlink.MAV_FRAME_LOCAL_NED:
+        target = decode_position_target(msg)
+        if target is None:
             return False
-        mask = int(msg.type_mask)
-        pos = np.array([msg.x, msg.y, msg.z], dtype=float)
-        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-        if mask & 0b111:
-            pos[:] = np.nan
-        if mask & 0b111000:
-            vel[:] = np.nan
-        if np.all(np.isnan(pos)) and np.all(np.isnan(vel)):
-            return False
-        if not (np.all(np.isfinite(pos) | np.isnan(pos)) and np.all(np.isfinite(vel) | np.isnan(vel))):
-            return False
+        pos, vel, yaw = target
         sp = OffboardSetpoint(kind="position", t_effective_us=t_now_us + delay_us, pos_ned_m=pos, vel_ned_mps=vel)
-        sp.yaw_rad = float("nan") if mask & (1 << 10) else float(msg.yaw)
+        sp.yaw_rad = yaw
         self.pending.append(sp)
         self.commander.offboard_setpoint(t_now_us * 1e-6)
         return True
@@ -333,3 +324,22 @@ def _checked_floats(values: list[float]) -> list[float] | None:
         return values if len(values) == 13 and math.isfinite(sum(values)) else None
     except TypeError:  # not numbers
         return None
+
+
+def decode_position_target(msg: Any) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A SET_POSITION_TARGET_LOCAL_NED's (pos_ned_m, vel_ned_mps, yaw_rad), ignored fields NaN, as PX4 and
+    ArduCopter read its type_mask; None if it is not in MAV_FRAME_LOCAL_NED, sets nothing or is not finite."""
+    if int(msg.coordinate_frame) != mavlink.MAV_FRAME_LOCAL_NED:
+        return None
+    mask = int(msg.type_mask)
+    pos = np.array([msg.x, msg.y, msg.z], dtype=float)
+    vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+    if mask & 0b111:
+        pos[:] = np.nan
+    if mask & 0b111000:
+        vel[:] = np.nan
+    if np.all(np.isnan(pos)) and np.all(np.isnan(vel)):
+        return None
+    if not (np.all(np.isfinite(pos) | np.isnan(pos)) and np.all(np.isfinite(vel) | np.isnan(vel))):
+        return None
+    return pos, vel, math.nan if mask & (1 << 10) else float(msg.yaw)

@@ -25,7 +25,7 @@ from plant.autopilot import quat
 from plant.autopilot.ardupilot import commander as cc
 from plant.autopilot.ardupilot.commander import CopterCommander
 from plant.autopilot.commander import PreflightStatus, VehicleSnapshot
-from plant.autopilot.flight_stack import ATTITUDE_DT_S, FlightStack, _state_floats
+from plant.autopilot.flight_stack import ATTITUDE_DT_S, FlightStack, _state_floats, decode_position_target
 from plant.autopilot.params import ParamTable
 from plant.dynamics.airframe import GRAVITY_MPS2, Airframe
 from plant.dynamics.multirotor import VehicleState
@@ -114,19 +114,10 @@ class CopterFlightStack(FlightStack):
         return True
 
     def position_target(self, msg: Any, t_now_us: int, delay_us: int) -> bool:
-        if self.commander.custom_mode != cc.GUIDED or int(msg.coordinate_frame) != mavlink.MAV_FRAME_LOCAL_NED:
+        target = decode_position_target(msg) if self.commander.custom_mode == cc.GUIDED else None
+        if target is None:
             return False
-        mask = int(msg.type_mask)
-        pos = np.array([msg.x, msg.y, msg.z], dtype=float)
-        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-        if mask & 0b111:
-            pos[:] = np.nan
-        if mask & 0b111000:
-            vel[:] = np.nan
-        if (np.all(np.isnan(pos)) and np.all(np.isnan(vel))) or np.isinf(pos).any() or np.isinf(vel).any():
-            return False
-        yaw = math.nan if mask & (1 << 10) else float(msg.yaw)
-        self._pending_copter.append((t_now_us + delay_us, "position", (pos, vel, yaw)))
+        self._pending_copter.append((t_now_us + delay_us, "position", target))
         return True
 
     def command(self, cmd: int, p: tuple[float, ...], t_us: int, preflight: PreflightStatus) -> tuple[int, str]:
