@@ -281,10 +281,13 @@ class Companion:
 
     def _effect_time_s(self, t_s: float) -> float:
         """When a setpoint sent now for instant ``t_s`` acts on the vehicle: in real time after the uplink's
-        delay (and the computation since ``t_s``); in lockstep at ``t_s`` (the plant applies it at the tick)."""
+        delay (and the computation since ``t_s``); in lockstep at ``t_s`` (the plant applies it at the tick);
+        both then after the autopilot's own dead time (the vehicle model's ``attitude_delay_s``), so the EKF
+        queues the command until then and the MPC plans from the state it will act on (a Smith predictor)."""
+        dead_s = self.model.attitude_delay_s
         if self.opts.lockstep or self._latest_stamp_mono == 0.0:
-            return t_s
-        return max(t_s, self._now_s()) + self.clock.uplink_delay_s()
+            return t_s + dead_s
+        return max(t_s, self._now_s()) + self.clock.uplink_delay_s() + dead_s
 
     def _sync_clock(self) -> None:
         """Real time: a TIMESYNC request every SYNC_PERIOD_S (the answers feed ``self.clock``)."""

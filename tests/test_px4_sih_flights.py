@@ -55,3 +55,26 @@ def test_the_divergence_bound_of_before_abandons_it(tmp_path):
     events = _events(log)
     assert len([m for m in events if "EKF diverged" in m]) >= 3, events
     assert any(m.startswith("fault: EKF diverged 3 times") for m in events), events
+
+
+@pytest.mark.parametrize("model_delay_s", [0.0, 0.09])
+def test_the_autopilot_s_dead_time_in_the_vehicle_model_is_predicted_through(tmp_path, model_delay_s):
+    """PX4 SIH acts on an attitude setpoint ~90 ms after it arrives (the plant's SIM_LKS_DELAY_US): unmodelled,
+    Lissajous (2) tracks at ~8 cm; with ``attitude_delay_s`` in the vehicle model the EKF queues each command
+    until it acts and the MPC plans from that instant (0.6 cm, as without any dead time)."""
+    model = yaml.safe_load((REPO / "companion" / "vehicle_models" / "default_quad.yaml").read_text())
+    model.update(name="quad_with_delay", attitude_delay_s=model_delay_s)
+    (tmp_path / "quad_with_delay.yaml").write_text(yaml.safe_dump(model))
+    data = yaml.safe_load((REPO / "missions" / "lissajous_2.yaml").read_text())
+    data.update(name=f"l2_delay_{model_delay_s:g}", vehicle_model="quad_with_delay.yaml", start_hold_s=1.0,
+                end_hold_s=0.5, plant={"airframe": "default_quad", "seed": 1, "params": {"SIM_LKS_DELAY_US": 90000}})
+    data["trajectory"] = {**data["trajectory"], "duration_s": 12.0}
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    result = fly(load_mission(path), path, FlyOptions(log_dir=tmp_path / "logs", progress=False))
+    assert result.summary is not None and result.companion_rc == 0, (result.companion_rc, result.plant_rc)
+    rmse_cm = 100.0 * result.summary.track.rmse_m
+    if model_delay_s:
+        assert rmse_cm < 1.5, rmse_cm
+    else:
+        assert rmse_cm > 3.0, rmse_cm

@@ -15,14 +15,16 @@ CONTROLLERS = ("lmpc", "nmpc")
 LMPC_REALTIME_MAX_ITER = 200
 
 
-def controller_config(mission: Mission, kind: str, *, lockstep: bool = False) -> MpcConfig:
+def controller_config(mission: Mission, kind: str, *, lockstep: bool = False, capped: bool = True) -> MpcConfig:
     """The MpcConfig ``kind`` flies this mission with.
 
     The file's rate and horizon belong to the controller it names (or to both with ``auto``); the other gets the
     paper's tuned pair. The LMPC's tilt is held to its small-angle validity bound (the paper's X_L; the same
     bound its feasible set uses in the recipe), the NMPC flies the vehicle's full tilt. In lockstep the
     computation delay is modelled, not lived: a wall-clock budget there would make a run depend on how busy
-    the machine is, so the fallback's budget check is off (deadline misses are still counted).
+    the machine is, so the fallback's budget check is off (deadline misses are still counted). ``capped=False``
+    leaves out the real-time LMPC's iteration cap: the recipe's budget measures what the QP needs, not a
+    cap that always fits (with it polygon_agile's recipe chose the small-angle LMPC for its 10 m/s² corners).
     """
     if kind not in CONTROLLERS:
         raise ValueError(f"controller: expected one of {CONTROLLERS}, got {kind!r}")
@@ -34,7 +36,7 @@ def controller_config(mission: Mission, kind: str, *, lockstep: bool = False) ->
     extra: dict = {"solve_budget_fraction": math.inf} if lockstep else {"qp": QpSettings(time_limit_s="budget")}
     if kind == "lmpc":
         extra["max_tilt_rad"] = small_angle_tilt_rad()
-        if not lockstep:
+        if not lockstep and capped:
             extra["qp"] = QpSettings(time_limit_s="budget", max_iter=LMPC_REALTIME_MAX_ITER)
     return MpcConfig(rate_hz=float(rate), horizon_steps=int(steps), weights=weights,
                      reference_mode=ctrl.reference_mode, **extra)  # fmt: skip

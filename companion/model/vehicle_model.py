@@ -49,6 +49,10 @@ class VehicleModel(_Strict):
     yaw: AttitudeAxis
     drag_lin_n_per_mps: tuple[float, float, float] = Field(description="linear drag per world axis, N/(m/s)")
     limits: VehicleLimits
+    attitude_delay_s: float = Field(
+        default=0.0, ge=0.0, le=0.5,
+        description="dead time from a setpoint reaching the autopilot to its attitude loop acting on it (s)",
+    )
 
     @field_validator("drag_lin_n_per_mps")
     @classmethod

@@ -87,11 +87,11 @@ class SolveTiming:
         }  # fmt: skip
 
 
-def controller_config(mission: Mission, kind: str) -> MpcConfig:
+def controller_config(mission: Mission, kind: str, *, capped: bool = True) -> MpcConfig:
     """The MpcConfig ``kind`` would fly this mission with (companion.control.config decides)."""
     from companion.control.config import controller_config as flight_config
 
-    return flight_config(mission, kind)
+    return flight_config(mission, kind, capped=capped)
 
 
 def controller_class(kind: str) -> tuple[type | None, str]:
@@ -128,7 +128,7 @@ def measure(
         raise ValueError(f"solves: must be >= 0, got {solves}")
     if not (math.isfinite(percentile) and 0.0 < percentile <= 100.0):
         raise ValueError(f"percentile: must be in (0, 100], got {percentile}")
-    cfg = controller_config(mission, kind)
+    cfg = controller_config(mission, kind, capped=False)
     base = {"controller": kind, "rate_hz": cfg.rate_hz, "horizon_steps": cfg.horizon_steps,
             "budget_fraction": cfg.solve_budget_fraction, "percentile": float(percentile)}  # fmt: skip
     cls, why = controller_class(kind)
