@@ -37,6 +37,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -413,6 +414,7 @@ def run_autopilot(ap: Autopilot, args: argparse.Namespace, out: Path) -> list[di
         rows = []
         work = ns.popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True, start_new_session=True)
         assert work.stdout is not None
+        threading.Thread(target=_stop_worker_if_autopilot_dies, args=(ap.name, sitl, work), daemon=True).start()
         for line in work.stdout:
             with contextlib.suppress(json.JSONDecodeError):
                 row = json.loads(line)
@@ -440,6 +442,18 @@ def run_autopilot(ap: Autopilot, args: argparse.Namespace, out: Path) -> list[di
             sitl.wait()
         sitl_log.close()
         ns.close()
+
+
+def _stop_worker_if_autopilot_dies(name: str, sitl: subprocess.Popen, work: subprocess.Popen) -> None:
+    """An autopilot that exits (PX4 refuses a second instance 0 on one machine: "PX4 server already running")
+    ends its flights at once, instead of each waiting out its heartbeat timeout."""
+    while work.poll() is None:
+        if sitl.poll() is not None:
+            print(f"{name}: the autopilot exited ({sitl.returncode}): stopping its flights", file=sys.stderr)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(work.pid, signal.SIGINT)
+            return
+        time.sleep(1.0)
 
 
 def _f(v: Any, fmt: str) -> str:
