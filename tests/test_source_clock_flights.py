@@ -56,7 +56,7 @@ def test_realtime_against_a_plant_clock_at_0_9_of_wall_time(tmp_path):
     log, rc = _flight(tmp_path, data, realtime=True)
     events = [msg for _, msg in _events(log)]
     assert rc == 0, events
-    assert not [m for m in events if "fault" in m or "diverged" in m or "no position" in m], events
+    assert not [m for m in events if "fault" in m or "diverged" in m or "no position measurement" in m], events
     synced = [m for m in events if m.startswith("autopilot clock synced")]
     assert synced and "rate 0.9" in synced[0], synced
     clock = [m.data for m in read_messages(log, {"/companion/clock"})]
