@@ -395,15 +395,17 @@ class Companion:
             return
         if kind not in ("LOCAL_POSITION_NED", "ATTITUDE"):
             return  # the EKF's measurements (eq. 2): position, velocity, attitude
-        mission_t_s = self._mission_time_s()
-        if self.self_faults and self.self_faults.drops(kind, mission_t_s):
-            return  # an injected fault (``--inject-fault``): the measurement never reached us
+        offset_up_m = 0.0
+        if self.self_faults:  # an injected fault (``--inject-fault``); the clock is read only when there is one
+            mission_t_s = self._mission_time_s()
+            if self.self_faults.drops(kind, mission_t_s):
+                return  # the measurement never reached us
+            offset_up_m = self.self_faults.position_offset_up_m(mission_t_s)
         try:
             measurements = self.decoder.decode(msg)
         except ValueError as exc:
             self._event("measurement", f"rejected {kind}: {exc}", logging.WARNING)
             return
-        offset_up_m = self.self_faults.position_offset_up_m(mission_t_s) if self.self_faults else 0.0
         for m in measurements:
             if offset_up_m and isinstance(m, PositionMeasurement):
                 m = PositionMeasurement(m.t_s, m.pos_enu_m + np.array([0.0, 0.0, offset_up_m]))

@@ -39,7 +39,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from flightcore.logread import read_messages
-from tests.plant_harness import REPO
+from tests.plant_harness import REPO, free_tcp_port
 from tests.test_companion_safety import _wait_for_track
 
 pytestmark = pytest.mark.slow
@@ -57,12 +57,6 @@ MISSION = {
 }
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @dataclass
 class CopterPlant:
     proc: subprocess.Popen
@@ -75,7 +69,7 @@ class CopterPlant:
 
 @contextlib.contextmanager
 def copter_plant(tmp: Path, origin_delay_s: float = 3.0) -> Iterator[CopterPlant]:
-    port = _free_tcp_port()
+    port = free_tcp_port()
     log_path = tmp / "plant.mcap"
     cmd = [sys.executable, "-m", "plant", "--autopilot", "ardupilot", "--tcp-port", str(port), "--gcs-port", "0",
            "--origin-delay", str(origin_delay_s), "--log", str(log_path)]  # fmt: skip

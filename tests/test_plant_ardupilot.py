@@ -20,16 +20,10 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from tests.plant_harness import REPO, MavClient
+from tests.plant_harness import REPO, MavClient, free_tcp_port
 
 GUIDED, LOITER, LAND, BRAKE, STABILIZE = 4, 5, 9, 17, 0
 FAILED = mavlink.MAV_RESULT_FAILED
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class TcpClient(MavClient):

@@ -137,6 +137,17 @@ class FlightStack:
         self.commander.offboard_setpoint(t_now_us * 1e-6)
         return True
 
+    def _idle_output(self, yaw_now: float) -> np.ndarray:
+        """Motors off, level at the held yaw: what the loop reports and returns while it does not fly."""
+        internals = self.internals
+        internals.q_sp_frd_ned = wxyz_from_euler_zyx(0.0, 0.0, yaw_now)
+        internals.thrust_sp_norm = 0.0
+        internals.motor_cmd = np.zeros(len(self.airframe.rotors))
+        internals.rate_sp_frd_radps = np.zeros(3)
+        internals.torque_norm_frd = np.zeros(3)
+        internals.saturated = False
+        return internals.motor_cmd
+
     def position_target(self, msg: Any, t_now_us: int, delay_us: int) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED: position and/or velocity, yaw."""
         target = decode_position_target(msg)
@@ -207,13 +218,7 @@ class FlightStack:
         internals = self.internals
         internals.source = source
         if source == "idle":
-            internals.q_sp_frd_ned = wxyz_from_euler_zyx(0.0, 0.0, yaw_now)
-            internals.thrust_sp_norm = 0.0
-            internals.motor_cmd = np.zeros(len(self.airframe.rotors))
-            internals.rate_sp_frd_radps = np.zeros(3)
-            internals.torque_norm_frd = np.zeros(3)
-            internals.saturated = False
-            return internals.motor_cmd
+            return self._idle_output(yaw_now)
         if source == "offboard" and self.setpoint.kind == "rates":
             rate_sp = self.setpoint.rates_frd_radps
             if np.isnan(rate_sp).any():  # an ignored axis (NaN) holds the measured rate, as PX4's rate controller

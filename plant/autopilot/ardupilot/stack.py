@@ -197,13 +197,7 @@ class CopterFlightStack(FlightStack):
         if self.spool_state != THROTTLE_UNLIMITED or not demand:
             self.position.reset(yaw_now)
             self.climb.reset()
-            internals.q_sp_frd_ned = wxyz_from_euler_zyx(0.0, 0.0, yaw_now)
-            internals.thrust_sp_norm = 0.0
-            internals.motor_cmd = np.zeros(len(self.airframe.rotors))
-            internals.rate_sp_frd_radps = np.zeros(3)
-            internals.torque_norm_frd = np.zeros(3)
-            internals.saturated = False
-            return internals.motor_cmd
+            return self._idle_output(yaw_now)
         if c.land_complete:
             c.land_complete = False  # spooled up with a climb demand: taking off (ModeGuided::angle_control_run)
             self._t_left_ground_s = None
