@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -51,7 +52,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.control.fallback import SafeHover, bound_setpoint
 from companion.control.selection import ControllerSelection
-from companion.control.types import MpcConfig, ReferenceWindow
+from companion.control.types import ControlOutput, MpcConfig, ReferenceWindow
 from companion.estimation.clock import SYNC_PERIOD_S, PlantClock
 from companion.estimation.ekf import DisturbanceEKF, EkfConfig
 from companion.estimation.health import Freshness, HealthVerdict, RecentEvents
@@ -78,6 +79,7 @@ from companion.link.measurements import (
     attitude_target_from_enu,
 )
 from companion.link.self_faults import SelfFault, SelfFaults
+from companion.mission.identification import excitation_at
 from companion.mission.reference import MissionReference, mission_reference
 from companion.mission.schema import Mission
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model
@@ -186,7 +188,7 @@ class Companion:
         estimation = mission.estimation
         # the position/velocity source's model; `auto` flies motion capture's until SourceDetector decides
         self.measurement = measurement_model("mocap" if estimation.source == "auto" else estimation.source,
-                                             estimation)  # fmt: skip
+                                             estimation, self.model.measurement_noise)  # fmt: skip
         self._detector: SourceDetector | None = None  # set at connect for `auto`, None once decided
         self.ekf = DisturbanceEKF(self.model, self.measurement.ekf)
         self.decoder = MeasurementDecoder()
@@ -332,7 +334,7 @@ class Companion:
 
     def _use_source(self, detection: Detection) -> None:
         self._detector = None
-        self.measurement = measurement_model(detection.source, self.mission.estimation)
+        self.measurement = measurement_model(detection.source, self.mission.estimation, self.model.measurement_noise)
         self.ekf.retune(self.measurement.ekf)
         self.innovations = self.measurement.monitor.monitor()
         self._event("estimation", f"position source: {detection.reason}; measurement model "
@@ -1171,6 +1173,7 @@ class Companion:
             self.safe.note_trusted(t_s, out.att_cmd_rad, out.thrust_n)
         if self.selection.note_solve(self.selection.active, out.solve_time_s):
             self._event("controller", f"{self.selection.nmpc_disabled}: the LMPC takes over", logging.WARNING)
+        out = self._excite(t_s, tau, out)
         # Missed: the setpoint for this instant left after the next instant was due.
         deadline_miss = max(late_s, 0.0) + out.solve_time_s > dt
         if deadline_miss:
@@ -1185,6 +1188,19 @@ class Companion:
         if self.progress is not None:
             err_cm = 100.0 * float(np.linalg.norm(est.pos_enu_m - ref.pos_enu_m[0]))
             self.progress.update(tau, f"{ref.phase[0]}  err {err_cm:4.1f} cm  solve {1e3 * out.solve_time_s:.2f} ms")
+
+    def _excite(self, t_s: float, tau_s: float, out: ControlOutput) -> ControlOutput:
+        """The identification mission's pulse added to the MPC's setpoint (nothing for any other mission): the
+        MPC holds the vehicle between pulses, the pulse itself is the known input ``identify`` fits against."""
+        assert self.reference is not None
+        exc = excitation_at(self.mission.trajectory_obj(), tau_s - self.reference.track_start_s)
+        if exc.name is None:
+            return out
+        thrust_norm = min(max(out.thrust_norm + exc.thrust_frac * self.model.hover_thrust, 0.0), 1.0)
+        if self.runlog is not None:
+            self.runlog.excitation(t_s, exc)
+        return dataclasses.replace(out, att_cmd_rad=np.asarray(out.att_cmd_rad, dtype=float) + exc.att_rad,
+                                   thrust_norm=thrust_norm, thrust_n=self.model.thrust_norm_to_n(thrust_norm))
 
     # ---- setpoints out --------------------------------------------------------------------------------
     def _send(self, stamp_ms: int, att_cmd_rad: np.ndarray, thrust_norm: float, thrust_n: float, t_s: float) -> None:

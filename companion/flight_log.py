@@ -33,6 +33,7 @@ ESTIMATE_POSE = "/companion/estimate_pose"
 REFERENCE_POSE = "/companion/reference_pose"
 REFERENCE_PATH = "/companion/reference_path"
 PREDICTION = "/companion/prediction"
+EXCITATION = "/companion/excitation"
 MAVLINK = "mavlink/"  # + message name: every message the companion decoded from the autopilot
 
 REFERENCE_PATH_PERIOD_S = 1.0  # republished so that a viewer that seeks anywhere finds it within a second
@@ -63,6 +64,10 @@ _SCHEMAS = {
     TRACKING_ERROR: object_schema("mpcflight.companion.TrackingError", {
         "t_s": "number", "error_enu_m": ("number", 3), "error_norm_m": "number",
     }, "EKF estimate minus reference: the error as the companion sees it (truth is the plant's)."),
+    EXCITATION: object_schema("mpcflight.companion.Excitation", {
+        "t_s": "number", "name": "string", "att_rad": ("number", 3), "thrust_frac": "number",
+    }, "The identification mission's pulse added to this tick's setpoint (ENU Euler offsets; thrust as a "
+       "fraction of the hover thrust); logged only while a pulse is on."),
     CLOCK: object_schema("mpcflight.companion.Clock", {
         "t_s": "number", "synced": "boolean", "rate": "number", "rate_measured": "boolean", "offset_s": "number",
         "rtt_min_s": "number", "uplink_delay_s": "number", "samples": "integer", "answers": "integer",
@@ -167,6 +172,10 @@ class CompanionLog:
         if out.predicted_pos_enu_m is not None:
             self._log(PREDICTION, t_s, fx.line_strip(self._ns(t_s), "prediction", out.predicted_pos_enu_m,
                                                      PREDICTION_RGBA, thickness_px=3.0))  # fmt: skip
+
+    def excitation(self, t_s: float, exc: Any) -> None:
+        self._log(EXCITATION, t_s, {"t_s": t_s, "name": exc.name, "att_rad": exc.att_rad,
+                                    "thrust_frac": exc.thrust_frac})  # fmt: skip
 
     def estimate(self, t_s: float, ekf: Any) -> None:
         if not self._model_logged:

@@ -12,6 +12,7 @@ measurement models (issue 13, items 1 and 2), judged from the logs.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -58,7 +59,8 @@ def test_realtime_against_a_plant_clock_at_0_9_of_wall_time(tmp_path):
     assert rc == 0, events
     assert not [m for m in events if "fault" in m or "diverged" in m or "no position measurement" in m], events
     synced = [m for m in events if m.startswith("autopilot clock synced")]
-    assert synced and "rate 0.9" in synced[0], synced
+    rate = re.search(r"rate (\d+\.\d+)", synced[0]) if synced else None
+    assert rate and abs(float(rate.group(1)) - 0.9) < 0.01, synced
     clock = [m.data for m in read_messages(log, {"/companion/clock"})]
     assert len(clock) >= 5
     assert all(abs(c["rate"] - 0.9) < 0.01 for c in clock if c["rate_measured"])

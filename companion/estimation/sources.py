@@ -105,14 +105,21 @@ class MeasurementModel:
         return text
 
 
-def measurement_model(source: SourceName, overrides: Any = None) -> MeasurementModel:
-    """The model of ``source`` with a mission's ``estimation`` overrides (fields left None keep the model's)."""
+def measurement_model(source: SourceName, overrides: Any = None, identified: Any = None) -> MeasurementModel:
+    """The model of ``source`` with a mission's ``estimation`` overrides (fields left None keep the model's),
+    over the vehicle model's identified noise (``VehicleModel.measurement_noise``)."""
     if source == "mocap":
         ekf, monitor = MOCAP_EKF, MOCAP_MONITOR
     elif source == "autopilot_estimate":
         ekf, monitor = ESTIMATE_EKF, ESTIMATE_MONITOR
     else:
         raise ValueError(f"unknown position source {source!r} (one of {', '.join(SOURCES)})")
+    if identified is not None:
+        noise = {name: getattr(identified, field) for field, name in (
+            ("position_m", "r_pos_m"), ("velocity_mps", "r_vel_mps"), ("attitude_rad", "r_att_rad"))
+            if getattr(identified, field, None) is not None}  # fmt: skip
+        if noise:
+            ekf = EkfConfig(**{**_fields(ekf), **noise})
     if overrides is not None:
         ekf_changes = {name: getattr(overrides, field) for field, name in (
             ("position_noise_m", "r_pos_m"), ("velocity_noise_mps", "r_vel_mps"),

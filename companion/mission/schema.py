@@ -272,6 +272,46 @@ class StepConfig(_TrajBase):
         return self
 
 
+IdentifyAxis = Literal["roll", "pitch", "yaw", "thrust"]
+
+
+class IdentifyAmplitudes(_Strict):
+    """Pulse heights: attitude in rad, thrust as a fraction of the hover thrust (a 0.3 rad yaw doublet of 0.6 s
+    pulses saturates the plant's yaw rate: its fit said tau 0.42 s, gain 1.23 for a true 0.27 s, 1.02)."""
+
+    roll: Annotated[float, Strict(), Field(gt=0.0, le=0.3)] = 0.1
+    pitch: Annotated[float, Strict(), Field(gt=0.0, le=0.3)] = 0.1
+    yaw: Annotated[float, Strict(), Field(gt=0.0, le=0.8)] = 0.2
+    thrust: Annotated[float, Strict(), Field(gt=0.0, le=0.3)] = 0.1
+
+
+class IdentifyPulses(_Strict):
+    """Length of one pulse unit per axis, s (a doublet is two units, a 3-2-1-1 seven)."""
+
+    roll: Annotated[float, Strict(), Field(ge=0.05, le=2.0)] = 0.3
+    pitch: Annotated[float, Strict(), Field(ge=0.05, le=2.0)] = 0.3
+    yaw: Annotated[float, Strict(), Field(ge=0.05, le=3.0)] = 1.0
+    thrust: Annotated[float, Strict(), Field(ge=0.05, le=2.0)] = 0.3
+
+
+class IdentifyConfig(_TrajBase):
+    """The identification mission (companion/mission/identification.py, docs/identify.md)."""
+
+    type: Literal["identify"]
+    position_enu_m: Vec3
+    axes: Annotated[list[IdentifyAxis], Field(min_length=0, max_length=4)] = Field(
+        default_factory=lambda: ["roll", "pitch", "yaw", "thrust"])
+    signal: Literal["doublet", "3211"] = "doublet"
+    amplitude: IdentifyAmplitudes = Field(default_factory=IdentifyAmplitudes)
+    pulse_s: IdentifyPulses = Field(default_factory=IdentifyPulses)
+    repeats_per_axis: Annotated[int, Strict(), Field(ge=1, le=20)] = 2
+    settle_s: Annotated[float, Strict(), Field(ge=0.5, le=30.0)] = 2.0
+    leg_m: Annotated[float, Strict(), Field(ge=0.0, le=50.0)] = 2.5  # centred on the hover point; 0: no drag fit
+    climb_m: Annotated[float, Strict(), Field(ge=0.0, le=20.0)] = 1.0  # 0: no vertical leg
+    leg_speed_mps: Annotated[float, Strict(), Field(gt=0.0, le=10.0)] = 1.0
+    leg_acc_mps2: Annotated[float, Strict(), Field(gt=0.0, le=10.0)] = 2.0
+
+
 TrajectoryConfig = Annotated[
     Union[  # noqa: UP007 - a discriminated union reads best spelled out
         HoverConfig,
@@ -284,6 +324,7 @@ TrajectoryConfig = Annotated[
         WaypointsConfig,
         GatesConfig,
         StepConfig,
+        IdentifyConfig,
     ],
     Field(discriminator="type"),
 ]

@@ -714,6 +714,19 @@ _BUILDERS: dict[str, Callable[[Any], Trajectory]] = {
 }
 _BUILDERS["screw"] = _BUILDERS["helix"]
 
+
+def _identification(cfg: Any) -> Trajectory:
+    from companion.mission.identification import IdentificationTrajectory  # it builds on this module
+
+    return IdentificationTrajectory(
+        cfg.position_enu_m, cfg.axes, cfg.amplitude.model_dump(), cfg.pulse_s.model_dump(), cfg.signal,
+        cfg.repeats_per_axis, cfg.settle_s, cfg.leg_m, cfg.leg_speed_mps, cfg.climb_m, cfg.leg_acc_mps2,
+        _heading(cfg),
+    )
+
+
+_BUILDERS["identify"] = _identification
+
 TRAJECTORY_TYPES: tuple[str, ...] = tuple(sorted(_BUILDERS))
 
 

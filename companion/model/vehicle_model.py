@@ -40,6 +40,15 @@ class VehicleLimits(_Strict):
         return self
 
 
+class MeasurementNoise(_Strict):
+    """1 sigma of each measurement the EKF fuses, as ``mpcflight identify`` measured it (None: the source's
+    default). A mission's ``estimation`` block still overrides these."""
+
+    position_m: float | None = Field(default=None, gt=0.0, le=10.0)
+    velocity_mps: float | None = Field(default=None, gt=0.0, le=10.0)
+    attitude_rad: float | None = Field(default=None, gt=0.0, le=0.5)
+
+
 class VehicleModel(_Strict):
     name: str
     mass_kg: float = Field(gt=0.0, le=100.0)
@@ -53,6 +62,7 @@ class VehicleModel(_Strict):
         default=0.0, ge=0.0, le=0.5,
         description="dead time from a setpoint reaching the autopilot to its attitude loop acting on it (s)",
     )
+    measurement_noise: MeasurementNoise | None = None
 
     @field_validator("drag_lin_n_per_mps")
     @classmethod

@@ -1,0 +1,77 @@
+"""`mpcflight identify LOG... [--out model.yaml]`: the companion's vehicle model fitted from flight logs.
+
+Exit status: 0 every parameter identified; 1 some refused (their values are the base model's, the header and
+the table say why); 2 no log readable or nothing identified.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def run(args: argparse.Namespace) -> int:
+    from companion.identify.fit import MAX_DELAY_S
+    from companion.identify.model_fit import identify, model_yaml, report_lines, to_json
+    from companion.identify.project_log import log_vehicle_model
+    from companion.identify.readers import read_flight
+    from companion.identify.series import IdentifyError
+    from companion.model.vehicle_model import VehicleModel, VehicleModelError, load_vehicle_model
+
+    series = []
+    for path in args.logs:
+        try:
+            series.append(read_flight(path))
+        except IdentifyError as exc:
+            print(f"identify: {exc}", file=sys.stderr)
+    if not series:
+        return 2
+    try:
+        if args.base is not None:
+            base = load_vehicle_model(args.base)
+        else:
+            logged = next((m for m in (log_vehicle_model(s.source) for s in series if s.log_format == "mcap")
+                           if m is not None), None)  # fmt: skip
+            base = VehicleModel.model_validate(logged) if logged is not None else load_vehicle_model("default_quad")
+    except (VehicleModelError, ValueError) as exc:
+        print(f"identify: --base: {exc}", file=sys.stderr)
+        return 2
+    if args.mass_kg is not None and not (0.0 < args.mass_kg <= 100.0):
+        print(f"identify: --mass-kg must be in (0, 100] kg, got {args.mass_kg}", file=sys.stderr)
+        return 2
+    ident = identify(series, base, args.mass_kg, 0.0 if args.no_delay else MAX_DELAY_S, args.name)
+    for line in report_lines(ident):
+        print(line)
+    if len(ident.refused) == len(ident.results):
+        print("identify: nothing could be identified from these logs", file=sys.stderr)
+        return 2
+    if args.out is not None:
+        try:
+            args.out.write_text(model_yaml(ident), encoding="utf-8")
+        except OSError as exc:
+            print(f"identify: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        print(f"model: {args.out}")
+    if args.json is not None:
+        try:
+            args.json.write_text(json.dumps(to_json(ident), indent=2), encoding="utf-8")
+        except OSError as exc:
+            print(f"identify: --json {args.json}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+    return 1 if ident.refused else 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("identify", help="fit the vehicle model from flight logs (MCAP, ULog, DataFlash, tlog)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("logs", type=Path, nargs="+", help="flight logs: .mcap (fly/run), .ulg, .bin, .tlog")
+    p.add_argument("--out", type=Path, help="write the model YAML here (missions load it as vehicle_model)")
+    p.add_argument("--json", type=Path, help="write the fit report as JSON")
+    p.add_argument("--base", help="model whose values are kept for what the logs cannot identify "
+                                  "(default: the model the log was flown with, else default_quad)")  # fmt: skip
+    p.add_argument("--mass-kg", type=float, help="the vehicle's weighed mass (the logs give drag per kg only)")
+    p.add_argument("--name", help="name of the written model")
+    p.add_argument("--no-delay", action="store_true", help="fit the attitude without dead time")
+    p.set_defaults(func=run)
