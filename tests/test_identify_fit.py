@@ -165,3 +165,8 @@ def test_identified_noise_reaches_the_ekf():
     model = measurement_model("mocap", EstimationConfig(position_noise_m=0.001), noise)
     assert model.ekf.r_pos_m == 0.001 and model.ekf.r_vel_mps == 0.1
     assert math.isclose(measurement_model("mocap").ekf.r_pos_m, 0.002)
+    # an autopilot's estimate wanders: its identified white noise may raise the source's numbers, never lower
+    default = measurement_model("autopilot_estimate").ekf
+    tiny = MeasurementNoise(position_m=0.0005, velocity_mps=0.9)
+    model = measurement_model("autopilot_estimate", EstimationConfig(), tiny).ekf
+    assert model.r_pos_m == default.r_pos_m and model.r_vel_mps == 0.9

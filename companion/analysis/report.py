@@ -336,8 +336,37 @@ def _metrics_table(summary: FlightSummary) -> str:
     return "<table class='metrics'>" + "".join(cells) + "</table>"
 
 
-def write_report(summary: FlightSummary, series: ReportSeries, out: Path | str) -> Path:
-    """One HTML file with the summary, the metrics and every figure inlined (opens anywhere, offline)."""
+def _identification_section(ident: Any) -> list[str]:
+    """``mpcflight identify`` on this log: its table and each fit's measured against modelled response."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from companion.identify.model_fit import report_lines
+
+    body = ["<h2>Identification (mpcflight identify on this log)</h2>",
+            "<pre>" + html.escape("\n".join(report_lines(ident))) + "</pre>"]  # fmt: skip
+    shown = [f for f in ident.fitted if len(f.t_s)]
+    if shown:
+        fig, axes = plt.subplots(len(shown), 1, figsize=(13, 2.6 * len(shown)), squeeze=False)
+        for ax, f in zip(axes[:, 0], shown, strict=True):
+            scale = 57.29577951308232 if f.unit == "rad" else 1.0
+            unit = "deg" if f.unit == "rad" else f.unit
+            style = {"lw": 0.9} if f.name.endswith("attitude") else {"lw": 0, "marker": ".", "ms": 1.5}
+            ax.plot(f.t_s, scale * f.measured, color="k", label="measured", **style)
+            ax.plot(f.t_s, scale * f.modelled, color="tab:orange", label=f"model (R² {f.r2:.3f})", **style)
+            ax.set_ylabel(f"{f.name} [{unit}]"), ax.grid(alpha=0.3), ax.legend(loc="upper right", fontsize=8)
+        axes[-1, 0].set_xlabel("t [s]")
+        body.append("<h3>Measured vs modelled</h3><img alt='identification fits' "
+                    f"src='data:image/png;base64,{_png(fig)}'>")  # fmt: skip
+        plt.close(fig)
+    return body
+
+
+def write_report(summary: FlightSummary, series: ReportSeries, out: Path | str, identification: Any = None) -> Path:
+    """One HTML file with the summary, the metrics and every figure inlined (opens anywhere, offline); with
+    ``identification`` (``companion.identify.model_fit.Identification``), its fits too."""
     out = Path(out)
     figures = _figures(series, summary)
     body = [f"<h1>Flight report: {html.escape(summary.path.name)}</h1>"]
@@ -356,6 +385,8 @@ def write_report(summary: FlightSummary, series: ReportSeries, out: Path | str) 
                     f"<th>settling [s]</th></tr>{rows}</table>")  # fmt: skip
     for title, png in figures:
         body.append(f"<h2>{html.escape(title)}</h2><img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>")
+    if identification is not None:
+        body += _identification_section(identification)
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(summary.path.name)}</title>
 <style>body{{font-family:system-ui,sans-serif;margin:2em auto;max-width:1300px;color:#222}}

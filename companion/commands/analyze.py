@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
             from companion.analysis.report import write_report
 
             out = _report_path(path, args.report_dir)
-            write_report(summary, observer, out)
+            write_report(summary, observer, out, _identification(path))
             print(f"report: {out}")
         summaries.append(summary)
     if not summaries:
@@ -86,6 +86,25 @@ def _print_comparison(console, groups) -> None:
     for g in groups:
         table.add_row(g["mission"], g["controller"], str(g["trials"]), *(fmt_value(g.get(k)) for k, _ in _COMPARED))
     console.print(table)
+
+
+def _identification(path: Path) -> object | None:
+    """``identify`` on a log of the identification mission (it holds the pulses), for the report; None else."""
+    from companion.identify.model_fit import identify
+    from companion.identify.project_log import EXCITATION, log_vehicle_model, read_project_log
+    from companion.identify.series import IdentifyError
+    from companion.model.vehicle_model import VehicleModel, load_vehicle_model
+    from flightcore.logread import LogError, inspect
+
+    try:
+        if EXCITATION not in inspect(path).topics:
+            return None
+        logged = log_vehicle_model(path)
+        base = VehicleModel.model_validate(logged) if logged else load_vehicle_model("default_quad")
+        return identify([read_project_log(path)], base)
+    except (IdentifyError, LogError, ValueError) as exc:
+        print(f"analyze: {path}: no identification in the report: {exc}", file=sys.stderr)
+        return None
 
 
 def register(sub: argparse._SubParsersAction) -> None:

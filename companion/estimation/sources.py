@@ -118,6 +118,10 @@ def measurement_model(source: SourceName, overrides: Any = None, identified: Any
         noise = {name: getattr(identified, field) for field, name in (
             ("position_m", "r_pos_m"), ("velocity_mps", "r_vel_mps"), ("attitude_rad", "r_att_rad"))
             if getattr(identified, field, None) is not None}  # fmt: skip
+        if noise and source == "autopilot_estimate":
+            # an estimator's output wanders (correlated, not white); the identified number is its white part
+            # only, so it may raise the source's noise but never lower it
+            noise = {name: max(value, getattr(ekf, name)) for name, value in noise.items()}
         if noise:
             ekf = EkfConfig(**{**_fields(ekf), **noise})
     if overrides is not None:

@@ -114,12 +114,47 @@ def _interp(signal: Signal, t_s: np.ndarray, column: int | None = None) -> np.nd
     return np.interp(t_s, signal.t_s, values)
 
 
+AIRBORNE_THRUST_FRACTION = 0.35  # of the flight's median thrust: below it the vehicle is on the ground
+_SPAN_GAP_S = 0.5
+
+
+def airborne_spans(series: FlightSeries) -> tuple[tuple[float, float], ...]:
+    """The log's flying spans where the thrust setpoint could hold the vehicle up: a land detector that has
+    not yet said "landed" (PX4 after a failsafe landing sat 30 s at idle thrust, "in flight") is no evidence."""
+    t, u = series.thrust_cmd.t_s, series.thrust_cmd.values
+    inside = series.in_flight(t)
+    if not inside.any():
+        return ()
+    ok = inside & (u > AIRBORNE_THRUST_FRACTION * float(np.median(u[inside])))
+    spans, start, last = [], None, None
+    for ti, oki in zip(t, ok, strict=True):
+        if oki and start is not None and ti - last > _SPAN_GAP_S:
+            spans.append((start, last))
+            start = None
+        if oki:
+            start = ti if start is None else start
+            last = ti
+        elif start is not None:
+            spans.append((start, last))
+            start = None
+    if start is not None:
+        spans.append((start, last))
+    return tuple((float(a), float(b)) for a, b in spans if b > a)
+
+
+def _in_spans(spans: tuple[tuple[float, float], ...], t_s: np.ndarray) -> np.ndarray:
+    mask = np.zeros(np.shape(t_s), dtype=bool)
+    for t0, t1 in spans:
+        mask |= (t_s >= t0) & (t_s <= t1)
+    return mask
+
+
 def _windows(series: FlightSeries, signals: Sequence[Signal]) -> list[np.ndarray]:
     """Uniform time grids over the flying spans, cut to ``WINDOW_S``, inside every signal's coverage."""
     lo = max(float(s.t_s[0]) for s in signals)
     hi = min(float(s.t_s[-1]) for s in signals)
     grids = []
-    for t0, t1 in series.flying:
+    for t0, t1 in airborne_spans(series):
         a, b = max(t0, lo) + MAX_DELAY_S, min(t1, hi)
         while b - a >= 1.0:
             end = min(a + WINDOW_S, b)
@@ -136,6 +171,23 @@ def _moving_rms(values: np.ndarray, dt_s: float, width_s: float = 2.0) -> float:
     trend = np.convolve(values, kernel, mode="same")
     core = slice(n, len(values) - n) if len(values) > 2 * n + 10 else slice(None)
     return float(np.sqrt(np.mean((values - trend)[core] ** 2)))
+
+
+def _robust_lstsq(a_mat: np.ndarray, b_vec: np.ndarray, passes: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Least squares without the outliers (|residual| over 4 robust sigma: a touchdown, a telemetry glitch,
+    ground contact inside a span), refitted until the kept set settles. Returns the coefficients and the mask
+    of kept rows."""
+    keep = np.ones(len(b_vec), dtype=bool)
+    coef = np.zeros(a_mat.shape[1])
+    for _ in range(passes):
+        coef, *_ = np.linalg.lstsq(a_mat[keep], b_vec[keep], rcond=None)
+        r = a_mat @ coef - b_vec
+        sigma = 1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep]))))
+        new = np.abs(r) <= 4.0 * max(sigma, 1e-9)
+        if np.array_equal(new, keep) or new.sum() < a_mat.shape[1] + 10:
+            break
+        keep = new
+    return coef, keep
 
 
 # ---------------------------------------------------------------------------------------------- attitude
@@ -280,7 +332,7 @@ def _kinematics(series: FlightSeries, thrust_delay_s: float) -> _Kinematics | No
     thrust = _hold(series.thrust_cmd, t - thrust_delay_s)
     # a gap in the telemetry (longer than 3 samples) is no evidence: no derivative across it
     gaps = np.interp(t, vel.t_s[1:], np.diff(vel.t_s)) > 3.0 * dt
-    valid = series.in_flight(t) & ~gaps & (t >= series.thrust_cmd.t_s[0] + thrust_delay_s)
+    valid = _in_spans(airborne_spans(series), t) & ~gaps & (t >= series.thrust_cmd.t_s[0] + thrust_delay_s)
     valid &= (thrust > SATURATED_THRUST[0]) & (thrust < SATURATED_THRUST[1])
     edge = width // 2 + 1
     valid[:edge] = False
@@ -313,7 +365,10 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
         refusals.append(f"vertical drag: no excitation ({moving_s:.1f} s faster than {MIN_SPEED_MPS} m/s "
                         f"vertically, needs {MIN_MOVING_S:g} s)")  # fmt: skip
         a_mat = a_mat[:, :1]
-    coef, *_ = np.linalg.lstsq(a_mat, b_vec, rcond=None)
+    coef, keep = _robust_lstsq(a_mat, b_vec)
+    trimmed = int(np.count_nonzero(~keep))
+    a_mat, b_vec = a_mat[keep], b_vec[keep]
+    tt = [np.concatenate(tt)[keep]]
     residual = a_mat @ coef - b_vec
     cov = _covariance(a_mat, residual)
     c, var_c = float(coef[0]), float(cov[0, 0])
@@ -333,12 +388,14 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
         params[f"prior_{prior[0]}"] = Estimate(prior[1], (prior[1], prior[1]))
     if a_mat.shape[1] > 1:
         params["drag_z_per_kg"] = Estimate(float(coef[1]), _ci(float(coef[1]), float(cov[1, 1])), "1/s")
+    if trimmed:
+        refusals.append(f"{trimmed} outlying samples left out")
     t_all = np.concatenate(tt)
     keep = slice(0, min(len(t_all), 2000))
     fit = Fit(name, params, float(np.sqrt(np.mean(residual**2))), _r2(b_vec, residual), len(b_vec), "m/s²",
               tuple(_segments_of(series_list, "thrust")), t_all[keep], b_vec[keep] - GRAVITY_MPS2,
               (a_mat @ coef)[keep] - GRAVITY_MPS2)  # fmt: skip
-    return fit if not refusals else _with_note(fit, refusals)
+    return _with_note(fit, refusals) if refusals else fit
 
 
 def _with_note(fit: Fit, notes: list[str]) -> Fit:
@@ -383,15 +440,19 @@ def fit_horizontal_drag(series_list: Sequence[FlightSeries], hover_thrust: float
         return Refused(f"drag_{label}", f"no excitation: {moving_s:.1f} s faster than {MIN_SPEED_MPS} m/s along "
                                         f"{label} (needs {MIN_MOVING_S:g} s): fly the identification mission's "
                                         "legs (leg_m > 0)")  # fmt: skip
-    coef, *_ = np.linalg.lstsq(a_mat, b_vec, rcond=None)
+    coef, keep = _robust_lstsq(a_mat, b_vec)
+    trimmed = int(np.count_nonzero(~keep))
+    a_mat, b_vec = a_mat[keep], b_vec[keep]
+    tt = [np.concatenate(tt)[keep]]
     residual = a_mat @ coef - b_vec
     cov = _covariance(a_mat, residual)
     params = {f"drag_{label}_per_kg": Estimate(float(coef[0]), _ci(float(coef[0]), float(cov[0, 0])), "1/s"),
               f"bias_{label}_mps2": Estimate(float(coef[1]), _ci(float(coef[1]), float(cov[1, 1])), "m/s²")}
     t_all = np.concatenate(tt)
     keep = slice(0, min(len(t_all), 4000))
-    return Fit(name, params, float(np.sqrt(np.mean(residual**2))), _r2(b_vec, residual), len(b_vec), "m/s²",
-               (), t_all[keep], b_vec[keep], (a_mat @ coef)[keep])  # fmt: skip
+    fit = Fit(name, params, float(np.sqrt(np.mean(residual**2))), _r2(b_vec, residual), len(b_vec), "m/s²",
+              (), t_all[keep], b_vec[keep], (a_mat @ coef)[keep])  # fmt: skip
+    return _with_note(fit, [f"{trimmed} outlying samples left out"]) if trimmed else fit
 
 
 # ---------------------------------------------------------------------------------------------- noise
@@ -407,7 +468,7 @@ def measurement_noise(series_list: Sequence[FlightSeries]) -> dict[str, Estimate
             if len(sig) < 50:
                 continue
             dt = float(np.median(np.diff(sig.t_s)))
-            mask = s.in_flight(sig.t_s) & np.append(np.diff(sig.t_s) < 1.5 * dt, False)
+            mask = _in_spans(airborne_spans(s), sig.t_s) & np.append(np.diff(sig.t_s) < 1.5 * dt, False)
             values = sig.values[mask][:, :2] if key == "attitude_rad" else sig.values[mask]
             width = max(round(0.3 / dt) | 1, 7)
             if len(values) < 5 * width:

@@ -14,7 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.identify.series import FlightSeries, IdentifyError, Segment, Signal, euler_enu_from_ned_euler
+from companion.identify.series import (
+    FlightSeries,
+    IdentifyError,
+    Segment,
+    Signal,
+    align_yaw,
+    att_flu_enu_from_euler_frd_ned,
+)
 from flightcore.frames import ned_to_enu
 from flightcore.logread import LogError, inspect, read_attachments, read_messages
 
@@ -71,6 +78,9 @@ def read_project_log(path: str | Path) -> FlightSeries:
             raise IdentifyError(f"{path}: no {topic} records: the log has no measured response")
     cmd_att_arr = np.asarray(cmd_att, dtype=float)
     cmd_att_arr[:, 2] = np.unwrap(cmd_att_arr[:, 2])
+    att_arr = att_flu_enu_from_euler_frd_ned(np.asarray(att_rpy, dtype=float))
+    att_arr[:, 2] = np.unwrap(att_arr[:, 2])
+    att_sig = Signal(np.asarray(att_t), att_arr)
     pos_ned = np.asarray(pos, dtype=float)
     vel_ned = np.asarray(vel, dtype=float)
     mass = _model_mass(metadata, attached)
@@ -78,9 +88,9 @@ def read_project_log(path: str | Path) -> FlightSeries:
         source=str(path),
         log_format="mcap",
         autopilot=autopilot,
-        att_cmd_rad=Signal(np.asarray(cmd_t), cmd_att_arr),
+        att_cmd_rad=align_yaw(Signal(np.asarray(cmd_t), cmd_att_arr), att_sig),
         thrust_cmd=Signal(np.asarray(cmd_t), np.asarray(cmd_thr, dtype=float)),
-        att_rad=Signal(np.asarray(att_t), euler_enu_from_ned_euler(np.asarray(att_rpy, dtype=float))),
+        att_rad=att_sig,
         pos_enu_m=Signal(np.asarray(pos_t), ned_to_enu(pos_ned)),
         vel_enu_mps=Signal(np.asarray(pos_t), ned_to_enu(vel_ned)),
         flying=flying_spans(np.asarray(ref_t), np.asarray(ref_phase, dtype=str)),

@@ -8,35 +8,55 @@ it), time in seconds on the autopilot's clock, so a command and the response to 
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-_S = np.sqrt(0.5)
+from flightcore.frames import flu_to_frd, ned_to_enu
 
-
-def euler_enu_from_frd_ned_wxyz(q_frd_ned: np.ndarray) -> np.ndarray:
-    """Rows of FRD -> NED quaternions [w, x, y, z] -> rows of FLU -> ENU roll, pitch, yaw (Z-Y-X), yaw unwrapped.
-
-    The vectorised form of ``flightcore.frames.quat_frd_ned_to_flu_enu`` + ``euler_zyx_from_wxyz`` for whole
-    logs (the companion converts one message at a time)."""
-    q = np.asarray(q_frd_ned, dtype=float).reshape(-1, 4)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w0, x0, y0, z0 = q.T
-    w, x, y, z = -(w0 + z0) * _S, -(x0 + y0) * _S, (y0 - x0) * _S, (z0 - w0) * _S
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.column_stack([roll, pitch, np.unwrap(yaw)]) if len(q) else np.zeros((0, 3))
+# body FLU -> FRD and world NED -> ENU as rotations (columns = images of the basis vectors), so that
+# q_flu_enu = R_ned_enu * q_frd_ned * R_flu_frd for many samples at once (flightcore.frames does one)
+_R_NED_TO_ENU = Rotation.from_matrix(ned_to_enu(np.eye(3)).T)
+_R_FLU_TO_FRD = Rotation.from_matrix(flu_to_frd(np.eye(3)).T)
+_Q_UNIT_TOL = 1e-2  # as companion.link.measurements: float32 rounding passes, a zeroed/garbled q does not
 
 
-def euler_enu_from_ned_euler(rpy_ned_rad: np.ndarray) -> np.ndarray:
-    """Rows of FRD -> NED roll, pitch, yaw (MAVLink ATTITUDE, DataFlash ATT) -> FLU -> ENU, yaw unwrapped."""
-    r, p, y = (np.asarray(rpy_ned_rad, dtype=float).reshape(-1, 3) / 2.0).T
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    q = np.column_stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                         cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])  # fmt: skip
-    return euler_enu_from_frd_ned_wxyz(q)
+# ---------------------------------------------------------------------------------------------- shared
+def att_flu_enu_from_q_frd_ned(q_frd_ned_wxyz: np.ndarray) -> np.ndarray:
+    """(n, 4) body FRD -> NED quaternions [w, x, y, z] -> (n, 3) roll, pitch, yaw (rad) of FLU -> ENU.
+
+    Vectorised ``euler_zyx_from_wxyz(quat_frd_ned_to_flu_enu(q))``; rows that are not (near) unit
+    quaternions (PX4 logs zeros or NaN for "no setpoint") come out NaN, which ``Signal`` drops."""
+    q = np.asarray(q_frd_ned_wxyz, dtype=float).reshape(-1, 4)
+    norm = np.linalg.norm(q, axis=1)
+    ok = np.isfinite(norm) & (np.abs(norm - 1.0) < _Q_UNIT_TOL)
+    att_rad = np.full((len(q), 3), np.nan)
+    if ok.any():
+        q_ok = q[ok] / norm[ok, None]
+        rot = _R_NED_TO_ENU * Rotation.from_quat(q_ok[:, [1, 2, 3, 0]]) * _R_FLU_TO_FRD
+        att_rad[ok] = _euler_zyx(rot)
+    return att_rad
+
+
+def att_flu_enu_from_euler_frd_ned(rpy_frd_ned_rad: np.ndarray) -> np.ndarray:
+    """(n, 3) roll, pitch, yaw (rad) of FRD -> NED (aeronautical, as ATTITUDE / ArduPilot's ATT) -> FLU -> ENU."""
+    rpy = np.asarray(rpy_frd_ned_rad, dtype=float).reshape(-1, 3)
+    ok = np.all(np.isfinite(rpy), axis=1)
+    att_rad = np.full((len(rpy), 3), np.nan)
+    if ok.any():
+        rot = _R_NED_TO_ENU * Rotation.from_euler("ZYX", rpy[ok][:, ::-1]) * _R_FLU_TO_FRD
+        att_rad[ok] = _euler_zyx(rot)
+    return att_rad
+
+
+def _euler_zyx(rot: Rotation) -> np.ndarray:
+    with warnings.catch_warnings():  # at +-90 deg pitch scipy warns of gimbal lock; the angles are still valid
+        warnings.simplefilter("ignore", UserWarning)
+        return rot.as_euler("ZYX")[:, ::-1]
+
 
 
 class IdentifyError(ValueError):
@@ -56,7 +76,7 @@ class Signal:
         if t.ndim != 1 or v.shape[:1] != t.shape:
             raise ValueError(f"signal: {t.shape[0] if t.ndim else 0} times for values of shape {v.shape}")
         order = np.argsort(t, kind="stable")
-        keep = np.all(np.isfinite(v.reshape(len(t), -1)), axis=1)[order] & np.isfinite(t[order])
+        keep = np.all(np.isfinite(v.reshape(len(t), int(np.prod(v.shape[1:])))), axis=1)[order] & np.isfinite(t[order])
         t, v = t[order][keep], v[order][keep]
         if len(t):  # one sample per instant: the last one logged at a time wins
             last = np.append(np.diff(t) > 0.0, True)
@@ -137,3 +157,16 @@ class FlightSeries:
             if name in self.params and 0.0 < self.params[name] < 1.0:
                 return name, float(self.params[name])
         return None
+
+
+def align_yaw(att_cmd: Signal, att: Signal) -> Signal:
+    """The command's unwrapped yaw shifted by whole turns onto the measurement's, so the two compare directly."""
+    if len(att_cmd) == 0 or len(att) == 0:
+        return att_cmd
+    yaw_meas_rad = np.interp(att_cmd.t_s, att.t_s, att.values[:, 2])
+    turns = float(np.round(np.median(yaw_meas_rad - att_cmd.values[:, 2]) / (2.0 * math.pi)))
+    if turns == 0.0:
+        return att_cmd
+    values = att_cmd.values.copy()
+    values[:, 2] += 2.0 * math.pi * turns
+    return Signal(att_cmd.t_s, values)

@@ -167,6 +167,38 @@ def fit_first_order(record: StepRecord) -> FirstOrderFit:
     return FirstOrderFit(tau, gain, rise, overshoot, rms, step)
 
 
+@dataclass(frozen=True)
+class DeadTimeFit:
+    """First order plus dead time: the same response delayed by ``delay_s`` (the structure ``mpcflight identify``
+    fits from flights, so the two can be compared parameter by parameter)."""
+
+    tau_s: float
+    gain: float
+    delay_s: float
+    fit_rms_rad: float
+
+
+def fit_first_order_delay(record: StepRecord, max_delay_s: float = 0.3, grid_s: float = 0.005) -> DeadTimeFit:
+    """Least-squares tau and K for each dead time on a ``grid_s`` grid; the best kept."""
+    t = record.t_s
+    y = np.asarray(wrap_pi(record.angle_rad - record.initial_rad), dtype=float)
+    best: DeadTimeFit | None = None
+    x0 = [0.15, 1.0]
+    for delay in np.arange(0.0, max_delay_s + 1e-9, grid_s):
+        shifted = np.clip(t - delay, 0.0, None)
+
+        def residual(x: np.ndarray, shifted: np.ndarray = shifted) -> np.ndarray:
+            return first_order_response(shifted, x[0], x[1], record.step_rad) - y
+
+        sol = least_squares(residual, x0=x0, bounds=([1e-3, 0.05], [2.0, 2.0]))
+        rms = float(np.sqrt(np.mean(sol.fun**2)))
+        if best is None or rms < best.fit_rms_rad:
+            best = DeadTimeFit(float(sol.x[0]), float(sol.x[1]), float(delay), rms)
+            x0 = list(sol.x)
+    assert best is not None
+    return best
+
+
 def linear_drag_ned(airframe: Airframe, speed_mps: float = DRAG_FIT_SPEED_MPS) -> np.ndarray:
     """Secant drag coefficient N/(m/s) per NED axis at ``speed_mps``, level, rotors at hover speed."""
     if not speed_mps > 0.0:
