@@ -11,7 +11,7 @@ trajectory:
   position_enu_m: [0.0, 0.0, 1.5]
   axes: [roll, pitch, yaw, thrust]
   signal: doublet
-  repeats_per_axis: 2
+  repeats_per_axis: 3
   leg_m: 2.5
   climb_m: 1.0
   leg_speed_mps: 1.0

@@ -41,7 +41,10 @@ def run(args: argparse.Namespace) -> int:
     if args.mass_kg is not None and not (0.0 < args.mass_kg <= 100.0):
         print(f"identify: --mass-kg must be in (0, 100] kg, got {args.mass_kg}", file=sys.stderr)
         return 2
-    ident = identify(series, base, args.mass_kg, 0.0 if args.no_delay else MAX_DELAY_S, args.name)
+    if not (0.1 <= args.drag_speed <= 20.0):
+        print(f"identify: --drag-speed must be in [0.1, 20] m/s, got {args.drag_speed}", file=sys.stderr)
+        return 2
+    ident = identify(series, base, args.mass_kg, 0.0 if args.no_delay else MAX_DELAY_S, args.name, args.drag_speed)
     for line in report_lines(ident):
         print(line)
     if len(ident.refused) == len(ident.results):
@@ -74,4 +77,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mass-kg", type=float, help="the vehicle's weighed mass (the logs give drag per kg only)")
     p.add_argument("--name", help="name of the written model")
     p.add_argument("--no-delay", action="store_true", help="fit the attitude without dead time")
+    p.add_argument("--drag-speed", type=float, default=1.0, metavar="MPS",
+                   help="the linear drag written is the fitted drag's secant at this speed (default 1 m/s)")
     p.set_defaults(func=run)

@@ -38,6 +38,7 @@ MIN_EXCITATION_RAD = {"roll": math.radians(0.6), "pitch": math.radians(0.6), "ya
 MIN_THRUST_EXCITATION = 0.005  # normalised thrust RMS about its moving mean
 MIN_SPEED_MPS = 0.3  # a drag needs MIN_MOVING_S of flight faster than this along its axis
 MIN_MOVING_S = 2.0
+DRAG_SPEED_MPS = 1.0  # the linear drag written is the secant at this speed (as plant.autopilot.step_response's)
 SATURATED_THRUST = (0.02, 0.98)
 HOVER_PRIOR_REL = 0.10
 Z95 = 1.959964
@@ -212,6 +213,8 @@ def fit_attitude_axis(
     col = AXES.index(axis)
     name = f"{axis} attitude"
     windows: list[tuple[np.ndarray, FlightSeries]] = []
+    # the whole airborne flight, not only the pulses' windows: on the plant the pulses alone gave the same
+    # tau within their (3x wider) intervals, and a log without pulses must identify the same way
     for s in series_list:
         if len(s.att_cmd_rad) < 10 or len(s.att_rad) < 10:
             continue
@@ -340,8 +343,10 @@ def _kinematics(series: FlightSeries, thrust_delay_s: float) -> _Kinematics | No
     return _Kinematics(t, v, acc, body_z, thrust, valid)
 
 
-def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.03) -> Fit | Refused:
-    """Hover thrust (and vertical drag) from the vertical acceleration against thrust and tilt."""
+def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.03,
+                 speed_mps: float = DRAG_SPEED_MPS) -> Fit | Refused:  # fmt: skip
+    """Hover thrust (and vertical drag, as ``fit_horizontal_drag``) from the vertical acceleration against
+    thrust and tilt."""
     name = "vertical"
     rows, rhs, tt = [], [], []
     for s in series_list:
@@ -349,7 +354,8 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
         if kin is None:
             continue
         m = kin.valid
-        rows.append(np.column_stack([kin.thrust_cmd[m] * kin.body_z_enu[m, 2], -kin.vel_enu_mps[m, 2]]))
+        vz = kin.vel_enu_mps[m, 2]
+        rows.append(np.column_stack([kin.thrust_cmd[m] * kin.body_z_enu[m, 2], -vz, -vz * np.abs(vz)]))
         rhs.append(kin.acc_enu_mps2[m, 2] + GRAVITY_MPS2)
         tt.append(kin.t_s[m])
     n = sum(len(r) for r in rhs)
@@ -365,6 +371,11 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
         refusals.append(f"vertical drag: no excitation ({moving_s:.1f} s faster than {MIN_SPEED_MPS} m/s "
                         f"vertically, needs {MIN_MOVING_S:g} s)")  # fmt: skip
         a_mat = a_mat[:, :1]
+        quadratic = False
+    else:
+        a_mat, quadratic, note = _drag_terms(a_mat, 1, speed_mps)
+        if note:
+            refusals.append(f"vertical {note}")
     coef, keep = _robust_lstsq(a_mat, b_vec)
     trimmed = int(np.count_nonzero(~keep))
     a_mat, b_vec = a_mat[keep], b_vec[keep]
@@ -387,7 +398,7 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
     if prior is not None:
         params[f"prior_{prior[0]}"] = Estimate(prior[1], (prior[1], prior[1]))
     if a_mat.shape[1] > 1:
-        params["drag_z_per_kg"] = Estimate(float(coef[1]), _ci(float(coef[1]), float(cov[1, 1])), "1/s")
+        params["drag_z_per_kg"] = _secant(coef, cov, 1, speed_mps, quadratic)
     if trimmed:
         refusals.append(f"{trimmed} outlying samples left out")
     t_all = np.concatenate(tt)
@@ -417,9 +428,31 @@ def _hover_prior(series_list: Sequence[FlightSeries]) -> tuple[str, float] | Non
     return found[0] if found else None
 
 
+def _drag_terms(a_mat: np.ndarray, i_lin: int, speed_mps: float) -> tuple[np.ndarray, bool, str | None]:
+    """Keep the quadratic drag column (after the linear one at ``i_lin``) only if the flight reached the speed
+    the secant is for: below it the curvature is not seen, and extrapolating it is worse than a linear fit."""
+    fastest = float(np.percentile(np.abs(a_mat[:, i_lin]), 99))
+    if fastest >= 0.8 * speed_mps:
+        return a_mat, True, None
+    note = f"drag linear: speeds only up to {fastest:.2f} m/s, under the {speed_mps:g} m/s it is written for"
+    return np.delete(a_mat, i_lin + 1, axis=1), False, note
+
+
+def _secant(coef: np.ndarray, cov: np.ndarray, i_lin: int, speed_mps: float, quadratic: bool) -> Estimate:
+    """The linear model's drag for a drag k1 v + k2 v|v|: its secant k1 + k2 v at ``speed_mps``."""
+    grad = np.zeros(len(coef))
+    grad[i_lin] = 1.0
+    if quadratic:
+        grad[i_lin + 1] = speed_mps
+    value = float(grad @ coef)
+    return Estimate(value, _ci(value, float(grad @ cov @ grad)), "1/s")
+
+
 def fit_horizontal_drag(series_list: Sequence[FlightSeries], hover_thrust: float, axis: int,
-                        thrust_delay_s: float = 0.03) -> Fit | Refused:  # fmt: skip
-    """Drag per kg along world axis ``axis`` (0 = x east, 1 = y north): a - c u (R e3) = -k v + b."""
+                        thrust_delay_s: float = 0.03, speed_mps: float = DRAG_SPEED_MPS) -> Fit | Refused:  # fmt: skip
+    """Drag per kg along world axis ``axis`` (0 = x east, 1 = y north): a - c u (R e3) = -k1 v - k2 v|v| + b,
+    reported as the secant k1 + k2 ``speed_mps`` (eq. 1's drag is linear: right at the speed it is fitted for;
+    a plain linear fit would be right at no stated speed, and 9 % low at 1 m/s on the plant's drag)."""
     label = "xyz"[axis]
     name = f"drag {label}"
     c = GRAVITY_MPS2 / hover_thrust
@@ -429,7 +462,8 @@ def fit_horizontal_drag(series_list: Sequence[FlightSeries], hover_thrust: float
         if kin is None:
             continue
         m = kin.valid
-        rows.append(np.column_stack([-kin.vel_enu_mps[m, axis], np.ones(int(m.sum()))]))
+        v = kin.vel_enu_mps[m, axis]
+        rows.append(np.column_stack([-v, -v * np.abs(v), np.ones(int(m.sum()))]))
         rhs.append(kin.acc_enu_mps2[m, axis] - c * kin.thrust_cmd[m] * kin.body_z_enu[m, axis])
         tt.append(kin.t_s[m])
     if not rhs or sum(len(r) for r in rhs) < 50:
@@ -440,19 +474,24 @@ def fit_horizontal_drag(series_list: Sequence[FlightSeries], hover_thrust: float
         return Refused(f"drag_{label}", f"no excitation: {moving_s:.1f} s faster than {MIN_SPEED_MPS} m/s along "
                                         f"{label} (needs {MIN_MOVING_S:g} s): fly the identification mission's "
                                         "legs (leg_m > 0)")  # fmt: skip
+    a_mat, quadratic, note = _drag_terms(a_mat, 0, speed_mps)
     coef, keep = _robust_lstsq(a_mat, b_vec)
     trimmed = int(np.count_nonzero(~keep))
     a_mat, b_vec = a_mat[keep], b_vec[keep]
     tt = [np.concatenate(tt)[keep]]
     residual = a_mat @ coef - b_vec
     cov = _covariance(a_mat, residual)
-    params = {f"drag_{label}_per_kg": Estimate(float(coef[0]), _ci(float(coef[0]), float(cov[0, 0])), "1/s"),
-              f"bias_{label}_mps2": Estimate(float(coef[1]), _ci(float(coef[1]), float(cov[1, 1])), "m/s²")}
+    params = {f"drag_{label}_per_kg": _secant(coef, cov, 0, speed_mps, quadratic),
+              f"drag_{label}_lin_per_kg": Estimate(float(coef[0]), _ci(float(coef[0]), float(cov[0, 0])), "1/s")}
+    if quadratic:
+        params[f"drag_{label}_quad_per_kg"] = Estimate(float(coef[1]), _ci(float(coef[1]), float(cov[1, 1])), "1/m")
+    params[f"bias_{label}_mps2"] = Estimate(float(coef[-1]), _ci(float(coef[-1]), float(cov[-1, -1])), "m/s²")
+    notes = [n for n in (note, f"{trimmed} outlying samples left out" if trimmed else None) if n]
     t_all = np.concatenate(tt)
     keep = slice(0, min(len(t_all), 4000))
     fit = Fit(name, params, float(np.sqrt(np.mean(residual**2))), _r2(b_vec, residual), len(b_vec), "m/s²",
               (), t_all[keep], b_vec[keep], (a_mat @ coef)[keep])  # fmt: skip
-    return _with_note(fit, [f"{trimmed} outlying samples left out"]) if trimmed else fit
+    return _with_note(fit, notes) if notes else fit
 
 
 # ---------------------------------------------------------------------------------------------- noise

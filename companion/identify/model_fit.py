@@ -43,7 +43,8 @@ class Identification:
 
 
 def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float | None = None,
-             max_delay_s: float = fits.MAX_DELAY_S, name: str | None = None) -> Identification:  # fmt: skip
+             max_delay_s: float = fits.MAX_DELAY_S, name: str | None = None,
+             drag_speed_mps: float = fits.DRAG_SPEED_MPS) -> Identification:  # fmt: skip
     """Fit every parameter the logs carry; the rest stays the base model's (listed as refused)."""
     logged_mass = next((s.mass_kg for s in series if s.mass_kg is not None), None)
     if mass_kg is not None:
@@ -67,7 +68,7 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
                 delays.append(res.params["delay_s"].value)
     if len(delays) == 2:
         data["attitude_delay_s"] = float(np.mean(delays))  # one dead time for roll and pitch (the model's)
-    vertical = fits.fit_vertical(series)
+    vertical = fits.fit_vertical(series, speed_mps=drag_speed_mps)
     results.append(vertical)
     hover = base.hover_thrust
     drag = list(base.drag_lin_n_per_mps)
@@ -79,7 +80,7 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
         else:
             results.append(fits.Refused("drag_z", "no vertical motion: kept the base model's"))
     for axis in (0, 1):
-        res = fits.fit_horizontal_drag(series, hover, axis)
+        res = fits.fit_horizontal_drag(series, hover, axis, speed_mps=drag_speed_mps)
         results.append(res)
         if isinstance(res, fits.Fit):
             drag[axis] = max(res.params[f"drag_{'xyz'[axis]}_per_kg"].value, 0.0) * mass

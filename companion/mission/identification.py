@@ -84,7 +84,7 @@ class IdentificationTrajectory(Concatenation):
         amplitudes: dict[str, float] | None = None,
         pulses_s: dict[str, float] | None = None,
         signal: str = "doublet",
-        repeats_per_axis: int = 2,
+        repeats_per_axis: int = 3,
         settle_s: float = 2.0,
         leg_m: float = 2.5,
         leg_speed_mps: float = 1.0,

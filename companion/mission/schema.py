@@ -304,7 +304,7 @@ class IdentifyConfig(_TrajBase):
     signal: Literal["doublet", "3211"] = "doublet"
     amplitude: IdentifyAmplitudes = Field(default_factory=IdentifyAmplitudes)
     pulse_s: IdentifyPulses = Field(default_factory=IdentifyPulses)
-    repeats_per_axis: Annotated[int, Strict(), Field(ge=1, le=20)] = 2
+    repeats_per_axis: Annotated[int, Strict(), Field(ge=1, le=20)] = 3  # 2 gave tau 5-10 % off on the plant
     settle_s: Annotated[float, Strict(), Field(ge=0.5, le=30.0)] = 2.0
     leg_m: Annotated[float, Strict(), Field(ge=0.0, le=50.0)] = 2.5  # centred on the hover point; 0: no drag fit
     climb_m: Annotated[float, Strict(), Field(ge=0.0, le=20.0)] = 1.0  # 0: no vertical leg
