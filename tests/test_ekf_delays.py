@@ -204,3 +204,24 @@ def test_predicted_leaves_the_filter_unchanged_and_equals_predict_to() -> None:
     # the past, or an uninitialised filter, is the estimate as it is
     np.testing.assert_array_equal(a.predicted(0.05).x, a.state_vector())
     assert DisturbanceEKF(MODEL).predicted(1.0).t_s == 0.0
+
+
+def test_thrust_and_attitude_take_effect_at_their_own_instants():
+    """``set_input(t_att, ..., thrust_t_s=t_thrust)``: the thrust acts from its instant while the attitude
+    command waits for its own (an attitude loop's dead time is not the thrust's), each part held over the
+    other's; the same command without ``thrust_t_s`` acts all at once."""
+    weight_n = MODEL.mass_kg * GRAVITY_MPS2
+    split, joint = DisturbanceEKF(MODEL, FLIGHT_EKF), DisturbanceEKF(MODEL, FLIGHT_EKF)
+    for ekf in (split, joint):
+        ekf.initialize(0.0, np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3))
+        ekf.set_input(0.0, np.zeros(3), weight_n)
+    split.set_input(0.3, np.array([0.2, 0.0, 0.0]), 1.5 * weight_n, thrust_t_s=0.1)
+    joint.set_input(0.3, np.array([0.2, 0.0, 0.0]), 1.5 * weight_n)
+    early_split, early_joint = split.predicted(0.29), joint.predicted(0.29)
+    # by 0.29 s the split thrust has climbed for 0.19 s at 0.5 g; the joint one has not started
+    assert early_split.vel_enu_mps[2] == pytest.approx(0.5 * GRAVITY_MPS2 * 0.19, rel=0.05)
+    assert abs(early_joint.vel_enu_mps[2]) < 1e-6
+    assert abs(early_split.att_rad[0]) < 1e-6 and abs(early_joint.att_rad[0]) < 1e-6  # roll waits in both
+    late_split, late_joint = split.predicted(0.6), joint.predicted(0.6)
+    assert late_split.att_rad[0] == pytest.approx(late_joint.att_rad[0], abs=1e-9)  # the same roll command
+    assert late_split.att_rad[0] > 0.1

@@ -416,9 +416,8 @@ class DisturbanceEKF:
         self._t_s = float(t_s)
         self._t_last_meas_s = self._t_s
         # Commands stamped up to now: the last is in effect; later ones stay queued.
-        due = [e for e in self._pending.events if e.t_s <= self._t_s]
-        if due:
-            self._u = due[-1].value.copy()
+        for event in (e for e in self._pending.events if e.t_s <= self._t_s):
+            self._u = self._merged_input(self._u, event.value)
         self._pending = _Pending([e for e in self._pending.events if e.t_s > self._t_s])
         self._u_var = np.zeros(4)
         self._history = []
@@ -471,8 +470,9 @@ class DisturbanceEKF:
         self._record(_Event(self._t_s, "mark", np.zeros(0)))
 
     # ----------------------------------------------------------------- inputs and measurements
-    def set_input(self, t_s: float, att_cmd_rad: np.ndarray, thrust_n: float) -> bool:
-        """The attitude [roll, pitch, yaw] rad and thrust N commanded from ``t_s`` on, held until changed.
+    def set_input(self, t_s: float, att_cmd_rad: np.ndarray, thrust_n: float, thrust_t_s: float | None = None) -> bool:
+        """The attitude [roll, pitch, yaw] rad and thrust N commanded from ``t_s`` on, held until changed; the
+        thrust from ``thrust_t_s`` if given (an attitude loop's dead time does not delay the thrust).
 
         A stamp ahead of the filter's clock is queued (takes effect when the clock passes it); one behind it
         is re-filtered like a late measurement. Non-finite commands are rejected (False) and counted; the
@@ -480,15 +480,33 @@ class DisturbanceEKF:
         """
         cmd = _as_vector3(att_cmd_rad, "att_cmd_rad")
         thrust = float(thrust_n)
-        if not (math.isfinite(float(t_s)) and np.isfinite(cmd).all() and math.isfinite(thrust)):
+        t_thrust = float(t_s) if thrust_t_s is None else float(thrust_t_s)
+        if not (math.isfinite(float(t_s)) and math.isfinite(t_thrust) and np.isfinite(cmd).all()
+                and math.isfinite(thrust)):  # fmt: skip
             self.counters.nonfinite += 1
             return False
         thrust = self.model.thrust_norm_to_n(self.model.thrust_n_to_norm(thrust))
-        event = _Event(float(t_s), "input", np.append(cmd, thrust))
-        if not self.initialized or event.t_s > self._t_s:
-            self._pending.push(event)
-            return True
-        return self._submit(event).accepted
+        if t_thrust == float(t_s):
+            events = [_Event(float(t_s), "input", np.append(cmd, thrust))]
+        else:  # two partial inputs: NaN keeps the part in effect (``_merged_input``)
+            events = sorted([_Event(float(t_s), "input", np.append(cmd, np.nan)),
+                             _Event(t_thrust, "input", np.array([np.nan, np.nan, np.nan, thrust]))],
+                            key=lambda e: e.t_s)  # fmt: skip
+        accepted = True
+        for event in events:
+            if not self.initialized or event.t_s > self._t_s:
+                self._pending.push(event)
+            else:
+                accepted = self._submit(event).accepted and accepted
+        return accepted
+
+    def _merged_input(self, held: np.ndarray | None, value: np.ndarray) -> np.ndarray:
+        """An input event over the held command: its NaN parts keep what is in effect (the level hover at
+        the state's yaw when nothing is)."""
+        if not np.isnan(value).any():
+            return value.copy()
+        base = held if held is not None else self._input_for(None, float(self._kf.x[_YAW]))
+        return np.where(np.isnan(value), base, value)
 
     def predict_to(self, t_s: float) -> None:
         """Advance the estimate to ``t_s`` with no measurement; earlier or non-finite stamps are ignored."""
@@ -642,9 +660,10 @@ class DisturbanceEKF:
         checkpoint = self._snapshot()
         if event.kind == "input":
             yaw = float(self._kf.x[_YAW])
-            step = self._input_for(event.value, yaw) - self._input_for(self._u, yaw)
+            merged = self._merged_input(self._u, event.value)
+            step = self._input_for(merged, yaw) - self._input_for(self._u, yaw)
             self._u_var = self._u_var + np.square(step)
-            self._u = event.value.copy()
+            self._u = merged
             result = UpdateResult(True, -1.0, "ok")
         elif event.kind == "mark":
             result = UpdateResult(True, -1.0, "ok")

@@ -343,6 +343,49 @@ def _kinematics(series: FlightSeries, thrust_delay_s: float) -> _Kinematics | No
     return _Kinematics(t, v, acc, body_z, thrust, valid)
 
 
+THRUST_DELAYS_S = np.arange(0.0, 0.2 + 1e-9, 0.01)
+
+
+def fit_thrust_delay(series_list: Sequence[FlightSeries]) -> Estimate | None:
+    """The thrust's dead time: the delay of the thrust setpoint that best explains the vertical acceleration
+    (a_z + g against u_T(t - d) cos(roll) cos(pitch) and v_z), on one sample set for every delay; None when
+    the logs have no vertical evidence. Not the attitude's: a transport delay is in both, an attitude loop's
+    own lag only in the attitude."""
+    data = []
+    for s in series_list:
+        kin = _kinematics(s, float(THRUST_DELAYS_S[-1]))
+        if kin is None:
+            continue
+        held = [_hold(s.thrust_cmd, kin.t_s - d) for d in THRUST_DELAYS_S]
+        mask = kin.valid.copy()
+        for h in held:
+            mask &= (h > SATURATED_THRUST[0]) & (h < SATURATED_THRUST[1])
+        data.append((kin, held, mask))
+    if not data or sum(int(m.sum()) for _, _, m in data) < 200:
+        return None
+    def rows(j: int) -> np.ndarray:
+        return np.vstack([np.column_stack([h[j][m] * k.body_z_enu[m, 2], -k.vel_enu_mps[m, 2]]) for k, h, m in data])
+
+    b_vec = np.concatenate([k.acc_enu_mps2[m, 2] + GRAVITY_MPS2 for k, _, m in data])
+    _, keep = _robust_lstsq(rows(0), b_vec)  # one outlier set for every delay: the residuals compare
+    ssr, n, resid_best = [], 0, np.zeros(0)
+    for j in range(len(THRUST_DELAYS_S)):
+        a_mat = rows(j)[keep]
+        coef = np.linalg.lstsq(a_mat, b_vec[keep], rcond=None)[0]
+        r = a_mat @ coef - b_vec[keep]
+        ssr.append(float(r @ r))
+        n = len(r)
+        if ssr[-1] == min(ssr):
+            resid_best = r
+    ssr_arr = np.asarray(ssr)
+    k = int(np.argmin(ssr_arr))
+    s2 = ssr_arr[k] / max(n - 2, 1)
+    within = (ssr_arr - ssr_arr[k]) / s2 * (_effective_n(resid_best) / n) <= Z95**2
+    step = float(THRUST_DELAYS_S[1] - THRUST_DELAYS_S[0])
+    return Estimate(float(THRUST_DELAYS_S[k]), (float(THRUST_DELAYS_S[within].min()) - step / 2,
+                                                float(THRUST_DELAYS_S[within].max()) + step / 2), "s")  # fmt: skip
+
+
 def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.03,
                  speed_mps: float = DRAG_SPEED_MPS) -> Fit | Refused:  # fmt: skip
     """Hover thrust (and vertical drag, as ``fit_horizontal_drag``) from the vertical acceleration against

@@ -68,7 +68,15 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
                 delays.append(res.params["delay_s"].value)
     if len(delays) == 2:
         data["attitude_delay_s"] = float(np.mean(delays))  # one dead time for roll and pitch (the model's)
-    vertical = fits.fit_vertical(series, speed_mps=drag_speed_mps)
+    thrust_delay = fits.fit_thrust_delay(series)
+    thrust_delay_s = 0.03 if thrust_delay is None else thrust_delay.value
+    vertical = fits.fit_vertical(series, thrust_delay_s, speed_mps=drag_speed_mps)
+    if isinstance(vertical, fits.Fit) and thrust_delay is not None:
+        vertical = fits.Fit(vertical.name, {**vertical.params, "thrust_delay_s": thrust_delay}, vertical.residual_rms,
+                            vertical.r2, vertical.n_samples, vertical.unit, vertical.segments, vertical.t_s,
+                            vertical.measured, vertical.modelled)  # fmt: skip
+        if max_delay_s > 0.0:
+            data["thrust_delay_s"] = thrust_delay.value
     results.append(vertical)
     hover = base.hover_thrust
     drag = list(base.drag_lin_n_per_mps)
@@ -80,7 +88,7 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
         else:
             results.append(fits.Refused("drag_z", "no vertical motion: kept the base model's"))
     for axis in (0, 1):
-        res = fits.fit_horizontal_drag(series, hover, axis, speed_mps=drag_speed_mps)
+        res = fits.fit_horizontal_drag(series, hover, axis, thrust_delay_s, speed_mps=drag_speed_mps)
         results.append(res)
         if isinstance(res, fits.Fit):
             drag[axis] = max(res.params[f"drag_{'xyz'[axis]}_per_kg"].value, 0.0) * mass

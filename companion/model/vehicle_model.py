@@ -62,6 +62,10 @@ class VehicleModel(_Strict):
         default=0.0, ge=0.0, le=0.5,
         description="dead time from a setpoint reaching the autopilot to its attitude loop acting on it (s)",
     )
+    thrust_delay_s: float | None = Field(
+        default=None, ge=0.0, le=0.5,
+        description="dead time of the thrust (s); None: the attitude's (a transport delay, in both alike)",
+    )
     measurement_noise: MeasurementNoise | None = None
 
     @field_validator("drag_lin_n_per_mps")
