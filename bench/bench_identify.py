@@ -37,9 +37,9 @@ CASES: dict[str, dict[str, Any]] = {
                    "mismatch": {"mass_scale": 1.25, "drag_scale": 1.6, "thrust_scale": 1.15}},
 }  # fmt: skip
 MISSIONS = ("lissajous_2", "polygon_agile", "circle_fast")
-# identified / true: first order plus dead time (what `identify` writes); *_fo: first order, no dead time
-# (`identify --no-delay`, and step_response's own fit, which the packaged default_quad is)
-MODELS = ("packaged", "identified", "true", "identified_fo", "true_fo")
+# identified: what `identify` writes (a first-order lag of tau + dead time); true: step_response's first-order
+# fit, as the packaged default_quad; *_dt: with the dead times (`identify --dead-time`; the plant's own FOPDT)
+MODELS = ("packaged", "identified", "true", "identified_dt", "true_dt")
 
 
 def _quiet(fn: Any, *args: Any) -> Any:
@@ -105,22 +105,24 @@ def identify_case(case: str, out: Path) -> dict[str, Any]:
     case_dir = out / case
     case_dir.mkdir(parents=True, exist_ok=True)
     truth = true_model(plant_block)
-    (case_dir / "true.yaml").write_text(yaml.safe_dump(truth, sort_keys=False))
-    (case_dir / "true_fo.yaml").write_text(yaml.safe_dump(true_model(plant_block, False), sort_keys=False))
+    fo = true_model(plant_block, False)
+    (case_dir / "true_dt.yaml").write_text(yaml.safe_dump(truth, sort_keys=False))
+    (case_dir / "true.yaml").write_text(yaml.safe_dump(fo, sort_keys=False))
     flight = fly(_mission_file("identify", plant_block, "default_quad", case_dir, case), case_dir / "logs")
-    ident = identify([read_flight(flight["log"])], load_vehicle_model("default_quad"), truth["mass_kg"],
-                     name=f"{case}_identified")  # fmt: skip
-    (case_dir / "identified.yaml").write_text(model_yaml(ident))
     series = [read_flight(flight["log"])]
-    ident_fo = identify(series, load_vehicle_model("default_quad"), truth["mass_kg"], 0.0, f"{case}_identified_fo")
-    (case_dir / "identified_fo.yaml").write_text(model_yaml(ident_fo))
-    m = ident.model
+    packaged = load_vehicle_model("default_quad")
+    ident = identify(series, packaged, truth["mass_kg"], name=f"{case}_identified")
+    (case_dir / "identified.yaml").write_text(model_yaml(ident))
+    ident_dt = identify(series, packaged, truth["mass_kg"], True, f"{case}_identified_dt")
+    (case_dir / "identified_dt.yaml").write_text(model_yaml(ident_dt))
+    m = ident_dt.model  # the fitted parameters as fitted, against the plant's own in the same structure
     rows = []
     for label, got, want in (
         ("hover_thrust", m.hover_thrust, truth["hover_thrust"]),
         *((f"{a}.tau_s", getattr(m, a).tau_s, truth[a]["tau_s"]) for a in ("roll", "pitch", "yaw")),
         *((f"{a}.gain", getattr(m, a).gain, truth[a]["gain"]) for a in ("roll", "pitch", "yaw")),
         ("attitude_delay_s", m.attitude_delay_s, truth["attitude_delay_s"]),
+        *((f"{a}.tau_s + delay (written)", getattr(ident.model, a).tau_s, fo[a]["tau_s"]) for a in ("roll", "pitch")),
         *((f"drag_{'xyz'[i]}", m.drag_lin_n_per_mps[i], truth["drag_lin_n_per_mps"][i]) for i in range(3)),
     ):
         rows.append((label, got, want, 100.0 * (got - want) / want if want else math.nan))
@@ -166,13 +168,13 @@ def main(argv: list[str] | None = None) -> int:
         for (case, name, model, _), row in zip(jobs, flown, strict=True):
             table.setdefault((case, name), {})[model] = row
         print("\n## Tracking RMSE (cm, truth) with each model\n")
-        print(f"| airframe | mission | {' | '.join(MODELS)} | identified / true | identified_fo / true_fo |")
+        print(f"| airframe | mission | {' | '.join(MODELS)} | identified / true | identified_dt / true_dt |")
         print("|---|---|" + "---|" * (len(MODELS) + 2))
         for (case, name), rows in table.items():
             cells = [f"{rows[m]['rmse_cm']:.2f}" + ("" if rows[m]["complete"] else " (incomplete)") for m in MODELS]
             ratio = rows["identified"]["rmse_cm"] / rows["true"]["rmse_cm"]
-            ratio_fo = rows["identified_fo"]["rmse_cm"] / rows["true_fo"]["rmse_cm"]
-            print(f"| {case} | {name} | {' | '.join(cells)} | {ratio:.2f} | {ratio_fo:.2f} |")
+            ratio_dt = rows["identified_dt"]["rmse_cm"] / rows["true_dt"]["rmse_cm"]
+            print(f"| {case} | {name} | {' | '.join(cells)} | {ratio:.2f} | {ratio_dt:.2f} |")
         print(f"\n{len(flown) + len(fitted)} flights, {time.perf_counter() - t0:.0f} s wall")
     return 0
 

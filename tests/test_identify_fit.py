@@ -90,9 +90,18 @@ def test_saturated_thrust_is_no_evidence():
 
 
 def test_model_from_fits_loads_as_a_vehicle_model(flight, tmp_path):
-    ident = identify([flight], load_vehicle_model("default_quad"))
+    base = load_vehicle_model("default_quad").model_copy(update={"attitude_delay_s": 0.2})
+    lag = identify([flight], base).model  # the default: a first-order lag of tau + dead time, no dead time
+    assert lag.attitude_delay_s == 0.0 and lag.thrust_delay_s is None
+    assert lag.roll.tau_s == pytest.approx(TRUTH.tau_s[0] + TRUTH.delay_s[0], rel=0.08)
+    ident = identify([flight], base, dead_time=True)
     assert not ident.refused, ident.refused
     m = ident.model
+    assert m.roll.tau_s == pytest.approx(TRUTH.tau_s[0], rel=0.08)
+    # the synthetic thrust acts 30 ms late (the setpoint then held); 50 Hz velocity with 3 cm/s noise says so
+    # within its interval
+    delay = ident.fit_named("vertical").params["thrust_delay_s"]
+    assert delay.ci95[0] <= 0.03 <= delay.ci95[1] and m.thrust_delay_s == delay.value
     assert m.mass_kg == TRUTH.mass_kg  # the series' own mass
     assert m.hover_thrust == pytest.approx(TRUTH.hover_thrust, rel=0.01)
     assert m.drag[0] == pytest.approx(TRUTH.drag_per_kg[0] * TRUTH.mass_kg, rel=0.1)
@@ -119,7 +128,8 @@ def test_cli_on_a_project_log_writes_the_model_a_mission_flies(flight, tmp_path,
     assert "roll attitude: tau_s" in printed and "REFUSED" not in printed
     model = load_vehicle_model(out)
     assert model.name == "mine" and model.mass_kg == 2.0
-    assert model.roll.tau_s == pytest.approx(TRUTH.tau_s[0], rel=0.08)
+    assert model.roll.tau_s == pytest.approx(TRUTH.tau_s[0] + TRUTH.delay_s[0], rel=0.08)
+    assert "model written: attitude as a first-order lag" in printed
     data = json.loads(report.read_text())
     assert data["fits"]["vertical"]["params"]["hover_thrust"]["value"] == pytest.approx(TRUTH.hover_thrust, rel=0.01)
     mission = tmp_path / "m.yaml"

@@ -47,7 +47,7 @@ def truth():
 def test_identify_recovers_the_plant_and_refuses_the_vertical_drag(flight, truth, capsys):
     log, tmp = flight
     out = tmp / "model.yaml"
-    rc = main(["identify", str(log), "--out", str(out)])
+    rc = main(["identify", str(log), "--out", str(out), "--dead-time"])  # the parameters as fitted
     printed = capsys.readouterr().out
     assert rc == 1, printed  # no vertical motion: its drag refused, the rest identified
     assert "drag_z: REFUSED, no vertical motion" in printed and printed.count("REFUSED") == 1, printed
@@ -55,6 +55,7 @@ def test_identify_recovers_the_plant_and_refuses_the_vertical_drag(flight, truth
     assert model.hover_thrust == pytest.approx(truth["hover"], rel=0.03)
     assert model.roll.tau_s == pytest.approx(truth["roll"].tau_s, rel=0.10)
     assert model.roll.gain == pytest.approx(truth["roll"].gain, rel=0.05)
+    assert model.attitude_delay_s == pytest.approx(truth["roll"].delay_s, abs=0.011)
     assert model.yaw.tau_s == pytest.approx(truth["yaw"].tau_s, rel=0.15)
     assert model.drag[0] == pytest.approx(truth["drag_x"], rel=0.20)
     assert model.pitch.tau_s == pytest.approx(truth["roll"].tau_s, rel=0.10)  # the quad is symmetric

@@ -13,7 +13,6 @@ from pathlib import Path
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.identify.fit import MAX_DELAY_S
     from companion.identify.model_fit import identify, model_yaml, report_lines, to_json
     from companion.identify.project_log import log_vehicle_model
     from companion.identify.readers import read_flight
@@ -44,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     if not (0.1 <= args.drag_speed <= 20.0):
         print(f"identify: --drag-speed must be in [0.1, 20] m/s, got {args.drag_speed}", file=sys.stderr)
         return 2
-    ident = identify(series, base, args.mass_kg, 0.0 if args.no_delay else MAX_DELAY_S, args.name, args.drag_speed)
+    ident = identify(series, base, args.mass_kg, args.dead_time, args.name, args.drag_speed)
     for line in report_lines(ident):
         print(line)
     if len(ident.refused) == len(ident.results):
@@ -76,7 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                   "(default: the model the log was flown with, else default_quad)")  # fmt: skip
     p.add_argument("--mass-kg", type=float, help="the vehicle's weighed mass (the logs give drag per kg only)")
     p.add_argument("--name", help="name of the written model")
-    p.add_argument("--no-delay", action="store_true", help="fit the attitude without dead time")
+    p.add_argument("--dead-time", action="store_true",
+                   help="write the attitude's and the thrust's dead times (the companion predicts through them) "
+                        "instead of a first-order lag of tau + dead time")
     p.add_argument("--drag-speed", type=float, default=1.0, metavar="MPS",
                    help="the linear drag written is the fitted drag's secant at this speed (default 1 m/s)")
     p.set_defaults(func=run)

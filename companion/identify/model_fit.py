@@ -26,6 +26,7 @@ class Identification:
     base_name: str
     mass_source: str
     results: tuple[fits.Fit | fits.Refused, ...]
+    dead_time: bool
     noise: dict[str, fits.Estimate]
     logs: tuple[str, ...]
     flight_s: float
@@ -43,9 +44,14 @@ class Identification:
 
 
 def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float | None = None,
-             max_delay_s: float = fits.MAX_DELAY_S, name: str | None = None,
+             dead_time: bool = False, name: str | None = None,
              drag_speed_mps: float = fits.DRAG_SPEED_MPS) -> Identification:  # fmt: skip
-    """Fit every parameter the logs carry; the rest stays the base model's (listed as refused)."""
+    """Fit every parameter the logs carry; the rest stays the base model's (listed as refused).
+
+    The attitude is always fitted with its dead time d. The model written holds it as a first-order lag of
+    time constant tau + d and no dead time (the default: the form the companion flies best, measured on the
+    plant, polygon_agile 2.4 against 3.0 cm, and on PX4 SIH, 7.8 against 12.3 cm), or with ``dead_time`` as
+    tau, ``attitude_delay_s`` and ``thrust_delay_s`` (the companion then predicts through them)."""
     logged_mass = next((s.mass_kg for s in series if s.mass_kg is not None), None)
     if mass_kg is not None:
         mass, mass_source = float(mass_kg), "given (--mass-kg)"
@@ -60,13 +66,16 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
         data["name"] = name
     delays = []
     for axis in fits.AXES:
-        res = fits.fit_attitude_axis(series, axis, max_delay_s)
+        res = fits.fit_attitude_axis(series, axis)
         results.append(res)
         if isinstance(res, fits.Fit):
-            data[axis] = {"tau_s": res.params["tau_s"].value, "gain": res.params["gain"].value}
+            tau, delay = res.params["tau_s"].value, res.params["delay_s"].value
+            data[axis] = {"tau_s": tau if dead_time else tau + delay, "gain": res.params["gain"].value}
             if axis != "yaw":
-                delays.append(res.params["delay_s"].value)
-    if len(delays) == 2:
+                delays.append(delay)
+    data["attitude_delay_s"] = 0.0
+    data["thrust_delay_s"] = None
+    if dead_time and len(delays) == 2:
         data["attitude_delay_s"] = float(np.mean(delays))  # one dead time for roll and pitch (the model's)
     thrust_delay = fits.fit_thrust_delay(series)
     thrust_delay_s = 0.03 if thrust_delay is None else thrust_delay.value
@@ -75,7 +84,7 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
         vertical = fits.Fit(vertical.name, {**vertical.params, "thrust_delay_s": thrust_delay}, vertical.residual_rms,
                             vertical.r2, vertical.n_samples, vertical.unit, vertical.segments, vertical.t_s,
                             vertical.measured, vertical.modelled)  # fmt: skip
-        if max_delay_s > 0.0:
+        if dead_time:
             data["thrust_delay_s"] = thrust_delay.value
     results.append(vertical)
     hover = base.hover_thrust
@@ -102,7 +111,7 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
                       "min_thrust_n": base.limits.min_thrust_n / base.max_thrust_full_n * full_n,
                       "max_thrust_n": base.limits.max_thrust_n / base.max_thrust_full_n * full_n}  # fmt: skip
     model = VehicleModel.model_validate(_rounded(data))
-    return Identification(model, base.name, mass_source, tuple(results), noise,
+    return Identification(model, base.name, mass_source, tuple(results), dead_time, noise,
                           tuple(s.source for s in series), sum(s.flight_s for s in series))  # fmt: skip
 
 
@@ -127,8 +136,11 @@ def _fmt(est: fits.Estimate) -> str:
 
 def report_lines(ident: Identification) -> list[str]:
     """The fit, one line per parameter group: what the header and the printed table say."""
+    form = ("tau, attitude_delay_s, thrust_delay_s as fitted (--dead-time)" if ident.dead_time else
+            "attitude as a first-order lag of tau + delay_s, no dead time (--dead-time: as fitted)")  # fmt: skip
     lines = [f"logs: {', '.join(ident.logs)} ({ident.flight_s:.1f} s of flight)",
-             f"mass {ident.model.mass_kg:g} kg from {ident.mass_source}; base model {ident.base_name}"]  # fmt: skip
+             f"mass {ident.model.mass_kg:g} kg from {ident.mass_source}; base model {ident.base_name}",
+             f"model written: {form}"]  # fmt: skip
     for r in ident.results:
         if isinstance(r, fits.Refused):
             lines.append(f"{r.parameter}: REFUSED, {r.reason}")
