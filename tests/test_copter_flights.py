@@ -1,7 +1,7 @@
 """The companion (`mpcflight run --url tcp:...`) against the plant's ArduCopter personality, end to end: one test
 per ArduCopter defect of issue 13 (items 6-11), each judged from the plant's ground truth and logs.
 
-* Late position: no LOCAL_POSITION_NED until the EKF origin is set (15 s here, 42 s on the real SITL): the
+* Late position: no LOCAL_POSITION_NED until the EKF origin is set (12 s here, 42 s on the real SITL): the
   companion waits (it gave up after 10 s).
 * A second run after a landing: the vehicle is in LAND, which does not arm: GUIDED first, then arm.
 * Take-off after the 2 s arming delay and the spool-up: no commanded thrust in the EKF meanwhile, no reset, no
@@ -45,7 +45,7 @@ from tests.test_companion_safety import _wait_for_track
 pytestmark = pytest.mark.slow
 
 COMPANION_REPO = Path(os.environ.get("COMPANION_REPO", REPO))
-ORIGIN_DELAY_S = 15.0  # > the 10 s the old companion waited
+ORIGIN_DELAY_S = 12.0  # > the 10 s the old companion waited
 BRAKE, GUIDED, LAND = 17, 4, 9
 MISSION = {
     "name": "copter_hover",
@@ -185,7 +185,7 @@ def two_runs(tmp_path_factory) -> TwoRuns:
 
 
 def test_waits_for_a_position_that_comes_late(two_runs):
-    """No LOCAL_POSITION_NED for 15 s after the first connection: the old companion gave up at 10 s."""
+    """No LOCAL_POSITION_NED for 12 s after the first connection: the old companion gave up at 10 s."""
     assert two_runs.returncodes[0] == 0, two_runs.outputs[0]
     events = _events(two_runs.tmp / "first.mcap")
     assert any(e.startswith("waiting for the autopilot: no position") for e in events), events

@@ -248,7 +248,7 @@ def test_the_prefix_puts_the_vehicle_in_offboard():
     np.testing.assert_allclose(ticks[1]["q_sp"], [0.9962, 0.0872, 0.0, 0.0], atol=1e-3)
 
 
-@fuzz_settings(150)
+@fuzz_settings(75)  # each example flies the plant for a while: 150 took 37 s of the suite
 @given(data=st.data(), armed=st.booleans())
 def test_absurd_setpoints_and_commands_never_reach_the_attitude_loop(data, armed, errors):
     mav = _peer_mav()

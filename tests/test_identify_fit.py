@@ -180,3 +180,15 @@ def test_identified_noise_reaches_the_ekf():
     tiny = MeasurementNoise(position_m=0.0005, velocity_mps=0.9)
     model = measurement_model("autopilot_estimate", EstimationConfig(), tiny).ekf
     assert model.r_pos_m == default.r_pos_m and model.r_vel_mps == 0.9
+
+
+def test_a_noise_free_source_is_written_at_the_noise_floor():
+    from dataclasses import replace
+
+    from companion.identify.model_fit import NOISE_FLOOR, report_lines
+
+    quiet = simulate(replace(TRUTH, noise={"pos": 1e-6, "vel": 1e-6, "att": 1e-6}), seed=6)
+    ident = identify([quiet], load_vehicle_model("default_quad"))
+    assert ident.noise["position_m"].value < 1e-5
+    assert ident.model.measurement_noise.position_m == NOISE_FLOOR["position_m"]
+    assert any("written at its floor" in line for line in report_lines(ident))

@@ -19,6 +19,8 @@ from companion.identify import fit as fits
 from companion.identify.series import FlightSeries
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 
+NOISE_FLOOR = {"position_m": 2e-4, "velocity_mps": 5e-3, "attitude_rad": 8.7e-4}  # written at least this
+
 
 @dataclass(frozen=True)
 class Identification:
@@ -104,7 +106,8 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
     data["drag_lin_n_per_mps"] = drag
     noise = fits.measurement_noise(series)
     if noise:
-        data["measurement_noise"] = {k: float(v.value) for k, v in noise.items()}
+        # a simulated, noise-free source measures ~0 (ArduCopter SITL: 0.08 mm): an EKF told so is brittle
+        data["measurement_noise"] = {k: max(float(v.value), NOISE_FLOOR[k]) for k, v in noise.items()}
     # the thrust limits keep their share of full thrust, which the identified map puts at m g / hover
     full_n = mass * GRAVITY_MPS2 / hover
     data["limits"] = {**data["limits"],
@@ -151,6 +154,10 @@ def report_lines(ident: Identification) -> list[str]:
                      f"n {r.n_samples}{segs}")  # fmt: skip
     if ident.noise:
         lines.append("measurement noise (1 sigma): " + "; ".join(f"{k} {_fmt(v)}" for k, v in ident.noise.items()))
+        floored = [k for k, v in ident.noise.items() if v.value < NOISE_FLOOR[k]]
+        if floored:
+            lines.append(f"measurement noise written at its floor for {', '.join(floored)} "
+                         f"({', '.join(f'{NOISE_FLOOR[k]:g}' for k in floored)}): a source this quiet is simulated")
     return lines
 
 
