@@ -81,6 +81,18 @@ def _hold(t_events_s: np.ndarray, values: np.ndarray, t_s: np.ndarray, initial: 
     return np.where(idx >= 0, values[order][np.clip(idx, 0, None)], initial)
 
 
+def _all_hold(
+    states: Sequence[tuple[np.ndarray, np.ndarray, bool]], *ends: np.ndarray
+) -> tuple[tuple[float, float], ...]:
+    """The spans in which every condition holds: each ``(event times, state after each, state before the
+    first)``, held between its events, on one grid of all their times."""
+    grid = _grid(*(st[0] for st in states), *ends)
+    flying = np.ones(len(grid), dtype=bool)
+    for t_ev, state, initial in states:
+        flying &= _hold(t_ev, state, grid, initial)
+    return _spans(grid, flying)
+
+
 def _spans(t_s: np.ndarray, mask: np.ndarray) -> tuple[tuple[float, float], ...]:
     """Runs of True of a state sampled at ``t_s`` (ascending); a run lasts until the next sample that is False."""
     m = np.asarray(mask, dtype=bool)
@@ -230,10 +242,7 @@ def read_ulog(path: str | Path) -> FlightSeries:
         states.append((t_ld, ld["landed"] == 0, False))
     else:
         states.append((thrust_cmd.t_s, thrust_cmd.values > FLYING_THRUST, False))
-    grid = _grid(*(s[0] for s in states), end)
-    flying = np.ones(len(grid), dtype=bool)
-    for t_ev, state, initial in states:
-        flying &= _hold(t_ev, state, grid, initial)
+    flying = _all_hold(states, end)
 
     return FlightSeries(
         source=str(p),
@@ -244,7 +253,7 @@ def read_ulog(path: str | Path) -> FlightSeries:
         att_rad=att_sig,
         pos_enu_m=pos,
         vel_enu_mps=vel,
-        flying=_spans(grid, flying),
+        flying=flying,
         params=params,
     )
 
@@ -530,11 +539,7 @@ def _dataflash_flying(
         states.append((ctun["TimeUS"] * 1e-6, ctun["ThO"] > FLYING_THRUST, False))
     else:
         states.append((thrust_cmd.t_s, thrust_cmd.values > FLYING_THRUST, False))
-    grid = _grid(*(s[0] for s in states), thrust_cmd.t_s, end)
-    flying = np.ones(len(grid), dtype=bool)
-    for t_ev, state, initial in states:
-        flying &= _hold(t_ev, state, grid, initial)
-    return _spans(grid, flying)
+    return _all_hold(states, thrust_cmd.t_s, end)
 
 
 # ------------------------------------------------------------------------------------------ MAVLink .tlog
@@ -689,10 +694,7 @@ def read_tlog(path: str | Path) -> FlightSeries:
         states.append((wall(ext), np.array([int(m.landed_state) in _LANDED_AIRBORNE for m in ext]), False))
     else:
         states.append((thrust_cmd.t_s, thrust_cmd.values > FLYING_THRUST, False))
-    grid = _grid(*(s[0] for s in states), _end_s(att_cmd, att_sig, pos))
-    flying = np.ones(len(grid), dtype=bool)
-    for t_ev, state, initial in states:
-        flying &= _hold(t_ev, state, grid, initial)
+    flying = _all_hold(states, _end_s(att_cmd, att_sig, pos))
 
     return FlightSeries(
         source=str(p),
@@ -703,7 +705,7 @@ def read_tlog(path: str | Path) -> FlightSeries:
         att_rad=att_sig,
         pos_enu_m=pos,
         vel_enu_mps=vel,
-        flying=_spans(grid, flying),
+        flying=flying,
         params=params,
     )
 

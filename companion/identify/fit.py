@@ -18,7 +18,7 @@ reason (``Refused``): no excitation, too short, saturated.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -191,6 +191,16 @@ def _robust_lstsq(a_mat: np.ndarray, b_vec: np.ndarray, passes: int = 3) -> tupl
     return coef, keep
 
 
+def _robust_fit(a_mat: np.ndarray, b_vec: np.ndarray, tt: list[np.ndarray],
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], int]:  # fmt: skip
+    """``_robust_lstsq`` and the covariance on the rows kept: coefficients, covariance, the kept rows, right-hand
+    side and times, and how many rows were left out."""
+    coef, keep = _robust_lstsq(a_mat, b_vec)
+    a_kept, b_kept = a_mat[keep], b_vec[keep]
+    cov = _covariance(a_kept, a_kept @ coef - b_kept)
+    return coef, cov, a_kept, b_kept, [np.concatenate(tt)[keep]], int(np.count_nonzero(~keep))
+
+
 # ---------------------------------------------------------------------------------------------- attitude
 AXES = ("roll", "pitch", "yaw")
 
@@ -343,6 +353,23 @@ def _kinematics(series: FlightSeries, thrust_delay_s: float) -> _Kinematics | No
     return _Kinematics(t, v, acc, body_z, thrust, valid)
 
 
+def _regression_rows(
+    series_list: Sequence[FlightSeries], thrust_delay_s: float,
+    build: Callable[[_Kinematics, np.ndarray], tuple[np.ndarray, np.ndarray]],
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Each log's regressor rows and right-hand side over its valid samples, with their times."""
+    rows, rhs, tt = [], [], []
+    for s in series_list:
+        kin = _kinematics(s, thrust_delay_s)
+        if kin is None:
+            continue
+        a_mat, b_vec = build(kin, kin.valid)
+        rows.append(a_mat)
+        rhs.append(b_vec)
+        tt.append(kin.t_s[kin.valid])
+    return rows, rhs, tt
+
+
 THRUST_DELAYS_S = np.arange(0.0, 0.2 + 1e-9, 0.01)
 
 
@@ -391,16 +418,12 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
     """Hover thrust (and vertical drag, as ``fit_horizontal_drag``) from the vertical acceleration against
     thrust and tilt."""
     name = "vertical"
-    rows, rhs, tt = [], [], []
-    for s in series_list:
-        kin = _kinematics(s, thrust_delay_s)
-        if kin is None:
-            continue
-        m = kin.valid
+    def vertical_rows(kin: _Kinematics, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         vz = kin.vel_enu_mps[m, 2]
-        rows.append(np.column_stack([kin.thrust_cmd[m] * kin.body_z_enu[m, 2], -vz, -vz * np.abs(vz)]))
-        rhs.append(kin.acc_enu_mps2[m, 2] + GRAVITY_MPS2)
-        tt.append(kin.t_s[m])
+        return (np.column_stack([kin.thrust_cmd[m] * kin.body_z_enu[m, 2], -vz, -vz * np.abs(vz)]),
+                kin.acc_enu_mps2[m, 2] + GRAVITY_MPS2)  # fmt: skip
+
+    rows, rhs, tt = _regression_rows(series_list, thrust_delay_s, vertical_rows)
     n = sum(len(r) for r in rhs)
     if not n or sum(len(t) * float(np.median(np.diff(t))) for t in tt if len(t) > 1) < MIN_FLIGHT_S:
         return Refused("hover_thrust", f"too short: under {MIN_FLIGHT_S:g} s of unsaturated flight with thrust, "
@@ -419,12 +442,8 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
         a_mat, quadratic, note = _drag_terms(a_mat, 1, speed_mps)
         if note:
             refusals.append(f"vertical {note}")
-    coef, keep = _robust_lstsq(a_mat, b_vec)
-    trimmed = int(np.count_nonzero(~keep))
-    a_mat, b_vec = a_mat[keep], b_vec[keep]
-    tt = [np.concatenate(tt)[keep]]
+    coef, cov, a_mat, b_vec, tt, trimmed = _robust_fit(a_mat, b_vec, tt)
     residual = a_mat @ coef - b_vec
-    cov = _covariance(a_mat, residual)
     c, var_c = float(coef[0]), float(cov[0, 0])
     if not c > 0.0:
         return Refused("hover_thrust", f"the vertical acceleration does not follow the thrust (gain {c:.3f})")
@@ -499,16 +518,12 @@ def fit_horizontal_drag(series_list: Sequence[FlightSeries], hover_thrust: float
     label = "xyz"[axis]
     name = f"drag {label}"
     c = GRAVITY_MPS2 / hover_thrust
-    rows, rhs, tt = [], [], []
-    for s in series_list:
-        kin = _kinematics(s, thrust_delay_s)
-        if kin is None:
-            continue
-        m = kin.valid
+    def drag_rows(kin: _Kinematics, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         v = kin.vel_enu_mps[m, axis]
-        rows.append(np.column_stack([-v, -v * np.abs(v), np.ones(int(m.sum()))]))
-        rhs.append(kin.acc_enu_mps2[m, axis] - c * kin.thrust_cmd[m] * kin.body_z_enu[m, axis])
-        tt.append(kin.t_s[m])
+        return (np.column_stack([-v, -v * np.abs(v), np.ones(int(m.sum()))]),
+                kin.acc_enu_mps2[m, axis] - c * kin.thrust_cmd[m] * kin.body_z_enu[m, axis])  # fmt: skip
+
+    rows, rhs, tt = _regression_rows(series_list, thrust_delay_s, drag_rows)
     if not rhs or sum(len(r) for r in rhs) < 50:
         return Refused(f"drag_{label}", "too short: no unsaturated flight with thrust, attitude and velocity")
     a_mat, b_vec = np.vstack(rows), np.concatenate(rhs)
@@ -518,12 +533,8 @@ def fit_horizontal_drag(series_list: Sequence[FlightSeries], hover_thrust: float
                                         f"{label} (needs {MIN_MOVING_S:g} s): fly the identification mission's "
                                         "legs (leg_m > 0)")  # fmt: skip
     a_mat, quadratic, note = _drag_terms(a_mat, 0, speed_mps)
-    coef, keep = _robust_lstsq(a_mat, b_vec)
-    trimmed = int(np.count_nonzero(~keep))
-    a_mat, b_vec = a_mat[keep], b_vec[keep]
-    tt = [np.concatenate(tt)[keep]]
+    coef, cov, a_mat, b_vec, tt, trimmed = _robust_fit(a_mat, b_vec, tt)
     residual = a_mat @ coef - b_vec
-    cov = _covariance(a_mat, residual)
     params = {f"drag_{label}_per_kg": _secant(coef, cov, 0, speed_mps, quadratic),
               f"drag_{label}_lin_per_kg": Estimate(float(coef[0]), _ci(float(coef[0]), float(cov[0, 0])), "1/s")}
     if quadratic:
