@@ -35,6 +35,8 @@ CASES: dict[str, dict[str, Any]] = {
     "heavy_quad": {"airframe": "heavy_quad"},
     "mismatched": {"airframe": "default_quad",
                    "mismatch": {"mass_scale": 1.25, "drag_scale": 1.6, "thrust_scale": 1.15}},
+    # an attitude loop unlike the packaged model's (missions/waypoint_step_lag.yaml: tau 0.25 s, not 0.15 s)
+    "slow_attitude": {"airframe": "default_quad", "params": {"MC_ROLL_P": 4.0, "MC_PITCH_P": 4.0}},
 }  # fmt: skip
 MISSIONS = ("lissajous_2", "polygon_agile", "circle_fast")
 # identified: what `identify` writes (a first-order lag of tau + dead time); true: step_response's first-order
@@ -57,7 +59,7 @@ def true_model(plant_block: dict[str, Any], dead_time: bool = True) -> dict[str,
     from plant.sim import build_airframe
 
     airframe = build_airframe(plant_config_from_mapping(plant_block))
-    params = dict(ATTITUDE_DEFAULTS) | dict(POSITION_DEFAULTS)
+    params = dict(ATTITUDE_DEFAULTS) | dict(POSITION_DEFAULTS) | dict(plant_block.get("params", {}))
     result = identify(airframe, params)
     model = vehicle_model_dict(airframe, params, result, name=f"{plant_block['airframe']}_true")
     if not dead_time:
