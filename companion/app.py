@@ -281,15 +281,24 @@ class Companion:
             return self._latest_stamp_ms * 1e-3
         return self.clock.now_s(time.monotonic())
 
-    def _effect_time_s(self, t_s: float, attitude: bool = True) -> float:
+    def _effect_times_s(self, t_s: float) -> tuple[float, float]:
+        """``_effect_time_s`` of the attitude and of the thrust of one setpoint, from one reading of the clock
+        (two readings would split one command into two inputs microseconds apart)."""
+        t_att = self._effect_time_s(t_s)
+        thrust_dead_s = self.model.thrust_delay_s
+        if thrust_dead_s is None:
+            return t_att, t_att
+        return t_att, t_att - self.model.attitude_delay_s + thrust_dead_s
+
+    def _effect_time_s(self, t_s: float) -> float:
         """When a setpoint sent now for instant ``t_s`` acts on the vehicle: in real time after the uplink's
         delay (and the computation since ``t_s``); in lockstep at ``t_s`` (the plant applies it at the tick);
         its attitude then after the autopilot's own dead time (the vehicle model's ``attitude_delay_s``), so the
         EKF queues the command until then and the MPC plans from the state it will act on (a Smith predictor).
-        The thrust (``attitude=False``) after the model's ``thrust_delay_s`` when it has one (identified: an
-        attitude loop's own lag is not the thrust's), else the same dead time (a transport delay, as PX4 SIH's)."""
-        thrust_dead_s = self.model.thrust_delay_s
-        dead_s = self.model.attitude_delay_s if attitude or thrust_dead_s is None else thrust_dead_s
+        The thrust after the model's ``thrust_delay_s`` instead when it has one (``_effect_times_s``; identified:
+        an attitude loop's own lag is not the thrust's), else the same dead time (a transport delay, as PX4
+        SIH's)."""
+        dead_s = self.model.attitude_delay_s
         if self.opts.lockstep or self._latest_stamp_mono == 0.0:
             return t_s + dead_s
         return max(t_s, self._now_s()) + self.clock.uplink_delay_s() + dead_s
@@ -1236,15 +1245,16 @@ class Companion:
         elif self._airborne or (self._produced_thrust_n(self._effect_time_s(t_s), thrust_n)
                                 > self.model.mass_kg * GRAVITY_MPS2 and self._lifting_off()):  # fmt: skip
             # eq. 1 gets the command when the vehicle does: a delayed uplink delays it (queued in the EKF)
-            self.ekf.set_input(self._effect_time_s(t_s), np.asarray(att_cmd_rad, dtype=float), float(thrust_n),
-                               self._effect_time_s(t_s, attitude=False))  # fmt: skip
+            t_att_s, t_thrust_s = self._effect_times_s(t_s)
+            self.ekf.set_input(t_att_s, np.asarray(att_cmd_rad, dtype=float), float(thrust_n), t_thrust_s)
         else:
             # On the ground the ground carries the weight: feed eq. 1 a hover input so the disturbance
             # estimate does not swallow the ground reaction. Also while more than the weight is commanded
             # but not produced (disarmed, ArduCopter's arming delay and spool-up: it ran the disturbance to
             # -9.9 N and reset the EKF) or not yet lifting the vehicle (measured climb, land detector).
-            self.ekf.set_input(self._effect_time_s(t_s), np.array([0.0, 0.0, att_cmd_rad[2]]),
-                               self.model.mass_kg * GRAVITY_MPS2, self._effect_time_s(t_s, attitude=False))  # fmt: skip
+            t_att_s, t_thrust_s = self._effect_times_s(t_s)
+            self.ekf.set_input(t_att_s, np.array([0.0, 0.0, att_cmd_rad[2]]), self.model.mass_kg * GRAVITY_MPS2,
+                               t_thrust_s)  # fmt: skip
 
     def _produced_thrust_n(self, t_s: float, thrust_n: float) -> float:
         """The thrust the vehicle gives at ``t_s`` for a command of ``thrust_n``: none while disarmed or

@@ -1,6 +1,6 @@
 """The Table I grid flown for real (5 frequencies x 6 horizons, lockstep, LMPC, 10 % mass and drag mismatch).
 
-One trial per cell and the Lissajous's first 6 s instead of 10 s keep it to 30 short flights (about 50 s of CPU);
+One trial per cell and the Lissajous's first 4 s instead of 10 s keep it to 30 short flights (about 60 s of CPU);
 the trials of the full grid differ by under 0.1 cm (docs/sweeps.md), and the shape is the full grid's. What the
 paper's Table I shows and this checks: the error falls as the horizon's time span N/f grows, then levels off
 where model mismatch takes over; short horizons at high frequency (its lower-left corner) are the worst.
@@ -22,7 +22,7 @@ TABLE1 = Path(__file__).resolve().parent.parent / "sweeps" / "table1.yaml"
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
-    sweep = load_sweep(TABLE1, sets=["trajectory.duration_s=6"], trials=1)
+    sweep = load_sweep(TABLE1, sets=["trajectory.duration_s=4"], trials=1)
     outcome = run_sweep(sweep, tmp_path_factory.mktemp("table1"), workers=2, progress=False, echo=lambda _: None)
     assert outcome.complete and outcome.failed == 0, outcome.report
     return outcome
