@@ -43,12 +43,11 @@ def run(args: argparse.Namespace) -> int:
                             signing_key=signing_key, ready_timeout_s=args.ready_timeout,
                             self_faults=tuple(args.inject_fault))  # fmt: skip
     rc = report_outcome(asyncio.run(run_companion(mission, opts)))
-    if log_path is not None and log_path.exists():
-        if not args.no_summary:
-            from companion.analysis.summary import print_summary
+    if log_path is not None and log_path.exists() and not args.no_summary:
+        from companion.analysis.summary import print_summary
 
-            print_summary(log_path, "run")
-        print(f"log: {log_path}")
+        print_summary(log_path, "run")
+        print(f"log: {log_path}")  # not under --no-summary: `fly` prints its merged log's, not this part's
     return rc
 
 
@@ -90,7 +89,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--lockstep", action="store_true", help="the autopilot is our plant in lockstep")
     r.add_argument("--log", type=Path, help="MCAP run log to write (default: logs/<mission>-<time>-<pid>.mcap)")
     r.add_argument("--no-log", action="store_true", help="write no run log (and so print no flight summary)")
-    r.add_argument("--no-summary", action="store_true", help="do not print the flight summary after the flight")
+    r.add_argument("--no-summary", action="store_true",
+                   help="do not print the flight summary (nor the log's path) after the flight")
     r.add_argument("--sysid", type=int, default=1)
     r.add_argument("--compid", type=int, default=191)
     r.add_argument("--no-progress", action="store_true")
