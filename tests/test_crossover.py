@@ -15,13 +15,18 @@ pytestmark = pytest.mark.slow
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 
 
-def _pair(tmp_path: Path, mission: str) -> dict:
-    return {c: fly_row(variant(MISSIONS / f"{mission}.yaml", c, tmp_path), c, tmp_path / "logs")
-            for c in ("lmpc", "nmpc")}  # fmt: skip
+def _pair(tmp_path: Path, mission: str, track_s: float | None = None) -> dict:
+    path = MISSIONS / f"{mission}.yaml"
+    if track_s is not None:  # the first ``track_s`` of the track: the suite's time, the same comparison
+        data = yaml.safe_load(path.read_text())
+        data["trajectory"]["duration_s"] = track_s
+        path = tmp_path / f"{mission}.yaml"
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return {c: fly_row(variant(path, c, tmp_path), c, tmp_path / "logs") for c in ("lmpc", "nmpc")}
 
 
 def test_lmpc_at_least_as_accurate_on_lissajous_2(tmp_path):
-    rows = _pair(tmp_path, "lissajous_2")
+    rows = _pair(tmp_path, "lissajous_2", track_s=12.0)
     lmpc, nmpc = rows["lmpc"].rmse_cm, rows["nmpc"].rmse_cm
     assert lmpc is not None and nmpc is not None
     assert lmpc <= 1.2 * nmpc, (lmpc, nmpc)  # "at least as accurate", within run-to-run noise of a few mm

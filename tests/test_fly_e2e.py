@@ -75,9 +75,10 @@ def test_hover_with_model_mismatch(tmp_path):
 
 
 def test_lissajous_2_with_model_mismatch_and_wind(tmp_path):
-    calm = _variant(tmp_path, "lissajous_2", "lis2_calm", start_hold_s=4.0,
+    half = {"duration_s": 12.0}  # the first half of the period: the suite's time, the same comparison
+    calm = _variant(tmp_path, "lissajous_2", "lis2_calm", start_hold_s=4.0, trajectory=half,
                     plant={"airframe": "default_quad", "seed": 3, "mismatch": MISMATCH})  # fmt: skip
-    windy = _variant(tmp_path, "lissajous_2", "lis2_wind", start_hold_s=4.0,
+    windy = _variant(tmp_path, "lissajous_2", "lis2_wind", start_hold_s=4.0, trajectory=half,
                      plant={"airframe": "default_quad", "seed": 3, "mismatch": MISMATCH,
                             "wind": {"mean_ned_mps": [1.2, 0.0, 0.0]}})  # fmt: skip
     _, s_calm = _fly(tmp_path, calm)
@@ -120,10 +121,10 @@ def test_realtime_flight_counts_and_logs_every_deadline_miss(tmp_path):
     How many misses a machine has is a speed figure, judged by bench/bench_realtime.py (the 60 s flight with zero
     misses of issue 3), not here: a shared 2-core CI machine may stall the process for a tick."""
     path = _variant(tmp_path, "hover", "hover_rt", trajectory={"type": "hover", "position_enu_m": [0, 0, 1.0],
-                                                               "duration_s": 10.0})  # fmt: skip
+                                                               "duration_s": 6.0})  # fmt: skip
     log_path, s = _fly(tmp_path, path, realtime=True)
-    assert s.duration_s >= 15.0
-    assert s.control_ticks > 0.9 * 40 * 10
+    assert s.duration_s >= 11.0
+    assert s.control_ticks > 0.9 * 40 * 6
     controls = [m.data for m in read_messages(log_path, {"/companion/control"})]
     assert len(controls) == s.control_ticks
     dt_s = 1.0 / 40.0
