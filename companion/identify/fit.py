@@ -71,6 +71,7 @@ class Fit:
     t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     measured: np.ndarray = field(default_factory=lambda: np.zeros(0))
     modelled: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    notes: tuple[str, ...] = ()  # what the fit left out or could not do (outliers, a term not identified)
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -430,18 +431,18 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
                                        "attitude and velocity")  # fmt: skip
     a_mat, b_vec = np.vstack(rows), np.concatenate(rhs)
     thrust_excitation = float(np.std(a_mat[:, 0]))
-    refusals = []
+    notes = []
     moving_s = _moving_s(a_mat[:, 1], np.concatenate(tt))
     if moving_s < MIN_MOVING_S or thrust_excitation < MIN_THRUST_EXCITATION:
         # without vertical motion the drag term is not identified: left out of the fit (the model keeps its own)
-        refusals.append(f"vertical drag: no excitation ({moving_s:.1f} s faster than {MIN_SPEED_MPS} m/s "
+        notes.append(f"vertical drag: no excitation ({moving_s:.1f} s faster than {MIN_SPEED_MPS} m/s "
                         f"vertically, needs {MIN_MOVING_S:g} s)")  # fmt: skip
         a_mat = a_mat[:, :1]
         quadratic = False
     else:
         a_mat, quadratic, note = _drag_terms(a_mat, 1, speed_mps)
         if note:
-            refusals.append(f"vertical {note}")
+            notes.append(f"vertical {note}")
     coef, cov, a_mat, b_vec, tt, trimmed = _robust_fit(a_mat, b_vec, tt)
     residual = a_mat @ coef - b_vec
     c, var_c = float(coef[0]), float(cov[0, 0])
@@ -462,20 +463,12 @@ def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.
     if a_mat.shape[1] > 1:
         params["drag_z_per_kg"] = _secant(coef, cov, 1, speed_mps, quadratic)
     if trimmed:
-        refusals.append(f"{trimmed} outlying samples left out")
+        notes.append(f"{trimmed} outlying samples left out")
     t_all = np.concatenate(tt)
     keep = slice(0, min(len(t_all), 2000))
-    fit = Fit(name, params, float(np.sqrt(np.mean(residual**2))), _r2(b_vec, residual), len(b_vec), "m/s²",
-              tuple(_segments_of(series_list, "thrust")), t_all[keep], b_vec[keep] - GRAVITY_MPS2,
-              (a_mat @ coef)[keep] - GRAVITY_MPS2)  # fmt: skip
-    return _with_note(fit, refusals) if refusals else fit
-
-
-def _with_note(fit: Fit, notes: list[str]) -> Fit:
-    return Fit(fit.name, {**fit.params, **{f"note_{i}": Estimate(float("nan"), (0.0, 0.0), n)
-                                           for i, n in enumerate(notes)}},
-               fit.residual_rms, fit.r2, fit.n_samples, fit.unit, fit.segments, fit.t_s, fit.measured,
-               fit.modelled)  # fmt: skip
+    return Fit(name, params, float(np.sqrt(np.mean(residual**2))), _r2(b_vec, residual), len(b_vec), "m/s²",
+               tuple(_segments_of(series_list, "thrust")), t_all[keep], b_vec[keep] - GRAVITY_MPS2,
+               (a_mat @ coef)[keep] - GRAVITY_MPS2, tuple(notes))  # fmt: skip
 
 
 def _moving_s(vel: np.ndarray, t_s: np.ndarray) -> float:
@@ -543,9 +536,8 @@ def fit_horizontal_drag(series_list: Sequence[FlightSeries], hover_thrust: float
     notes = [n for n in (note, f"{trimmed} outlying samples left out" if trimmed else None) if n]
     t_all = np.concatenate(tt)
     keep = slice(0, min(len(t_all), 4000))
-    fit = Fit(name, params, float(np.sqrt(np.mean(residual**2))), _r2(b_vec, residual), len(b_vec), "m/s²",
-              (), t_all[keep], b_vec[keep], (a_mat @ coef)[keep])  # fmt: skip
-    return _with_note(fit, notes) if notes else fit
+    return Fit(name, params, float(np.sqrt(np.mean(residual**2))), _r2(b_vec, residual), len(b_vec), "m/s²",
+               (), t_all[keep], b_vec[keep], (a_mat @ coef)[keep], tuple(notes))  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------- noise

@@ -7,7 +7,7 @@ where its numbers came from.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -83,9 +83,7 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
     thrust_delay_s = 0.03 if thrust_delay is None else thrust_delay.value
     vertical = fits.fit_vertical(series, thrust_delay_s, speed_mps=drag_speed_mps)
     if isinstance(vertical, fits.Fit) and thrust_delay is not None:
-        vertical = fits.Fit(vertical.name, {**vertical.params, "thrust_delay_s": thrust_delay}, vertical.residual_rms,
-                            vertical.r2, vertical.n_samples, vertical.unit, vertical.segments, vertical.t_s,
-                            vertical.measured, vertical.modelled)  # fmt: skip
+        vertical = dataclasses.replace(vertical, params={**vertical.params, "thrust_delay_s": thrust_delay})
         if dead_time:
             data["thrust_delay_s"] = thrust_delay.value
     results.append(vertical)
@@ -130,8 +128,6 @@ def _rounded(value: Any) -> Any:
 
 
 def _fmt(est: fits.Estimate) -> str:
-    if math.isnan(est.value):
-        return est.unit  # a note
     lo, hi = est.ci95
     unit = f" {est.unit}" if est.unit else ""
     return f"{est.value:.4g}{unit} [{lo:.4g}, {hi:.4g}]"
@@ -148,7 +144,7 @@ def report_lines(ident: Identification) -> list[str]:
         if isinstance(r, fits.Refused):
             lines.append(f"{r.parameter}: REFUSED, {r.reason}")
             continue
-        params = "; ".join(f"{k} {_fmt(v)}" for k, v in r.params.items())
+        params = "; ".join([f"{k} {_fmt(v)}" for k, v in r.params.items()] + list(r.notes))
         segs = f"; segments {', '.join(r.segments)}" if r.segments else ""
         lines.append(f"{r.name}: {params}; residual RMS {r.residual_rms:.3g} {r.unit}, R² {r.r2:.3f}, "
                      f"n {r.n_samples}{segs}")  # fmt: skip
@@ -178,8 +174,8 @@ def to_json(ident: Identification) -> dict[str, Any]:
     for f in ident.fitted:
         out["fits"][f.name] = {
             "params": {k: {"value": v.value, "ci95": list(v.ci95), "unit": v.unit}
-                       for k, v in f.params.items() if not math.isnan(v.value)},
-            "notes": [v.unit for v in f.params.values() if math.isnan(v.value)],
+                       for k, v in f.params.items()},
+            "notes": list(f.notes),
             "residual_rms": f.residual_rms, "r2": f.r2, "n_samples": f.n_samples, "segments": list(f.segments),
         }  # fmt: skip
     return out
