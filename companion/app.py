@@ -79,7 +79,7 @@ from companion.link.measurements import (
     attitude_target_from_enu,
 )
 from companion.link.self_faults import SelfFault, SelfFaults
-from companion.mission.identification import excitation_at
+from companion.mission.identification import excitation_at, identification_of
 from companion.mission.reference import MissionReference, mission_reference
 from companion.mission.schema import Mission
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model
@@ -198,6 +198,7 @@ class Companion:
         self.phase = Phase.CONNECT
         self.profile: Any = None
         self.reference: MissionReference | None = None
+        self._identifying = identification_of(mission.trajectory_obj()) is not None  # pulses to add (_excite)
         self.t_fly0_s = 0.0
         self.ticks = 0
         self.deadline_misses = 0
@@ -1205,6 +1206,8 @@ class Companion:
         """The identification mission's pulse added to the MPC's setpoint (nothing for any other mission): the
         MPC holds the vehicle between pulses, the pulse itself is the known input ``identify`` fits against."""
         assert self.reference is not None
+        if not self._identifying:
+            return out
         exc = excitation_at(self.mission.trajectory_obj(), tau_s - self.reference.track_start_s)
         if exc.name is None:
             return out

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter, savgol_coeffs, savgol_filter
 
-from companion.identify.series import FlightSeries, Signal
+from companion.identify.series import FlightSeries, Signal, in_spans
 from companion.model.vehicle_model import GRAVITY_MPS2
 
 GRID_DT_S = 0.005
@@ -116,47 +116,12 @@ def _interp(signal: Signal, t_s: np.ndarray, column: int | None = None) -> np.nd
     return np.interp(t_s, signal.t_s, values)
 
 
-AIRBORNE_THRUST_FRACTION = 0.35  # of the flight's median thrust: below it the vehicle is on the ground
-_SPAN_GAP_S = 0.5
-
-
-def airborne_spans(series: FlightSeries) -> tuple[tuple[float, float], ...]:
-    """The log's flying spans where the thrust setpoint could hold the vehicle up: a land detector that has
-    not yet said "landed" (PX4 after a failsafe landing sat 30 s at idle thrust, "in flight") is no evidence."""
-    t, u = series.thrust_cmd.t_s, series.thrust_cmd.values
-    inside = series.in_flight(t)
-    if not inside.any():
-        return ()
-    ok = inside & (u > AIRBORNE_THRUST_FRACTION * float(np.median(u[inside])))
-    spans, start, last = [], None, None
-    for ti, oki in zip(t, ok, strict=True):
-        if oki and start is not None and ti - last > _SPAN_GAP_S:
-            spans.append((start, last))
-            start = None
-        if oki:
-            start = ti if start is None else start
-            last = ti
-        elif start is not None:
-            spans.append((start, last))
-            start = None
-    if start is not None:
-        spans.append((start, last))
-    return tuple((float(a), float(b)) for a, b in spans if b > a)
-
-
-def _in_spans(spans: tuple[tuple[float, float], ...], t_s: np.ndarray) -> np.ndarray:
-    mask = np.zeros(np.shape(t_s), dtype=bool)
-    for t0, t1 in spans:
-        mask |= (t_s >= t0) & (t_s <= t1)
-    return mask
-
-
 def _windows(series: FlightSeries, signals: Sequence[Signal]) -> list[np.ndarray]:
     """Uniform time grids over the flying spans, cut to ``WINDOW_S``, inside every signal's coverage."""
     lo = max(float(s.t_s[0]) for s in signals)
     hi = min(float(s.t_s[-1]) for s in signals)
     grids = []
-    for t0, t1 in airborne_spans(series):
+    for t0, t1 in series.airborne:
         a, b = max(t0, lo) + MAX_DELAY_S, min(t1, hi)
         while b - a >= 1.0:
             end = min(a + WINDOW_S, b)
@@ -346,7 +311,7 @@ def _kinematics(series: FlightSeries, thrust_delay_s: float) -> _Kinematics | No
     thrust = _hold(series.thrust_cmd, t - thrust_delay_s)
     # a gap in the telemetry (longer than 3 samples) is no evidence: no derivative across it
     gaps = np.interp(t, vel.t_s[1:], np.diff(vel.t_s)) > 3.0 * dt
-    valid = _in_spans(airborne_spans(series), t) & ~gaps & (t >= series.thrust_cmd.t_s[0] + thrust_delay_s)
+    valid = in_spans(series.airborne, t) & ~gaps & (t >= series.thrust_cmd.t_s[0] + thrust_delay_s)
     valid &= (thrust > SATURATED_THRUST[0]) & (thrust < SATURATED_THRUST[1])
     edge = width // 2 + 1
     valid[:edge] = False
@@ -553,7 +518,7 @@ def measurement_noise(series_list: Sequence[FlightSeries]) -> dict[str, Estimate
             if len(sig) < 50:
                 continue
             dt = float(np.median(np.diff(sig.t_s)))
-            mask = _in_spans(airborne_spans(s), sig.t_s) & np.append(np.diff(sig.t_s) < 1.5 * dt, False)
+            mask = in_spans(s.airborne, sig.t_s) & np.append(np.diff(sig.t_s) < 1.5 * dt, False)
             values = sig.values[mask][:, :2] if key == "attitude_rad" else sig.values[mask]
             width = max(round(0.3 / dt) | 1, 7)
             if len(values) < 5 * width:

@@ -15,12 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from companion.identify.series import (
+    SPAN_GAP_S,
     FlightSeries,
     IdentifyError,
     Segment,
     Signal,
     align_yaw,
     att_flu_enu_from_euler_frd_ned,
+    runs,
 )
 from flightcore.frames import ned_to_enu
 from flightcore.logread import LogError, inspect, read_attachments, read_messages
@@ -31,7 +33,6 @@ EXCITATION = "/companion/excitation"
 _TOPICS = {CONTROL, REFERENCE, EXCITATION, "mavlink/ATTITUDE", "mavlink/LOCAL_POSITION_NED",
            "mavlink/PARAM_VALUE", "mavlink/HEARTBEAT"}  # fmt: skip
 _FLYING_PHASES = ("start_hold", "track", "end_hold")  # the take-off leg starts on the ground
-_SPAN_GAP_S = 0.5  # control ticks further apart than this end a flying span (a fault, a hand-over)
 _AUTOPILOTS = {3: "ardupilot", 12: "px4"}
 
 
@@ -101,15 +102,9 @@ def read_project_log(path: str | Path) -> FlightSeries:
 
 
 def flying_spans(t_s: np.ndarray, phase: np.ndarray) -> tuple[tuple[float, float], ...]:
-    """Contiguous runs of control instants in a flying phase (a gap over ``_SPAN_GAP_S`` splits a run)."""
-    keep = np.isin(phase, _FLYING_PHASES)
-    t = np.sort(t_s[keep])
-    if not len(t):
-        return ()
-    breaks = np.flatnonzero(np.diff(t) > _SPAN_GAP_S)
-    starts = np.concatenate([[0], breaks + 1])
-    ends = np.concatenate([breaks, [len(t) - 1]])
-    return tuple((float(t[a]), float(t[b])) for a, b in zip(starts, ends, strict=True) if t[b] > t[a])
+    """Contiguous runs of control instants in a flying phase (a gap over ``SPAN_GAP_S`` splits a run)."""
+    order = np.argsort(t_s, kind="stable")
+    return runs(t_s[order], np.isin(phase[order], _FLYING_PHASES), SPAN_GAP_S)
 
 
 def _segments(pulses: dict[str, list[float]]) -> list[Segment]:

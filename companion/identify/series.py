@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -59,6 +60,32 @@ def _euler_zyx(rot: Rotation) -> np.ndarray:
 
 
 
+AIRBORNE_THRUST_FRACTION = 0.35  # of the flight's median thrust: below it the vehicle is on the ground
+SPAN_GAP_S = 0.5  # samples further apart than this end a span (a fault, a hand-over, a telemetry gap)
+
+
+def runs(t_s: np.ndarray, mask: np.ndarray, max_gap_s: float = math.inf) -> tuple[tuple[float, float], ...]:
+    """Spans from the first to the last of consecutive True samples (``t_s`` ascending): a False sample, or a
+    gap over ``max_gap_s`` between two True ones, ends a span."""
+    t = np.asarray(t_s, dtype=float)
+    idx = np.flatnonzero(np.asarray(mask, dtype=bool))
+    if not len(idx):
+        return ()
+    breaks = np.flatnonzero((np.diff(idx) > 1) | (np.diff(t[idx]) > max_gap_s))
+    starts, ends = np.concatenate([[0], breaks + 1]), np.concatenate([breaks, [len(idx) - 1]])
+    return tuple((float(t[idx[a]]), float(t[idx[b]])) for a, b in zip(starts, ends, strict=True)
+                 if t[idx[b]] > t[idx[a]])  # fmt: skip
+
+
+def in_spans(spans: tuple[tuple[float, float], ...], t_s: np.ndarray) -> np.ndarray:
+    """Mask of the instants inside any of ``spans``."""
+    t = np.asarray(t_s, dtype=float)
+    mask = np.zeros(t.shape, dtype=bool)
+    for t0, t1 in spans:
+        mask |= (t >= t0) & (t <= t1)
+    return mask
+
+
 class IdentifyError(ValueError):
     """A log that cannot be read for identification; the message names the file and what is missing."""
 
@@ -90,14 +117,6 @@ class Signal:
     @property
     def span_s(self) -> float:
         return float(self.t_s[-1] - self.t_s[0]) if len(self.t_s) > 1 else 0.0
-
-    def within(self, t0_s: float, t1_s: float) -> Signal:
-        keep = (self.t_s >= t0_s) & (self.t_s <= t1_s)
-        return Signal(self.t_s[keep], self.values[keep])
-
-    @staticmethod
-    def empty(width: int = 0) -> Signal:
-        return Signal(np.zeros(0), np.zeros((0, width)) if width else np.zeros(0))
 
 
 @dataclass(frozen=True)
@@ -140,11 +159,18 @@ class FlightSeries:
 
     def in_flight(self, t_s: np.ndarray) -> np.ndarray:
         """Mask of the instants inside a flying span."""
-        t = np.asarray(t_s, dtype=float)
-        mask = np.zeros(t.shape, dtype=bool)
-        for t0, t1 in self.flying:
-            mask |= (t >= t0) & (t <= t1)
-        return mask
+        return in_spans(self.flying, t_s)
+
+    @cached_property
+    def airborne(self) -> tuple[tuple[float, float], ...]:
+        """The flying spans where the thrust setpoint could hold the vehicle up: a land detector that has not
+        yet said "landed" (PX4 after a failsafe landing sat 30 s at idle thrust, "in flight") is no evidence.
+        What every fit uses (computed once)."""
+        t, u = self.thrust_cmd.t_s, self.thrust_cmd.values
+        inside = self.in_flight(t)
+        if not inside.any():
+            return ()
+        return runs(t, inside & (u > AIRBORNE_THRUST_FRACTION * float(np.median(u[inside]))), SPAN_GAP_S)
 
     @property
     def flight_s(self) -> float:

@@ -122,7 +122,6 @@ class IdentificationTrajectory(Concatenation):
             pieces.append(polygon(vertices, leg_speed_mps, leg_acc_mps2, _LEG_STOP_S, closed=False, yaw_rad=yaw_rad))
         super().__init__(pieces)
         self.excitations = tuple(excitations)
-        self.legs_start_s = float(self.starts_s[1]) if len(pieces) > 1 else self.duration_s
 
     def excitation(self, t_s: float) -> ExcitationSample:
         for exc in self.excitations:
