@@ -337,6 +337,7 @@ def _regression_rows(
 
 
 THRUST_DELAYS_S = np.arange(0.0, 0.2 + 1e-9, 0.01)
+THRUST_DELAY_S = 0.03  # assumed when the logs cannot say (a motor lag of 25 ms plus a tick)
 
 
 def fit_thrust_delay(series_list: Sequence[FlightSeries]) -> Estimate | None:
@@ -379,7 +380,7 @@ def fit_thrust_delay(series_list: Sequence[FlightSeries]) -> Estimate | None:
                                                 float(THRUST_DELAYS_S[within].max()) + step / 2), "s")  # fmt: skip
 
 
-def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = 0.03,
+def fit_vertical(series_list: Sequence[FlightSeries], thrust_delay_s: float = THRUST_DELAY_S,
                  speed_mps: float = DRAG_SPEED_MPS) -> Fit | Refused:  # fmt: skip
     """Hover thrust (and vertical drag, as ``fit_horizontal_drag``) from the vertical acceleration against
     thrust and tilt."""
@@ -469,7 +470,8 @@ def _secant(coef: np.ndarray, cov: np.ndarray, i_lin: int, speed_mps: float, qua
 
 
 def fit_horizontal_drag(series_list: Sequence[FlightSeries], hover_thrust: float, axis: int,
-                        thrust_delay_s: float = 0.03, speed_mps: float = DRAG_SPEED_MPS) -> Fit | Refused:  # fmt: skip
+                        thrust_delay_s: float = THRUST_DELAY_S,
+                        speed_mps: float = DRAG_SPEED_MPS) -> Fit | Refused:  # fmt: skip
     """Drag per kg along world axis ``axis`` (0 = x east, 1 = y north): a - c u (R e3) = -k1 v - k2 v|v| + b,
     reported as the secant k1 + k2 ``speed_mps`` (eq. 1's drag is linear: right at the speed it is fitted for;
     a plain linear fit would be right at no stated speed, and 9 % low at 1 m/s on the plant's drag)."""

@@ -80,7 +80,7 @@ def identify(series: Sequence[FlightSeries], base: VehicleModel, mass_kg: float 
     if dead_time and len(delays) == 2:
         data["attitude_delay_s"] = float(np.mean(delays))  # one dead time for roll and pitch (the model's)
     thrust_delay = fits.fit_thrust_delay(series)
-    thrust_delay_s = 0.03 if thrust_delay is None else thrust_delay.value
+    thrust_delay_s = fits.THRUST_DELAY_S if thrust_delay is None else thrust_delay.value
     vertical = fits.fit_vertical(series, thrust_delay_s, speed_mps=drag_speed_mps)
     if isinstance(vertical, fits.Fit) and thrust_delay is not None:
         vertical = dataclasses.replace(vertical, params={**vertical.params, "thrust_delay_s": thrust_delay})
