@@ -7,6 +7,7 @@ import importlib
 import logging
 
 from companion.commands import VERBS
+from flightcore.cli_args import parse_args
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,7 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(build_parser(), argv)
+    if isinstance(args, int):
+        return args  # argparse printed why (a bad argument: 2)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(name)s %(levelname)s %(message)s")  # fmt: skip
     return args.func(args)

@@ -112,22 +112,51 @@ def _env() -> dict[str, str]:
 
 
 def _prepare(mission: Mission, opts: FlyOptions) -> tuple[str, Path, Path] | None:
-    """The run's name, its parts folder and the plant conditions file; None after printing why it cannot fly."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    opts.log_dir.mkdir(parents=True, exist_ok=True)
-    run_name = f"{mission.name}-{stamp}-{os.getpid()}"
-    parts = opts.log_dir / ".parts" / run_name
-    parts.mkdir(parents=True, exist_ok=True)
-    conditions = parts / "plant_conditions.yaml"
-    conditions.write_text(yaml.safe_dump(mission.plant or {}, sort_keys=False))
-    problem = _check_signing_key(opts) or check_plant_conditions(mission, conditions)
+    """The run's name, its parts folder and the plant conditions file; None after printing why it cannot fly
+    (and then no parts folder is left behind: nothing flew)."""
+    problem = _check_signing_key(opts)
     if problem:
         print(problem, file=sys.stderr)
+        return None
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_name = f"{mission.name}-{stamp}-{os.getpid()}"
+    parts = opts.log_dir / ".parts" / run_name
+    try:
+        parts.mkdir(parents=True, exist_ok=True)
+        conditions = parts / "plant_conditions.yaml"
+        conditions.write_text(yaml.safe_dump(mission.plant or {}, sort_keys=False))
+    except OSError as exc:
+        print(f"fly: cannot write --log-dir {opts.log_dir}: {exc.strerror or exc}", file=sys.stderr)
+        _remove_parts(parts)
+        return None
+    problem = check_plant_conditions(mission, conditions)
+    if problem:
+        print(problem, file=sys.stderr)
+        _remove_parts(parts)
         return None
     return run_name, parts, conditions
 
 
+def _remove_parts(parts: Path) -> None:
+    """A run's parts folder (``.parts`` stays: another run may be creating its own in it right now)."""
+    shutil.rmtree(parts, ignore_errors=True)
+
+
+def _plant_block_refused(mission: Mission) -> bool:
+    """The mission's plant block judged before anything is created, its problems printed at their lines in the
+    mission's file (as ``mpcflight check`` prints them)."""
+    from companion.mission.schema import plant_problems
+    from plant.config import check_plant_block
+
+    problems = plant_problems(mission, check_plant_block)
+    for problem in problems:
+        print(problem, file=sys.stderr)
+    return bool(problems)
+
+
 def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
+    if _plant_block_refused(mission):
+        return FlyResult(2, None, 2, 2)
     prepared = _prepare(mission, opts)
     if prepared is None:
         return FlyResult(2, None, 2, 2)

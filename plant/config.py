@@ -1,23 +1,43 @@
 """The plant's conditions file: which airframe, what world (wind), which sensors, which seed.
 
-A mission's ``plant:`` block is exactly this document; errors name the file and the field.
+A mission's ``plant:`` block is exactly this document; errors name the file, the line and the field
+(``check_plant_block`` gives them to ``mpcflight check`` and ``fly``, which place them in the mission's file).
 """
 
 from __future__ import annotations
 
+import difflib
+import types
+import typing
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Union
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from flightcore.yaml_safe import YamlLimitError, load_with_nodes, locate
 from plant.dynamics.wind import WindConfig
 from plant.faults.config import FaultConfig, validate_faults
 from plant.sensors.sensors import SensorsConfig
 
 
+@dataclass(frozen=True)
+class PlantProblem:
+    """One problem of a conditions mapping, at its location in it (for a caller that knows the lines)."""
+
+    loc: tuple[str | int, ...]
+    message: str  # the plant's wording: "Input should be greater than or equal to 0"
+    error: dict[str, Any] | None = None  # the pydantic error (type, ctx, input), for a caller's own wording
+    known: tuple[str, ...] = ()  # for an unknown field: the fields known there
+
+
 class PlantConfigError(ValueError):
-    pass
+    """Conditions the plant cannot run; ``problems`` has each schema problem with its location."""
+
+    def __init__(self, message: str, problems: list[PlantProblem] | None = None) -> None:
+        super().__init__(message)
+        self.problems = problems or []
 
 
 class _Strict(BaseModel):
@@ -92,16 +112,92 @@ def plant_config_from_mapping(data: Any, source: str = "plant conditions", base_
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise PlantConfigError(f"{source}: must be a mapping, got {type(data).__name__}")
+        message = f"must be a mapping, got {type(data).__name__}"
+        raise PlantConfigError(f"{source}: {message}", [PlantProblem((), message)])
     try:
         context = {"base_dir": base_dir} if base_dir is not None else None
         return PlantConfig.model_validate(data, context=context)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in err['loc']) or '<root>'}: {err['msg'].removeprefix('Value error, ')}"
-            for err in exc.errors()
-        )
-        raise PlantConfigError(f"{source}: {problems}") from None
+        found = _problems(exc)
+        text = "; ".join(f"{'.'.join(str(p) for p in q.loc) or '<root>'}: {q.message}" for q in found)
+        raise PlantConfigError(f"{source}: {text}", found) from None
+
+
+def _problems(exc: ValidationError) -> list[PlantProblem]:
+    out = []
+    for err in exc.errors()[:100]:  # as many as anyone reads; a list of a million bad items is one mistake
+        loc = tuple(err["loc"])
+        known = _fields_at(loc[:-1]) if err["type"] == "extra_forbidden" else ()
+        message = err["msg"].removeprefix("Value error, ")
+        message = message if len(message) <= 600 else message[:597] + "..."  # a fault spec quotes its input
+        out.append(PlantProblem(loc, message, dict(err), known))
+    return out
+
+
+def _fields_at(loc: tuple[str | int, ...]) -> tuple[str, ...]:
+    """The field names of the model at ``loc`` in PlantConfig (through lists and optionals), () if none."""
+    tp: Any = PlantConfig
+    for elem in loc:
+        tp = _unwrap(tp)
+        if isinstance(tp, type) and issubclass(tp, BaseModel) and elem in tp.model_fields:
+            tp = tp.model_fields[elem].annotation
+        elif typing.get_origin(tp) in (list, tuple) and isinstance(elem, int):
+            tp = typing.get_args(tp)[0]
+        else:
+            return ()
+    tp = _unwrap(tp)
+    return tuple(tp.model_fields) if isinstance(tp, type) and issubclass(tp, BaseModel) else ()
+
+
+def _unwrap(tp: Any) -> Any:
+    while typing.get_origin(tp) in (typing.Annotated, Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if typing.get_origin(tp) is not typing.Annotated and len(args) != 1:
+            return tp
+        tp = args[0]
+    return tp
+
+
+def check_plant_block(data: dict[str, Any], base_dir: Path | None = None) -> list[PlantProblem]:
+    """Everything ``python -m plant --check`` judges of a conditions mapping (the schema, the airframe with its
+    mismatch, the faults against the airframe and the sensors), as problems at their locations; [] if it runs.
+    ``mpcflight check`` and ``fly`` call this on a mission's ``plant:`` block to report them at their lines."""
+    # an unknown airframe is reported with the schema's problems: every problem of the block at once
+    unknown = _unknown_airframe(data.get("airframe") if isinstance(data, dict) else None)
+    try:
+        cfg = plant_config_from_mapping(data, "plant", base_dir)
+    except PlantConfigError as exc:
+        found = exc.problems or [PlantProblem((), str(exc).removeprefix("plant: "))]
+        return found + ([unknown] if unknown and not any(p.loc[:1] == ("airframe",) for p in found) else [])
+    if unknown:
+        return [unknown]
+    from plant.cli import check_faults
+    from plant.sim import build_airframe
+
+    try:
+        airframe = build_airframe(cfg)
+    except (ValueError, OSError) as exc:
+        return [PlantProblem(("airframe",), str(exc))]
+    try:
+        check_faults(cfg, airframe)
+    except (ValueError, OSError) as exc:
+        return [PlantProblem(("faults",), str(exc).removeprefix("faults: "))]
+    return []
+
+
+def _unknown_airframe(name: Any) -> PlantProblem | None:
+    """A packaged airframe's name that names none (a path is judged when it is loaded)."""
+    from plant.dynamics.airframe import AIRFRAMES_DIR, available_airframes, resolve_airframe_path
+
+    if not isinstance(name, str):
+        return None
+    path = resolve_airframe_path(name)
+    if path.parent != AIRFRAMES_DIR or path.is_file():
+        return None
+    known = available_airframes()
+    close = difflib.get_close_matches(name, known, n=1) if len(name) < 100 else []
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    return PlantProblem(("airframe",), f"no airframe {name[:60]!r}{hint}; packaged airframes: " + ", ".join(known))
 
 
 CONDITIONS_DIR = Path(__file__).resolve().parent / "conditions"  # packaged presets, e.g. px4_sih
@@ -126,9 +222,25 @@ def load_plant_config(path: str | Path) -> PlantConfig:
     except ValueError as exc:  # not UTF-8 text, a NUL in the name
         raise PlantConfigError(f"{path}: cannot read: {exc}") from None
     try:
-        data = yaml.safe_load(text)
+        root, data = load_with_nodes(text)  # within flightcore.yaml_safe's limits (depth, expanded size)
+    except YamlLimitError as exc:
+        mark = exc.problem_mark
+        where = f":{mark.line + 1}:{mark.column + 1}" if mark else ""
+        raise PlantConfigError(f"{path}{where}: {exc.field + ': ' if exc.field else ''}{exc.message}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}:{mark.column + 1}" if mark else ""
         raise PlantConfigError(f"{path}{where}: invalid YAML: {getattr(exc, 'problem', exc)}") from None
-    return plant_config_from_mapping(data, str(path), base_dir=path.parent)
+    try:
+        return plant_config_from_mapping(data, str(path), base_dir=path.parent)
+    except PlantConfigError as exc:
+        if root is None or not exc.problems:
+            raise
+        located = []  # one line per problem, in the file's order
+        for problem in exc.problems:
+            at_key = problem.error is not None and problem.error["type"] == "extra_forbidden"
+            mark, _ = locate(root, problem.loc, at_key)
+            field = ".".join(str(p) for p in problem.loc) or "<root>"  # the plant's spelling, as without a file
+            located.append((mark.line, mark.column, f"{path}:{mark.line + 1}:{mark.column + 1}: {field}: "
+                                                    f"{problem.message}"))  # fmt: skip
+        raise PlantConfigError("\n".join(text for *_, text in sorted(located)), exc.problems) from None

@@ -8,6 +8,13 @@ failsafe timings and process kills are measured on a machine that is not also ru
 from __future__ import annotations
 
 import pytest
+from hypothesis import settings
+
+# Property tests are judged on what they find, never on how fast an example ran: Hypothesis' default 200 ms
+# deadline fails them on a busy machine (two CPU-bound processes beside the suite stretch an example 3-10x).
+# Hangs are pytest-timeout's to catch.
+settings.register_profile("mpcflight", deadline=None)
+settings.load_profile("mpcflight")
 
 # Whole files of real-time flights and wall-clock protocol timing.
 SERIAL_MODULES = {

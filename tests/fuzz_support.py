@@ -2,7 +2,7 @@
 
 CI runs a fixed budget (each test's ``max_examples``, together over 10,000 cases); ``HYPOTHESIS_PROFILE=long``
 multiplies every budget by ``LONG_FACTOR`` for the longer run reported in the closing note. Hypothesis'
-own global profile is left alone, so other tests that use hypothesis keep their settings.
+global profile (tests/conftest.py) only drops the per-example deadline, for every property test.
 
 Frames are packed here by hand from the MAVLink 2 wire format (header, payload, X.25 CRC with the
 message's CRC_EXTRA), not with the code under test, so any payload bytes can be framed correctly.
@@ -13,7 +13,6 @@ from __future__ import annotations
 import copy
 import os
 import struct
-from datetime import timedelta
 
 from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
@@ -22,8 +21,10 @@ from pymavlink.dialects.v20 import common as mavlink
 PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "ci")
 LONG_FACTOR = 10
 SCALE = LONG_FACTOR if PROFILE == "long" else 1
-# A deadline far above any honest parse on a loaded two-core machine: what exceeds it is a hang in spirit.
-DEADLINE = timedelta(seconds=10)
+# No per-example deadline: how long an example takes depends on what else the machine runs (a loaded two-core
+# laptop or CI runner took 12.5 s for one that takes 0.3 s alone). A hang is pytest-timeout's to catch, and the
+# speed of the parsers is measured by benchmarks, not here.
+DEADLINE = None
 
 
 def fuzz_settings(max_examples: int, **overrides: object) -> settings:

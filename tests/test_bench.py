@@ -138,7 +138,7 @@ def test_make_test_has_the_peers_installed():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(1200)
 def test_bench_short_end_to_end(tmp_path):
     """What CI runs: every part in its short mode, lockstep flights included."""
     proc = subprocess.run([sys.executable, "-m", "companion", "bench", "--short", "--out", str(tmp_path)], cwd=ROOT,

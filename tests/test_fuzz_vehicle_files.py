@@ -21,6 +21,7 @@ from plant.dynamics.wind import WindConfig, WindModel
 from plant.sensors.sensors import SensorSuite
 from plant.sim import build_airframe
 from tests.fuzz_support import fuzz_settings, mutated, mutated_text, mutated_tree
+from tests.hostile_yaml import with_hostile_values
 
 ROOT = Path(__file__).resolve().parent.parent
 AIRFRAMES = sorted((ROOT / "plant" / "airframes").glob("*.yaml"))
@@ -180,6 +181,64 @@ def test_plant_conditions_file_damage(data, index, scratch):
     except PlantConfigError as exc:
         event("refused")
         _message_names(exc, str(target))
+        return
+    event("accepted")
+    _usable_conditions(cfg)
+
+
+# ------------------------------------------------------------------------------------------ hostile YAML
+def _hostile_file(data, doc: dict, scratch: Path, name: str) -> Path:
+    target = scratch / name
+    target.write_text(data.draw(with_hostile_values(doc)), encoding="utf-8")
+    return target
+
+
+def _refused_quickly(exc: Exception, source: str) -> None:
+    """Named, and a refusal of the YAML itself (depth, size, keys) is one short line with the line number."""
+    _message_names(exc, source)
+    text = str(exc)
+    if any(words in text for words in ("deeper than", "more than 1,000,000 values", "a mapping key", "a cycle")):
+        assert "\n" not in text and len(text) < 1000 and ("line " in text or f"{source}:" in text), text[:2000]
+
+
+@fuzz_settings(40)
+@given(data=st.data(), path=st.sampled_from(AIRFRAMES))
+def test_hostile_yaml_in_an_airframe_file(data, path, scratch):
+    target = _hostile_file(data, AIRFRAME_DOCS[path], scratch, "hostile_airframe.yaml")
+    try:
+        airframe = load_airframe(target)
+    except AirframeError as exc:
+        event("refused")
+        _refused_quickly(exc, str(target))
+        return
+    event("accepted")
+    _usable_airframe(airframe)
+
+
+@fuzz_settings(40)
+@given(data=st.data(), path=st.sampled_from(VEHICLE_MODELS))
+def test_hostile_yaml_in_a_vehicle_model_file(data, path, scratch):
+    target = _hostile_file(data, yaml.safe_load(path.read_text()), scratch, "hostile_model.yaml")
+    try:
+        model = load_vehicle_model(target)
+    except VehicleModelError as exc:
+        event("refused")
+        _refused_quickly(exc, str(target))
+        return
+    event("accepted")
+    _usable_model(model)
+
+
+@fuzz_settings(40)
+@given(data=st.data(), index=st.integers(0, len(CONDITIONS) - 1))
+def test_hostile_yaml_in_a_conditions_file(data, index, scratch):
+    doc = CONDITIONS[index] or {"seed": 0}
+    target = _hostile_file(data, doc, scratch, "hostile_conditions.yaml")
+    try:
+        cfg = load_plant_config(target)
+    except PlantConfigError as exc:
+        event("refused")
+        _refused_quickly(exc, str(target))
         return
     event("accepted")
     _usable_conditions(cfg)

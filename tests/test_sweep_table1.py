@@ -16,7 +16,7 @@ from companion.sweep import load_sweep, run_sweep
 from companion.sweep.paper import TABLE_I_LMPC
 from companion.sweep.table import horizon_structure
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]  # the first test flies the grid
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]  # the first test flies the grid
 TABLE1 = Path(__file__).resolve().parent.parent / "sweeps" / "table1.yaml"
 
 

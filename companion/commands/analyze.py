@@ -6,6 +6,12 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+from flightcore.cli_args import writable_dir, writable_file
+
+if TYPE_CHECKING:
+    from flightcore.logread import LogInfo
 
 
 def run(args: argparse.Namespace) -> int:
@@ -14,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     from companion.analysis.feasibility import mission_feasibility
     from companion.analysis.summary import describe_parts, format_summary, summarize
     from companion.analysis.tables import comparison, run_row, to_csv, to_json, to_markdown
-    from flightcore.logread import LogError
+    from flightcore.logread import LogError, inspect
 
     summaries = []
     failed = 0
@@ -25,7 +31,12 @@ def run(args: argparse.Namespace) -> int:
 
             observer = ReportSeries()
         try:
-            summary = summarize(path, observer)
+            empty = _nothing_to_analyse(inspect(path))
+            if empty:
+                print(f"analyze: {path}: nothing to analyse: {empty}", file=sys.stderr)
+                failed += 1
+                continue
+            summary = summarize(path, observer)  # the same bytes' inspect() is remembered: read once
         except LogError as exc:
             print(f"analyze: {exc}", file=sys.stderr)
             failed += 1
@@ -58,10 +69,25 @@ def run(args: argparse.Namespace) -> int:
     for target, text in ((args.md, to_markdown(rows, groups)), (args.csv, to_csv(rows)), (args.json, None)):
         if target is None:
             continue
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_text(text if text is not None else to_json(summaries))
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_text(text if text is not None else to_json(summaries))
+        except OSError as exc:  # checked when parsed; gone since
+            print(f"analyze: cannot write {target}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
         print(f"wrote {target}")
     return 1 if failed else 0
+
+
+def _nothing_to_analyse(info: LogInfo) -> str:
+    """Why a log holds nothing a summary could be made of ("" if it holds messages): a writer killed before
+    its first chunk leaves a header, metadata and attachments, and not one message."""
+    if info.message_count:
+        return ""
+    if info.complete:
+        return "the log holds no messages"
+    return (f"no messages: the log ends at byte {info.truncated_at_byte}, before its first chunk "
+            "(its writer stopped before it logged anything)")  # fmt: skip
 
 
 def _report_path(log: Path, report_dir: Path | None) -> Path:
@@ -110,11 +136,12 @@ def _identification(path: Path) -> object | None:
 def register(sub: argparse._SubParsersAction) -> None:
     a = sub.add_parser("analyze", help="metrics, comparison tables and a flight report from run logs")
     a.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="MCAP run logs (merged or one process's)")
-    a.add_argument("--md", type=Path, metavar="FILE", help="write the tables as Markdown")
-    a.add_argument("--csv", type=Path, metavar="FILE", help="write one row per run as CSV")
-    a.add_argument("--json", type=Path, metavar="FILE", help="write every number (and the events) as JSON")
+    a.add_argument("--md", type=writable_file, metavar="FILE", help="write the tables as Markdown")
+    a.add_argument("--csv", type=writable_file, metavar="FILE", help="write one row per run as CSV")
+    a.add_argument("--json", type=writable_file, metavar="FILE", help="write every number (and the events) as JSON")
     a.add_argument("--report", action="store_true", help="write a self-contained HTML flight report per log")
-    a.add_argument("--report-dir", type=Path, metavar="DIR", help="where the reports go (default: beside the log)")
+    a.add_argument("--report-dir", type=writable_dir, metavar="DIR",
+                   help="where the reports go (default: beside the log)")
     a.add_argument("--no-recipe", action="store_true",
                    help="do not evaluate the recipe on the attached mission when the log holds no AF/PFM")
     a.set_defaults(func=run)

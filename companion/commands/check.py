@@ -1,18 +1,29 @@
-"""`mpcflight check MISSION...`: validate mission files; errors name the line and the field."""
+"""`mpcflight check MISSION...`: validate mission files; errors name the line and the field.
+
+The ``plant:`` block is judged too, by the plant's own check (``plant.config.check_plant_block``: schema,
+airframe, faults), so that a mission that passes ``check`` is one ``fly`` accepts.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
-
-from companion.commands.common import load_mission_or_report
 
 
 def run(args: argparse.Namespace) -> int:
+    from companion.mission.schema import MissionError, load_mission
+    from plant.config import check_plant_block
+
     bad = 0
     for path in args.missions:
-        mission = load_mission_or_report(path)
-        if mission is None:
+        try:
+            mission = load_mission(path, check_plant=check_plant_block)
+        except MissionError as exc:
+            print(str(exc), file=sys.stderr)
+            bad += 1
+        except OSError as exc:  # the vehicle model's path, unreadable
+            print(f"{path}: cannot read: {exc.strerror}", file=sys.stderr)
             bad += 1
         else:
             print(f"{path}: OK ({mission.name}, {mission.trajectory_obj().duration_s:.1f} s of track)")
@@ -20,6 +31,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    c = sub.add_parser("check", help="validate mission files")
+    c = sub.add_parser("check", help="validate mission files (and their plant: block)")
     c.add_argument("missions", type=Path, nargs="+")
     c.set_defaults(func=run)

@@ -8,7 +8,6 @@ step response (Table VI).
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,6 +15,8 @@ import numpy as np
 import yaml
 
 from companion.commands.common import load_mission_or_report
+from flightcore.cli_args import writable_dir
+from flightcore.yaml_safe import safe_load
 
 PAIRS = {"lmpc": (40, 70), "nmpc": (20, 30)}
 # Table VI of the paper (way-point step, five trials in physical reality): mean, std.
@@ -46,7 +47,7 @@ class Row:
 
 def variant(mission_path: Path, controller: str, out_dir: Path) -> Path:
     """The mission flown by one fixed controller at its pair (a copy of the file, renamed)."""
-    data = yaml.safe_load(mission_path.read_text())
+    data = safe_load(mission_path.read_text())
     ctrl = dict(data.get("controller") or {})
     rate, steps = PAIRS[controller]
     ctrl.update({"type": controller, "rate_hz": rate, "horizon_steps": steps})
@@ -106,10 +107,7 @@ def run(args: argparse.Namespace) -> int:
     for path in args.missions:
         if load_mission_or_report(path) is None:
             return 2
-        for controller in args.controllers.split(","):
-            if controller not in PAIRS:
-                print(f"--controllers: unknown controller {controller!r} (lmpc, nmpc)", file=sys.stderr)
-                return 2
+        for controller in args.controllers:
             rows.append(fly_row(variant(path, controller, out_dir), controller, args.log_dir))
     print(f"{'mission':28s} {'ctrl':5s} {'RMSE cm':>8s} {'max cm':>8s} {'solve p50 ms':>13s} {'fallbacks':>9s}")
     for r in rows:
@@ -122,9 +120,20 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def controllers(text: str) -> list[str]:
+    """``lmpc,nmpc`` -> the controllers to fly, each known: refused before the first flight, not after it."""
+    names = [name.strip() for name in text.split(",")]
+    unknown = [name for name in names if name not in PAIRS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown controller {unknown[0]!r} (known: {', '.join(PAIRS)})")
+    return names
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     c = sub.add_parser("compare", help="fly missions with the LMPC and the NMPC and compare them")
     c.add_argument("missions", type=Path, nargs="+")
-    c.add_argument("--controllers", default="lmpc,nmpc")
-    c.add_argument("--log-dir", type=Path, default=Path("logs"))
+    c.add_argument("--controllers", type=controllers, default="lmpc,nmpc", metavar="NAMES",
+                   help="comma-separated, each flown at its paper pair: lmpc (40 Hz x 70), nmpc (20 Hz x 30)")
+    c.add_argument("--log-dir", type=writable_dir, default="logs", metavar="DIR",
+                   help="where the flights' logs go (the mission variants in DIR/compare/)")
     c.set_defaults(func=run)

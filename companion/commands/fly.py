@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.commands.common import load_mission_or_report
-from companion.mission.schema import Mission
+from flightcore.cli_args import writable_dir
+
+if TYPE_CHECKING:  # the schema imports the trajectories (scipy): seconds that `mpcflight --help` need not wait
+    from companion.mission.schema import Mission
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,7 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     f = sub.add_parser("fly", help="fly a mission against the plant (two processes, lockstep by default)")
     f.add_argument("mission", type=Path)
     f.add_argument("--realtime", action="store_true", help="wall-clock time instead of lockstep")
-    f.add_argument("--log-dir", type=Path, default=Path("logs"))
+    f.add_argument("--log-dir", type=writable_dir, default="logs", metavar="DIR",
+                   help="where the merged log goes (default logs/; the parts in DIR/.parts/<run>/ until merged)")
     f.add_argument("--gcs", action="store_true", help="also stream to a ground station on UDP 14550")
     f.add_argument("--keep-parts", action="store_true", help="keep the per-process log parts")
     f.add_argument("--no-progress", action="store_true")

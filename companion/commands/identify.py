@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+from flightcore.cli_args import float_range, writable_file
+
 
 def run(args: argparse.Namespace) -> int:
     from companion.identify.model_fit import identify, model_yaml, report_lines, to_json
@@ -37,12 +39,6 @@ def run(args: argparse.Namespace) -> int:
     except (VehicleModelError, ValueError) as exc:
         print(f"identify: --base: {exc}", file=sys.stderr)
         return 2
-    if args.mass_kg is not None and not (0.0 < args.mass_kg <= 100.0):
-        print(f"identify: --mass-kg must be in (0, 100] kg, got {args.mass_kg}", file=sys.stderr)
-        return 2
-    if not (0.1 <= args.drag_speed <= 20.0):
-        print(f"identify: --drag-speed must be in [0.1, 20] m/s, got {args.drag_speed}", file=sys.stderr)
-        return 2
     ident = identify(series, base, args.mass_kg, args.dead_time, args.name, args.drag_speed)
     for line in report_lines(ident):
         print(line)
@@ -51,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.out is not None:
         try:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(model_yaml(ident), encoding="utf-8")
         except OSError as exc:
             print(f"identify: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
@@ -58,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"model: {args.out}")
     if args.json is not None:
         try:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(to_json(ident), indent=2), encoding="utf-8")
         except OSError as exc:
             print(f"identify: --json {args.json}: {exc.strerror or exc}", file=sys.stderr)
@@ -69,15 +67,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("identify", help="fit the vehicle model from flight logs (MCAP, ULog, DataFlash, tlog)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument("logs", type=Path, nargs="+", help="flight logs: .mcap (fly/run), .ulg, .bin, .tlog")
-    p.add_argument("--out", type=Path, help="write the model YAML here (missions load it as vehicle_model)")
-    p.add_argument("--json", type=Path, help="write the fit report as JSON")
+    p.add_argument("--out", type=writable_file, help="write the model YAML here (missions load it as vehicle_model)")
+    p.add_argument("--json", type=writable_file, help="write the fit report as JSON")
     p.add_argument("--base", help="model whose values are kept for what the logs cannot identify "
                                   "(default: the model the log was flown with, else default_quad)")  # fmt: skip
-    p.add_argument("--mass-kg", type=float, help="the vehicle's weighed mass (the logs give drag per kg only)")
+    p.add_argument("--mass-kg", type=float_range(0.0, 100.0, lo_open=True, unit="kg"),
+                   help="the vehicle's weighed mass, (0, 100] kg (the logs give drag per kg only)")
     p.add_argument("--name", help="name of the written model")
     p.add_argument("--dead-time", action="store_true",
                    help="write the attitude's and the thrust's dead times (the companion predicts through them) "
                         "instead of a first-order lag of tau + dead time")
-    p.add_argument("--drag-speed", type=float, default=1.0, metavar="MPS",
-                   help="the linear drag written is the fitted drag's secant at this speed (default 1 m/s)")
+    p.add_argument("--drag-speed", type=float_range(0.1, 20.0, unit="m/s"), default=1.0, metavar="MPS",
+                   help="the linear drag written is the fitted drag's secant at this speed, 0.1..20 m/s (default 1)")
     p.set_defaults(func=run)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.commands.common import load_mission_or_report
+from flightcore.cli_args import count, finite_float, writable_file
 
 # Tables III and V of the paper (PFM and AF in %, a_max m/s², v_max m/s), keyed by our mission names.
 PAPER_TABLES: dict[str, dict[str, float]] = {
@@ -241,6 +242,7 @@ def run(args: argparse.Namespace) -> int:
             from companion.recipe.figure import write_figure
 
             try:
+                args.figure.parent.mkdir(parents=True, exist_ok=True)
                 written = write_figure([(p["mission"].name, p["decision"], p["model"]) for p in plans], args.figure)
             except (OSError, ValueError) as exc:
                 print(f"{args.figure}: cannot write the figure: {exc}", file=sys.stderr)
@@ -249,18 +251,29 @@ def run(args: argparse.Namespace) -> int:
     return 2 if bad else 0
 
 
+FIGURE_FORMATS = (".png", ".pdf", ".svg")
+
+
+def _figure_path(text: str) -> Path:
+    """A figure file the plan can write: checked before the solve-time measurement, which takes a while."""
+    path = writable_file(text)
+    if path.suffix.lower() not in FIGURE_FORMATS:
+        raise argparse.ArgumentTypeError(f"{path}: the format comes from the suffix: {', '.join(FIGURE_FORMATS)}")
+    return path
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="feasibility (PFM, AF) and solve-time budget: LMPC or NMPC, and why")
     p.add_argument("missions", type=Path, nargs="+")
-    p.add_argument("--figure", type=Path, help="write a figure like the paper's Fig. 5 (png, pdf, svg)")
+    p.add_argument("--figure", type=_figure_path, help="write a figure like the paper's Fig. 5 (png, pdf, svg)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument("--compare-paper", action="store_true", help="set the values beside the paper's Tables III/V")
-    p.add_argument("--solves", type=int, default=300,
+    p.add_argument("--solves", type=count, default=300,
                    help="closed-loop solves per controller for the budget (0: do not measure)")  # fmt: skip
-    p.add_argument("--budget-percentile", type=float, default=99.0,
+    p.add_argument("--budget-percentile", type=finite_float, default=99.0,
                    help="solve-time percentile judged against the budget (default 99; 50 = median, for a "
                         "machine busy with other work)")  # fmt: skip
-    p.add_argument("--lmpc-small-angle-rad", type=float, default=None,
+    p.add_argument("--lmpc-small-angle-rad", type=finite_float, default=None,
                    help="the LMPC set's small-angle tilt bound (default: 1 %% linearisation error, 0.1415 "
                         "rad)")  # fmt: skip
     p.add_argument("--drag-frame", choices=("demand", "shifted"), default="demand",

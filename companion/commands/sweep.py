@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+from flightcore.cli_args import positive_int, writable_dir
+
 EXAMPLES = """examples:
   mpcflight sweep sweeps/table1.yaml                          # Table I: 5 x 6 grid x 10 trials, every core
   mpcflight sweep sweeps/table1.yaml --trials 3 --grid rate_hz=20,60
@@ -67,9 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--grid", action="append", default=[], metavar="KEY=VALUES",
                    help="a grid axis: 20,40,60 | 20:60:10 (inclusive) | a YAML list; replaces the file's axis")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fixed override (YAML value)")
-    s.add_argument("--trials", type=int, help="trials per cell (seeds advance by the trial number)")
-    s.add_argument("--out", type=Path, help="output folder (default logs/sweeps/<name>)")
-    s.add_argument("--workers", type=int, help="parallel flights (default: every core)")
+    s.add_argument("--trials", type=positive_int, help="trials per cell (seeds advance by the trial number)")
+    s.add_argument("--out", type=writable_dir, help="output folder (default logs/sweeps/<name>)")
+    s.add_argument("--workers", type=positive_int, help="parallel flights (default: every core)")
     s.add_argument("--cluster", metavar="ADDRESS",
                    help="run on Dask: a scheduler address (tcp://host:8786) or 'local' for a LocalCluster")
     s.add_argument("--retry-failed", action="store_true", help="fly failed runs again")

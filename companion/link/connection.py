@@ -1,7 +1,9 @@
 """The companion's MAVLink 2 connection: an asyncio face on a pymavlink ``mavutil`` connection.
 
-Any pymavlink connection string works (``udpin:0.0.0.0:14540``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``,
-``/dev/ttyACM0,921600``). Reading never blocks the event loop: the connection's file descriptor is watched
+The connection strings are pymavlink's, those of :data:`URL_FORMS` (``udpin:0.0.0.0:14540``,
+``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, ``/dev/ttyACM0,921600``), checked by
+:func:`check_url` before anything opens: pymavlink takes any other word for a serial device or a log file to
+replay. Reading never blocks the event loop: the connection's file descriptor is watched
 with ``loop.add_reader`` and drained with pymavlink's non-blocking ``recv_msg`` (a 2 ms poll if there is no
 fd).
 Every decoded message goes to subscribers on the loop thread; garbled bytes, wrong CRCs and unknown ids are
@@ -18,6 +20,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import re
 import socket
 import struct
 import time
@@ -75,6 +78,35 @@ _BYTEWISE_FORMATS = {
 
 class LinkError(RuntimeError):
     """The link cannot do what was asked (not open, no autopilot yet, bad connection string)."""
+
+
+URL_FORMS = ("udpin:HOST:PORT (listen), udpout:HOST:PORT (send to), tcp:HOST:PORT (connect), "
+             "tcpin:HOST:PORT (accept), or a serial device DEVICE[,BAUD] (/dev/ttyACM0,921600)")  # fmt: skip
+_NET_PREFIXES = {"udpin": 0, "udpout": 1, "tcp": 1, "tcpin": 0}  # -> the lowest port (0: the OS picks one)
+_HOST = re.compile(r"[A-Za-z0-9._-]+")
+_SERIAL = re.compile(r"(?P<device>/[^,]+|COM[0-9]+)(?:,(?P<baud>[0-9]+))?")
+
+
+def check_url(url: str) -> str:
+    """``url`` if it is a connection string of :data:`URL_FORMS`; ValueError saying what is wrong and the
+    forms otherwise. Syntax only: whether anyone answers is known once the link is open."""
+    if not isinstance(url, str) or not url.strip():
+        raise ValueError(f"expected a MAVLink connection string: {URL_FORMS}")
+    scheme, sep, rest = url.partition(":")
+    if sep and scheme in _NET_PREFIXES:
+        host, sep, port_text = rest.rpartition(":")
+        if not sep or not _HOST.fullmatch(host) or not port_text.isdigit():
+            raise ValueError(f"{url!r}: expected {scheme}:HOST:PORT, e.g. {scheme}:127.0.0.1:14540")
+        lowest = _NET_PREFIXES[scheme]
+        if not lowest <= int(port_text) <= 65535:
+            raise ValueError(f"{url!r}: the port must be {lowest}..65535")
+        return url
+    serial = _SERIAL.fullmatch(url)
+    if serial is not None:
+        if serial["baud"] is not None and int(serial["baud"]) <= 0:
+            raise ValueError(f"{url!r}: the baud rate must be > 0")
+        return url
+    raise ValueError(f"{url!r} is not a MAVLink connection string; accepted: {URL_FORMS}")
 
 
 class CommandTimeoutError(TimeoutError):
@@ -275,6 +307,10 @@ class MavlinkLink:
         """Open the connection (TCP connects may block, so in a worker thread) and start reading."""
         if self._conn is not None:
             raise LinkError(f"link {self.url!r} is already open")
+        try:
+            check_url(self.url)
+        except ValueError as exc:
+            raise LinkError(f"cannot open MAVLink connection: {exc}") from None
         self._loop = asyncio.get_running_loop()
         try:
             conn = await asyncio.to_thread(

@@ -12,9 +12,10 @@ import math
 import re
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Protocol, Union
 
 import numpy as np
 import yaml
@@ -33,6 +34,7 @@ from pydantic import (
 
 from companion.mission.trajectories import TRAJECTORY_TYPES, Repeated, Trajectory, TrajectoryError
 from companion.model.vehicle_model import _PACKAGED as _PACKAGED_VEHICLE_MODELS
+from flightcore.yaml_safe import YamlLimitError, dotted, load_with_nodes, locate, short_repr
 
 MAX_HORIZON_S = 5.0  # a prediction horizon longer than this is a typo, not a tuning
 MAX_TRACK_S = 3600.0  # no battery lasts longer
@@ -215,6 +217,24 @@ class ZigZagConfig(_TrajBase):
     profile: Literal["trapezoid", "smooth"] = "trapezoid"
 
 
+# Minimum-snap sizes: the sparse solve is linear in the count; at these limits `mpcflight check` takes ~10 s and
+# ~400 MB (mostly parsing the YAML for waypoints; gates couple the axes into one 3x larger system).
+MAX_WAYPOINTS = 20_000
+MAX_GATES = 5_000
+
+
+def _too_many(field: str, n: int, limit: int, what: str) -> _FieldProblems:
+    return _FieldProblems(
+        [
+            (
+                (field,),
+                f"{n} {what}: at most {limit:,} (time and memory of the minimum-snap solve grow with the "
+                "count): split the path into several missions, or thin it out",
+            )
+        ]
+    )
+
+
 class WaypointsConfig(_TrajBase):
     type: Literal["waypoints"]
     waypoints_enu_m: Points
@@ -224,6 +244,8 @@ class WaypointsConfig(_TrajBase):
 
     @model_validator(mode="after")
     def _durations_match(self) -> WaypointsConfig:
+        if len(self.waypoints_enu_m) > MAX_WAYPOINTS:
+            raise _too_many("waypoints_enu_m", len(self.waypoints_enu_m), MAX_WAYPOINTS, "waypoints")
         if self.durations_s is not None and len(self.durations_s) != len(self.waypoints_enu_m) - 1:
             raise _FieldProblems(
                 [
@@ -249,6 +271,12 @@ class GatesConfig(_TrajBase):
     end_enu_m: Vec3 | None = None
     max_speed_mps: Speed = 1.0
     max_acc_mps2: Acc = 1.0
+
+    @model_validator(mode="after")
+    def _not_too_many(self) -> GatesConfig:
+        if len(self.gates) > MAX_GATES:
+            raise _too_many("gates", len(self.gates), MAX_GATES, "gates")
+        return self
 
 
 class StepConfig(_TrajBase):
@@ -365,6 +393,16 @@ class EstimationConfig(_Strict):
 
 
 # ---------------------------------------------------------------------------------------------- mission
+def _duration_field(cfg: Any) -> str:
+    """The field that makes a trajectory too long: its repeats, else a waypoint path's points (or durations), a
+    gate path's gates."""
+    if getattr(cfg, "repeats", 1) > 1:
+        return "repeats"
+    if cfg.type == "waypoints":
+        return "waypoints_enu_m" if cfg.durations_s is None else "durations_s"
+    return "gates" if cfg.type == "gates" else "repeats"
+
+
 class Mission(_Strict):
     name: Annotated[str, Strict(), Field(min_length=1, max_length=100, pattern=r"^[^/\\]+$")]
     description: Str = ""
@@ -407,7 +445,7 @@ class Mission(_Strict):
             raise _FieldProblems(
                 [
                     (
-                        ("trajectory", "repeats"),
+                        ("trajectory", _duration_field(self.trajectory)),
                         f"the trajectory lasts {traj.duration_s:.0f} s (max {MAX_TRACK_S:g})",
                     )
                 ]
@@ -462,6 +500,10 @@ def _vehicle_model_path(value: str, source: Path | None) -> Path:
 
 
 # ---------------------------------------------------------------------------------------------- errors
+MAX_PROBLEMS = 100  # reported per file; a list of a million wrong items is one mistake, not a million lines
+_MESSAGE_CHARS = 600  # one problem's message is cut here (a validator's message may quote the input)
+
+
 @dataclass(frozen=True)
 class Problem:
     file: str
@@ -476,63 +518,71 @@ class Problem:
 
 
 class MissionError(ValueError):
-    """A mission file that cannot be used; ``problems`` lists every one, each with line, column and field."""
+    """A mission file that cannot be used; ``problems`` lists every one, each with line, column and field
+    (at most MAX_PROBLEMS, then one that counts the rest)."""
 
-    def __init__(self, problems: list[Problem]):
-        self.problems = sorted(problems, key=lambda p: (p.line, p.column, p.field))
+    def __init__(self, problems: list[Problem], omitted: int = 0):
+        ordered = sorted(problems, key=lambda p: (p.line, p.column, p.field))
+        omitted += max(0, len(ordered) - MAX_PROBLEMS)
+        if omitted:
+            last = ordered[min(MAX_PROBLEMS, len(ordered)) - 1]
+            ordered = [*ordered[:MAX_PROBLEMS],
+                       Problem(last.file, last.line, last.column, "", f"and {omitted} more problems not shown")]
+        self.problems = ordered
         super().__init__("\n".join(str(p) for p in self.problems))
 
 
+class PlantProblem(Protocol):
+    """One problem of a ``plant:`` block as the plant's check reports it (``plant.config.PlantProblem``)."""
+
+    @property
+    def loc(self) -> tuple[str | int, ...]: ...  # inside the block
+    @property
+    def message(self) -> str: ...  # the plant's own wording
+    @property
+    def error(self) -> dict[str, Any] | None: ...  # the pydantic error behind it, for the mission's wording
+    @property
+    def known(self) -> tuple[str, ...]: ...  # an unknown field's known siblings
+
+
+# The plant's judgement of a ``plant:`` block (mapping, the mission's folder) -> its problems. The onboard
+# companion never imports the plant: the tools that fly or check missions pass ``plant.config.check_plant_block``.
+PlantCheck = Callable[[dict[str, Any], Path | None], list[PlantProblem]]
+
+
 def _dotted(loc: tuple[str | int, ...]) -> str:
-    out = ""
-    for elem in loc:
-        out += f"[{elem}]" if isinstance(elem, int) else (f".{elem}" if out else str(elem))
-    return out
+    return dotted(loc)
 
 
-def _check_duplicates(node: yaml.Node, found: list[tuple[yaml.Node, str]]) -> None:
+def _check_duplicates(node: yaml.Node, found: list[tuple[yaml.Node, str]], seen: set[int] | None = None) -> None:
+    """Duplicate keys anywhere; each node is visited once (aliases share nodes: a tree of anchors is not walked
+    as the expanded tree it stands for)."""
+    seen = set() if seen is None else seen
+    if id(node) in seen:
+        return
+    seen.add(id(node))
     if isinstance(node, yaml.MappingNode):
-        seen: dict[Any, yaml.Node] = {}
+        keys: dict[Any, yaml.Node] = {}
         for key, value in node.value:
             if isinstance(key, yaml.ScalarNode):
-                if key.value in seen:
-                    first = seen[key.value].start_mark.line + 1
-                    found.append((key, f"duplicate key '{key.value}' (first given on line {first})"))
+                if key.value in keys:
+                    first = keys[key.value].start_mark.line + 1
+                    found.append((key, f"duplicate key '{_cut(key.value, 40)}' (first given on line {first})"))
                 else:
-                    seen[key.value] = key
-            _check_duplicates(value, found)
+                    keys[key.value] = key
+            _check_duplicates(value, found, seen)
     elif isinstance(node, yaml.SequenceNode):
         for item in node.value:
-            _check_duplicates(item, found)
+            _check_duplicates(item, found, seen)
 
 
 def _locate(root: yaml.Node, loc: tuple[str | int, ...], at_key: bool) -> tuple[yaml.Mark, str]:
     """Walk the YAML nodes along a pydantic location; returns the best mark and the displayed field path."""
-    node: yaml.Node = root
-    mark = root.start_mark
-    shown: list[str | int] = []
-    for i, elem in enumerate(loc):
-        last = i == len(loc) - 1
-        if isinstance(node, yaml.MappingNode):
-            pair = next((kv for kv in node.value if kv[0].value == elem), None)
-            if pair is not None:
-                shown.append(elem)
-                key, node = pair
-                scalar = not isinstance(node, yaml.MappingNode | yaml.SequenceNode)
-                # Point at the value of a scalar, else at the key that opens the block (or the unknown key).
-                mark = node.start_mark if scalar and not at_key else key.start_mark
-                if scalar and not last:
-                    break
-                continue
-            shown.extend(loc[i:])  # absent: a missing field, or a default the file did not spell out
-            break
-        elif isinstance(node, yaml.SequenceNode) and isinstance(elem, int) and 0 <= elem < len(node.value):
-            shown.append(elem)
-            node = node.value[elem]
-            mark = node.start_mark
-        else:
-            break
-    return mark, _dotted(tuple(shown))
+    return locate(root, loc, at_key)
+
+
+def _cut(text: str, limit: int = _MESSAGE_CHARS) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _type_at(loc: tuple[str | int, ...]) -> Any:
@@ -577,49 +627,83 @@ def _literal_values(model: type[BaseModel], field: str) -> tuple[Any, ...]:
     return typing.get_args(_unwrap(model.model_fields[field].annotation))
 
 
-def _suggest(word: str, choices: list[str]) -> str:
-    close = difflib.get_close_matches(str(word), choices, n=1, cutoff=0.6)
+def _suggest(word: Any, choices: list[str]) -> str:
+    if not isinstance(word, str) or len(word) > 100:  # a list, or a page of text: no name is close to it
+        return ""
+    close = difflib.get_close_matches(word, choices, n=1, cutoff=0.6)
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def _describe(err: dict[str, Any]) -> str:
+# What YAML 1.1 reads as text though it looks like a number: an exponent without a dot or without a sign
+_EXPONENT_TEXT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _number_hint(value: Any, integer: bool = False) -> str:
+    """How to write ``1e9`` so that YAML reads a number (PyYAML follows YAML 1.1: ``1.0e+9``, not ``1e9``)."""
+    if not isinstance(value, str) or not _EXPONENT_TEXT.fullmatch(value.strip()):
+        return ""
+    text = value.strip()
+    number = float(text)
+    plain = str(int(number)) if number.is_integer() and abs(number) < 1e16 else repr(number)
+    if integer:
+        return f": write {plain} (YAML 1.1 reads {text} as text)" if number.is_integer() else ""
+    mantissa, _, exponent = text.lower().partition("e")
+    mantissa += "0" if mantissa.endswith(".") else ("" if "." in mantissa else ".0")
+    spelled = f"{mantissa}e{exponent if exponent[0] in '+-' else '+' + exponent}"
+    also = f" or {plain}" if "e" not in plain and len(plain) <= 20 else ""
+    return f": write {spelled}{also} (YAML 1.1 reads {text} as text: an exponent needs a dot and a sign)"
+
+
+def _describe(err: dict[str, Any], known_fields: tuple[str, ...] | None = None) -> str:
+    """A pydantic error in the file's terms; values are quoted at most ~80 characters (a YAML bomb's value,
+    a page of text) and numbers YAML read as text say how to write them."""
     kind, ctx, value = err["type"], err.get("ctx", {}), err.get("input")
+    got = short_repr(value)
     if kind == "missing":
         return "required field missing"
     if kind == "extra_forbidden":
-        field = str(err["loc"][-1])
-        parent = _type_at(tuple(err["loc"][:-1]))
-        known = (
-            list(parent.model_fields) if isinstance(parent, type) and issubclass(parent, BaseModel) else []
-        )
+        field = _cut(str(err["loc"][-1]), 40)
+        if known_fields is None:
+            parent = _type_at(tuple(err["loc"][:-1]))
+            known = (
+                list(parent.model_fields) if isinstance(parent, type) and issubclass(parent, BaseModel) else []
+            )
+        else:
+            known = list(known_fields)
         hint = _suggest(field, known)
-        return f"unknown field '{field}'{hint}" + (f"; known fields: {', '.join(known)}" if not hint else "")
+        listed = f"; known fields: {', '.join(known)}" if known and not hint else ""
+        return f"unknown field '{field}'{hint}{listed}"
     if kind == "union_tag_invalid":
         tag = ctx.get("tag")
         return (
-            f"unknown trajectory type '{tag}'{_suggest(tag, list(TRAJECTORY_TYPES))}; known types: "
+            f"unknown trajectory type {short_repr(tag)}{_suggest(tag, list(TRAJECTORY_TYPES))}; known types: "
             + ", ".join(TRAJECTORY_TYPES)
         )
     if kind == "union_tag_not_found":
         return "missing 'type' (one of: " + ", ".join(TRAJECTORY_TYPES) + ")"
     if kind == "literal_error":
         options = re.findall(r"'([^']*)'", str(ctx.get("expected", "")))
-        return f"must be one of {', '.join(options)}, got {value!r}{_suggest(str(value), options)}"
+        return f"must be one of {', '.join(options)}, got {got}{_suggest(value, options)}"
     simple = {
-        "greater_than": lambda: f"must be > {ctx['gt']:g}, got {value}",
-        "greater_than_equal": lambda: f"must be >= {ctx['ge']:g}, got {value}",
-        "less_than": lambda: f"must be < {ctx['lt']:g}, got {value}",
-        "less_than_equal": lambda: f"must be <= {ctx['le']:g}, got {value}",
-        "finite_number": lambda: f"must be a finite number, got {value}",
-        "float_type": lambda: f"must be a number, got {value!r}",
-        "int_type": lambda: f"must be an integer, got {value!r}",
-        "bool_type": lambda: f"must be true or false, got {value!r}",
-        "string_type": lambda: f"must be a string, got {value!r}",
-        "list_type": lambda: f"must be a list, got {value!r}",
-        "dict_type": lambda: f"must be a mapping, got {value!r}",
-        "model_type": lambda: f"must be a mapping of fields, got {value!r}",
-        "model_attributes_type": lambda: f"must be a mapping of fields, got {value!r}",
-        "string_pattern_mismatch": lambda: f"must not contain '/' or '\\', got {value!r}",
+        "greater_than": lambda: f"must be > {ctx['gt']:g}, got {got}",
+        "greater_than_equal": lambda: f"must be >= {ctx['ge']:g}, got {got}",
+        "less_than": lambda: f"must be < {ctx['lt']:g}, got {got}",
+        "less_than_equal": lambda: f"must be <= {ctx['le']:g}, got {got}",
+        "finite_number": lambda: f"must be a finite number, got {got}",
+        "float_type": lambda: f"must be a number, got {got}{_number_hint(value)}",
+        "float_parsing": lambda: f"must be a number, got {got}{_number_hint(value)}",
+        "int_type": lambda: f"must be an integer, got {got}{_number_hint(value, integer=True)}",
+        "int_parsing": lambda: f"must be an integer, got {got}{_number_hint(value, integer=True)}",
+        "int_from_float": lambda: f"must be a whole number, got {got}",
+        "bool_type": lambda: f"must be true or false, got {got}",
+        "bool_parsing": lambda: f"must be true or false, got {got}",
+        "string_type": lambda: f"must be a string, got {got}",
+        "list_type": lambda: f"must be a list, got {got}",
+        "tuple_type": lambda: f"must be a list, got {got}",
+        "dict_type": lambda: f"must be a mapping, got {got}",
+        "model_type": lambda: f"must be a mapping of fields, got {got}",
+        "model_attributes_type": lambda: f"must be a mapping of fields, got {got}",
+        "string_pattern_mismatch": lambda: f"must not contain '/' or '\\', got {got}",
         "string_too_short": lambda: "must not be empty",
         "too_short": lambda: _length_message(ctx, value),
         "too_long": lambda: _length_message(ctx, value),
@@ -627,8 +711,8 @@ def _describe(err: dict[str, Any]) -> str:
     if kind in simple:
         return simple[kind]()
     if kind == "value_error" and isinstance(ctx.get("error"), ValueError):
-        return str(ctx["error"])
-    return str(err["msg"])
+        return _cut(str(ctx["error"]))
+    return _cut(str(err["msg"]))
 
 
 def _length_message(ctx: dict[str, Any], value: Any) -> str:
@@ -648,9 +732,11 @@ def _strip_tag(loc: tuple[str | int, ...]) -> tuple[str | int, ...]:
     return loc
 
 
-def _problems_from(exc: ValidationError, root: yaml.Node, source: str) -> list[Problem]:
+def _problems_from(exc: ValidationError, root: yaml.Node, source: str) -> tuple[list[Problem], int]:
+    """The located problems (the first MAX_PROBLEMS errors) and how many errors were left out."""
     out: list[Problem] = []
-    for err in exc.errors():
+    errors = exc.errors()
+    for err in errors[:MAX_PROBLEMS]:
         loc = _strip_tag(tuple(err["loc"]))
         error = err.get("ctx", {}).get("error")
         if err["type"] == "value_error" and isinstance(error, _FieldProblems):
@@ -662,27 +748,53 @@ def _problems_from(exc: ValidationError, root: yaml.Node, source: str) -> list[P
         for item_loc, msg, at_key in items:
             mark, shown = _locate(root, item_loc, at_key)
             out.append(Problem(source, mark.line + 1, mark.column + 1, shown, msg))
+    return out, max(0, len(errors) - MAX_PROBLEMS)
+
+
+def _plant_problems(check: PlantCheck, block: dict[str, Any], base_dir: Path | None, root: yaml.Node | None,
+                    source: str) -> list[Problem]:  # fmt: skip
+    """The plant's judgement of the ``plant:`` block, each problem at its line (``plant.wind.mean_ned_mps[0]``)
+    and in the mission's wording where the plant reports a pydantic error."""
+    out: list[Problem] = []
+    for item in check(block, base_dir)[:MAX_PROBLEMS]:
+        err = item.error
+        own = err is None or err["type"] in ("union_tag_invalid", "union_tag_not_found")
+        message = _cut(item.message) if own else _describe(err, item.known)
+        loc = ("plant", *item.loc)
+        if root is None:
+            out.append(Problem(source, 1, 1, _dotted(loc), message))
+            continue
+        mark, shown = _locate(root, loc, err is not None and err["type"] == "extra_forbidden")
+        out.append(Problem(source, mark.line + 1, mark.column + 1, shown, message))
     return out
 
 
-def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool = True) -> Mission:
-    """Validate mission YAML text; raises MissionError naming ``source``, line, column and field."""
+def _load_nodes(text: str, source: str) -> tuple[yaml.Node | None, Any]:
+    """The node tree and the data, within the YAML limits (flightcore.yaml_safe); MissionError otherwise."""
     try:
-        loader = yaml.SafeLoader(text)
-        try:
-            root = loader.get_single_node()
-            data = loader.construct_document(root) if root is not None else None
-        finally:
-            loader.dispose()
+        return load_with_nodes(text)
+    except YamlLimitError as exc:
+        mark = exc.problem_mark
+        line, col = (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
+        raise MissionError([Problem(source, line, col, exc.field, exc.message)]) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line, col = (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
         detail = " ".join(str(x) for x in (exc.context, exc.problem) if x)
         if exc.context_mark is not None and mark is not None and exc.context_mark.line != mark.line:
             detail += f" (opened on line {exc.context_mark.line + 1})"
-        raise MissionError([Problem(source, line, col, "", f"YAML syntax error: {detail}")]) from None
+        raise MissionError([Problem(source, line, col, "", f"YAML syntax error: {_cut(detail)}")]) from None
     except yaml.YAMLError as exc:
-        raise MissionError([Problem(source, 1, 1, "", f"YAML error: {exc}")]) from None
+        raise MissionError([Problem(source, 1, 1, "", f"YAML error: {_cut(str(exc))}")]) from None
+
+
+def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool = True,
+                  check_plant: PlantCheck | None = None) -> Mission:  # fmt: skip
+    """Validate mission YAML text; raises MissionError naming ``source``, line, column and field.
+
+    ``check_plant`` (``plant.config.check_plant_block``, for ``check`` and ``fly``) also judges the ``plant:``
+    block as the plant will, so that its problems come with their lines and before anything is flown."""
+    root, data = _load_nodes(text, source)
     if root is None or data is None:
         raise MissionError(
             [Problem(source, 1, 1, "", "the file is empty: a mission needs at least name and trajectory")]
@@ -708,10 +820,17 @@ def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool
                 for n, msg in duplicates
             ]
         )
+    problems: list[Problem] = []
+    omitted = 0
     try:
         mission = Mission.model_validate(data)
     except ValidationError as exc:
-        raise MissionError(_problems_from(exc, root, source)) from None
+        problems, omitted = _problems_from(exc, root, source)
+    if check_plant is not None and isinstance(data.get("plant"), dict):  # with the rest: every problem at once
+        base_dir = Path(source).parent if source != "<string>" else None
+        problems += _plant_problems(check_plant, data["plant"], base_dir, root, source)
+    if problems or omitted:
+        raise MissionError(problems, omitted)
     mission._source = Path(source) if source != "<string>" else None
     if check_vehicle_model:
         path = mission.vehicle_model_path()
@@ -726,7 +845,7 @@ def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool
                         mark.line + 1,
                         mark.column + 1,
                         shown,
-                        f"no vehicle model file {str(path)!r}{hint}; packaged models: "
+                        f"no vehicle model file {_cut(str(path), 200)!r}{hint}; packaged models: "
                         + (", ".join(known) or "none"),
                     )
                 ]
@@ -734,14 +853,31 @@ def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool
     return mission
 
 
-def load_mission(path: str | Path, check_vehicle_model: bool = True) -> Mission:
+def plant_problems(mission: Mission, check: PlantCheck) -> list[Problem]:
+    """``check``'s problems with the mission's ``plant`` block as it is now (``fly --fault`` adds to it), at
+    their lines in the mission's file where the file spells them out."""
+    block = mission.plant or {}
+    source = mission.source_path
+    root = None
+    if source is not None:
+        try:
+            root = _load_nodes(source.read_text(encoding="utf-8"), str(source))[0]
+        except (OSError, UnicodeDecodeError, MissionError):
+            root = None  # the file changed since it was loaded: the problems keep their fields, at line 1
+    where = str(source) if source is not None else "<mission>"
+    found = _plant_problems(check, block, source.parent if source is not None else None, root, where)
+    return sorted(found, key=lambda p: (p.line, p.column, p.field))
+
+
+def load_mission(path: str | Path, check_vehicle_model: bool = True, check_plant: PlantCheck | None = None
+                 ) -> Mission:  # fmt: skip
     """Load and validate a mission file; every problem is reported in one MissionError."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError([Problem(str(p), 1, 1, "", f"cannot read the mission file: {exc}")]) from None
-    return parse_mission(text, str(p), check_vehicle_model)
+    return parse_mission(text, str(p), check_vehicle_model, check_plant)
 
 
 from companion.mission.reference import MissionReference, ReferenceSample, mission_reference  # noqa: E402
@@ -755,5 +891,6 @@ __all__ = [
     "load_mission",
     "mission_reference",
     "parse_mission",
+    "plant_problems",
     "validate_trajectory_config",
 ]

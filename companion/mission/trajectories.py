@@ -506,7 +506,12 @@ def zigzag(
 
 
 class PolynomialTrajectory(Trajectory):
-    """A minimum-snap piecewise polynomial (rest at both ends)."""
+    """A minimum-snap piecewise polynomial (rest at both ends).
+
+    Its knots are not breakpoints: velocity, acceleration and jerk are continuous there by constraint (up to
+    the 6th derivative at the optimum), so sampling need not straddle them; with thousands of waypoints that
+    would triple every dense sampling (the recipe samples both sides of each breakpoint).
+    """
 
     def __init__(self, path: PiecewisePolynomial, yaw_rad: float = 0.0):
         self.path = path
@@ -515,9 +520,6 @@ class PolynomialTrajectory(Trajectory):
 
     def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.path.evaluate(t_s, 0), self.path.evaluate(t_s, 1), self.path.evaluate(t_s, 2)
-
-    def breakpoints_s(self) -> np.ndarray:
-        return self.path.knots_s.copy()
 
 
 def waypoints(
@@ -540,10 +542,15 @@ def waypoints(
         for i, d in enumerate(dur):
             if not (math.isfinite(d) and d > 0.0):
                 raise TrajectoryError(f"segment durations must be > 0, got {d}", ("durations_s", i))
-        return PolynomialTrajectory(solve_min_snap(pts, dur), yaw_rad)
-    path = min_snap_within_limits(
-        pts, _positive(max_speed_mps, "max_speed_mps"), _positive(max_acc_mps2, "max_acc_mps2")
-    )
+        try:
+            return PolynomialTrajectory(solve_min_snap(pts, dur), yaw_rad)
+        except ValueError as exc:
+            raise TrajectoryError(str(exc), ("durations_s",)) from exc
+    speed, acc = _positive(max_speed_mps, "max_speed_mps"), _positive(max_acc_mps2, "max_acc_mps2")
+    try:
+        path = min_snap_within_limits(pts, speed, acc)
+    except ValueError as exc:  # numerically singular (segments of wildly different lengths): not a traceback
+        raise TrajectoryError(str(exc), ("waypoints_enu_m",)) from exc
     return PolynomialTrajectory(path, yaw_rad)
 
 

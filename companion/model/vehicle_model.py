@@ -12,6 +12,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from flightcore.yaml_safe import YamlLimitError, safe_load
+
 GRAVITY_MPS2 = 9.80665
 _PACKAGED = Path(__file__).resolve().parent.parent / "vehicle_models"
 
@@ -121,7 +123,11 @@ def load_vehicle_model(name_or_path: str | Path) -> VehicleModel:
     except (OSError, UnicodeDecodeError) as exc:
         raise VehicleModelError(f"{path}: cannot read the vehicle model: {exc}") from None
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text)  # within flightcore.yaml_safe's limits (nesting depth, expanded size)
+    except YamlLimitError as exc:
+        mark = exc.problem_mark
+        where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
+        raise VehicleModelError(f"{path}{where}: {exc.problem}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""

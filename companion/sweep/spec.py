@@ -24,6 +24,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from companion.mission.schema import Mission, MissionError, parse_mission
+from flightcore.yaml_safe import YamlLimitError, safe_load
 
 __all__ = [
     "ALIASES",
@@ -172,9 +173,11 @@ class Sweep:
         if not path.is_absolute():
             path = self.base_dir / path
         try:
-            data = yaml.safe_load(path.read_text(encoding="utf-8"))
+            data = safe_load(path.read_text(encoding="utf-8"))  # within flightcore.yaml_safe's limits
         except OSError as exc:
             raise SweepError(f"{self.source}: mission: cannot read {path}: {exc.strerror}") from None
+        except YamlLimitError as exc:
+            raise SweepError(f"{self.source}: mission: {path}{_line(exc)}: {exc.problem}") from None
         except yaml.YAMLError as exc:
             raise SweepError(f"{self.source}: mission: {path} is not valid YAML ({exc})") from None
         if not isinstance(data, dict):
@@ -324,7 +327,9 @@ def parse_grid_values(text: str, where: str) -> list[Any]:
         as_int = all(g.lstrip("-").isdigit() for g in m.groups())
         return [round(v) for v in values] if as_int else [round(v, 12) for v in values]
     try:
-        parsed = yaml.safe_load(text)
+        parsed = safe_load(text)
+    except YamlLimitError as exc:
+        raise SweepError(f"{where}: cannot parse {text[:60]!r}: {exc.problem}") from None
     except yaml.YAMLError as exc:
         raise SweepError(f"{where}: cannot parse {text!r} ({exc})") from None
     if isinstance(parsed, list):
@@ -340,7 +345,7 @@ def parse_grid_values(text: str, where: str) -> list[Any]:
 
 def _scalar(text: str, where: str) -> Any:
     try:
-        return yaml.safe_load(text)
+        return safe_load(text)
     except yaml.YAMLError as exc:
         raise SweepError(f"{where}: cannot parse {text!r} ({exc})") from None
 
@@ -351,6 +356,11 @@ def parse_assignment(text: str, option: str) -> tuple[str, str]:
     if not sep or not key.strip():
         raise SweepError(f"{option} {text!r}: expected KEY=VALUE (e.g. {option} controller.rate_hz=20,40)")
     return canonical_key(key), value
+
+
+def _line(exc: YamlLimitError) -> str:
+    mark = exc.problem_mark
+    return f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
 
 
 def _problems(exc: ValidationError, source: str) -> str:
@@ -380,9 +390,11 @@ def load_sweep(
         source = str(path)
         base_dir = Path(path).resolve().parent
         try:
-            loaded = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+            loaded = safe_load(Path(path).read_text(encoding="utf-8"))  # within flightcore.yaml_safe's limits
         except OSError as exc:
             raise SweepError(f"{path}: cannot read the sweep file: {exc.strerror}") from None
+        except YamlLimitError as exc:
+            raise SweepError(f"{path}{_line(exc)}: {exc.problem}") from None
         except yaml.YAMLError as exc:
             raise SweepError(f"{path}: invalid YAML: {exc}") from None
         if not isinstance(loaded, dict):

@@ -178,9 +178,10 @@ class FlightStack:
             out = self.commander.set_mode(t_s, px4.encode_custom_mode(int(p[1]), sub))
             return out.result, out.reason
         if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
-            # param7 is altitude AMSL (PX4); NaN (MAVSDK) means MIS_TAKEOFF_ALT above home.
-            alt = p[6] - self.home_alt_amsl_m if math.isfinite(p[6]) else None
-            out = self.commander.takeoff(t_s, alt if alt is None or alt > 0.0 else None)
+            # param7 is altitude AMSL (PX4); NaN (MAVSDK), or a finite one at or below home, means MIS_TAKEOFF_ALT
+            # above home; an infinite one is no altitude at all: the commander denies it.
+            alt = None if math.isnan(p[6]) else p[6] - self.home_alt_amsl_m
+            out = self.commander.takeoff(t_s, alt if alt is None or alt > 0.0 or math.isinf(alt) else None)
             return out.result, out.reason
         if cmd == mavlink.MAV_CMD_NAV_LAND:
             out = self.commander.land(t_s)

@@ -25,6 +25,8 @@ import numpy as np
 import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
+from flightcore.yaml_safe import YamlLimitError, safe_load
+
 MAV_PARAM_TYPE_INT32 = mavlink.MAV_PARAM_TYPE_INT32
 MAV_PARAM_TYPE_REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 PARAM_NAME_MAX_LEN = 16  # PARAM_VALUE.param_id is char[16]
@@ -430,9 +432,13 @@ class ParamTable:
         path = Path(path)
         try:
             with open(path, encoding="utf-8") as fh:
-                data = yaml.safe_load(fh)
+                data = safe_load(fh)  # within flightcore.yaml_safe's limits (nesting depth, expanded size)
         except OSError as exc:
             raise ParamError(f"{path}: cannot read parameter file ({exc.strerror})") from exc
+        except YamlLimitError as exc:
+            mark = exc.problem_mark
+            where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
+            raise ParamError(f"{path}{where}: {exc.problem}") from None
         except yaml.YAMLError as exc:
             raise ParamError(f"{path}: not valid YAML ({exc})") from exc
         if data is None:

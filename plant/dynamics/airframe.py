@@ -20,6 +20,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from flightcore.yaml_safe import YamlLimitError, safe_load
+
 GRAVITY_MPS2 = 9.80665
 AIRFRAMES_DIR = Path(__file__).resolve().parent.parent / "airframes"
 
@@ -256,7 +258,11 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
     except (OSError, ValueError) as exc:  # ValueError: undecodable text, a NUL in the name
         raise AirframeError(f"{path}: cannot read: {exc}") from None
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text)  # within flightcore.yaml_safe's limits (nesting depth, expanded size)
+    except YamlLimitError as exc:
+        mark = exc.problem_mark
+        where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
+        raise AirframeError(f"{path}: {where}{exc.problem}") from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""

@@ -16,6 +16,8 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 
+from flightcore.yaml_safe import safe_load
+
 SENSORS = ("mocap", "flow", "attitude", "imu")
 Vec3 = tuple[float, float, float]
 _MAX_DURATION_S = 24 * 3600.0
@@ -227,7 +229,7 @@ def parse_fault_spec(text: str) -> dict[str, Any]:
             raise FaultSpecError(f"{text!r}: {item!r} is not key=value")
         value = value.strip()
         try:
-            parsed = yaml.safe_load(value) if "/" not in value else value
+            parsed = safe_load(value) if "/" not in value else value  # a [[[[... value: text, not a crash
         except yaml.YAMLError:
             parsed = value
         out[key.strip()] = parsed

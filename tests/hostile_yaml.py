@@ -1,0 +1,82 @@
+"""Hostile YAML for the file fuzzers (tests/test_fuzz_mission.py, tests/test_fuzz_vehicle_files.py): flow-style
+values that are anchor chains (bombs when long and wide), deep nesting (direct or through aliases), long lists,
+cycles and aliases or collections used as keys, placed anywhere in a real document."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import yaml
+from hypothesis import strategies as st
+
+_PLACEHOLDER = "@@HOSTILE@@"
+
+
+def _items(width: int, item: str) -> str:
+    return ", ".join([item] * width)
+
+
+@st.composite
+def hostile_value(draw: st.DrawFn) -> str:
+    """One flow-style YAML value (anchors named uniquely per draw, so two in a document do not collide)."""
+    tag = "h" + str(draw(st.integers(0, 10**6)))
+    kind = draw(st.sampled_from(["chain", "map_chain", "deep", "long", "cycle", "key", "alias_depth"]))
+    if kind == "chain":  # lists of aliases to the list before: width**levels when expanded
+        levels, width = draw(st.integers(1, 10)), draw(st.integers(1, 12))
+        parts = [f"&{tag}x0 [{_items(width, 'lol')}]"]
+        parts += [f"&{tag}x{i} [{_items(width, f'*{tag}x{i - 1}')}]" for i in range(1, levels)]
+        return f"[{', '.join(parts)}, *{tag}x{levels - 1}]"
+    if kind == "map_chain":  # mappings whose values alias the mapping before
+        levels, width = draw(st.integers(1, 10)), draw(st.integers(1, 8))
+        keys = [f"k{j}" for j in range(width)]
+        parts = [f"&{tag}m0 {{{', '.join(f'{k}: 1' for k in keys)}}}"]
+        parts += [f"&{tag}m{i} {{{', '.join(f'{k}: *{tag}m{i - 1}' for k in keys)}}}" for i in range(1, levels)]
+        return f"[{', '.join(parts)}]"
+    if kind == "deep":
+        depth = draw(st.integers(1, 600))
+        if draw(st.booleans()):
+            return "[" * depth + "1" + "]" * depth
+        return "{a: " * depth + "1" + "}" * depth
+    if kind == "long":
+        item = draw(st.sampled_from(["1.0", "[1.0, 2.0, 3.0]", "x", "{a: 1}"]))
+        return f"[{_items(draw(st.integers(0, 2000)), item)}]"
+    if kind == "cycle":
+        return draw(st.sampled_from([f"&{tag} [1, *{tag}]", f"&{tag} {{a: *{tag}}}", f"&{tag} [[[*{tag}]]]"]))
+    if kind == "key":
+        return draw(st.sampled_from([f"[&{tag} {{a: 1}}, {{? *{tag} : 1}}]", f"[&{tag} a, {{*{tag} : 1}}]",
+                                     "{? [1, 2] : 3}", "{? {a: 1} : 3}"]))  # fmt: skip
+    levels = draw(st.integers(1, 120))  # alias_depth: shallow in the text, deep through the aliases
+    parts = [f"&{tag}d0 {{v: 1}}"] + [f"&{tag}d{i} {{v: *{tag}d{i - 1}}}" for i in range(1, levels)]
+    return f"[{', '.join(parts)}]"
+
+
+def _paths(node: Any, prefix: tuple = ()) -> list[tuple]:
+    out = [prefix]
+    if isinstance(node, dict):
+        for key, value in node.items():
+            out += _paths(value, (*prefix, key))
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            out += _paths(value, (*prefix, i))
+    return out
+
+
+@st.composite
+def with_hostile_values(draw: st.DrawFn, doc: dict[str, Any]) -> str:
+    """The document as YAML text with one to three values replaced by (or keys added holding) hostile ones."""
+    doc = copy.deepcopy(doc)
+    count = draw(st.integers(1, 3))
+    for _ in range(count):
+        path = draw(st.sampled_from([p for p in _paths(doc) if p]))
+        parent: Any = doc
+        for key in path[:-1]:
+            parent = parent[key]
+        if isinstance(parent, dict) and draw(st.booleans()):
+            parent[draw(st.sampled_from(["zz_extra", "plant", "params", "wind"]))] = _PLACEHOLDER
+        else:
+            parent[path[-1]] = _PLACEHOLDER
+    text = yaml.safe_dump(doc, sort_keys=False, allow_unicode=True)
+    while f"'{_PLACEHOLDER}'" in text:
+        text = text.replace(f"'{_PLACEHOLDER}'", draw(hostile_value()), 1)
+    return text
