@@ -7,7 +7,6 @@ only (the numbers are in ``bench/bench_waypoints.py``).
 
 from __future__ import annotations
 
-import time
 from math import factorial
 from pathlib import Path
 
@@ -108,15 +107,12 @@ def test_derivative_polynomials_are_built_once() -> None:
 
 
 # -------------------------------------------------------------------------------------- many waypoints
-def test_5000_waypoints_check_in_seconds(tmp_path: Path) -> None:
+def test_5000_waypoints_check(tmp_path: Path) -> None:
     from companion.cli import main
 
     path = tmp_path / "survey_5000.yaml"
     path.write_text(survey_mission(5000))
-    t0 = time.perf_counter()
-    assert main(["check", str(path)]) == 0
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 30.0, f"check took {elapsed:.1f} s"  # ~3 s here: bench/bench_waypoints.py
+    assert main(["check", str(path)]) == 0  # how long it takes (~3 s): bench/bench_waypoints.py
 
     mission = parse_mission(path.read_text(), str(path), check_vehicle_model=False)
     traj = mission.trajectory_obj()

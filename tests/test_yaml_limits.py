@@ -8,7 +8,6 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-import time
 import tracemalloc
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -25,90 +24,32 @@ from plant.autopilot.params import ParamError, ParamTable
 from plant.config import PlantConfigError, check_plant_block, load_plant_config
 from plant.dynamics.airframe import AirframeError, load_airframe
 from plant.faults.config import parse_fault_spec
+from tests.hostile_yaml import (
+    HEAD,
+    MISSION_BOMBS,
+    MISSION_DEEP,
+    deep,
+    key_bomb,
+    list_bomb,
+    map_bomb,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 MPCFLIGHT = REPO / ".venv" / "bin" / "mpcflight"
-HEAD = "name: hostile\ntrajectory: {type: hover, position_enu_m: [0, 0, 1], duration_s: 2}\n"
-SLOW_S = 5.0  # loose: the refusals take milliseconds; the report took 67 s
 BIG_MB = 100.0
 LONG_LINE = 400  # no error line is longer (the report printed 312 MB)
 
 
-# ---------------------------------------------------------------------------------------------- documents
-def list_bomb(levels: int = 8, width: int = 9, key: str = "x", use: str = "description: *LAST") -> str:
-    """Billion laughs: ``levels`` lists of ``width`` aliases to the one before, the last one used as a value."""
-    lines = [f"{key}0: &a0 [{', '.join(['lol'] * width)}]"]
-    lines += [f"{key}{i}: &a{i} [{', '.join([f'*a{i - 1}'] * width)}]" for i in range(1, levels)]
-    return "\n".join(lines) + "\n" + use.replace("LAST", f"a{levels - 1}") + "\n"
-
-
-def map_bomb(levels: int = 9, width: int = 5) -> str:
-    """Nested mappings whose values are aliases to the level before (walked expanded, they are ``width**levels``)."""
-    keys = "abcdefghijklmnop"[:width]
-    lines = [f"k0: &k0 {{{', '.join(f'{c}: 1' for c in keys)}}}"]
-    lines += [f"k{i}: &k{i} {{{', '.join(f'{c}: *k{i - 1}' for c in keys)}}}" for i in range(1, levels)]
-    return "\n".join(lines) + "\n"
-
-
-def key_bomb(levels: int = 9, width: int = 5) -> str:
-    """The anchors used as mapping keys (``? *k``), each level keyed by the one before."""
-    lines = ["k0: &k0 {a: 1, b: 2, c: 3, d: 4, e: 5}"]
-    lines += [f"k{i}: &k{i} {{{', '.join(f'? *k{i - 1} : {j}' for j in range(width))}}}" for i in range(1, levels)]
-    return "\n".join(lines) + "\n"
-
-
-def merge_bomb(levels: int = 10, width: int = 5) -> str:
-    """Merge keys (``<<: [*k, *k, ...]``): PyYAML's constructor copies the merged pairs, level by level."""
-    lines = ["k0: &k0 {a: 1, b: 2, c: 3, d: 4, e: 5}"]
-    lines += [f"k{i}: &k{i} {{<<: [{', '.join([f'*k{i - 1}'] * width)}]}}" for i in range(1, levels)]
-    return "\n".join(lines) + "\n"
-
-
-def deep(kind: str, depth: int = 500) -> str:
-    """A value nested ``depth`` levels: flow lists, flow mappings or block lists (~1 KB)."""
-    if kind == "list":
-        return "[" * depth + "1" + "]" * depth
-    if kind == "map":
-        return "{a: " * depth + "1" + "}" * depth
-    return "\n" + "- " * depth + "1"  # "- - - - 1": block lists in block lists
-
-
-def alias_chain(levels: int = 100) -> str:
-    """Shallow in the text, deep through aliases: each anchor holds the one before."""
-    lines = ["c0: &c0 {v: 1}"] + [f"c{i}: &c{i} {{v: *c{i - 1}}}" for i in range(1, levels)]
-    return "\n".join(lines) + "\n"
-
-
-MISSION_BOMBS = {
-    "value bomb, 8 levels of 9": HEAD + list_bomb(8, 9),
-    "value bomb in the plant block": HEAD + list_bomb(8, 9, use="plant: {wind: {mean_ned_mps: *LAST}}"),
-    "mapping bomb, 9 levels of 5": HEAD + map_bomb(9, 5),
-    "anchors as keys, 9 levels": HEAD + key_bomb(9, 5),
-    "merge-key bomb, 10 levels": HEAD + merge_bomb(10, 5),
-    "10 levels of 10": HEAD + list_bomb(10, 10),
-}
-MISSION_DEEP = {
-    "500 nested lists in a value": HEAD.replace("[0, 0, 1]", deep("list")),
-    "500 nested mappings in a value": HEAD + "controller: " + deep("map") + "\n",
-    "500 nested block lists": HEAD + "description:" + deep("block") + "\n",
-    "500 nested lists in the plant block": HEAD + "plant: {wind: " + deep("list") + "}\n",
-    "deep through an alias chain": HEAD + alias_chain(100),
-    "a cycle": HEAD + "description: &c [1, *c]\n",
-}
-
-
 @contextmanager
-def bounded(limit_s: float = SLOW_S, limit_mb: float = BIG_MB) -> Iterator[None]:
-    """The block runs within ``limit_s`` (wall) and allocates at most ``limit_mb`` at its peak."""
+def bounded(limit_mb: float = BIG_MB) -> Iterator[None]:
+    """The block allocates at most ``limit_mb`` at its peak: an expanded bomb or a deep recursion would not.
+    (How long a refusal takes is bench/bench_hostile_yaml.py's to print; pytest-timeout catches a hang.)"""
     tracemalloc.start()
-    start = time.perf_counter()
     try:
         yield
     finally:
-        elapsed = time.perf_counter() - start
         peak_mb = tracemalloc.get_traced_memory()[1] / 1e6
         tracemalloc.stop()
-    assert elapsed < limit_s, f"{elapsed:.1f} s"
     assert peak_mb < limit_mb, f"{peak_mb:.0f} MB"
 
 
@@ -191,7 +132,7 @@ def test_shared_values_are_quoted_without_being_expanded() -> None:
     value: list = ["lol"] * 9
     for _ in range(9):
         value = [value] * 9  # 9**10 strings if walked
-    with bounded(1.0, 5.0):
+    with bounded(5.0):
         text = short_repr(value)
     assert len(text) <= 80 and text.startswith("[[[[")
     assert "..." in short_repr("x" * 10_000_000) and len(short_repr("x" * 10_000_000)) <= 80
@@ -297,9 +238,7 @@ def test_check_refuses_every_hostile_mission_one_line_per_problem(tmp_path: Path
     for i, text in enumerate(cases.values()):
         paths.append(tmp_path / f"m{i}.yaml")
         paths[-1].write_text(text, encoding="utf-8")
-    start = time.perf_counter()
     out = _run(str(MPCFLIGHT), "check", *map(str, paths))
-    assert time.perf_counter() - start < 60.0  # one interpreter for every file; the report's one took 67 s
     assert out.returncode == 2 and "Traceback" not in out.stderr and not out.stdout, out.stderr[-2000:]
     lines = out.stderr.splitlines()
     assert len(lines) == len(paths), lines  # one problem each

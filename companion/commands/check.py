@@ -12,13 +12,18 @@ from pathlib import Path
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.mission.schema import MissionError, load_mission
-    from plant.config import check_plant_block
+    # The YAML document first (PyYAML only): a broken or hostile file is refused before the schema's numerical
+    # stack is even imported, in the time the interpreter takes to start.
+    from companion.mission.document import MissionError, read_document
 
     bad = 0
     for path in args.missions:
         try:
-            mission = load_mission(path, check_plant=check_plant_block)
+            document = read_document(path)
+            from companion.mission.schema import mission_from_document
+            from plant.config import check_plant_block
+
+            mission = mission_from_document(document, check_plant=check_plant_block)
         except MissionError as exc:
             print(str(exc), file=sys.stderr)
             bad += 1

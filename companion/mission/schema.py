@@ -13,7 +13,6 @@ import re
 import types
 import typing
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, Protocol, Union
 
@@ -32,9 +31,19 @@ from pydantic import (
     model_validator,
 )
 
+from companion.mission.document import (
+    MAX_PROBLEMS,
+    MissionDocument,
+    MissionError,
+    Problem,
+    cut,
+    load_document,
+    load_nodes,
+    read_document,
+)
 from companion.mission.trajectories import TRAJECTORY_TYPES, Repeated, Trajectory, TrajectoryError
 from companion.model.vehicle_model import _PACKAGED as _PACKAGED_VEHICLE_MODELS
-from flightcore.yaml_safe import YamlLimitError, dotted, load_with_nodes, locate, short_repr
+from flightcore.yaml_safe import dotted, locate, short_repr
 
 MAX_HORIZON_S = 5.0  # a prediction horizon longer than this is a typo, not a tuning
 MAX_TRACK_S = 3600.0  # no battery lasts longer
@@ -500,38 +509,6 @@ def _vehicle_model_path(value: str, source: Path | None) -> Path:
 
 
 # ---------------------------------------------------------------------------------------------- errors
-MAX_PROBLEMS = 100  # reported per file; a list of a million wrong items is one mistake, not a million lines
-_MESSAGE_CHARS = 600  # one problem's message is cut here (a validator's message may quote the input)
-
-
-@dataclass(frozen=True)
-class Problem:
-    file: str
-    line: int  # 1-based
-    column: int  # 1-based
-    field: str  # dotted path, e.g. "trajectory.vertices[2]"
-    message: str
-
-    def __str__(self) -> str:
-        where = f"{self.file}:{self.line}:{self.column}"
-        return f"{where}: {self.field}: {self.message}" if self.field else f"{where}: {self.message}"
-
-
-class MissionError(ValueError):
-    """A mission file that cannot be used; ``problems`` lists every one, each with line, column and field
-    (at most MAX_PROBLEMS, then one that counts the rest)."""
-
-    def __init__(self, problems: list[Problem], omitted: int = 0):
-        ordered = sorted(problems, key=lambda p: (p.line, p.column, p.field))
-        omitted += max(0, len(ordered) - MAX_PROBLEMS)
-        if omitted:
-            last = ordered[min(MAX_PROBLEMS, len(ordered)) - 1]
-            ordered = [*ordered[:MAX_PROBLEMS],
-                       Problem(last.file, last.line, last.column, "", f"and {omitted} more problems not shown")]
-        self.problems = ordered
-        super().__init__("\n".join(str(p) for p in self.problems))
-
-
 class PlantProblem(Protocol):
     """One problem of a ``plant:`` block as the plant's check reports it (``plant.config.PlantProblem``)."""
 
@@ -554,35 +531,9 @@ def _dotted(loc: tuple[str | int, ...]) -> str:
     return dotted(loc)
 
 
-def _check_duplicates(node: yaml.Node, found: list[tuple[yaml.Node, str]], seen: set[int] | None = None) -> None:
-    """Duplicate keys anywhere; each node is visited once (aliases share nodes: a tree of anchors is not walked
-    as the expanded tree it stands for)."""
-    seen = set() if seen is None else seen
-    if id(node) in seen:
-        return
-    seen.add(id(node))
-    if isinstance(node, yaml.MappingNode):
-        keys: dict[Any, yaml.Node] = {}
-        for key, value in node.value:
-            if isinstance(key, yaml.ScalarNode):
-                if key.value in keys:
-                    first = keys[key.value].start_mark.line + 1
-                    found.append((key, f"duplicate key '{_cut(key.value, 40)}' (first given on line {first})"))
-                else:
-                    keys[key.value] = key
-            _check_duplicates(value, found, seen)
-    elif isinstance(node, yaml.SequenceNode):
-        for item in node.value:
-            _check_duplicates(item, found, seen)
-
-
 def _locate(root: yaml.Node, loc: tuple[str | int, ...], at_key: bool) -> tuple[yaml.Mark, str]:
     """Walk the YAML nodes along a pydantic location; returns the best mark and the displayed field path."""
     return locate(root, loc, at_key)
-
-
-def _cut(text: str, limit: int = _MESSAGE_CHARS) -> str:
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _type_at(loc: tuple[str | int, ...]) -> Any:
@@ -662,7 +613,7 @@ def _describe(err: dict[str, Any], known_fields: tuple[str, ...] | None = None) 
     if kind == "missing":
         return "required field missing"
     if kind == "extra_forbidden":
-        field = _cut(str(err["loc"][-1]), 40)
+        field = cut(str(err["loc"][-1]), 40)
         if known_fields is None:
             parent = _type_at(tuple(err["loc"][:-1]))
             known = (
@@ -711,8 +662,8 @@ def _describe(err: dict[str, Any], known_fields: tuple[str, ...] | None = None) 
     if kind in simple:
         return simple[kind]()
     if kind == "value_error" and isinstance(ctx.get("error"), ValueError):
-        return _cut(str(ctx["error"]))
-    return _cut(str(err["msg"]))
+        return cut(str(ctx["error"]))
+    return cut(str(err["msg"]))
 
 
 def _length_message(ctx: dict[str, Any], value: Any) -> str:
@@ -759,7 +710,7 @@ def _plant_problems(check: PlantCheck, block: dict[str, Any], base_dir: Path | N
     for item in check(block, base_dir)[:MAX_PROBLEMS]:
         err = item.error
         own = err is None or err["type"] in ("union_tag_invalid", "union_tag_not_found")
-        message = _cut(item.message) if own else _describe(err, item.known)
+        message = cut(item.message) if own else _describe(err, item.known)
         loc = ("plant", *item.loc)
         if root is None:
             out.append(Problem(source, 1, 1, _dotted(loc), message))
@@ -769,57 +720,19 @@ def _plant_problems(check: PlantCheck, block: dict[str, Any], base_dir: Path | N
     return out
 
 
-def _load_nodes(text: str, source: str) -> tuple[yaml.Node | None, Any]:
-    """The node tree and the data, within the YAML limits (flightcore.yaml_safe); MissionError otherwise."""
-    try:
-        return load_with_nodes(text)
-    except YamlLimitError as exc:
-        mark = exc.problem_mark
-        line, col = (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
-        raise MissionError([Problem(source, line, col, exc.field, exc.message)]) from None
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line, col = (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
-        detail = " ".join(str(x) for x in (exc.context, exc.problem) if x)
-        if exc.context_mark is not None and mark is not None and exc.context_mark.line != mark.line:
-            detail += f" (opened on line {exc.context_mark.line + 1})"
-        raise MissionError([Problem(source, line, col, "", f"YAML syntax error: {_cut(detail)}")]) from None
-    except yaml.YAMLError as exc:
-        raise MissionError([Problem(source, 1, 1, "", f"YAML error: {_cut(str(exc))}")]) from None
-
-
 def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool = True,
                   check_plant: PlantCheck | None = None) -> Mission:  # fmt: skip
     """Validate mission YAML text; raises MissionError naming ``source``, line, column and field.
 
     ``check_plant`` (``plant.config.check_plant_block``, for ``check`` and ``fly``) also judges the ``plant:``
     block as the plant will, so that its problems come with their lines and before anything is flown."""
-    root, data = _load_nodes(text, source)
-    if root is None or data is None:
-        raise MissionError(
-            [Problem(source, 1, 1, "", "the file is empty: a mission needs at least name and trajectory")]
-        )
-    if not isinstance(data, dict):
-        raise MissionError(
-            [
-                Problem(
-                    source,
-                    root.start_mark.line + 1,
-                    root.start_mark.column + 1,
-                    "",
-                    "a mission must be a mapping",
-                )
-            ]
-        )
-    duplicates: list[tuple[yaml.Node, str]] = []
-    _check_duplicates(root, duplicates)
-    if duplicates:
-        raise MissionError(
-            [
-                Problem(source, n.start_mark.line + 1, n.start_mark.column + 1, "", msg)
-                for n, msg in duplicates
-            ]
-        )
+    return mission_from_document(load_document(text, source), check_vehicle_model, check_plant)
+
+
+def mission_from_document(doc: MissionDocument, check_vehicle_model: bool = True,
+                          check_plant: PlantCheck | None = None) -> Mission:  # fmt: skip
+    """The mission a document (``companion.mission.document``) describes, validated as ``parse_mission`` says."""
+    root, data, source = doc.root, doc.data, doc.source
     problems: list[Problem] = []
     omitted = 0
     try:
@@ -845,7 +758,7 @@ def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool
                         mark.line + 1,
                         mark.column + 1,
                         shown,
-                        f"no vehicle model file {_cut(str(path), 200)!r}{hint}; packaged models: "
+                        f"no vehicle model file {cut(str(path), 200)!r}{hint}; packaged models: "
                         + (", ".join(known) or "none"),
                     )
                 ]
@@ -861,7 +774,7 @@ def plant_problems(mission: Mission, check: PlantCheck) -> list[Problem]:
     root = None
     if source is not None:
         try:
-            root = _load_nodes(source.read_text(encoding="utf-8"), str(source))[0]
+            root = load_nodes(source.read_text(encoding="utf-8"), str(source))[0]
         except (OSError, UnicodeDecodeError, MissionError):
             root = None  # the file changed since it was loaded: the problems keep their fields, at line 1
     where = str(source) if source is not None else "<mission>"
@@ -872,12 +785,7 @@ def plant_problems(mission: Mission, check: PlantCheck) -> list[Problem]:
 def load_mission(path: str | Path, check_vehicle_model: bool = True, check_plant: PlantCheck | None = None
                  ) -> Mission:  # fmt: skip
     """Load and validate a mission file; every problem is reported in one MissionError."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionError([Problem(str(p), 1, 1, "", f"cannot read the mission file: {exc}")]) from None
-    return parse_mission(text, str(p), check_vehicle_model, check_plant)
+    return mission_from_document(read_document(path), check_vehicle_model, check_plant)
 
 
 from companion.mission.reference import MissionReference, ReferenceSample, mission_reference  # noqa: E402
@@ -889,6 +797,7 @@ __all__ = [
     "Problem",
     "ReferenceSample",
     "load_mission",
+    "mission_from_document",
     "mission_reference",
     "parse_mission",
     "plant_problems",
