@@ -82,7 +82,9 @@ def load_ticks(path: Path, cfg: MpcConfig) -> tuple[Ticks, VehicleModel]:
 
 
 def legacy(lm: LinearMpc) -> LinearMpc:
-    """The pre-fix constraints: the state tilt octagon at the command's bound (not scaled by the gain)."""
+    """The pre-fix constraints: the state tilt octagon at the command's bound (not scaled by the gain). Since the
+    LMPC leaves the state tilt rows out where roll and pitch share their dynamics (docs/lmpc.md), this changes
+    nothing on such models: "before" then reads as the current QP."""
     c = lm._cons
     gain = max(lm.model.roll.gain, lm.model.pitch.gain, 1.0)
     c.ux[3:7] /= gain

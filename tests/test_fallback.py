@@ -149,17 +149,22 @@ def test_zero_budget_holds_position_with_the_lqr() -> None:
     assert np.linalg.norm(res.pos_enu_m - hold, axis=1).max() < 1.0  # it stopped, it did not fly away
 
 
-def test_infeasible_qp_falls_back() -> None:
-    """A wind stronger than the tilt limit can resist, at the speed limit: the speed bound is infeasible."""
+def test_a_wind_beyond_the_tilt_limit_at_the_speed_limit_needs_no_fallback() -> None:
+    """Once an infeasible QP (the hard speed rows could not hold against this wind) and a fallback; the soft
+    state rows (docs/lmpc.md) keep it solvable: the plan leans fully into the wind, at the tilt limit."""
     fc, mpc, cfg = chain(max_speed_mps=0.5)
     m_g = MODEL.mass_kg * GRAVITY_MPS2
     wind = np.array([3.0 * m_g * np.tan(0.6), 0.0, 0.0])
     x0 = np.array([0.0, 0.0, 1.5, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
     out = mpc.solve(x0, wind, ReferenceWindow.hover(x0[:3], N, cfg.dt_s))
-    assert out.status == "infeasible"
+    assert out.status in cfg.accepted_statuses, out.status
     out = fc.solve(x0, wind, ReferenceWindow.hover(x0[:3], N, cfg.dt_s))
-    assert out.fallback_level >= 1 and "status infeasible" in out.fallback_reason
+    assert out.fallback_level == 0 and out.fallback_reason == "", out.fallback_reason
     assert_valid(out, cfg)
+    limits = cfg.limits(MODEL)
+    assert np.hypot(*out.att_cmd_rad[:2]) == pytest.approx(limits.max_tilt_rad, rel=0.1)  # all it has
+    # leaning against the wind (+x, east): the thrust's horizontal part points west
+    assert out.att_cmd_rad[1] < -0.5 * limits.max_tilt_rad, out.att_cmd_rad
 
 
 @pytest.mark.parametrize("x0", [np.zeros(8), "not a state", None, np.full(9, np.inf)])

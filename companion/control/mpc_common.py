@@ -128,6 +128,11 @@ class QpSolver:
         self._solver = solver if all(hasattr(solver, name) for name in needed) else None
 
     @property
+    def time_limit_pending(self) -> bool:
+        """True until the first solve, which runs without the time limit (see ``setup``)."""
+        return self._pending_time_limit is not None
+
+    @property
     def n(self) -> int:
         return int(self.prob.n)
 
@@ -153,6 +158,13 @@ class QpSolver:
             self.prob.update(**kw)
         else:
             self._solver.update_data_mat(px, None, ax, ax_idx)  # (P_x, P_i, A_x, A_i)
+
+    def update_rho(self, rho: float) -> None:
+        """A new ADMM step size for every constraint row (OSQP refactorises its KKT matrix once)."""
+        if self._solver is None:
+            self.prob.update_settings(rho=float(rho))
+        else:
+            self._solver.update_rho(float(rho))
 
     def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
         if self._solver is None:

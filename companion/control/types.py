@@ -178,6 +178,18 @@ class MpcConfig:
     at 200 iterations, every such iterate's first command was within 7 mrad (0.4 deg) of the exact optimum
     (OSQP's own "solved" at eps 1e-4: 1.5 mrad), far closer than the fallback's stale plan or LQR hover.
     The commands are clipped to the limits whatever the plan (``commands.command_from_plan_input``).
+
+    ``soft_l1`` / ``soft_l2`` (LMPC): the state limits (speed box, tilt octagon) are soft, the inputs' hard. A
+    violation v (m/s, rad) at a stage costs ``soft_l1 v + soft_l2 v^2 / 2``, so the QP is never infeasible (at
+    the speed limit with the tilt still accelerating, the hard one was). The L1 term is exact below multipliers
+    of ``soft_l1``: the solution is then the hard one. A speed row's multiplier grows with the distance to the
+    reference (~2.6e4 for one 130 m away at a 2 m/s box), and there the quadratic term holds the violation to
+    (multiplier - soft_l1) / soft_l2, 2.5 cm/s. A larger ``soft_l1`` with the usual small quadratic (1e5 and 1e4)
+    would be exact there, but ADMM builds a violated row's multiplier up to the penalty's slope, so where a slack
+    must be active (low drag, both horizontal axes at the limit and tilted on: a 2.5 % violation) OSQP did not
+    converge in 3 x 200 000 iterations, and with 1e3 / 1e6 in 42 000 (then 5 a tick); the bounds are relaxed
+    so that this stays rare (``lmpc._Constraints.state_upper``).
+    ``lmpc_rho``: see ``lmpc._QpBase``.
     """
 
     rate_hz: float = Field(default=40.0, gt=0.0, le=1000.0)
@@ -200,6 +212,17 @@ class MpcConfig:
     )
     capped_prim_res_max: float = Field(
         default=1e-2, ge=0.0, description="largest primal residual of an accepted capped LMPC iterate (0 = never)"
+    )
+    soft_l1: float = Field(
+        default=1e3, gt=0.0, description="LMPC: L1 penalty per stage on a state-limit violation (m/s, rad)"
+    )
+    soft_l2: float = Field(
+        default=1e6, ge=0.0, description="LMPC: quadratic penalty per stage on the same violation, (m/s, rad)^2"
+    )
+    lmpc_rho: Literal["auto", "duals", "osqp"] = Field(
+        default="auto",
+        description="LMPC: rho set per solve from the tilt multipliers, OSQP's adaptive rho, or auto (duals for the"
+        " sparse form, OSQP's for the condensed)",
     )
 
     @property
