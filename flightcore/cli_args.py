@@ -153,22 +153,22 @@ def path_problem(path: Path, *, directory: bool) -> str | None:
     return _probe_dir(ancestor)
 
 
-def writable_file(text: str) -> Path:
-    """An output file that can be created (its folder too): checked now, written later."""
+def _writable(text: str, directory: bool) -> Path:
     path = Path(text)
-    problem = path_problem(path, directory=False)
+    problem = path_problem(path, directory=directory)
     if problem is not None:
         raise argparse.ArgumentTypeError(f"cannot write {path}: {problem}")
     return path
+
+
+def writable_file(text: str) -> Path:
+    """An output file that can be created (its folder too): checked now, written later."""
+    return _writable(text, directory=False)
 
 
 def writable_dir(text: str) -> Path:
     """An output folder that exists or can be created, and files in it."""
-    path = Path(text)
-    problem = path_problem(path, directory=True)
-    if problem is not None:
-        raise argparse.ArgumentTypeError(f"cannot write {path}: {problem}")
-    return path
+    return _writable(text, directory=True)
 
 
 def existing_file(text: str) -> Path:

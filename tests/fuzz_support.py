@@ -125,14 +125,15 @@ NASTY_TOKENS = [".nan", ".inf", "-.inf", "1e400", "-1e400", "1e308", "0", "-1", 
                 "{", "[", "\t", "%YAML 1.1", "---", "...", "!!python/object:os.system 'true'"]  # fmt: skip
 
 
-def _paths(node: object, prefix: tuple = ()) -> list[tuple]:
+def tree_paths(node: object, prefix: tuple = ()) -> list[tuple]:
+    """Every path (keys and indexes) from the root of a YAML-like tree, the root's () first."""
     out = [prefix]
     if isinstance(node, dict):
         for key, value in node.items():
-            out += _paths(value, (*prefix, key))
+            out += tree_paths(value, (*prefix, key))
     elif isinstance(node, list):
         for i, value in enumerate(node):
-            out += _paths(value, (*prefix, i))
+            out += tree_paths(value, (*prefix, i))
     return out
 
 
@@ -151,7 +152,7 @@ def mutated_tree(draw: st.DrawFn, doc: object) -> object:
     nasty (wrong type, NaN, huge, path-like), scaled or negated, a key deleted or added, a list grown."""
     doc = copy.deepcopy(doc)
     for _ in range(draw(st.integers(1, 3))):
-        paths = _paths(doc)
+        paths = tree_paths(doc)
         path = draw(st.sampled_from(paths))
         kind = draw(st.sampled_from(["replace", "replace", "scale", "delete", "add", "grow", "wrap"]))
         if not path:

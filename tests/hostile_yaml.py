@@ -10,6 +10,8 @@ from typing import Any
 import yaml
 from hypothesis import strategies as st
 
+from tests.fuzz_support import tree_paths
+
 _PLACEHOLDER = "@@HOSTILE@@"
 
 
@@ -51,24 +53,13 @@ def hostile_value(draw: st.DrawFn) -> str:
     return f"[{', '.join(parts)}]"
 
 
-def _paths(node: Any, prefix: tuple = ()) -> list[tuple]:
-    out = [prefix]
-    if isinstance(node, dict):
-        for key, value in node.items():
-            out += _paths(value, (*prefix, key))
-    elif isinstance(node, list):
-        for i, value in enumerate(node):
-            out += _paths(value, (*prefix, i))
-    return out
-
-
 @st.composite
 def with_hostile_values(draw: st.DrawFn, doc: dict[str, Any]) -> str:
     """The document as YAML text with one to three values replaced by (or keys added holding) hostile ones."""
     doc = copy.deepcopy(doc)
     count = draw(st.integers(1, 3))
     for _ in range(count):
-        path = draw(st.sampled_from([p for p in _paths(doc) if p]))
+        path = draw(st.sampled_from([p for p in tree_paths(doc) if p]))
         parent: Any = doc
         for key in path[:-1]:
             parent = parent[key]
