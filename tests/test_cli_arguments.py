@@ -264,8 +264,16 @@ def test_url_forms() -> None:
     for good in ("udpin:127.0.0.1:14540", "udpin:0.0.0.0:0", "udpout:10.0.0.2:14550", "tcp:localhost:5760",
                  "tcpin:0.0.0.0:5760", "/dev/ttyACM0,921600", "/dev/pts/3", "COM4,57600"):  # fmt: skip
         assert check_url(good) == good
+    for mavsdk, pymavlink in (("udp://:14540", "udpin:0.0.0.0:14540"), ("udpin://0.0.0.0:14540", "udpin:0.0.0.0:14540"),
+                              ("udp:127.0.0.1:14540", "udpin:127.0.0.1:14540"), ("udpout://10.0.0.2:14550",
+                              "udpout:10.0.0.2:14550"), ("tcpout://localhost:5760", "tcp:localhost:5760"),
+                              ("tcp://localhost:5760", "tcp:localhost:5760"), ("tcpin://:5760", "tcpin:0.0.0.0:5760"),
+                              ("serial:///dev/ttyACM0:921600", "/dev/ttyACM0,921600"),
+                              ("serial:///dev/ttyUSB0", "/dev/ttyUSB0")):  # fmt: skip
+        assert check_url(mavsdk) == pymavlink, mavsdk
     for bad, says in (("", "expected a MAVLink connection string: udpin:HOST:PORT"),
-                      ("garbage", "accepted: udpin:HOST:PORT"), ("udp://:14540", "accepted: udpin:HOST:PORT"),
+                      ("garbage", "accepted: udpin:HOST:PORT"), ("udp://:port", "expected udpin:HOST:PORT"),
+                      ("udpout://:14550", "expected udpout:HOST:PORT"), ("ws://host:80", "accepted: udpin:HOST:PORT"),
                       ("serial:/dev/ttyACM0", "accepted: udpin:HOST:PORT"), ("logs/run.tlog", "accepted: udpin"),
                       ("udpin::14540", "expected udpin:HOST:PORT"), ("udpin:h:p", "expected udpin:HOST:PORT"),
                       ("tcp:host", "expected tcp:HOST:PORT"), ("udpout:host:0", "the port must be 1..65535"),

@@ -1,11 +1,11 @@
 """The companion's MAVLink 2 connection: an asyncio face on a pymavlink ``mavutil`` connection.
 
 The connection strings are pymavlink's, those of :data:`URL_FORMS` (``udpin:0.0.0.0:14540``,
-``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, ``/dev/ttyACM0,921600``), checked by
-:func:`check_url` before anything opens: pymavlink takes any other word for a serial device or a log file to
-replay. Reading never blocks the event loop: the connection's file descriptor is watched
-with ``loop.add_reader`` and drained with pymavlink's non-blocking ``recv_msg`` (a 2 ms poll if there is no
-fd).
+``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, ``/dev/ttyACM0,921600``; MAVSDK's
+``udp://:14540`` and kin are translated), checked by :func:`check_url` before anything opens: pymavlink takes any
+other word for a serial device or a log file to replay. Reading never blocks the event loop: the connection's
+file descriptor is watched with ``loop.add_reader`` and drained with pymavlink's non-blocking ``recv_msg`` (a
+2 ms poll if there is no fd).
 Every decoded message goes to subscribers on the loop thread; garbled bytes, wrong CRCs and unknown ids are
 counted in :class:`LinkStats` and never reach (or crash) anyone.
 
@@ -81,18 +81,47 @@ class LinkError(RuntimeError):
 
 
 URL_FORMS = ("udpin:HOST:PORT (listen), udpout:HOST:PORT (send to), tcp:HOST:PORT (connect), "
-             "tcpin:HOST:PORT (accept), or a serial device DEVICE[,BAUD] (/dev/ttyACM0,921600)")  # fmt: skip
+             "tcpin:HOST:PORT (accept), a serial device DEVICE[,BAUD] (/dev/ttyACM0,921600), or MAVSDK's "
+             "udpin://HOST:PORT, udp://[HOST]:PORT, udpout://, tcpout://, tcpin://, "
+             "serial://DEVICE[:BAUD]")  # fmt: skip
 _NET_PREFIXES = {"udpin": 0, "udpout": 1, "tcp": 1, "tcpin": 0}  # -> the lowest port (0: the OS picks one)
+# Other spellings of the same connections: pymavlink's "udp:" listens; MAVSDK's URLs (udp:// with an empty host
+# listens on every interface, as `mavsdk_server` and PX4's docs write it)
+_SCHEME_ALIASES = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpout": "tcp",
+                   "tcpin": "tcpin"}  # fmt: skip
 _HOST = re.compile(r"[A-Za-z0-9._-]+")
 _SERIAL = re.compile(r"(?P<device>/[^,]+|COM[0-9]+)(?:,(?P<baud>[0-9]+))?")
+_MAVSDK_SERIAL = re.compile(r"serial://(?P<device>/[^:]+|COM[0-9]+)(?::(?P<baud>[0-9]+))?")
+
+
+def _canonical(url: str) -> str:
+    """pymavlink's spelling of a MAVSDK-style or aliased URL (``udp://:14540`` -> ``udpin:0.0.0.0:14540``);
+    anything else as it is."""
+    serial = _MAVSDK_SERIAL.fullmatch(url)
+    if serial is not None:
+        return serial["device"] + (f",{serial['baud']}" if serial["baud"] else "")
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        scheme, sep, rest = url.partition(":")
+        if scheme != "udp":
+            return url
+    if scheme not in _SCHEME_ALIASES:
+        return url
+    canonical = _SCHEME_ALIASES[scheme]
+    host, colon, port = rest.rpartition(":")
+    if colon and host == "" and canonical in ("udpin", "tcpin"):
+        host = "0.0.0.0"  # MAVSDK's udp://:14540: every interface
+    return f"{canonical}:{host}{colon}{port}"
 
 
 def check_url(url: str) -> str:
-    """``url`` if it is a connection string of :data:`URL_FORMS`; ValueError saying what is wrong and the
-    forms otherwise. Syntax only: whether anyone answers is known once the link is open."""
+    """pymavlink's connection string for ``url`` (one of :data:`URL_FORMS`; MAVSDK's spellings translated);
+    ValueError saying what is wrong and the forms otherwise. Syntax only: whether anyone answers is known once
+    the link is open."""
     if not isinstance(url, str) or not url.strip():
         raise ValueError(f"expected a MAVLink connection string: {URL_FORMS}")
-    scheme, sep, rest = url.partition(":")
+    canonical = _canonical(url)
+    scheme, sep, rest = canonical.partition(":")
     if sep and scheme in _NET_PREFIXES:
         host, sep, port_text = rest.rpartition(":")
         if not sep or not _HOST.fullmatch(host) or not port_text.isdigit():
@@ -100,12 +129,12 @@ def check_url(url: str) -> str:
         lowest = _NET_PREFIXES[scheme]
         if not lowest <= int(port_text) <= 65535:
             raise ValueError(f"{url!r}: the port must be {lowest}..65535")
-        return url
-    serial = _SERIAL.fullmatch(url)
+        return canonical
+    serial = _SERIAL.fullmatch(canonical)
     if serial is not None:
         if serial["baud"] is not None and int(serial["baud"]) <= 0:
             raise ValueError(f"{url!r}: the baud rate must be > 0")
-        return url
+        return canonical
     raise ValueError(f"{url!r} is not a MAVLink connection string; accepted: {URL_FORMS}")
 
 
@@ -308,14 +337,14 @@ class MavlinkLink:
         if self._conn is not None:
             raise LinkError(f"link {self.url!r} is already open")
         try:
-            check_url(self.url)
+            connect_to = check_url(self.url)
         except ValueError as exc:
             raise LinkError(f"cannot open MAVLink connection: {exc}") from None
         self._loop = asyncio.get_running_loop()
         try:
             conn = await asyncio.to_thread(
                 mavutil.mavlink_connection,
-                self.url,
+                connect_to,
                 source_system=self.source_system,
                 source_component=self.source_component,
             )
