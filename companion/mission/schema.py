@@ -38,6 +38,7 @@ from companion.mission.document import (
     Problem,
     cut,
     load_document,
+    load_nodes,
     read_document,
 )
 from companion.mission.trajectories import TRAJECTORY_TYPES, Repeated, Trajectory, TrajectoryError
@@ -433,7 +434,6 @@ class Mission(_Strict):
     stream_rates_hz: dict[Str, Annotated[float, Field(ge=0.0, allow_inf_nan=False)]] = Field(default_factory=dict)
     _trajectory: Trajectory | None = PrivateAttr(default=None)
     _source: Path | None = PrivateAttr(default=None)
-    _nodes: Any = PrivateAttr(default=None)  # the file's YAML node tree, for the lines of later problems
 
     @field_validator("stream_rates_hz")
     @classmethod
@@ -745,7 +745,6 @@ def mission_from_document(doc: MissionDocument, check_vehicle_model: bool = True
     if problems or omitted:
         raise MissionError(problems, omitted)
     mission._source = Path(source) if source != "<string>" else None
-    mission._nodes = root
     if check_vehicle_model:
         path = mission.vehicle_model_path()
         if not path.is_file():
@@ -772,7 +771,12 @@ def plant_problems(mission: Mission, check: PlantCheck) -> list[Problem]:
     their lines in the mission's file where the file spells them out."""
     block = mission.plant or {}
     source = mission.source_path
-    root = mission._nodes  # as loaded (None for a mission built in code: the problems keep their fields, line 1)
+    root = None
+    if source is not None:
+        try:
+            root = load_nodes(source.read_text(encoding="utf-8"), str(source))[0]
+        except (OSError, UnicodeDecodeError, MissionError):
+            root = None  # the file changed since it was loaded: the problems keep their fields, at line 1
     where = str(source) if source is not None else "<mission>"
     found = _plant_problems(check, block, source.parent if source is not None else None, root, where)
     return sorted(found, key=lambda p: (p.line, p.column, p.field))
