@@ -779,6 +779,8 @@ class Companion:
         """One control instant. In lockstep it always ends with one setpoint answering the tick marker."""
         self.ticks += 1
         self._answered = False
+        if self.opts.lockstep:
+            self.link.beat_at(t_s)
         try:
             await self._tick_body(t_s, stamp_ms, late_s)
         finally:

@@ -406,3 +406,29 @@ def test_peer_helper_speaks_v2() -> None:
         assert conn.mav.heartbeat_encode(2, 12, 0, 0, 0).pack(conn.mav)[0] == 0xFD
     finally:
         conn.close()
+
+
+def test_heartbeats_on_the_callers_clock_once_it_beats() -> None:
+    """Lockstep beats inside the tick (sim time): the wall-clock task then sends none, so a seeded link fault
+    sees the same datagrams whatever the machine's speed."""
+
+    async def main() -> None:
+        async with linked({"heartbeat_period_s": 0.1}) as (link, ap):
+
+            def beats() -> int:
+                return sum(m.get_type() == "HEARTBEAT" for m in ap.received)
+
+            await wait_until(lambda: beats() >= 2, what="wall-clock heartbeats")
+            link.beat_at(100.0)  # the caller's clock takes over: one beat now
+            await asyncio.sleep(0.15)
+            taken_over = beats()
+            await asyncio.sleep(0.5)  # five wall periods: nothing from the task
+            assert beats() == taken_over
+            for t_s in (100.05, 100.09):  # within the period of the caller's clock: none
+                link.beat_at(t_s)
+            link.beat_at(100.1)  # one period on: one
+            await wait_until(lambda: beats() == taken_over + 1, what="the caller's beat")
+            await asyncio.sleep(0.2)
+            assert beats() == taken_over + 1
+
+    run(main())

@@ -327,6 +327,7 @@ class MavlinkLink:
         self._empty_wakeups = 0
         self._info: AutopilotInfo | None = None
         self._last_hb_mono: float | None = None
+        self._beat_next_s: float | None = None  # set once the caller beats on its own clock (beat_at)
         self._link_lost = False
         self._last_boot_ms: dict[str, int] = {}
         self._check_after_gap: set[str] = set()
@@ -713,7 +714,7 @@ class MavlinkLink:
         next_hb = 0.0
         while self._conn is not None:
             now = time.monotonic()
-            if now >= next_hb:
+            if self._beat_next_s is None and now >= next_hb:
                 with contextlib.suppress(Exception):
                     self.send_heartbeat()
                 next_hb = now + self.heartbeat_period_s
@@ -725,6 +726,14 @@ class MavlinkLink:
                 self._link_lost = True
                 self._emit(LinkEventKind.LINK_LOST, f"no heartbeat for {self.last_heartbeat_age_s:.1f} s")
             await asyncio.sleep(min(0.05, self.heartbeat_timeout_s / 10.0, self.heartbeat_period_s))
+
+    def beat_at(self, now_s: float) -> None:
+        """Heartbeats on the caller's clock from now on (lockstep: sim time, sent inside a tick), so that what
+        reaches the autopilot, and which datagram a seeded link fault drops, does not depend on the wall clock."""
+        if self._beat_next_s is None or now_s >= self._beat_next_s:
+            with contextlib.suppress(Exception):
+                self.send_heartbeat()
+            self._beat_next_s = now_s + self.heartbeat_period_s
 
     def send_heartbeat(self) -> None:
         """We are an onboard controller, not an autopilot: PX4 / ArduPilot route and show us as such."""
