@@ -39,7 +39,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 bench: $(STAMP)
-	$(BIN)/python -m plant.bench
+	$(BIN)/python bench/bench_plant.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

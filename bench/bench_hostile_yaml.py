@@ -57,7 +57,7 @@ def main() -> None:
     cases = {**MISSION_BOMBS, **MISSION_DEEP, "value bomb 8x9 in the description": HEAD + list_bomb(8, 9)}
     print(f"load average {os.getloadavg()[0]:.2f}")
     print(f"{'file':40s} {'bytes':>6s} {'load ms':>8s} {'peak MB':>8s} {'err chars':>9s} {'check s':>8s} "
-          f"{'check MB':>8s} {'rc':>3s}")  # fmt: skip
+          f"{'check MB':>8s} {'rc':>3s}")
     with tempfile.TemporaryDirectory() as tmp:
         for name, text in cases.items():
             path = Path(tmp) / "hostile.yaml"

@@ -2,7 +2,7 @@
 parameters against the plant's own, then missions flown with the packaged, the identified and the true model.
 
 Truth per airframe (with the conditions' mismatch applied, ``plant.sim.build_airframe``): the hover thrust and
-first-order-plus-dead-time attitude response that ``plant.autopilot.step_response`` measures inside the plant
+first-order-plus-dead-time attitude response that ``mpcflight.identify.step_response`` measures inside the plant
 (no MAVLink), the drag secant at 1 m/s, the true mass. The identification flight is ``missions/identify.yaml``
 flown with the packaged model (what a user has before identifying); ``identify`` is given the true mass (a user
 weighs the vehicle). Lockstep flights, deterministic per seed.
@@ -37,7 +37,7 @@ CASES: dict[str, dict[str, Any]] = {
                    "mismatch": {"mass_scale": 1.25, "drag_scale": 1.6, "thrust_scale": 1.15}},
     # an attitude loop unlike the packaged model's (missions/waypoint_step_lag.yaml: tau 0.25 s, not 0.15 s)
     "slow_attitude": {"airframe": "default_quad", "params": {"MC_ROLL_P": 4.0, "MC_PITCH_P": 4.0}},
-}  # fmt: skip
+}
 MISSIONS = ("lissajous_2", "polygon_agile", "circle_fast")
 # identified: what `identify` writes (a first-order lag of tau + dead time); true: step_response's first-order
 # fit, as the packaged default_quad; *_dt: with the dead times (`identify --dead-time`; the plant's own FOPDT)
@@ -52,9 +52,9 @@ def _quiet(fn: Any, *args: Any) -> Any:
 
 def true_model(plant_block: dict[str, Any], dead_time: bool = True) -> dict[str, Any]:
     """The plant's own values, in the model's structure (first order plus dead time, or without)."""
+    from mpcflight.identify.step_response import AXES, fit_first_order_delay, identify, vehicle_model_dict
     from plant.autopilot.attitude_control import ATTITUDE_DEFAULTS
     from plant.autopilot.position_control import POSITION_DEFAULTS
-    from plant.autopilot.step_response import AXES, fit_first_order_delay, identify, vehicle_model_dict
     from plant.config import plant_config_from_mapping
     from plant.sim import build_airframe
 
@@ -85,8 +85,8 @@ def _mission_file(name: str, plant_block: dict[str, Any], model_path: str, out: 
 
 
 def fly(path: Path, log_dir: Path) -> dict[str, Any]:
-    from companion.fly import FlyOptions, fly_in_process
     from companion.mission.schema import load_mission
+    from mpcflight.fly import FlyOptions, fly_in_process
 
     t0 = time.perf_counter()
     result = _quiet(fly_in_process, load_mission(path), path, FlyOptions(log_dir=log_dir, progress=False))
@@ -94,14 +94,14 @@ def fly(path: Path, log_dir: Path) -> dict[str, Any]:
     ends = [e.message for e in s.events if e.source == "/companion/events" and e.kind == "land"] if s else []
     return {"mission": path.stem, "log": str(result.log_path), "wall_s": time.perf_counter() - t0,
             "complete": "mission complete: landing" in ends,
-            "rmse_cm": 100 * s.track.rmse_m if s is not None and s.track else math.nan}  # fmt: skip
+            "rmse_cm": 100 * s.track.rmse_m if s is not None and s.track else math.nan}
 
 
 def identify_case(case: str, out: Path) -> dict[str, Any]:
     """Truth, identification flight, fit, model files for one airframe."""
-    from companion.identify.model_fit import identify, model_yaml
-    from companion.identify.readers import read_flight
     from companion.model.vehicle_model import load_vehicle_model
+    from mpcflight.identify.model_fit import identify, model_yaml
+    from mpcflight.identify.readers import read_flight
 
     plant_block = CASES[case]
     case_dir = out / case
@@ -129,7 +129,7 @@ def identify_case(case: str, out: Path) -> dict[str, Any]:
     ):
         rows.append((label, got, want, 100.0 * (got - want) / want if want else math.nan))
     return {"case": case, "rows": rows, "refused": [r.parameter for r in ident.refused],
-            "flight_complete": flight["complete"]}  # fmt: skip
+            "flight_complete": flight["complete"]}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -73,8 +73,8 @@ def steady_radius_m(a_max_mps2: float) -> float:
 
 def metrics(log: Path) -> dict:
     """The row's numbers from a flight log."""
-    from companion.analysis.summary import SummaryObserver, summarize
-    from flightcore.logread import read_messages
+    from mpcflight.analysis.summary import SummaryObserver, summarize
+    from mpcflight.logread import read_messages
 
     class Positions(SummaryObserver):
         def __init__(self) -> None:
@@ -115,8 +115,8 @@ def metrics(log: Path) -> dict:
 
 def fly_one(a_max_mps2: float, turns: float, log_dir: Path) -> dict:
     """One lockstep flight in this process; its own output goes nowhere."""
-    from companion.fly import FlyOptions, fly_in_process
     from companion.mission.schema import load_mission
+    from mpcflight.fly import FlyOptions, fly_in_process
 
     path = log_dir / f"lmpc_beyond_{a_max_mps2:g}.yaml"
     path.write_text(circle_mission(a_max_mps2, turns))
@@ -125,7 +125,7 @@ def fly_one(a_max_mps2: float, turns: float, log_dir: Path) -> dict:
     with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
         result = fly_in_process(load_mission(path), path, FlyOptions(log_dir=log_dir, progress=False))
     row = {"a_max": a_max_mps2, "rc": result.returncode, "wall_s": time.perf_counter() - t0,
-           "load": os.getloadavg()[0], "r_ss": steady_radius_m(a_max_mps2)}  # fmt: skip
+           "load": os.getloadavg()[0], "r_ss": steady_radius_m(a_max_mps2)}
     if result.log_path is None:
         return row | {"error": sink.getvalue()[-400:]}
     return row | metrics(result.log_path)
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--log-dir", type=Path, default=None, help="keep the logs here (default: a temp dir)")
     args = ap.parse_args(argv)
     print(f"# {os.cpu_count()} cpus, load avg at start {' '.join(f'{v:.2f}' for v in os.getloadavg())}; "
-          f"radius {RADIUS_M} m, {args.turns:g} turns, lockstep, seed 1")  # fmt: skip
+          f"radius {RADIUS_M} m, {args.turns:g} turns, lockstep, seed 1")
     with tempfile.TemporaryDirectory() as tmp:
         log_dir = args.log_dir or Path(tmp)
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             rows = list(pool.map(fly_one, args.amax, [args.turns] * len(args.amax), [log_dir] * len(args.amax)))
     print(f"{'a_max':>6} {'v m/s':>6} {'e_ss cm':>8} {'RMSE cm':>8} {'max cm':>7} {'out cm':>7} {'p50 ms':>7} "
           f"{'p99 ms':>7} {'it p50':>7} {'it p99':>7} {'it max':>7} {'infeas':>7} {'reject':>7} {'fallb':>6} "
-          f"{'load':>5}")  # fmt: skip
+          f"{'load':>5}")
     bad = 0
     for r in rows:
         head = f"{r['a_max']:6.2f} {math.sqrt(r['a_max'] * RADIUS_M):6.2f} {100 * (RADIUS_M - r['r_ss']):8.1f}"
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         print(f"{head} {r['rmse_cm']:8.1f} {r['max_cm']:7.1f} {r['outside_cm']:7.1f} {r['solve_p50_ms']:7.2f} "
               f"{r['solve_p99_ms']:7.2f} {r['it_p50']:7.0f} {r['it_p99']:7.0f} {r['it_max']:7d} {r['infeasible']:7d} "
-              f"{r['rejected']:7d} {r['fallbacks']:6d} {r['load']:5.2f}")  # fmt: skip
+              f"{r['rejected']:7d} {r['fallbacks']:6d} {r['load']:5.2f}")
         bad += r["rc"] != 0 or r["fallbacks"] > 0 or r["infeasible"] > 0
     print(f"# load avg at end {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     return 1 if bad else 0

@@ -65,7 +65,7 @@ def fly(cfg: PlantConfig, seconds: float) -> np.ndarray:
     """Take off and hold for ``seconds`` of plant time; one row per block (t, truth pos, vel, fused pos, vel,
     mocap pos, flow vel)."""
     opts = SimOptions(duration_s=seconds, speed_factor=math.inf, offboard_port=_free_port(),
-                      offboard_local_port=_free_port(), gcs_port=0)  # fmt: skip
+                      offboard_local_port=_free_port(), gcs_port=0)
     sim = PlantSim(cfg, opts)
     recorder = _Recorder(sim.sensors)
     sim.sensors = recorder  # type: ignore[assignment]
@@ -88,7 +88,7 @@ def _line(name: str, d: np.ndarray) -> str:
     rms = np.sqrt(np.mean(d**2, axis=0)) * 100.0
     peak = np.max(np.linalg.norm(d, axis=1))
     return (f"  {name:<34} rms x {rms[0]:5.1f}  y {rms[1]:5.1f}  z {rms[2]:5.1f} cm/s   "
-            f"3-D rms {np.sqrt(np.mean(np.sum(d**2, axis=1))) * 100:5.1f} cm/s   peak {peak:4.2f} m/s")  # fmt: skip
+            f"3-D rms {np.sqrt(np.mean(np.sum(d**2, axis=1))) * 100:5.1f} cm/s   peak {peak:4.2f} m/s")
 
 
 def report_flight(rows: np.ndarray, hold_from_s: float) -> None:

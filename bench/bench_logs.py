@@ -49,12 +49,12 @@ def lissajous(hours: float) -> Flight:
     def truth(t: float) -> Truth:
         r = ref(t)
         return Truth(r.pos_enu_m + rng.normal(0.0, 0.003, 3), r.vel_enu_mps + rng.normal(0.0, 0.01, 3),
-                     rng.normal(0.0, 0.05, 3))  # fmt: skip
+                     rng.normal(0.0, 0.05, 3))
 
     return Flight(duration, truth=truth, reference=ref,
                   estimate_pos=lambda t, tr: tr.pos_enu_m + rng.normal(0, 0.002, 3),
                   disturbance=lambda t, tr: rng.normal([0.1, -0.05, 0.02], 0.04),
-                  solve_time_s=lambda k: float(rng.gamma(4.0, 0.0004)))  # fmt: skip
+                  solve_time_s=lambda k: float(rng.gamma(4.0, 0.0004)))
 
 
 def writer_cost(seconds: float = 20.0) -> dict[str, float]:
@@ -65,12 +65,12 @@ def writer_cost(seconds: float = 20.0) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         log = CompanionLog(Path(tmp) / "c.mcap", {"run": {"mission": "bench"}})
         ref = SimpleNamespace(pos_enu_m=[np.array([0.1, 0.2, 1.5])], vel_enu_mps=[np.zeros(3)],
-                              acc_enu_mps2=[np.zeros(3)], yaw_rad=[0.0], phase=["track"])  # fmt: skip
+                              acc_enu_mps2=[np.zeros(3)], yaw_rad=[0.0], phase=["track"])
         out = ControlOutput(np.array([0.01, -0.02, 0.3]), 15.2, 0.6, np.random.default_rng(0).normal(size=(71, 3)),
-                            np.zeros((70, 3)), "solved", 6, 0.0016, controller="lmpc")  # fmt: skip
+                            np.zeros((70, 3)), "solved", 6, 0.0016, controller="lmpc")
         ekf = SimpleNamespace(pos_enu_m=np.array([0.1, 0.2, 1.5]), vel_enu_mps=np.zeros(3), att_rad=np.zeros(3),
                               dist_enu_n=np.zeros(3), P=np.eye(12) * 1e-4, counters=SimpleNamespace(accepted=1),
-                              model=MODEL)  # fmt: skip
+                              model=MODEL)
         t0 = time.process_time()
         for i in range(int(seconds * 100)):  # 10 ms of flight per step
             t = i * 0.01
@@ -90,9 +90,9 @@ def real_flight(mission: Path) -> dict[str, float]:
     """A lockstep flight: merged log bytes per second of flight; the companion's CPU per second of flight."""
     import psutil
 
-    from companion.analysis.summary import summarize
-    from companion.fly import FlyOptions, fly
     from companion.mission.schema import load_mission
+    from mpcflight.analysis.summary import summarize
+    from mpcflight.fly import FlyOptions, fly
 
     cpu: dict[str, float] = {}
 
@@ -116,13 +116,13 @@ def real_flight(mission: Path) -> dict[str, float]:
         s = summarize(result.log_path)
         size = result.log_path.stat().st_size
     return {"flight_s": s.duration_s, "merged_bytes_per_flight_s": size / s.duration_s,
-            "companion_cpu_per_flight_s": cpu.get("companion_cpu_s", float("nan")) / s.duration_s}  # fmt: skip
+            "companion_cpu_per_flight_s": cpu.get("companion_cpu_s", float("nan")) / s.duration_s}
 
 
 _ANALYZE = """
 import resource, sys, time
 t0 = time.perf_counter()
-from companion.cli import main
+from mpcflight.cli import main
 rc = main(["analyze", sys.argv[1], "--no-recipe"])
 print("BENCH", time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, rc)
 """
@@ -154,7 +154,7 @@ def one_hour(hours: float, keep: Path | None, existing: Path | None = None) -> d
     print(out)
     return {"hours": hours, "log_bytes": size, "bytes_per_flight_s": size / (hours * 3600), "write_s": write_s,
             "analyze_s": analyze_s, "analyze_peak_rss_mb": rss_mb, "short_analyze_s": short_s,
-            "short_peak_rss_mb": short_rss_mb}  # fmt: skip
+            "short_peak_rss_mb": short_rss_mb}
 
 
 def main() -> None:
@@ -170,20 +170,20 @@ def main() -> None:
         args.no_flight = True
     w = writer_cost()
     print(f"companion writer: {w['companion_writer_cpu_per_flight_s'] * 1e3:.1f} ms CPU per second of flight, "
-          f"{w['companion_bytes_per_flight_s'] / 1e3:.1f} kB per second of flight (its part alone)")  # fmt: skip
+          f"{w['companion_bytes_per_flight_s'] / 1e3:.1f} kB per second of flight (its part alone)")
     if not args.no_flight:
         f = real_flight(args.mission)
         share = w["companion_writer_cpu_per_flight_s"] / f["companion_cpu_per_flight_s"]
         print(f"real lockstep flight ({args.mission.name}, {f['flight_s']:.1f} s): merged log "
               f"{f['merged_bytes_per_flight_s'] / 1e3:.1f} kB per second of flight; companion CPU "
               f"{f['companion_cpu_per_flight_s']:.3f} s per second of flight, of which the log writer "
-              f"~{100 * share:.0f} %")  # fmt: skip
+              f"~{100 * share:.0f} %")
     if not args.no_hour:
         h = one_hour(args.hours, args.keep, args.log)
         print(f"{h['hours']:g} h synthetic log: {h['log_bytes'] / 1e6:.0f} MB ({h['bytes_per_flight_s'] / 1e3:.1f} "
               f"kB per second of flight), written in {h['write_s']:.0f} s; analyze {h['analyze_s']:.1f} s, "
               f"peak RSS {h['analyze_peak_rss_mb']:.0f} MB (a 60 s log: {h['short_analyze_s']:.1f} s, "
-              f"{h['short_peak_rss_mb']:.0f} MB)")  # fmt: skip
+              f"{h['short_peak_rss_mb']:.0f} MB)")
 
 
 if __name__ == "__main__":

@@ -30,8 +30,8 @@ REPO = Path(__file__).resolve().parent.parent
 
 def fly_one(path: Path, log_dir: Path) -> dict:
     """One lockstep flight in this process; its output goes nowhere (the row says what happened)."""
-    from companion.fly import FlyOptions, fly_in_process
     from companion.mission.schema import load_mission
+    from mpcflight.fly import FlyOptions, fly_in_process
 
     t0 = time.perf_counter()
     sink = io.StringIO()
@@ -75,19 +75,19 @@ def main(argv: list[str] | None = None) -> int:
             rows = list(pool.map(fly_one, paths, [log_dir] * len(paths)))
         total_s = time.perf_counter() - t0
     print(f"{'mission':18s} {'outcome':10s} {'RMSE cm':>8s} {'max cm':>7s} {'EKF cm':>7s} {'div':>4s} "
-          f"{'fallb':>6s} {'solve ms':>8s} {'p99 ms':>7s} {'flight s':>8s} {'wall s':>7s}  controllers")  # fmt: skip
+          f"{'fallb':>6s} {'solve ms':>8s} {'p99 ms':>7s} {'flight s':>8s} {'wall s':>7s}  controllers")
     for r in rows:
         outcome = r["outcome"] if r["outcome"] == "complete" else f"rc {r['rc']}"
         print(f"{r['mission']:18s} {outcome:10s} {r.get('rmse_cm', float('nan')):8.2f} "
               f"{r.get('max_cm', float('nan')):7.2f} {r.get('ekf_cm', float('nan')):7.2f} "
               f"{r.get('divergences', 0):4d} {r.get('fallbacks', 0):6d} {r.get('solve_mean_ms', float('nan')):8.2f} "
               f"{r.get('solve_p99_ms', float('nan')):7.2f} {r.get('flight_s', 0.0):8.1f} "
-              f"{r['wall_s']:7.1f}  {r.get('controllers', '')}")  # fmt: skip
+              f"{r['wall_s']:7.1f}  {r.get('controllers', '')}")
         if r["outcome"] != "complete":
             print(f"{'':18s} ({r['outcome']})")
     failed = [r["mission"] for r in rows if r["outcome"] != "complete"]
     print(f"{len(rows) - len(failed)}/{len(rows)} completed in {total_s:.0f} s wall with {args.jobs} jobs"
-          + (f"; not completed: {', '.join(failed)}" if failed else ""))  # fmt: skip
+          + (f"; not completed: {', '.join(failed)}" if failed else ""))
     return 1 if failed else 0
 
 

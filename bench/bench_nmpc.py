@@ -35,13 +35,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from companion.bench.problem import trajectory_reference  # noqa: E402
 from companion.control.closed_loop import ClosedLoopResult, ReferenceFn, fly  # noqa: E402
 from companion.control.lmpc import LinearMpc  # noqa: E402
 from companion.control.nmpc import NonlinearMpc  # noqa: E402
 from companion.control.types import Controller, MpcConfig, QpSettings  # noqa: E402
 from companion.mission.schema import load_mission  # noqa: E402
 from companion.model.vehicle_model import VehicleModel, load_vehicle_model  # noqa: E402
+from mpcflight.bench.problem import trajectory_reference  # noqa: E402
 
 WIND_N = np.array([0.6, -0.4, 0.2])
 
@@ -68,7 +68,7 @@ def start_state(ref_fn: ReferenceFn) -> np.ndarray:
 def run(ctrl: Controller, ref_fn: ReferenceFn, duration_s: float, physics_dt_s: float) -> ClosedLoopResult:
     model, truth = models()
     return fly(ctrl, model, truth, ref_fn, start_state(ref_fn), duration_s, ext_force_enu_n=WIND_N,
-               physics_dt_s=physics_dt_s)  # fmt: skip
+               physics_dt_s=physics_dt_s)
 
 
 def row(label: str, res: ClosedLoopResult, setup_ms: float) -> float:
@@ -91,7 +91,7 @@ def timing(args: argparse.Namespace) -> None:
     ref_fn, period = mission_reference("lissajous_2")
     model, _ = models()
     print(f"# Lissajous (2) (period {period:.2f} s), 10 % mass/drag mismatch, wind {WIND_N.tolist()} N, "
-          f"physics {args.physics_dt * 1e3:g} ms; {args.solves} solves per row (first, cold, excluded)")  # fmt: skip
+          f"physics {args.physics_dt * 1e3:g} ms; {args.solves} solves per row (first, cold, excluded)")
     print(
         f"{'controller':<22} {'solves':>6} {'median ms':>9} {'p99 ms':>8} {'max ms':>8} {'it med':>6} {'it p99':>6} "
         f"{'sqp':>4} {'kkt med':>9} {'!ok':>5} {'RMSE mm':>8} {'setup ms':>8}"
@@ -149,7 +149,7 @@ def breakdown(args: argparse.Namespace) -> None:
         total = np.array([o.solve_time_s for o in res.outputs[1:]])
         kind = "C" if nm._qp.compiled else "VM"
         print(f"# N=30 {kind}: whole step median {np.median(total) * 1e6:7.1f} us; pieces (median per call, calls "
-              "per step):")  # fmt: skip
+              "per step):")
         for name, vals in samples.items():
             print(f"#   {name:<36} {np.median(vals[1:]) * 1e6:7.1f} us  x{len(vals) / len(res.outputs):.0f}")
 
@@ -159,7 +159,7 @@ def aggressive(args: argparse.Namespace) -> None:
     ref_fn, period = mission_reference("lissajous_5")
     model, _ = models()
     print(f"# Lissajous (5) (period {period:.2f} s, a_max 4.12 m/s^2, v_max 2.45 m/s), one period, physics "
-          f"{args.physics_dt * 1e3:g} ms")  # fmt: skip
+          f"{args.physics_dt * 1e3:g} ms")
     print(
         f"{'controller':<22} {'solves':>6} {'median ms':>9} {'p99 ms':>8} {'max ms':>8} {'it med':>6} {'it p99':>6} "
         f"{'sqp':>4} {'kkt med':>9} {'!ok':>5} {'RMSE mm':>8} {'setup ms':>8}"
@@ -189,7 +189,7 @@ def main() -> None:
     ap.add_argument("--scenario", choices=["timing", "aggressive"], default="timing")
     args = ap.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
-          f"load avg {os.getloadavg()[0]:.2f}")  # fmt: skip
+          f"load avg {os.getloadavg()[0]:.2f}")
     if args.scenario == "aggressive":
         aggressive(args)
         return

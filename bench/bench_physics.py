@@ -57,7 +57,7 @@ def main() -> None:
     fun = step_function(af.n_rotors, 5)
     print(f"step function for {af.n_rotors} rotors, 5 RK4 substeps: {fun.class_name()} "
           f"({'compiled C' if is_compiled(fun) else 'CasADi VM'}), ready in {time.perf_counter() - t0:.2f} s "
-          "(includes a compile on a cold cache)")  # fmt: skip
+          "(includes a compile on a cold cache)")
 
     gusts = WindConfig(
         mean_ned_mps=(3.0, 1.0, 0.0),
@@ -72,7 +72,7 @@ def main() -> None:
         seconds = args.seconds if compiled else args.seconds / 4
         med, mean, p99, rtf = run(args.airframe, seconds, compiled, wind)
         print(f"{label:30s}: {med:6.1f} us median, {mean:6.1f} mean, {p99:6.1f} p99 per 10 ms step "
-              f"-> physics alone {rtf:7.0f}x real time")  # fmt: skip
+              f"-> physics alone {rtf:7.0f}x real time")
 
     mr = Multirotor(af)
     buf_eval = mr._evaluator(5)  # the bare native call, no Python around it

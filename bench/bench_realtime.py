@@ -22,10 +22,10 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from companion.analysis.summary import summarize
-from companion.fly import FlyOptions, fly
 from companion.mission.schema import load_mission
-from flightcore.logread import read_messages
+from mpcflight.analysis.summary import summarize
+from mpcflight.fly import FlyOptions, fly
+from mpcflight.logread import read_messages
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -74,7 +74,7 @@ def main() -> int:
                   f"deadline misses {s.deadline_misses:3d}  "
                   f"late median {np.median(late_ms):.2f} p99 {np.percentile(late_ms, 99):.2f} "
                   f"max {late_ms.max():.2f} ms  solve p99 {np.percentile(solve_ms, 99):.2f} "
-                  f"max {solve_ms.max():.2f} ms  RMSE {rmse}  rc {result.returncode}")  # fmt: skip
+                  f"max {solve_ms.max():.2f} ms  RMSE {rmse}  rc {result.returncode}")
             worst = max(worst, result.returncode)
     return worst
 

@@ -118,19 +118,19 @@ def check_one(path: Path) -> dict:
 def check_cli(path: Path) -> float:
     """Wall time of ``mpcflight check MISSION`` as a user runs it (interpreter start and imports included)."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "companion", "check", str(path)], cwd=REPO, capture_output=True, check=True)
+    subprocess.run([sys.executable, "-m", "mpcflight", "check", str(path)], cwd=REPO, capture_output=True, check=True)
     return time.perf_counter() - t0
 
 
 def fly_one(path: Path, log_dir: Path) -> dict:
     """``mpcflight fly MISSION --log-dir DIR`` (lockstep): wall time, exit code, the flight's duration."""
-    from companion.analysis.summary import summarize
+    from mpcflight.analysis.summary import summarize
 
     t0 = time.perf_counter()
     out = subprocess.run(
-        [sys.executable, "-m", "companion", "fly", str(path), "--log-dir", str(log_dir), "--no-progress"],
+        [sys.executable, "-m", "mpcflight", "fly", str(path), "--log-dir", str(log_dir), "--no-progress"],
         cwd=REPO, capture_output=True, text=True,
-    )  # fmt: skip
+    )
     row: dict = {"fly_wall_s": time.perf_counter() - t0, "rc": out.returncode}
     logs = sorted(log_dir.glob(f"{path.stem}-*.mcap"))
     if logs:
@@ -146,10 +146,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-fly", action="store_true", help="check only")
     args = parser.parse_args(argv)
     print(f"survey path: rows {ROW_M:g} m, turns of radius {GAP_M / 2:g} m, waypoints {100 * args.spacing:g} cm "
-          f"apart; max_speed {MAX_SPEED_MPS:g} m/s, max_acc {MAX_ACC_MPS2:g} m/s²")  # fmt: skip
+          f"apart; max_speed {MAX_SPEED_MPS:g} m/s, max_acc {MAX_ACC_MPS2:g} m/s²")
     print(f"{'waypoints':>9s} {'path m':>7s} {'track s':>8s} {'v/a max':>11s} {'check s':>8s} {'load s':>7s} "
           f"{'peak MB':>8s} {'ref ms':>7s} {'tick us':>8s} {'fly s':>7s} {'flight s':>9s} {'RMSE cm':>8s} "
-          f"{'rc':>3s}")  # fmt: skip
+          f"{'rc':>3s}")
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.counts:
             path = Path(tmp) / f"survey_{n}.yaml"
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{c['max_speed_mps']:5.2f}/{c['max_acc_mps2']:5.2f} {cli_s:8.2f} {c['load_s']:7.2f} "
                   f"{c['peak_mb']:8.0f} {1e3 * c['ref_s']:7.1f} {1e6 * c['tick_s']:8.0f} "
                   f"{f.get('fly_wall_s', nan):7.1f} {f.get('flight_s', nan):9.1f} {f.get('rmse_cm', nan):8.2f} "
-                  f"{f.get('rc', ''):>3}", flush=True)  # fmt: skip
+                  f"{f.get('rc', ''):>3}", flush=True)
     return 0
 
 

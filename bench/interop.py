@@ -48,7 +48,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from flightcore.logread import LogError, read_messages  # noqa: E402
+from mpcflight.logread import LogError, read_messages  # noqa: E402
 
 DEFAULT_MISSIONS = ("hover", "lissajous_2", "polygon_agile", "figure_eight")
 READY_TIMEOUT_S = 150.0  # ArduCopter SITL sets its EKF origin ~42 s after the first connection
@@ -72,7 +72,7 @@ class NetNamespace:
             if shutil.which(tool) is None:
                 raise RuntimeError(f"{tool} not found (util-linux / iproute2)")
         self.holder = subprocess.Popen(["unshare", "-n", "sleep", "infinity"], start_new_session=True,
-                                       stdin=subprocess.DEVNULL)  # fmt: skip
+                                       stdin=subprocess.DEVNULL)
         deadline = time.monotonic() + 5.0
         while self._ns_of(self.holder.pid) in ("", self._ns_of(os.getpid())):
             if self.holder.poll() is not None or time.monotonic() > deadline:
@@ -80,7 +80,7 @@ class NetNamespace:
             time.sleep(0.02)
         subprocess.run([*self.prefix(), "ip", "link", "set", "lo", "up"], check=True)
         links = subprocess.run([*self.prefix(), "ip", "-o", "link", "show"], check=True, capture_output=True,
-                               text=True).stdout  # fmt: skip
+                               text=True).stdout
         names = [line.split(":")[1].strip().split("@")[0] for line in links.splitlines() if line.strip()]
         if names != ["lo"]:
             self.close()
@@ -126,7 +126,7 @@ def px4_autopilot(name: str, build: Path) -> Autopilot:
 def arducopter_autopilot(binary: Path, defaults: Path, run_dir: Path) -> Autopilot:
     run_dir.mkdir(parents=True, exist_ok=True)
     cmd = [str(binary), "--model", "quad", "--speedup", "1", "--defaults", str(defaults), "-I0", "-w",
-           "--home", "-35.363261,149.165230,584,353"]  # fmt: skip
+           "--home", "-35.363261,149.165230,584,353"]
     return Autopilot("ArduCopter SITL", cmd, "tcp:127.0.0.1:5760", run_dir)
 
 
@@ -188,7 +188,7 @@ def read_flight(path: Path) -> dict[str, Any]:
         "ref_t": np.asarray(ref_t), "ref_p": np.asarray(ref_p).reshape(-1, 3), "ref_phase": np.asarray(ref_phase),
         "pos_t": np.asarray(pos_t)[order], "pos_p": np.asarray(pos_p).reshape(-1, 3)[order],
         "vel_up": np.asarray(vel_z)[order], "events": events, "modes": modes,
-    }  # fmt: skip
+    }
 
 
 def score_flight(score: FlightScore, path: Path) -> FlightScore:
@@ -236,8 +236,8 @@ def hold_excursion(path: Path, t_from_s: float) -> float:
 
 # ---- the worker: inside the namespace -------------------------------------------------------------------------
 def companion_cmd(mission: Path, url: str, log: Path, extra: list[str]) -> list[str]:
-    return [sys.executable, "-m", "companion", "run", str(mission), "--url", url, "--log", str(log), "--no-progress",
-            "--ready-timeout", str(READY_TIMEOUT_S), *extra]  # fmt: skip
+    return [sys.executable, "-m", "mpcflight", "run", str(mission), "--url", url, "--log", str(log), "--no-progress",
+            "--ready-timeout", str(READY_TIMEOUT_S), *extra]
 
 
 def mission_duration_s(mission: Path) -> float:
@@ -248,7 +248,7 @@ def mission_duration_s(mission: Path) -> float:
 
 
 def fly_one(ap_name: str, url: str, mission: Path, run: int, out: Path, kind: str = "mission",
-            extra: list[str] | None = None) -> FlightScore:  # fmt: skip
+            extra: list[str] | None = None) -> FlightScore:
     log = out / f"{mission.stem}-{kind}-{run}.mcap"
     log.unlink(missing_ok=True)
     score = FlightScore(ap_name, mission.stem, run, kind)
@@ -256,7 +256,7 @@ def fly_one(ap_name: str, url: str, mission: Path, run: int, out: Path, kind: st
     t0 = time.monotonic()
     with open(out / f"{log.stem}.stderr", "w") as err:
         proc = subprocess.Popen(companion_cmd(mission, url, log, extra or []), cwd=REPO, stdout=err,
-                                stderr=subprocess.STDOUT)  # fmt: skip
+                                stderr=subprocess.STDOUT)
         try:
             rc = proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -390,7 +390,7 @@ def worker(args: argparse.Namespace) -> int:
     if args.failsafe:
         for test in (kill_test, fault_test):
             s = test(args.name, args.url, REPO / "missions" / "hover_long.yaml"
-                     if (REPO / "missions" / "hover_long.yaml").exists() else missions[0], out)  # fmt: skip
+                     if (REPO / "missions" / "hover_long.yaml").exists() else missions[0], out)
             results.append(s)
             print(json.dumps(asdict(s)), flush=True)
     (out / "scores.json").write_text(json.dumps([asdict(s) for s in results], indent=1))
@@ -403,12 +403,12 @@ def run_autopilot(ap: Autopilot, args: argparse.Namespace, out: Path) -> list[di
     ns = NetNamespace()
     sitl_log = open(out / "autopilot.log", "w")  # noqa: SIM115 (open for the autopilot's whole life)
     sitl = ns.popen(ap.cmd, cwd=ap.cwd, env={**os.environ, **ap.env}, stdout=sitl_log, stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL)  # fmt: skip
+                    stdin=subprocess.DEVNULL)
     print(f"{ap.name}: started (pid {sitl.pid}, namespace {ns.holder.pid}), logs in {out}", file=sys.stderr)
     work: subprocess.Popen | None = None
     try:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--name", ap.name, "--url", ap.url,
-               "--out", str(out), "--missions", args.missions, "--repeats", str(args.repeats)]  # fmt: skip
+               "--out", str(out), "--missions", args.missions, "--repeats", str(args.repeats)]
         if args.failsafe:
             cmd.append("--failsafe")
         rows = []
@@ -464,17 +464,17 @@ def format_row(r: dict[str, Any]) -> str:
     return (f"| {r['autopilot']} | {r['mission']} | {r['kind']} {r['run']} | {'yes' if r['completed'] else 'NO'} | "
             f"{r['faults']} | {r['ekf_resets']} | {_f(r['rmse_cm'], '.2f')} | {_f(r['max_err_cm'], '.1f')} | "
             f"{_f(r['over_top_m'], '+.2f')} | {_f(r['touchdown_mps'], '.2f')} | {_f(r['hold_alt_dev_m'], '.2f')} | "
-            f"{r['outcome']} |")  # fmt: skip
+            f"{r['outcome']} |")
 
 
 HEADER = ("| autopilot | mission | flight | completed | faults | EKF resets | RMSE cm | max err cm | over top m | "
-          "touchdown m/s | hold dev m | outcome |\n|---|---|---|---|---|---|---|---|---|---|---|---|")  # fmt: skip
+          "touchdown m/s | hold dev m | outcome |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def summary_rows(rows: list[dict[str, Any]]) -> list[str]:
     """Per autopilot and mission: completed n/N, faults, resets, RMSE mean and worst, worst over-top, touchdown."""
     out = ["| autopilot | mission | completed | faults | EKF resets | RMSE cm mean / worst | over top m worst | "
-           "touchdown m/s worst |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+           "touchdown m/s worst |", "|---|---|---|---|---|---|---|---|"]
     keys = sorted({(r["autopilot"], r["mission"]) for r in rows if r["kind"] == "mission"})
     for ap, mission in keys:
         sel = [r for r in rows if r["kind"] == "mission" and r["autopilot"] == ap and r["mission"] == mission]
@@ -485,7 +485,7 @@ def summary_rows(rows: list[dict[str, Any]]) -> list[str]:
         out.append(f"| {ap} | {mission} | {sum(r['completed'] for r in sel)}/{len(sel)} | "
                    f"{sum(r['faults'] for r in sel)} | {sum(r['ekf_resets'] for r in sel)} | "
                    f"{_f(float(np.mean(rmse)) if rmse else nan, '.2f')} / {_f(max(rmse) if rmse else nan, '.2f')} | "
-                   f"{_f(max(over) if over else nan, '+.2f')} | {_f(max(td) if td else nan, '.2f')} |")  # fmt: skip
+                   f"{_f(max(over) if over else nan, '+.2f')} | {_f(max(td) if td else nan, '.2f')} |")
     return out
 
 
@@ -506,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--failsafe", action="store_true", help="also kill a companion mid-flight and inject a fault")
     p.add_argument("--out", type=Path, default=REPO / "logs" / "interop")
     p.add_argument("--only", help="comma-separated autopilot keys: px4, px4-nolockstep, arducopter, plant, "
-                                  "plant-ardupilot")  # fmt: skip
+                                  "plant-ardupilot")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--name", help=argparse.SUPPRESS)
     p.add_argument("--url", help=argparse.SUPPRESS)
@@ -526,13 +526,13 @@ def main(argv: list[str] | None = None) -> int:
         if not args.ardupilot_defaults:
             p.error("--arducopter needs --ardupilot-defaults (Tools/autotest/default_params/copter.parm)")
         aps.append(("arducopter", arducopter_autopilot(args.arducopter, args.ardupilot_defaults,
-                                                       args.out / "arducopter_run")))  # fmt: skip
+                                                       args.out / "arducopter_run")))
     extra = args.plant_args.split()
     if args.plant:
         aps.append(("plant", plant_autopilot("plant (PX4)", args.out / "plant_run", extra)))
     if args.plant_ardupilot:
         aps.append(("plant-ardupilot", plant_autopilot("plant (ArduCopter)", args.out / "plant_ap_run",
-                                                       ["--autopilot", "ardupilot", *extra])))  # fmt: skip
+                                                       ["--autopilot", "ardupilot", *extra])))
     if args.only:
         keep = set(args.only.split(","))
         aps = [(k, a) for k, a in aps if k in keep]

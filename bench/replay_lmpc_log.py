@@ -28,7 +28,7 @@ from companion.control.types import MpcConfig, QpSettings, ReferenceWindow
 from companion.mission.reference import mission_reference
 from companion.mission.schema import parse_mission
 from companion.model.vehicle_model import VehicleModel
-from flightcore.logread import read_attachments, read_messages
+from mpcflight.logread import read_attachments, read_messages
 
 _PLACED = re.compile(r"take-off point \[([-\d.e]+), ([-\d.e]+), ([-\d.e]+)\]")
 
@@ -66,7 +66,7 @@ def load_ticks(path: Path, cfg: MpcConfig) -> tuple[Ticks, VehicleModel]:
     e = np.array(est)
     home = np.array(ref[0][1])  # the take-off leg starts where the vehicle was
     placement = {"home_enu_m": home.tolist(), "takeoff_enu_m": (home if takeoff is None else takeoff).tolist(),
-                 "heading_rad": float(ref[0][2])}  # fmt: skip
+                 "heading_rad": float(ref[0][2])}
     reference = mission_reference(mission, **placement)
     n, dt = cfg.horizon_steps, cfg.dt_s
     windows = []
@@ -74,10 +74,10 @@ def load_ticks(path: Path, cfg: MpcConfig) -> tuple[Ticks, VehicleModel]:
         t = t0 + dt * np.arange(n + 1)
         s = reference.window(t)
         windows.append(ReferenceWindow(t_s=t, pos_enu_m=s.pos_enu_m, vel_enu_mps=s.vel_enu_mps,
-                                       acc_enu_mps2=s.acc_enu_mps2, yaw_rad=s.yaw_rad))  # fmt: skip
+                                       acc_enu_mps2=s.acc_enu_mps2, yaw_rad=s.yaw_rad))
     ticks = Ticks(x0=e[:, :9], dist=e[:, 9:12], windows=windows, mission_t_s=np.array([r[0] for r in ref]),
                   status=[c[0] for c in ctl], iterations=np.array([c[1] for c in ctl]),
-                  placement=placement)  # fmt: skip
+                  placement=placement)
     return ticks, model
 
 
@@ -107,7 +107,7 @@ def summary(name: str, its: np.ndarray, sts: list[str], accepted: tuple[str, ...
     bad = sum(s not in accepted for s in sts)
     return (f"{name:44s} iterations median {np.median(its):4.0f} p90 {np.percentile(its, 90):5.0f} "
             f"max {its.max():5d}, >= 300: {int((its >= 300).sum()):4d}; rejected {bad:4d}; "
-            f"{dict(collections.Counter(sts))}")  # fmt: skip
+            f"{dict(collections.Counter(sts))}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,11 +129,11 @@ def main(argv: list[str] | None = None) -> int:
     print(summary("as flown (log, 15 ms time limit)", flown_its, flown_sts, flown))
     before = replace(base, capped_prim_res_max=0.0, accepted_statuses=flown)
     print(summary("before: state tilt = command bound, 1000 its", *replay(legacy(LinearMpc(model, before)), ticks, sel),
-                  flown))  # fmt: skip
+                  flown))
     print(summary("state tilt rows x gain, 1000 its", *replay(LinearMpc(model, before), ticks, sel), flown))
     now = replace(base, qp=QpSettings(max_iter=LMPC_REALTIME_MAX_ITER))
     print(summary(f"after: x gain, capped at {LMPC_REALTIME_MAX_ITER} its", *replay(LinearMpc(model, now), ticks, sel),
-                  now.accepted_statuses))  # fmt: skip
+                  now.accepted_statuses))
     if args.dump_ticks and sel:
         dump_fixture(args.dump_ticks, ticks, model, ticks.placement, args.log.name, sel)
     if sel:

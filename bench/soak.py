@@ -29,9 +29,9 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from companion.analysis.summary import summarize
-from companion.fly import FlyOptions, fly
 from companion.mission.schema import Mission, load_mission
+from mpcflight.analysis.summary import summarize
+from mpcflight.fly import FlyOptions, fly
 
 REPO = Path(__file__).resolve().parent.parent
 LISSAJOUS_PERIOD_S = 2 * math.pi / 0.19051
@@ -60,7 +60,7 @@ def random_fault(rng: random.Random, start_s: float) -> str:
                 f"thrust_loss_pct={rng.uniform(5, 15):.0f}",
         lambda: f"attitude_slow@{t}+{rng.uniform(0.5, 2):.1f}:divisor=2",
         lambda: f"attitude_stuck@{t}+{rng.uniform(0.05, 0.15):.2f}",
-    ]  # fmt: skip
+    ]
     return rng.choice(choices)()
 
 
@@ -118,7 +118,7 @@ class Sampler(threading.Thread):
         if len(row) > 2:
             self.rows.append(row)
             parts = [f"{name} RSS {v['rss_mib']:7.1f} MiB CPU {v['cpu_s']:7.1f} s"
-                     for name, v in row.items() if isinstance(v, dict)]  # fmt: skip
+                     for name, v in row.items() if isinstance(v, dict)]
             print(f"[soak] {label:>6} t={row['wall_s']:7.1f} s  " + "  ".join(parts), flush=True)
 
     def run(self) -> None:
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[soak]   {f}")
         sampler = Sampler(args.sample_s)
         opts = FlyOptions(realtime=True, log_dir=args.log_dir, progress=False, keep_parts=True,
-                          on_started=sampler.started)  # fmt: skip
+                          on_started=sampler.started)
         t0 = time.monotonic()
         last: dict = {}
 
@@ -167,12 +167,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, s in last.items():
         print(f"[soak]    end {name} RSS {s[0]:7.1f} MiB CPU {s[1]:7.1f} s")
     report: dict = {"wall_s": wall_s, "companion_rc": result.companion_rc, "samples": sampler.rows,
-                    "end": {n: {"rss_mib": s[0], "cpu_s": s[1]} for n, s in last.items()}}  # fmt: skip
+                    "end": {n: {"rss_mib": s[0], "cpu_s": s[1]} for n, s in last.items()}}
     if result.log_path is not None:
         s = summarize(result.log_path)
         report.update(log=str(result.log_path), log_bytes=result.log_path.stat().st_size,
                       log_complete=s.log_complete, flight_s=s.duration_s, deadline_misses=s.deadline_misses,
-                      fallbacks=dict(s.fallbacks), control_ticks=s.control_ticks)  # fmt: skip
+                      fallbacks=dict(s.fallbacks), control_ticks=s.control_ticks)
         parts = sorted((args.log_dir / ".parts").glob(f"{mission.name}-*"))
         if parts and (parts[-1] / "plant_stats.json").exists():
             stats = json.loads((parts[-1] / "plant_stats.json").read_text())

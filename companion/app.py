@@ -142,7 +142,7 @@ def takeover_refusal(armed: bool, alt_m: float, landing: bool) -> str:
     """Why a companion starting now must not take the vehicle over ("" if it may)."""
     if armed and landing and alt_m < LAND_TAKEOVER_MIN_ALT_M:
         return (f"the autopilot is landing at {alt_m:.2f} m (< {LAND_TAKEOVER_MIN_ALT_M} m): "
-                "not taking over, the landing finishes")  # fmt: skip
+                "not taking over, the landing finishes")
     return ""
 
 
@@ -188,7 +188,7 @@ class Companion:
         estimation = mission.estimation
         # the position/velocity source's model; `auto` flies motion capture's until SourceDetector decides
         self.measurement = measurement_model("mocap" if estimation.source == "auto" else estimation.source,
-                                             estimation, self.model.measurement_noise)  # fmt: skip
+                                             estimation, self.model.measurement_noise)
         self._detector: SourceDetector | None = None  # set at connect for `auto`, None once decided
         self.ekf = DisturbanceEKF(self.model, self.measurement.ekf)
         self.decoder = MeasurementDecoder()
@@ -323,11 +323,11 @@ class Companion:
             st = clock.status(mono)
             self._event("clock", f"autopilot clock synced: rate {st.rate:.4f} of the companion's, offset "
                                  f"{st.offset_s:.3f} s, shortest round trip {1e3 * st.rtt_min_s:.1f} ms, uplink "
-                                 f"{1e3 * st.uplink_delay_s:.1f} ms")  # fmt: skip
+                                 f"{1e3 * st.uplink_delay_s:.1f} ms")
         if clock.reanchors > self._clock_reanchors_logged:
             self._clock_reanchors_logged = clock.reanchors
             self._event("clock", f"autopilot clock jumped or left the sane rate band: its model restarts "
-                                 f"(#{clock.reanchors}, rate kept {clock.rate:.4f})", logging.WARNING)  # fmt: skip
+                                 f"(#{clock.reanchors}, rate kept {clock.rate:.4f})", logging.WARNING)
         if self.runlog is not None and mono - self._t_clock_log_mono >= CLOCK_LOG_PERIOD_S and clock.synced:
             self._t_clock_log_mono = mono
             self.runlog.clock(self._now_s(), clock.status(mono))
@@ -351,7 +351,7 @@ class Companion:
         self.ekf.retune(self.measurement.ekf)
         self.innovations = self.measurement.monitor.monitor()
         self._event("estimation", f"position source: {detection.reason}; measurement model "
-                                  f"{self.measurement.describe()}")  # fmt: skip
+                                  f"{self.measurement.describe()}")
 
     @property
     def _airborne(self) -> bool:
@@ -403,7 +403,7 @@ class Companion:
             if text:  # the autopilot's own words (pre-arm reasons, failsafes, mode changes): all in the log
                 severity = int(getattr(msg, "severity", mavlink.MAV_SEVERITY_INFO))
                 self._event("autopilot", f"{self.profile.name if self.profile else 'autopilot'}: {text}",
-                            logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO)  # fmt: skip
+                            logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO)
             return
         if kind == "SYSTEM_TIME" and self.opts.lockstep:
             self._ticks_q.put_nowait(int(msg.time_boot_ms))
@@ -482,7 +482,7 @@ class Companion:
         self.innovations.clear()
         self.ekf_resets += 1
         self._event("ekf", f"{why}: EKF reset #{self.ekf_resets} at {np.round(pos.pos_enu_m, 3).tolist()} m, "
-                           f"disturbance {np.round(self._sane_dist, 3).tolist()} N", logging.WARNING)  # fmt: skip
+                           f"disturbance {np.round(self._sane_dist, 3).tolist()} N", logging.WARNING)
         return True
 
     def _on_link_event(self, ev: LinkEvent) -> None:
@@ -559,13 +559,13 @@ class Companion:
         # stream rates, ArduPilot's GUID_OPTIONS and GCS failsafe, the hover thrust: every write an event, each
         # recorded in self.config_report as it is made so that the end restores it even if this raises
         await configure_autopilot(self.link, self.profile, companion_sysid=self.opts.source_system,
-                                  report=self.config_report, on_write=self._on_param_write)  # fmt: skip
+                                  report=self.config_report, on_write=self._on_param_write)
         for note in self.config_report.notes:
             self._event("params", note, logging.WARNING)
         self._adopt_hover_thrust(self.config_report.hover_thrust)
         if self.opts.lockstep:
             await self.link.param_set("SIM_LKS_PER_US", round(1e6 / self.cfg.rate_hz),
-                                      mavlink.MAV_PARAM_TYPE_INT32)  # fmt: skip
+                                      mavlink.MAV_PARAM_TYPE_INT32)
         self.phase = Phase.PREARM
         await self._wait_for_state(wall_timeout_s=self.opts.ready_timeout_s)
         await self._prepare_flight()
@@ -579,7 +579,7 @@ class Companion:
             task.cancel()
         ok = self._end_reason in ("mission complete", "landed and disarmed")
         return FlightOutcome(ok, self._end_reason, self.ticks, self.deadline_misses, dict(self.fallbacks),
-                             self.fault_count, self.ekf_resets)  # fmt: skip
+                             self.fault_count, self.ekf_resets)
 
     async def _prepare_flight(self) -> None:
         """The reference from where the vehicle sits, and the recipe's plan: done before the setpoint stream
@@ -587,14 +587,14 @@ class Companion:
         takeoff_enu_m = await self._takeoff_point_enu_m()
         heading_rad = self.ekf.yaw_wrapped_rad  # no mission yaw: hold the heading it has (no turn on take-off)
         self.reference = mission_reference(self.mission, home_enu_m=self.ekf.pos_enu_m.copy(),
-                                           takeoff_enu_m=takeoff_enu_m, heading_rad=heading_rad)  # fmt: skip
+                                           takeoff_enu_m=takeoff_enu_m, heading_rad=heading_rad)
         frame = "the autopilot's local frame" if self.mission.frame == "local" else (
-            f"the take-off point {np.round(takeoff_enu_m, 3).tolist()} m (local ENU)")  # fmt: skip
+            f"the take-off point {np.round(takeoff_enu_m, 3).tolist()} m (local ENU)")
         yaw = self.mission.trajectory.yaw_rad
         self._event("mission", f"mission placed relative to {frame}, yaw " + (
-            f"{yaw:.3f} rad (mission)" if yaw is not None else f"{heading_rad:.3f} rad (heading held)"))  # fmt: skip
+            f"{yaw:.3f} rad (mission)" if yaw is not None else f"{heading_rad:.3f} rad (heading held)"))
         plan = await asyncio.to_thread(self.selection.plan_segments, self.reference.track_start_s,
-                                       self.reference.duration_s)  # fmt: skip
+                                       self.reference.duration_s)
         for seg in plan:
             self._event("recipe", f"{seg.t0_s:6.1f}-{seg.t1_s:6.1f} s: {seg.controller} ({seg.reason})")
             if self.runlog is not None:
@@ -614,17 +614,17 @@ class Companion:
         info = self.link.autopilot
         waiter = asyncio.ensure_future(self.link.recv_match(
             "HOME_POSITION", lambda m: info is None or m.get_srcSystem() == info.system_id,
-            timeout_s=HOME_POSITION_WAIT_S))  # fmt: skip
+            timeout_s=HOME_POSITION_WAIT_S))
         if info is not None:
             with contextlib.suppress(OSError):
                 self.link.send_message(self.link.mav.command_long_encode(
                     info.system_id, info.component_id, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                    mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))  # fmt: skip
+                    mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
         home = await waiter
         point = None if home is None else ned_to_enu(np.array([home.x, home.y, home.z], dtype=float))
         if point is None or not np.all(np.isfinite(point)):
             self._event("mission", "no HOME_POSITION from the autopilot: the mission is placed relative to the "
-                                   "local frame's origin", logging.WARNING)  # fmt: skip
+                                   "local frame's origin", logging.WARNING)
             return np.zeros(3)
         return point
 
@@ -665,7 +665,7 @@ class Companion:
                 next_line += READY_PROGRESS_S
                 if self.opts.progress:
                     print(f"companion: waiting for {self.profile.name} ({now - t0:3.0f} s of {wall_timeout_s:g} s): "
-                          f"{'; '.join(missing)}", file=sys.stderr, flush=True)  # fmt: skip
+                          f"{'; '.join(missing)}", file=sys.stderr, flush=True)
             await asyncio.sleep(0.05)
         if last is not None:
             self._event("ready", f"{self.profile.name} ready after {time.monotonic() - t0:.1f} s")
@@ -681,14 +681,14 @@ class Companion:
         model_hover = self.model.hover_thrust
         if hover_thrust is None:
             self._event("model", f"no {name} from the autopilot: the thrust map is the vehicle model's "
-                                 f"(hover {model_hover:.3f})", logging.WARNING)  # fmt: skip
+                                 f"(hover {model_hover:.3f})", logging.WARNING)
             return
         off = hover_thrust_disagreement(hover_thrust, model_hover)
         warn = off > HOVER_THRUST_WARN_FRACTION
         check = ": more than 10 %, check the model (mass, motors)" if warn else ""
         self._event("model", f"{name} = {hover_thrust:.3f}, the vehicle model's hover_thrust {model_hover:.3f} "
                              f"({100 * off:.0f} % apart{check}): thrust map and safe hover from the autopilot's",
-                    logging.WARNING if warn else logging.INFO)  # fmt: skip
+                    logging.WARNING if warn else logging.INFO)
         if hover_thrust == model_hover:
             return
         self.model = self.model.with_hover_thrust(hover_thrust)
@@ -698,7 +698,7 @@ class Companion:
 
     def _on_param_write(self, write: ParamWrite) -> None:
         self._event("params", f"parameter written: {write.describe()}; restored when the companion ends",
-                    logging.WARNING)  # fmt: skip
+                    logging.WARNING)
 
     async def _restore_params(self) -> None:
         """Put back every parameter the companion wrote (normal end, fault end, Ctrl-C, a refusal), unless the
@@ -718,11 +718,11 @@ class Companion:
                 self._event("params", f"parameter restored: {write.name} = {write.old_value:g}")
             else:
                 self._event("params", f"parameter NOT restored: {write.name} (wanted {write.old_value:g}, "
-                                      f"autopilot says {echoed})", logging.ERROR)  # fmt: skip
+                                      f"autopilot says {echoed})", logging.ERROR)
 
         try:
             await asyncio.wait_for(restore_params(self.link, self.profile, self.config_report, restored),
-                                   PARAM_RESTORE_TIMEOUT_S)  # fmt: skip
+                                   PARAM_RESTORE_TIMEOUT_S)
         except (TimeoutError, OSError) as exc:
             self._event("params", f"parameters not restored ({type(exc).__name__}): {names}", logging.ERROR)
 
@@ -879,7 +879,7 @@ class Companion:
             # Resets that do not hold: a measurement the filter keeps trusting is wrong (a stuck sensor), and
             # every restart inherits it. Not a state to fly a mission on.
             return HealthVerdict(False, f"EKF diverged {divergences} times within "
-                                        f"{DIVERGENCE_WINDOW_S:g} s")  # fmt: skip
+                                        f"{DIVERGENCE_WINDOW_S:g} s")
         return self.freshness.verdict(t_s)
 
     def _enter_fault(self, t_s: float, reason: str) -> None:
@@ -895,13 +895,13 @@ class Companion:
             self._fault = FaultState.HANDED_OVER
             self._t_handover_s = t_s
             self._event("fault", f"fault: {reason}: the autopilot's failsafe has the vehicle; mission paused at "
-                                 f"{self._tau_paused_s:.2f} s", logging.ERROR)  # fmt: skip
+                                 f"{self._tau_paused_s:.2f} s", logging.ERROR)
             return
         self._fault = FaultState.SAFE_HOLD
         yaw, thrust_n, _ = self.safe.command()
         self._event("fault", f"fault: {reason}: EKF not trusted; safe hover (level, yaw {yaw[2]:.2f} rad, "
                              f"{thrust_n:.2f} N) for {self.mission.faults.hold_s:g} s; mission paused at "
-                             f"{self._tau_paused_s:.2f} s", logging.ERROR)  # fmt: skip
+                             f"{self._tau_paused_s:.2f} s", logging.ERROR)
 
     def _command_in_background(self, spec: CommandSpec) -> asyncio.Task[int]:
         """A command whose answer must not hold up the ticks (in lockstep, the plant waits on our setpoint)."""
@@ -987,7 +987,7 @@ class Companion:
             if not self._resume_budget_logged:
                 self._resume_budget_logged = True
                 self._event("fault", f"{MAX_RESUMES_PER_WINDOW} resumes within {RESUME_WINDOW_S:g} s: the faults "
-                                     "keep coming back, no more resumes", logging.ERROR)  # fmt: skip
+                                     "keep coming back, no more resumes", logging.ERROR)
         elif faults.resume:
             since = self._t_healthy_since_s
             if healthy.ok and since is not None and t_s - since >= RECOVER_CONFIRM_S:
@@ -1027,7 +1027,7 @@ class Companion:
         self.t_fly0_s = t_s - self._tau_paused_s  # the mission clock continues from the fault
         self.selection.chain.reset()  # no plan from before the fault is replayed
         self._event("fault", f"Offboard again: mission resumed at {self._tau_paused_s:.2f} s after "
-                             f"{t_s - self._fault_t0_s:.2f} s ({self._fault_reason})", logging.WARNING)  # fmt: skip
+                             f"{t_s - self._fault_t0_s:.2f} s ({self._fault_reason})", logging.WARNING)
 
     async def _prearm_step(self, t_s: float, stamp_ms: int) -> None:
         """Commands go out before this tick's setpoint, so in lockstep they act at this very instant."""
@@ -1060,7 +1060,7 @@ class Companion:
             if not self._prearm_wait_logged:
                 self._prearm_wait_logged = True
                 self._event("prearm", f"waiting for a fresh state before arming or taking over: {verdict.reason}",
-                            logging.WARNING)  # fmt: skip
+                            logging.WARNING)
             if t_s - self._t_stream_start_s > STREAM_BEFORE_OFFBOARD_S + PREARM_STATE_WAIT_S:
                 self._end(f"no fresh state: {verdict.reason}")
             return
@@ -1074,7 +1074,7 @@ class Companion:
             where = np.round(self.ekf.pos_enu_m, 2).tolist()
             self._event("takeover", f"the vehicle is armed and airborne at {where} m "
                                     f"({self.profile.mode_name(self.link.autopilot)}): taking over without arming or "
-                                    "taking off, the mission starts from here")  # fmt: skip
+                                    "taking off, the mission starts from here")
         if not self._armed:
             self._note_ground()
             if self.profile.mode_before_arming and not self._offboard:
@@ -1096,11 +1096,11 @@ class Companion:
             if result != mavlink.MAV_RESULT_ACCEPTED:
                 why = f": {self.readiness.last_prearm_text}" if self.readiness.last_prearm_text else ""
                 settling = result in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED,
-                                      mavlink.MAV_RESULT_FAILED)  # fmt: skip
+                                      mavlink.MAV_RESULT_FAILED)
                 if settling and time.monotonic() < self._ready_deadline_mono:
                     self._t_next_arm_s = t_s + ARM_RETRY_S
                     self._event("prearm", f"arming refused (MAV_RESULT {result}{why}): asking again in "
-                                          f"{ARM_RETRY_S:g} s", logging.WARNING)  # fmt: skip
+                                          f"{ARM_RETRY_S:g} s", logging.WARNING)
                     return
                 self._end(f"arming refused (MAV_RESULT {result}{why})")
                 return
@@ -1109,7 +1109,7 @@ class Companion:
             self._t_motors_ready_s = t_s + self.profile.motor_start_delay_s
             if self.profile.motor_start_delay_s > 0.0:
                 self._event("arm", f"armed: the motors give thrust in {self.profile.motor_start_delay_s:.1f} s "
-                                   "(arming delay + spool-up); the take-off starts then")  # fmt: skip
+                                   "(arming delay + spool-up); the take-off starts then")
         if not self._offboard:
             result = await self._command(self.profile.offboard_mode_command())
             if result != mavlink.MAV_RESULT_ACCEPTED:
@@ -1179,7 +1179,7 @@ class Companion:
         t_window = tau_act + dt * np.arange(self.cfg.horizon_steps + 1)
         ref = self.reference.window(t_window)  # a goal change (way-point step) is not seen before it happens
         window = ReferenceWindow(t_s=t_window, pos_enu_m=ref.pos_enu_m, vel_enu_mps=ref.vel_enu_mps,
-                                 acc_enu_mps2=ref.acc_enu_mps2, yaw_rad=ref.yaw_rad)  # fmt: skip
+                                 acc_enu_mps2=ref.acc_enu_mps2, yaw_rad=ref.yaw_rad)
         out = self.selection.chain.solve(x0, dist, window)
         self.solve_times.append(out.solve_time_s)
         if self._airborne and self.innovations.verdict().ok:
@@ -1226,13 +1226,13 @@ class Companion:
             return
         yaw_hold = float(self.ekf.att_rad[2]) if self.ekf.initialized else 0.0
         bounded = bound_setpoint(att_cmd_rad, thrust_norm, self.model.limits.max_tilt_rad, yaw_hold,
-                                 self.model.hover_thrust)  # fmt: skip
+                                 self.model.hover_thrust)
         if bounded.clipped:
             self.setpoints_bounded += 1
             if t_s - self._t_bounded_logged_s >= 1.0:  # counted always, logged at most once a second
                 self._t_bounded_logged_s = t_s
                 self._event("setpoint", f"setpoint bounded on the way out ({self.setpoints_bounded} so far): "
-                                        f"{bounded.clipped}", logging.ERROR)  # fmt: skip
+                                        f"{bounded.clipped}", logging.ERROR)
             att_cmd_rad, thrust_n = bounded.att_cmd_rad, self.model.thrust_norm_to_n(bounded.thrust_norm)
         q, thrust = attitude_target_from_enu(bounded.att_cmd_rad, bounded.thrust_norm)
         self.link.send_attitude_target(stamp_ms, q, thrust)
@@ -1248,7 +1248,7 @@ class Companion:
             tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), 0.5)
             self.ekf.set_input(t_s, att / self.model.gain, self.model.mass_kg * GRAVITY_MPS2 / tilt_cos)
         elif self._airborne or (self._produced_thrust_n(self._effect_time_s(t_s), thrust_n)
-                                > self.model.mass_kg * GRAVITY_MPS2 and self._lifting_off()):  # fmt: skip
+                                > self.model.mass_kg * GRAVITY_MPS2 and self._lifting_off()):
             # eq. 1 gets the command when the vehicle does: a delayed uplink delays it (queued in the EKF)
             t_att_s, t_thrust_s = self._effect_times_s(t_s)
             self.ekf.set_input(t_att_s, np.asarray(att_cmd_rad, dtype=float), float(thrust_n), t_thrust_s)
@@ -1259,7 +1259,7 @@ class Companion:
             # -9.9 N and reset the EKF) or not yet lifting the vehicle (measured climb, land detector).
             t_att_s, t_thrust_s = self._effect_times_s(t_s)
             self.ekf.set_input(t_att_s, np.array([0.0, 0.0, att_cmd_rad[2]]), self.model.mass_kg * GRAVITY_MPS2,
-                               t_thrust_s)  # fmt: skip
+                               t_thrust_s)
 
     def _produced_thrust_n(self, t_s: float, thrust_n: float) -> float:
         """The thrust the vehicle gives at ``t_s`` for a command of ``thrust_n``: none while disarmed or

@@ -81,7 +81,7 @@ _SCHEMAS = {
                             "af_lmpc": {"type": "number"}, "pfm_lmpc": {"type": "number"},
                             "af_nmpc": {"type": "number"}, "pfm_nmpc": {"type": "number"}},
              "required": ["t_s"]},
-}  # fmt: skip
+}
 _EKF_STATES = ("px", "py", "pz", "vx", "vy", "vz", "roll", "pitch", "yaw", "dx", "dy", "dz")
 
 
@@ -133,7 +133,7 @@ class CompanionLog:
         """The clock model (``estimation.clock.ClockStatus``); NaN (no round trip yet) is written as null."""
         fields = {name: getattr(status, name) for name in status.__slots__}
         self._log(CLOCK, t_s, {"t_s": t_s, **{k: (None if isinstance(v, float) and v != v else v)
-                                              for k, v in fields.items()}})  # fmt: skip
+                                              for k, v in fields.items()}})
 
     def recipe(self, t_s: float, decision: Mapping[str, Any]) -> None:
         """A recipe decision (before or during the flight): af_/pfm_<controller>, chosen, reason, anything else."""
@@ -157,7 +157,7 @@ class CompanionLog:
             "t_s": t_s, "pos_enu_m": pos, "vel_enu_mps": ref.vel_enu_mps[0],
             "acc_enu_mps2": ref.acc_enu_mps2[0], "yaw_rad": yaw, "phase": str(ref.phase[0]),
             "mission_t_s": mission_t_s,
-        })  # fmt: skip
+        })
         self._log(REFERENCE_POSE, t_s, fx.pose_in_frame(self._ns(t_s), pos, fx.yaw_quaternion_wxyz(yaw)))
         if self._path_enu_m is not None and t_s - self._t_path_s >= REFERENCE_PATH_PERIOD_S:
             self._publish_path(t_s)
@@ -168,14 +168,14 @@ class CompanionLog:
             "iterations": out.solver_iterations, "fallback_level": out.fallback_level,
             "fallback_reason": out.fallback_reason, "deadline_miss": deadline_miss, "late_s": late_s,
             "thrust_n": out.thrust_n, "thrust_norm": out.thrust_norm, "att_cmd_rad": out.att_cmd_rad,
-        })  # fmt: skip
+        })
         if out.predicted_pos_enu_m is not None:
             self._log(PREDICTION, t_s, fx.line_strip(self._ns(t_s), "prediction", out.predicted_pos_enu_m,
-                                                     PREDICTION_RGBA, thickness_px=3.0))  # fmt: skip
+                                                     PREDICTION_RGBA, thickness_px=3.0))
 
     def excitation(self, t_s: float, exc: Any) -> None:
         self._log(EXCITATION, t_s, {"t_s": t_s, "name": exc.name, "att_rad": exc.att_rad,
-                                    "thrust_frac": exc.thrust_frac})  # fmt: skip
+                                    "thrust_frac": exc.thrust_frac})
 
     def estimate(self, t_s: float, ekf: Any) -> None:
         if not self._model_logged:
@@ -185,7 +185,7 @@ class CompanionLog:
         self._log(ESTIMATE, t_s, {
             "t_s": t_s, "pos_enu_m": pos, "vel_enu_mps": ekf.vel_enu_mps, "att_rad": att,
             "dist_enu_n": ekf.dist_enu_n, "cov_diag": np.diag(p_mat), "counters": vars(ekf.counters),
-        })  # fmt: skip
+        })
         q = wxyz_from_euler_zyx(float(att[0]), float(att[1]), float(att[2]))
         self._log(TF, t_s, fx.frame_transforms(self._ns(t_s), pos, q, fx.ESTIMATE_FRAME))
         self._log(ESTIMATE_POSE, t_s, fx.pose_in_frame(self._ns(t_s), pos, q))
@@ -203,5 +203,5 @@ class CompanionLog:
             "name": str(model.name), "mass_kg": repr(float(model.mass_kg)),
             "hover_thrust": repr(float(model.hover_thrust)),
             "drag_lin_n_per_mps": json.dumps([float(d) for d in model.drag_lin_n_per_mps]),
-        })  # fmt: skip
+        })
         self.runlog.attach("vehicle_model.json", model.model_dump_json(indent=2).encode(), "application/json")

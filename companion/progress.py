@@ -20,7 +20,7 @@ class MissionProgress:
             self._bar = Progress(
                 TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[status]}"),
                 TimeElapsedColumn(), TimeRemainingColumn(), transient=False,
-            )  # fmt: skip
+            )
             self._bar.start()
             self._task = self._bar.add_task(label, total=self.total_s, status="")
 

@@ -13,6 +13,7 @@ COPY pyproject.toml README.md ./
 COPY flightcore ./flightcore
 COPY plant ./plant
 COPY companion ./companion
+COPY mpcflight ./mpcflight
 COPY missions ./missions
 RUN pip install .
 

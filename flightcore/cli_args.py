@@ -55,7 +55,7 @@ def _describe(lo: float, hi: float, lo_open: bool, hi_open: bool, unit: str) -> 
 
 
 def float_range(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False, hi_open: bool = False,
-                unit: str = "", allow_inf: bool = False) -> Callable[[str], float]:  # fmt: skip
+                unit: str = "", allow_inf: bool = False) -> Callable[[str], float]:
     """A float type in [lo, hi] (``lo_open``/``hi_open``: the bound itself excluded); finite unless
     ``allow_inf`` (then also +inf, for options where it means "unbounded")."""
     desc = _describe(lo, hi, lo_open, hi_open, unit)

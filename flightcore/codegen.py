@@ -178,9 +178,9 @@ class Bound:
         given_args = list(args or [])
         given_res = list(res or [])
         self.args = [_array(fun.nnz_in(i), given_args[i] if i < len(given_args) else None, f"{fun.name()} input {i}")
-                     for i in range(fun.n_in())]  # fmt: skip
+                     for i in range(fun.n_in())]
         self.res = [_array(fun.nnz_out(i), given_res[i] if i < len(given_res) else None, f"{fun.name()} output {i}")
-                    for i in range(fun.n_out())]  # fmt: skip
+                    for i in range(fun.n_out())]
         self.buffer, self.eval = fun.buffer()  # the buffer must outlive its evaluator: both kept here
         for i, arr in enumerate(self.args):
             self.buffer.set_arg(i, memoryview(arr))

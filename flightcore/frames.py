@@ -116,7 +116,7 @@ def rotate_wxyz(q_wxyz: np.ndarray, vec: np.ndarray) -> np.ndarray:
         vx + 2.0 * (w * cx + y * cz - z * cy),
         vy + 2.0 * (w * cy + z * cx - x * cz),
         vz + 2.0 * (w * cz + x * cy - y * cx),
-    ])  # fmt: skip
+    ])
 
 
 def wrap_pi(angle_rad: float | np.ndarray) -> float | np.ndarray:

@@ -1,4 +1,4 @@
-"""The run log both processes write: one MCAP file per process, merged by ``fly`` (see flightcore.logread).
+"""The run log both processes write: one MCAP file per process, merged by ``fly`` (see mpcflight.logread).
 
 Conventions: one channel per topic; message times are the run's clock (sim time in lockstep) in ns, with
 ``log_time == publish_time``. Messages are JSON with a titled JSON Schema (:func:`object_schema`), or anything
@@ -199,7 +199,7 @@ def mavlink_schema(msg: Any) -> dict[str, Any]:
             prop["description"] = units[name]
         props[name] = prop
     return {"title": f"mavlink.{msg.get_type()}", "type": "object", "properties": props,
-            "description": f"MAVLink {msg.get_type()} as decoded by pymavlink (NaN as null)"}  # fmt: skip
+            "description": f"MAVLink {msg.get_type()} as decoded by pymavlink (NaN as null)"}
 
 
 def mavlink_payload(msg: Any) -> dict[str, Any]:
@@ -358,7 +358,7 @@ class McapWriter(Writer):
         index.records.append((log_time, buffer.tell()))
         chunk.num_messages += 1
         buffer.write(_MESSAGE_RECORD.pack(Opcode.MESSAGE, _MESSAGE_HEAD_BYTES + len(data), channel_id, sequence,
-                                          log_time, publish_time))  # fmt: skip
+                                          log_time, publish_time))
         buffer.write(data)
         if buffer.tell() > self._chunk_limit:
             self._finalize_chunk()

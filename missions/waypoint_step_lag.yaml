@@ -1,6 +1,6 @@
 # The way-point step of waypoint_step.yaml on a vehicle whose attitude loop is slower than the companion's
 # model believes: MC_ROLL_P / MC_PITCH_P 4.0 instead of PX4's 6.5 give a first-order tau of 0.249 s
-# (python -m plant.autopilot.step_response, 5 deg steps) against the model's identified 0.153 s. Physical
+# (python -m mpcflight.identify.step_response, 5 deg steps) against the model's identified 0.153 s. Physical
 # vehicles drift from their identified model like this (payload, battery sag, retuned gains). On the nominal
 # plant the LMPC and NMPC step responses differ only by their tilt limits (rise, settling) and neither
 # overshoots; with this lag the LMPC, held to 0.1415 rad of tilt, overshoots and settles late as in Table VI.

@@ -68,13 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="obey commands and setpoints only from this system:component (repeatable; default: any)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@START+DURATION[:key=value,...]",
                    help="inject a fault (repeatable; added to the conditions' faults, docs/faults.md), "
-                        "e.g. packet_loss@2+3:loss_pct=30")  # fmt: skip
+                        "e.g. packet_loss@2+3:loss_pct=30")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                    help="personality: PX4 SITL (UDP 14540/14550) or ArduCopter SITL (TCP --tcp-port)")
     p.add_argument("--tcp-port", type=port, default=5760, help="ardupilot: TCP port to serve MAVLink on (5760)")
     p.add_argument("--origin-delay", type=_param("SIM_ORIGIN_S", ardupilot=True), metavar="S",
                    help="ardupilot: EKF origin (position, arming in position modes) S s after the first connection "
-                        "(default 42, SIM_ORIGIN_S; the EKF-ready delay, 25 s, is capped at it)")  # fmt: skip
+                        "(default 42, SIM_ORIGIN_S; the EKF-ready delay, 25 s, is capped at it)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(args, int):
         return args  # argparse printed why (a bad argument: 2)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="plant %(levelname)s %(message)s")  # fmt: skip
+                        format="plant %(levelname)s %(message)s")
     if not args.verbose:  # pymavlink logs every refused signature at INFO: a flood must not flood the log
         logging.getLogger("pymavlink").setLevel(logging.WARNING)
     try:
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         log_path=args.log, speed_factor=args.speed, lockstep_period_us=args.lockstep_period_us,
         signing_key=signing_key, allowed_sources=tuple(args.allow_source),
         autopilot=args.autopilot, tcp_port=args.tcp_port, origin_delay_s=args.origin_delay,
-    )  # fmt: skip
+    )
     return asyncio.run(_run(cfg, opts, args.stats))
 
 
@@ -193,12 +193,12 @@ async def _run(cfg: PlantConfig, opts, stats_path: Path | None) -> int:
     mode = "lockstep" if opts.lockstep else "real time"
     if opts.autopilot == "ardupilot":
         logging.getLogger("plant").info("%s vehicle (%s), ArduCopter on TCP %s:%d", cfg.airframe, mode, opts.host,
-                                        opts.tcp_port)  # fmt: skip
+                                        opts.tcp_port)
     else:
         logging.getLogger("plant").info(
             "%s vehicle (%s) on %s: offboard -> %d, gcs -> %d", cfg.airframe, mode, opts.host,
             opts.offboard_port, opts.gcs_port,
-        )  # fmt: skip
+        )
     try:
         await sim.run()
     except OSError as exc:

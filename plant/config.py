@@ -242,5 +242,5 @@ def load_plant_config(path: str | Path) -> PlantConfig:
             mark, _ = locate(root, problem.loc, at_key)
             field = ".".join(str(p) for p in problem.loc) or "<root>"  # the plant's spelling, as without a file
             located.append((mark.line, mark.column, f"{path}:{mark.line + 1}:{mark.column + 1}: {field}: "
-                                                    f"{problem.message}"))  # fmt: skip
+                                                    f"{problem.message}"))
         raise PlantConfigError("\n".join(text for *_, text in sorted(located)), exc.problems) from None

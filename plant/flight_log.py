@@ -55,7 +55,7 @@ _SCHEMAS = {
         "retry": "boolean",
     }, "Every MAVLink command the plant answered (COMMAND_LONG, COMMAND_INT, legacy SET_MODE), with its MAV_RESULT; "
        "retry: a retry answered from the acknowledgement cache, not executed again."),
-}  # fmt: skip
+}
 
 
 class PlantLog:
@@ -86,23 +86,23 @@ class PlantLog:
             "omega_frd_radps": st.omega_frd_radps, "rotor_speed_radps": st.rotor_speed_radps,
             "wind_ned_mps": vehicle.wind_ned_mps, "aero_force_ned_n": rotate_wxyz(st.q_frd_ned, vehicle.drag_frd_n),
             "thrust_n": sum(vehicle.rotor_thrust_n.tolist()), "on_ground": bool(vehicle.on_ground),
-        })  # fmt: skip
+        })
         self._log(TF, t_us, fx.frame_transforms(t_us * 1000, ned_to_enu(st.pos_ned_m),
-                                                quat_frd_ned_to_flu_enu(st.q_frd_ned), fx.BASE_FRAME))  # fmt: skip
+                                                quat_frd_ned_to_flu_enu(st.q_frd_ned), fx.BASE_FRAME))
         self._log(ATTITUDE_LOOP, t_us, {
             "t_s": t_s, "source": internals.source, "q_sp_frd_ned": internals.q_sp_frd_ned,
             "thrust_sp_norm": internals.thrust_sp_norm, "rate_sp_frd_radps": internals.rate_sp_frd_radps,
             "torque_norm_frd": internals.torque_norm_frd, "motor_cmd": internals.motor_cmd,
             "saturated": bool(internals.saturated), "armed": bool(stack.commander.armed),
             "custom_mode": int(stack.commander.custom_mode), "landed_state": int(stack.landed_state),
-        })  # fmt: skip
+        })
 
     def command(self, t_us: int, cmd: int, params: tuple[float, ...], source: tuple[int, int], result: int,
                 text: str, *, link: str = "", kind: str = "COMMAND_LONG", confirmation: int = 0,
-                retry: bool = False) -> None:  # fmt: skip
+                retry: bool = False) -> None:
         self._log(COMMANDS, t_us, {"t_s": t_us * 1e-6, "command": cmd, "params": list(params),
                                    "source": list(source), "result": result, "text": text, "link": link,
-                                   "kind": kind, "confirmation": int(confirmation), "retry": bool(retry)})  # fmt: skip
+                                   "kind": kind, "confirmation": int(confirmation), "retry": bool(retry)})
 
     def setpoint(self, t_us: int, msg: Any, source: tuple[int, int] = (0, 0)) -> None:
         self._log(SETPOINT, t_us, _attitude_target_record(t_us, msg, source))
@@ -110,7 +110,7 @@ class PlantLog:
     def setpoint_rejected(self, t_us: int, link: str, msg: Any, source: tuple[int, int], reason: str) -> None:
         self._log(SETPOINT_REJECTED, t_us, _attitude_target_record(t_us, msg, source) | {
             "target": [int(msg.target_system), int(msg.target_component)], "link": link, "reason": reason,
-        })  # fmt: skip
+        })
 
     def mavlink_rx(self, t_us: int, link: str, msg: Any) -> None:
         topic = MAVLINK_RX + msg.get_type()
@@ -133,4 +133,4 @@ def _attitude_target_record(t_us: int, msg: Any, source: tuple[int, int]) -> dic
         "body_rates_frd_radps": [float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate)],
         "thrust_body_norm_frd": list(decode_thrust_body(msg)),
         "source": [int(source[0]), int(source[1])],
-    }  # fmt: skip
+    }

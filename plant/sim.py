@@ -105,7 +105,7 @@ class PlantSim:
         if opts.lockstep_period_us:
             self.params.set("SIM_LKS_PER_US", opts.lockstep_period_us)
         self.faults = FaultInjector(cfg.faults, n_rotors=len(self.airframe.rotors), seed=cfg.seed,
-                                    sensors_cfg=cfg.sensors)  # fmt: skip
+                                    sensors_cfg=cfg.sensors)
         self.wind = WindModel(cfg.wind, seed=cfg.seed)
         self.vehicle = Multirotor(
             self.airframe, self.faults.wrap_wind(self.wind), pos_ned_m=cfg.initial.pos_ned_m,
@@ -189,11 +189,11 @@ class PlantSim:
             self.runlog.setpoint_rejected(self.t_us, link, msg, source, reason)
 
     def command_answered(self, link: str, kind: str, cmd: int, params: tuple[float, ...], source: tuple[int, int],
-                         result: int, text: str, confirmation: int, retry: bool) -> None:  # fmt: skip
+                         result: int, text: str, confirmation: int, retry: bool) -> None:
         """Every command the endpoint answered (``retry``: a retry answered from its cache, not executed)."""
         if self.runlog is not None:
             self.runlog.command(self.t_us, cmd, params, source, result, text, link=link, kind=kind,
-                                confirmation=confirmation, retry=retry)  # fmt: skip
+                                confirmation=confirmation, retry=retry)
 
     def setpoint_withheld(self, stamp_ms: int) -> None:
         """A link fault dropped or delayed a setpoint: the lockstep instant it answers is released all the same
@@ -238,7 +238,7 @@ class PlantSim:
             position_valid = position_valid and not faulty.dropped("mocap")
         return PreflightStatus(q_frd_ned=self.vehicle.state.q_frd_ned,
                                battery_ok=self.snapshot.battery_remaining_pct > 10, position_valid=position_valid,
-                               failed_sensors=failed)  # fmt: skip
+                               failed_sensors=failed)
 
     def _refresh_prearm(self) -> None:
         """SYS_STATUS's PREARM_CHECK health bit: the pre-arm checks' verdict now (always healthy when armed)."""
@@ -307,7 +307,7 @@ class PlantSim:
                 # a stuck attitude loop skips every tick, a slow one all but 1 in k: the motor commands hold
                 if not faults.enabled or faults.attitude_mode() != SKIP:
                     motor_cmd = stack.update(self.t_us, self._vehicle_state(), vehicle.on_ground,
-                                             vehicle.state_floats())  # fmt: skip
+                                             vehicle.state_floats())
                 if stack.events:
                     self._drain_events()
                 next_autopilot += AUTOPILOT_PERIOD_US
@@ -372,7 +372,7 @@ class PlantSim:
                 self._lockstep_engaged = False
                 self._setpoint_event.clear()
                 log.warning("lockstep: no setpoint for t=%d ms within %.1f s wall; pacing on the wall clock",
-                            stamp_ms, self.opts.lockstep_timeout_s)  # fmt: skip
+                            stamp_ms, self.opts.lockstep_timeout_s)
                 self._event("lockstep", "no setpoint from the companion: plant runs on the wall clock")
                 return
             with contextlib.suppress(TimeoutError):

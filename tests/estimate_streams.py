@@ -35,7 +35,7 @@ def circle_ref(t_s: float, radius_m: float = 0.8, omega_radps: float = 1.2) -> t
     c, s = math.cos(omega_radps * t_s), math.sin(omega_radps * t_s)
     w = omega_radps
     return (np.array([radius_m * c, radius_m * s, 1.0]), np.array([-radius_m * w * s, radius_m * w * c, 0.0]),
-            np.array([-radius_m * w * w * c, -radius_m * w * w * s, 0.0]))  # fmt: skip
+            np.array([-radius_m * w * w * c, -radius_m * w * w * s, 0.0]))
 
 
 @dataclass
@@ -47,14 +47,14 @@ class SourceErrors:
 
 
 def mocap_errors(n: int, rng: np.random.Generator, pos_std_m: float = 0.0015,
-                 vel_std_mps: float = 0.04) -> SourceErrors:  # fmt: skip
+                 vel_std_mps: float = 0.04) -> SourceErrors:
     return SourceErrors(rng.normal(0.0, pos_std_m, (n, 3)), rng.normal(0.0, vel_std_mps, (n, 3)))
 
 
 def estimate_errors(n: int, rng: np.random.Generator, drift_std_mps: float = 0.09, drift_tau_s: float = 0.3,
                     wander_tau_s: float = 3.0, vel_std_mps: float = 0.04, vel_tau_s: float = 1.0,
                     bursts_per_s: float = 0.2, burst_mps: float = 0.6,
-                    burst_s: float = 0.08) -> SourceErrors:  # fmt: skip
+                    burst_s: float = 0.08) -> SourceErrors:
     """PX4-like fused output errors on the physics grid (n steps of PHYSICS_DT_S)."""
     dt = PHYSICS_DT_S
     a_u, a_w, a_v = math.exp(-dt / drift_tau_s), math.exp(-dt / wander_tau_s), math.exp(-dt / vel_tau_s)
@@ -92,7 +92,7 @@ def fly_source(ekf: DisturbanceEKF, model: VehicleModel, duration_s: float, erro
                ref: Ref = hover_ref, seed: int = 0,
                tamper: Callable[[float, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
                on_position: Callable[[float, np.ndarray, np.ndarray, UpdateResult, UpdateResult], None] | None = None,
-               ) -> SourceFlight:  # fmt: skip
+               ) -> SourceFlight:
     """Closed loop at 50 Hz on the estimate; LOCAL_POSITION_NED (position and velocity, one stamp) and the
     attitude at 50 Hz. ``tamper(t, pos, vel)`` may change a measurement (a fault); ``on_position`` sees every
     update's result (the app's innovation monitor)."""

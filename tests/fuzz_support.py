@@ -54,7 +54,7 @@ def x25(data: bytes) -> int:
 
 
 def frame_v2(msg_id: int, payload: bytes, *, seq: int = 0, sysid: int = 1, compid: int = 191,
-             crc_extra: int | None = None) -> bytes:  # fmt: skip
+             crc_extra: int | None = None) -> bytes:
     """An unsigned MAVLink 2 frame with a correct CRC for any payload (up to 255 bytes)."""
     if crc_extra is None:
         crc_extra = mavlink.mavlink_map[msg_id].crc_extra if msg_id in mavlink.mavlink_map else 0
@@ -85,7 +85,7 @@ ABSURD_FLOATS = st.one_of(
                      3.4e38, -3.4e38, 1e-45, 1e30, 65535.0, 2.0**31, -(2.0**31), 2.0**32]),
     st.floats(width=32, allow_nan=True, allow_infinity=True),
     st.floats(-10.0, 10.0, width=32),
-)  # fmt: skip
+)
 
 
 @st.composite
@@ -119,10 +119,10 @@ NASTY_VALUES: list[object] = [
     None, True, False, 0, -1, 1, 2**31, 2**63, -(2**63), 10**30, 1e308, -1e308, 1e-320, float("nan"),
     float("inf"), float("-inf"), 0.0, -0.0, "", "x", "nan", "1e3", "default_quad", "../../etc/passwd", "/dev/null",
     "/", ".", "\x00", "é" * 3, [], {}, [1, 2], [[1, 2, 3]], {"a": 1}, [None], [float("nan")] * 3, [1e308] * 3,
-]  # fmt: skip
+]
 NASTY_TOKENS = [".nan", ".inf", "-.inf", "1e400", "-1e400", "1e308", "0", "-1", "~", "null", "true", "[]", "{}",
                 "'x'", "0x7fffffffffffffff", "1_000", "!!binary AAAA", "&a 1", "*a", "? x", "- 1", ":", "'", '"',
-                "{", "[", "\t", "%YAML 1.1", "---", "...", "!!python/object:os.system 'true'"]  # fmt: skip
+                "{", "[", "\t", "%YAML 1.1", "---", "...", "!!python/object:os.system 'true'"]
 
 
 def tree_paths(node: object, prefix: tuple = ()) -> list[tuple]:

@@ -47,7 +47,7 @@ def hostile_value(draw: st.DrawFn) -> str:
         return draw(st.sampled_from([f"&{tag} [1, *{tag}]", f"&{tag} {{a: *{tag}}}", f"&{tag} [[[*{tag}]]]"]))
     if kind == "key":
         return draw(st.sampled_from([f"[&{tag} {{a: 1}}, {{? *{tag} : 1}}]", f"[&{tag} a, {{*{tag} : 1}}]",
-                                     "{? [1, 2] : 3}", "{? {a: 1} : 3}"]))  # fmt: skip
+                                     "{? [1, 2] : 3}", "{? {a: 1} : 3}"]))
     levels = draw(st.integers(1, 120))  # alias_depth: shallow in the text, deep through the aliases
     parts = [f"&{tag}d0 {{v: 1}}"] + [f"&{tag}d{i} {{v: *{tag}d{i - 1}}}" for i in range(1, levels)]
     return f"[{', '.join(parts)}]"

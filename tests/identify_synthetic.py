@@ -3,7 +3,7 @@
 A vehicle that is exactly eq. 1 with a first-order-plus-dead-time attitude loop: the setpoints are the
 identification mission's pulses over a slow wander (and optional legs), the response is integrated on a 1 ms
 grid, the telemetry sampled at 50 Hz with white noise. ``write_project_mcap`` writes it as the companion's
-run log would hold it (the topics ``companion.identify.project_log`` reads).
+run log would hold it (the topics ``mpcflight.identify.project_log`` reads).
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.identify.series import FlightSeries, Segment, Signal
 from companion.model.vehicle_model import GRAVITY_MPS2
 from flightcore.frames import enu_to_ned, euler_zyx_floats, quat_flu_enu_to_frd_ned, wxyz_from_euler_zyx
 from flightcore.runlog import RunLog
+from mpcflight.identify.series import FlightSeries, Segment, Signal
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ def _pulse_train(t: np.ndarray, starts: list[float], amplitude: float, pulse_s: 
 
 
 def simulate(truth: Truth = Truth(), duration_s: float = 40.0, excite: tuple[str, ...] = ("roll", "pitch", "yaw",
-             "thrust"), legs: bool = True, seed: int = 0, wander_rad: float = 0.004) -> FlightSeries:  # fmt: skip
+             "thrust"), legs: bool = True, seed: int = 0, wander_rad: float = 0.004) -> FlightSeries:
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration_s, SIM_DT_S)
     t_cmd = np.arange(0.0, duration_s, CONTROL_DT_S)
@@ -70,7 +70,7 @@ def simulate(truth: Truth = Truth(), duration_s: float = 40.0, excite: tuple[str
         cmd[:, 1] += np.where((t_cmd > 20) & (t_cmd < 22), 0.08, 0.0) - np.where((t_cmd > 24) & (t_cmd < 26), 0.08, 0)
         cmd[:, 0] += np.where((t_cmd > 28) & (t_cmd < 30), 0.08, 0.0) - np.where((t_cmd > 32) & (t_cmd < 34), 0.08, 0)
         thrust_cmd *= 1.0 + np.where((t_cmd > 35) & (t_cmd < 36), 0.08, 0.0) - np.where((t_cmd > 37) & (t_cmd < 38),
-                                                                                       0.08, 0.0)  # fmt: skip
+                                                                                       0.08, 0.0)
     cmd += wander_rad * np.cumsum(rng.standard_normal(cmd.shape), axis=0) * math.sqrt(CONTROL_DT_S)  # a slow wander
     # the vehicle: FOPDT attitude, eq. 1 translation
     att = np.zeros((len(t), 3))
@@ -88,7 +88,7 @@ def simulate(truth: Truth = Truth(), duration_s: float = 40.0, excite: tuple[str
         a = att[k]
         att[k + 1] = a + SIM_DT_S * (gain * u[k] + yaw_relative * (1.0 - gain) * u[0] - a) / tau
         cr, sr, cp, sp, cy, sy = math.cos(a[0]), math.sin(a[0]), math.cos(a[1]), math.sin(a[1]), math.cos(a[2]), \
-            math.sin(a[2])  # fmt: skip
+            math.sin(a[2])
         body_z = np.array([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr])
         acc = c * u_thrust[k] * body_z - k_drag * vel[k] + wind
         acc[2] -= GRAVITY_MPS2
@@ -106,7 +106,7 @@ def simulate(truth: Truth = Truth(), duration_s: float = 40.0, excite: tuple[str
         vel_enu_mps=Signal(tt, vel[::step] + noise["vel"] * rng.standard_normal((n, 3))),
         flying=((0.5, duration_s - 0.1),), segments=tuple(segments),
         params={"MPC_THR_HOVER": truth.hover_thrust * 1.08}, mass_kg=truth.mass_kg,
-    )  # fmt: skip
+    )
 
 
 def write_project_mcap(series: FlightSeries, path: Path, model: dict | None = None) -> Path:
@@ -117,27 +117,27 @@ def write_project_mcap(series: FlightSeries, path: Path, model: dict | None = No
     log = RunLog(path, profile="mpcflight")
     try:
         log.log("mavlink/HEARTBEAT", 0, {"type": 2, "autopilot": 12, "base_mode": 129, "custom_mode": 0,
-                                         "system_status": 4, "mavlink_version": 3})  # fmt: skip
+                                         "system_status": 4, "mavlink_version": 3})
         for name, value in series.params.items():
             log.log("mavlink/PARAM_VALUE", 0, {"param_id": name, "param_value": value, "param_type": 9,
-                                               "param_count": 1, "param_index": 0})  # fmt: skip
+                                               "param_count": 1, "param_index": 0})
         t0, t1 = series.flying[0]
         for t, a, thr in zip(series.att_cmd_rad.t_s, series.att_cmd_rad.values, series.thrust_cmd.values,
-                             strict=True):  # fmt: skip
+                             strict=True):
             ns = round(t * 1e9)
             log.log("/companion/control", ns, {"t_s": t, "att_cmd_rad": a.tolist(), "thrust_norm": float(thr),
-                                               "thrust_n": 0.0, "controller": "lmpc"})  # fmt: skip
+                                               "thrust_n": 0.0, "controller": "lmpc"})
             phase = "track" if t0 <= t <= t1 else "takeoff"
             log.log("/companion/reference", ns, {"t_s": t, "phase": phase})
             for seg in series.segments:
                 if seg.t0_s <= t < seg.t1_s:
                     log.log("/companion/excitation", ns, {"t_s": t, "name": seg.name})
         for t, a, p, v in zip(series.att_rad.t_s, series.att_rad.values, series.pos_enu_m.values,
-                              series.vel_enu_mps.values, strict=True):  # fmt: skip
+                              series.vel_enu_mps.values, strict=True):
             ms = round(t * 1e3)
             roll, pitch, yaw = euler_zyx_floats(*quat_flu_enu_to_frd_ned(wxyz_from_euler_zyx(*a)))
             log.log("mavlink/ATTITUDE", round(t * 1e9), {"time_boot_ms": ms, "roll": roll, "pitch": pitch,
-                                                          "yaw": yaw})  # fmt: skip
+                                                          "yaw": yaw})
             pn, vn = enu_to_ned(p), enu_to_ned(v)
             log.log("mavlink/LOCAL_POSITION_NED", round(t * 1e9), {
                 "time_boot_ms": ms, "x": pn[0], "y": pn[1], "z": pn[2], "vx": vn[0], "vy": vn[1], "vz": vn[2]})

@@ -54,7 +54,7 @@ def once(t_s: float, at_s: float, done: set, what: str = "") -> bool:
 
 
 def fly(client: MavClient, until_s: float, control: Control = idle, period_us: int = PERIOD_US,
-        silence_s: float = 5.0) -> list[Received]:  # fmt: skip
+        silence_s: float = 5.0) -> list[Received]:
     """Answer every tick marker up to ``until_s`` of plant time with ``control``'s setpoint; every message the
     plant sent meanwhile, in order, with the instant of the block that sent it."""
     client.wait_heartbeat()

@@ -25,7 +25,7 @@ _ULOG_TYPES = {
     np.dtype(np.int64): "int64_t", np.dtype(np.uint32): "uint32_t", np.dtype(np.int32): "int32_t",
     np.dtype(np.uint16): "uint16_t", np.dtype(np.int16): "int16_t", np.dtype(np.uint8): "uint8_t",
     np.dtype(np.int8): "int8_t", np.dtype(np.bool_): "bool",
-}  # fmt: skip
+}
 
 
 def _ulog_msg(msg_type: str, payload: bytes) -> bytes:
@@ -124,7 +124,7 @@ _DF_CHARS: dict[str, tuple[str, float | None]] = {
     "f": ("f", None), "d": ("d", None), "q": ("q", None), "Q": ("Q", None), "M": ("b", None),
     "n": ("4s", None), "N": ("16s", None), "Z": ("64s", None),
     "c": ("h", 100.0), "C": ("H", 100.0), "e": ("i", 100.0), "E": ("I", 100.0), "L": ("i", 1e7),
-}  # fmt: skip
+}
 
 
 def _df_struct(fmt: str) -> struct.Struct:

@@ -62,7 +62,7 @@ def running_plant(tmp_path: Path, *extra: str, log: bool = True) -> Iterator[Pla
     log_path = tmp_path / "plant.mcap" if log else None
     stats_path = tmp_path / "plant_stats.json"
     cmd = [sys.executable, "-m", "plant", "--offboard-port", str(client_port),
-           "--offboard-local-port", str(plant_port), "--gcs-port", "0", "--stats", str(stats_path), *extra]  # fmt: skip
+           "--offboard-local-port", str(plant_port), "--gcs-port", "0", "--stats", str(stats_path), *extra]
     if log_path is not None:
         cmd += ["--log", str(log_path)]
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -81,7 +81,7 @@ class MavClient:
     """A small offboard client in the style of a pymavlink script written for PX4 SITL."""
 
     def __init__(self, port: int, source_system: int = 1, source_component: int = px4.COMPANION_COMPID,
-                 url: str | None = None) -> None:  # fmt: skip
+                 url: str | None = None) -> None:
         self.conn = mavutil.mavlink_connection(
             url or f"udpin:127.0.0.1:{port}", source_system=source_system, source_component=source_component,
             dialect="common",

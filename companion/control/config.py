@@ -39,4 +39,4 @@ def controller_config(mission: Mission, kind: str, *, lockstep: bool = False, ca
         if not lockstep and capped:
             extra["qp"] = QpSettings(time_limit_s="budget", max_iter=LMPC_REALTIME_MAX_ITER)
     return MpcConfig(rate_hz=float(rate), horizon_steps=int(steps), weights=weights,
-                     reference_mode=ctrl.reference_mode, **extra)  # fmt: skip
+                     reference_mode=ctrl.reference_mode, **extra)

@@ -56,7 +56,6 @@ class FallbackChain:
         w = cfg.weights
         self.k_lqr = lqr_gain(self.lin.a, self.lin.b, w.q_diag, w.r_diag)
         self.counts = dict.fromkeys(LEVEL_NAMES, 0)
-        self.last_reason = ""
         self._tick = 0
         self._plan: np.ndarray | None = None
         self._plan_tick = 0
@@ -172,7 +171,6 @@ class FallbackChain:
         if level:
             out.controller = f"{self.primary.name}:{LEVEL_NAMES[level]}"
         self.counts[level] += 1
-        self.last_reason = reason
         return out
 
 
@@ -190,7 +188,7 @@ class BoundedSetpoint:
 
 
 def bound_setpoint(att_cmd_rad: object, thrust_norm: object, max_tilt_rad: float, yaw_fallback_rad: float = 0.0,
-                   thrust_fallback_norm: float = 0.0) -> BoundedSetpoint:  # fmt: skip
+                   thrust_fallback_norm: float = 0.0) -> BoundedSetpoint:
     """What may go on the wire: finite, tilt (|roll, pitch|) within ``max_tilt_rad``, thrust in [0, 1].
 
     Whatever produced the command (an MPC, a fallback, the safe hold), this is applied on the way out, so a bug

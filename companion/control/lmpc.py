@@ -119,7 +119,7 @@ class _Constraints:
         self.ux_tiled = np.tile(self.ux, (n, 1))
         # the rows the QP holds, and their slack groups (0: speed, 1: tilt)
         implied = bool(np.allclose(a_att, a_att[0], rtol=1e-12, atol=0.0)
-                       and np.allclose(b_att, b_att[0], rtol=1e-12, atol=0.0))  # fmt: skip
+                       and np.allclose(b_att, b_att[0], rtol=1e-12, atol=0.0))
         self.kept = np.arange(3) if implied else np.arange(7)
         group = (self.kept >= 3).astype(int)
         self.groups = int(group.max()) + 1
@@ -199,7 +199,7 @@ class _Constraints:
         sign = np.sign(v0)
         tilt = self._brake_tilt
         u = np.array([sign[1] * tilt, -sign[0] * tilt,
-                      self._thrust_range[0] if sign[2] > 0 else self._thrust_range[1]])  # fmt: skip
+                      self._thrust_range[0] if sign[2] > 0 else self._thrust_range[1]])
         forcing = self._b @ u + self._bd @ (dist_n + self._gravity_n)
         v = self._a_pow_v @ xi0 + self._g_sum_v @ forcing  # (N, 3): xi_k = A^k xi0 + sum_{j<k} A^j f
         moving = np.logical_and.accumulate(np.sign(v) == sign, axis=0)  # until each axis stops
@@ -379,7 +379,7 @@ class _SparseQp(_QpBase):
         cx_blk = sp.hstack(
             [sp.csc_matrix((n * nrx, NX)), sp.kron(sp.eye(n), on_x), sp.csc_matrix((n * nrx, NU * n)),
              sp.kron(sp.eye(n), on_s)]
-        )  # fmt: skip
+        )
         cu_blk = sp.hstack(
             [sp.csc_matrix((n * nru, nxs)), sp.kron(sp.eye(n), cons.cu), sp.csc_matrix((n * nru, n * g))]
         )
@@ -456,7 +456,7 @@ class _CondensedQp(_QpBase):
             [sp.hstack([sp.csc_matrix(a_state), sp.kron(sp.eye(n), on_s)]),
              sp.hstack([sp.kron(sp.eye(n), cons.cu), sp.csc_matrix((n * cons.cu.shape[0], n * g))])],
             format="csc",
-        )  # fmt: skip
+        )
         nrx, nru = cons.rows_x, cons.cu.shape[0]
         self.m_x = a_state.shape[0]
         self.m_u0 = self.m_x

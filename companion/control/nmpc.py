@@ -120,7 +120,7 @@ class NonlinearMpc(PlanReplay):
         self.prediction = PredictionModel(model, self.dt_s, n, substeps, compiled)
         pm = self.prediction
         self._qp = RtiQp(n, self.limits, w.q_diag, w.r_diag, p_term, pm.a_pattern, pm.b_pattern,
-                         pm.horizon_function, compiled)  # fmt: skip
+                         pm.horizon_function, compiled)
         self._bind_reference(compiled)
         self._setup_qp()
         self._bind_solution(compiled)
@@ -172,7 +172,7 @@ class NonlinearMpc(PlanReplay):
         x0 = ca.SX.sym("x0", 9)
         xi0 = ca.vertcat(x0[:6], *reheading(x0[6], x0[7], x0[8], yaw))  # the measured tilt at the horizon's yaw
         return ca.Function(f"nmpc_ref_n{k - 1}", [pos, vel, acc, dist, yaw, x0], [xi_ref, u_ref, xi0],
-                           ["pos", "vel", "acc", "dist", "yaw", "x0"], ["xi_ref", "u_ref", "xi0"])  # fmt: skip
+                           ["pos", "vel", "acc", "dist", "yaw", "x0"], ["xi_ref", "u_ref", "xi0"])
 
     def _bind_reference(self, compiled: bool) -> None:
         """The reference function bound to its inputs and the QP's reference parameters (no copies)."""
@@ -207,7 +207,7 @@ class NonlinearMpc(PlanReplay):
         states = ca.horzcat(xi0, xs[:, 2:], last)
         inputs = ca.horzcat(us[:, 1:], us[:, n - 1])
         return ca.Function(f"nmpc_shift_n{n}", [xs, us, dist, yaw, xi0], [states, inputs],
-                           ["states", "inputs", "dist", "yaw", "xi0"], ["guess_states", "guess_inputs"])  # fmt: skip
+                           ["states", "inputs", "dist", "yaw", "xi0"], ["guess_states", "guess_inputs"])
 
     def _bind_shift(self, compiled: bool) -> None:
         """The shift function from the kept solution into the QP's guess storage, at this tick's dist, yaw, xi0."""
@@ -240,7 +240,7 @@ class NonlinearMpc(PlanReplay):
         names_in = ["x_s", "y_s", "sd", "se_c", "dev", "xi_ref", "u_ref", "yaw"]
         return ca.Function(f"nmpc_solution_n{n}", [x_s, y_s, sd, se_c, dev, xi_ref, u_ref, yaw],
                            [states, inputs, plan, y_s / se_c, states[0:3, :], step, ca.sum1(z)], names_in,
-                           ["states", "inputs", "plan", "y", "pos", "step", "check"])  # fmt: skip
+                           ["states", "inputs", "plan", "y", "pos", "step", "check"])
 
     def _bind_solution(self, compiled: bool) -> None:
         """The solution function bound to OSQP's copied-in x and y, the QP's scaling, deviation and reference."""
@@ -257,7 +257,7 @@ class NonlinearMpc(PlanReplay):
         self._sol_duals, self._sol_pos = np.zeros(qp.m), np.zeros((n + 1, 3))
         self._sol_step, self._sol_check = np.zeros(1), np.zeros(1)
         res = [self._sol_states, self._sol_inputs, self._sol_plan, self._sol_duals, self._sol_pos, self._sol_step,
-               self._sol_check]  # fmt: skip
+               self._sol_check]
         self._solution = codegen.Bound(fn, [a.reshape(-1) for a in args], [a.reshape(-1) for a in res])
 
     def _setup_qp(self) -> None:

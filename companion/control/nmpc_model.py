@@ -72,7 +72,6 @@ class PredictionModel:
         self.compiled = native is not None
         if native is not None:
             stage, horizon = native[stage.name()], native[horizon.name()]
-        self.stage_function = stage  # (native) eq. 12 for one stage, for callers binding their own arrays
         self.stage_symbolic = symbolic_stage  # the same as an SX function, for callers building their own
         self._stage = codegen.Bound(stage)  # called per step of a rollout: no conversion per call
         self._stage_xi, self._stage_u, self._stage_d, self._stage_yaw = self._stage.args

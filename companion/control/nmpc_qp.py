@@ -189,7 +189,7 @@ class RtiQp:
         self.m = self.m_eq + self.m_x + N_INPUT_ROWS * n
         tilt = self.tilt
         self._nominal_bounds = QpBounds(np.broadcast_to(np.asarray(limits.max_speed_mps, dtype=float), 3).copy(),
-                                        true_tilt_support(tilt), (1.0 - math.cos(tilt)) / self._sin_tilt)  # fmt: skip
+                                        true_tilt_support(tilt), (1.0 - math.cos(tilt)) / self._sin_tilt)
         self._n_a = len(a_pattern[0])
         self._bounds_set: QpBounds | None = None  # the bounds in the data function's parameters
         self._a_pattern, self._b_pattern = a_pattern, b_pattern
@@ -220,7 +220,7 @@ class RtiQp:
         n_ab = self._sl_b.stop - self._sl_a.start
         shapes = {"states": (n + 1, NX), "inputs": (n, NU), "dist": (3,), "yaw": (1,), "xi_ref": (n + 1, NX),
                   "u_ref": (n, NU), "xi0": (NX,), "speed": (3,), "support": (4,), "tilt_max": (1,),
-                  "row_scale": (self.m,), "a_scale": (self._a_var.size,), "dev_scale": (self.nz,)}  # fmt: skip
+                  "row_scale": (self.m,), "a_scale": (self._a_var.size,), "dev_scale": (self.nz,)}
         par = self._par = _Parameters(**{name: np.zeros(shape) for name, shape in shapes.items()})
         for scale in (par.row_scale, par.a_scale, par.dev_scale):
             scale[:] = 1.0  # until ``setup`` has the scaling
@@ -232,7 +232,7 @@ class RtiQp:
                  "u_ref": par.u_ref.reshape(-1), "xi0": par.xi0, "s_eq0": rows[:NX], "s_eq": rows[NX:m_eq],
                  "s_x": rows[m_eq : m_eq + m_x], "s_u": rows[m_eq + m_x :], "s_a": a_sc[:n_a], "s_b": a_sc[n_a:n_ab],
                  "s_g": a_sc[n_ab:], "s_dx0": dev_sc[:NX], "s_dx": dev_sc[NX:nxs], "s_du": dev_sc[nxs:],
-                 "speed": par.speed, "support": par.support, "tilt_max": par.tilt_max}  # fmt: skip
+                 "speed": par.speed, "support": par.support, "tilt_max": par.tilt_max}
         outs = {}
         for suffix in ("", "_s"):
             lo, hi, a_vals, dev = np.zeros(self.m), np.zeros(self.m), np.zeros(self._a_var.size), np.zeros(self.nz)
@@ -240,7 +240,7 @@ class RtiQp:
                 ("eq0_lo", lo[:NX]), ("eq0_hi", hi[:NX]), ("dev0", dev[:NX]), ("eq_lo", lo[NX:m_eq]),
                 ("eq_hi", hi[NX:m_eq]), ("lo_x", lo[m_eq : m_eq + m_x]), ("hi_x", hi[m_eq : m_eq + m_x]),
                 ("lo_u", lo[m_eq + m_x :]), ("hi_u", hi[m_eq + m_x :]), ("a", a_vals[:n_a]), ("b", a_vals[n_a:n_ab]),
-                ("grad", a_vals[n_ab:]), ("dev_x", dev[NX:nxs]), ("dev_u", dev[nxs:]))})  # fmt: skip
+                ("grad", a_vals[n_ab:]), ("dev_x", dev[NX:nxs]), ("dev_u", dev[nxs:]))})
             if suffix:
                 self._lo_s, self._hi_s, self._a_vals_s, self._dev_s = lo, hi, a_vals, dev
             else:
@@ -248,7 +248,7 @@ class RtiQp:
         self._check = np.zeros(1)
         outs["check"] = self._check
         self._data = codegen.Bound(fn, [views[fn.name_in(i)] for i in range(fn.n_in())],
-                                   [outs[fn.name_out(i)] for i in range(fn.n_out())])  # fmt: skip
+                                   [outs[fn.name_out(i)] for i in range(fn.n_out())])
         self._a_stale = True
         self._q_dirty = False
         if self._a_var.size != self._a_vals.size:
@@ -361,7 +361,7 @@ class RtiQp:
             np.append(blk[1:], at[key]) for blk, key in (
                 (q_diag[:, 6], (6, 6)), (q_diag[:, 7], (7, 7)), (perm[self._sl_q_att], (6, 7)),
             )
-        )  # fmt: skip
+        )
 
     def _set_cost_matrices(self, yaw_rad: float) -> None:
         """The LMPC's heading-free weights seen from world Euler angles at ``yaw_rad`` (T' W T)."""
@@ -493,7 +493,7 @@ class RtiQp:
         scaled[3], scaled[4] = ca.fmin(scaled[3], OSQP_INFTY), ca.fmax(scaled[4], -OSQP_INFTY)  # hi_x, lo_u
         check = ca.sum1(ca.vertcat(eq, lo_x, hi_x, lo_u, hi_u, a_v, b_v, grad_s))  # NaN/inf if any is
         stage_in = [x_k, x_k1, u_k, xn_k, jac_k, xr_k, xr_k1, ur_k, s_eq, s_x, s_u, s_a, s_b, s_g, s_dx, s_du,
-                    speed, support, tilt_max]  # fmt: skip
+                    speed, support, tilt_max]
         stage = ca.Function("nmpc_qp_stage", stage_in, [*unscaled, *scaled, check])
         stages = stage.map(f"nmpc_qp_stages_n{n}", "serial", n, [16, 17, 18], [])
 
@@ -501,7 +501,7 @@ class RtiQp:
         xi_next, jac = horizon(ins["x_k"], ins["inputs"], ins["dist"], ins["yaw"])
         outs = stages(ins["x_k"], ins["x_k1"], ins["inputs"], xi_next, jac, ins["xr_k"], ins["xr_k1"], ins["u_ref"],
                       *(ins[name] for name in ("s_eq", "s_x", "s_u", "s_a", "s_b", "s_g", "s_dx", "s_du",
-                                               "speed", "support", "tilt_max")))  # fmt: skip
+                                               "speed", "support", "tilt_max")))
         eq0 = ins["xi0"] - ins["xr_0"]  # the first state's rows: xi_0 = the measured state
         dev0 = ins["x_0"] - ins["xr_0"]
         eq0_s, dev0_s = eq0 * ins["s_eq0"], dev0 * ins["s_dx0"]
@@ -515,12 +515,12 @@ class RtiQp:
                 "xr_0": (NX, 1), "xr_k": (NX, n), "xr_k1": (NX, n), "u_ref": (NU, n), "xi0": (NX, 1),
                 "s_eq0": (NX, 1), "s_eq": (NX, n), "s_x": (N_STATE_ROWS, n), "s_u": (N_INPUT_ROWS, n),
                 "s_a": (n_a, n), "s_b": (n_b, n), "s_g": (2, n), "s_dx0": (NX, 1), "s_dx": (NX, n), "s_du": (NU, n),
-                "speed": (3, 1), "support": (4, 1), "tilt_max": (1, 1)}  # fmt: skip
+                "speed": (3, 1), "support": (4, 1), "tilt_max": (1, 1)}
 
     @staticmethod
     def _data_outputs() -> tuple[str, ...]:
         names = ("eq0_lo", "eq0_hi", "dev0", "eq_lo", "eq_hi", "lo_x", "hi_x", "lo_u", "hi_u", "a", "b", "grad",
-                 "dev_x", "dev_u")  # fmt: skip
+                 "dev_x", "dev_u")
         return (*names, *(f"{name}_s" for name in names), "check")
 
     def _add_curvature(self, states: np.ndarray, duals: np.ndarray) -> None:

@@ -182,7 +182,7 @@ class PlantClock:
         bound, rate = self._stamp_bound, self.rate
         max_age_s = STAMP_BOUND_MAX_AGE_S if self.rate_measured else STAMP_BOUND_PRIOR_AGE_S
         if (bound is None or t_recv_s - bound[1] > max_age_s
-                or stamp_s - rate * t_recv_s > bound[0] - rate * bound[1]):  # fmt: skip
+                or stamp_s - rate * t_recv_s > bound[0] - rate * bound[1]):
             self._stamp_bound = (stamp_s, t_recv_s)
 
     def request(self, t_send_s: float) -> int:
@@ -303,4 +303,4 @@ class PlantClock:
             offset_s=self.now_s(t_s) - t_s if (fit is not None or self._stamp_bound is not None) else 0.0,
             rtt_min_s=fit.rtt_min_s if fit is not None else math.nan, uplink_delay_s=self.uplink_delay_s(),
             samples=len(self._samples), answers=self.answers, rejected=self.rejected, reanchors=self.reanchors,
-        )  # fmt: skip
+        )

@@ -217,7 +217,7 @@ def _predict_expr(model: VehicleModel) -> ca.Function:
     p_next = ca.mtimes(ca.mtimes(f_mat, p_mat), f_mat.T) + q_mat
     return ca.Function("ekf_predict", [x, p_mat, u, dt, q_density, input_density],
                        [ca.vertcat(x_next, d), ca.densify(p_next)],
-                       ["x", "P", "u", "dt", "q_density", "input_density"], ["x_next", "P_next"])  # fmt: skip
+                       ["x", "P", "u", "dt", "q_density", "input_density"], ["x_next", "P_next"])
 
 
 def _update_expr(kind: str) -> ca.Function:
@@ -237,7 +237,7 @@ def _update_expr(kind: str) -> ca.Function:
     nis = ca.mtimes(ca.mtimes(y.T, s_inv), y)
     return ca.Function(f"ekf_update_{kind}", [x, p_mat, y, r_var],
                        [nis, x + ca.mtimes(gain, y), ca.densify(0.5 * (p_post + p_post.T))],
-                       ["x", "P", "innovation", "r_var"], ["nis", "x_post", "P_post"])  # fmt: skip
+                       ["x", "P", "innovation", "r_var"], ["nis", "x_post", "P_post"])
 
 
 _SOURCES = (__file__, symbolic.__file__)  # what the kernels' code depends on (with the model: the cache key)
@@ -253,7 +253,7 @@ def _kernels(model: VehicleModel) -> dict[str, ca.Function]:
     builds |= {f"ekf_update_{kind}": functools.partial(_update_expr, kind) for kind in _KINDS}
     return {name: codegen.load_function(name, build, _SOURCES, extra=key if name == "ekf_predict" else "",
                                         cflags=EKF_CFLAGS)
-            for name, build in builds.items()}  # fmt: skip
+            for name, build in builds.items()}
 
 
 class _Kernel:
@@ -343,7 +343,7 @@ class DisturbanceEKF:
             [c.init_std_pos_m**2, c.init_std_vel_mps**2, c.init_std_att_rad**2, c.init_std_dist_n**2], 3
         )
         self._r_var = {"pos": np.full(3, c.r_pos_m**2), "vel": np.full(3, c.r_vel_mps**2),
-                       "att": np.full(3, c.r_att_rad**2)}  # fmt: skip
+                       "att": np.full(3, c.r_att_rad**2)}
 
     def retune(self, cfg: EkfConfig) -> None:
         """Change the noise model (and gates) from now on, keeping the state and its covariance: the source of
@@ -482,7 +482,7 @@ class DisturbanceEKF:
         thrust = float(thrust_n)
         t_thrust = float(t_s) if thrust_t_s is None else float(thrust_t_s)
         if not (math.isfinite(float(t_s)) and math.isfinite(t_thrust) and np.isfinite(cmd).all()
-                and math.isfinite(thrust)):  # fmt: skip
+                and math.isfinite(thrust)):
             self.counters.nonfinite += 1
             return False
         thrust = self.model.thrust_norm_to_n(self.model.thrust_n_to_norm(thrust))
@@ -491,7 +491,7 @@ class DisturbanceEKF:
         else:  # two partial inputs: NaN keeps the part in effect (``_merged_input``)
             events = sorted([_Event(float(t_s), "input", np.append(cmd, np.nan)),
                              _Event(t_thrust, "input", np.array([np.nan, np.nan, np.nan, thrust]))],
-                            key=lambda e: e.t_s)  # fmt: skip
+                            key=lambda e: e.t_s)
         accepted = True
         for event in events:
             if not self.initialized or event.t_s > self._t_s:

@@ -56,7 +56,7 @@ class InnovationMonitor:
 
     def __init__(self, window: int = NIS_WINDOW, mean_nis_bound: float = MEAN_NIS_BOUND,
                  max_gated: int = MAX_GATED, max_frozen: int = MAX_FROZEN, consistency_window_s: float = 0.0,
-                 max_departure_mps: float = math.inf) -> None:  # fmt: skip
+                 max_departure_mps: float = math.inf) -> None:
         if window < 1 or max_gated < 1 or max_frozen < 0 or not consistency_window_s >= 0.0:
             raise ValueError("window and max_gated must be >= 1, max_frozen and consistency_window_s >= 0")
         if not (math.isfinite(mean_nis_bound) and mean_nis_bound > 0.0):
@@ -140,16 +140,16 @@ class InnovationMonitor:
             return HealthVerdict(False, f"{self._gated_in_row} position measurements in a row outside the gate")
         if len(self._nis) == self._nis.maxlen and self.mean_nis > self.mean_nis_bound:
             return HealthVerdict(False, f"mean position NIS {self.mean_nis:.1f} over the last {len(self._nis)} "
-                                        f"updates (bound {self.mean_nis_bound:g})")  # fmt: skip
+                                        f"updates (bound {self.mean_nis_bound:g})")
         if self.max_frozen and self._frozen_in_row >= self.max_frozen:
             return HealthVerdict(False, f"position frozen: {self._frozen_in_row + 1} identical measurements in a row")
         if self._consistency_test and len(self._pv) > 2 and \
-                self._pv[-1][0] - self._pv[0][0] >= self.consistency_window_s:  # fmt: skip
+                self._pv[-1][0] - self._pv[0][0] >= self.consistency_window_s:
             departure = self.departure_mps
             if float(np.max(np.abs(departure))) > self.max_departure_mps:
                 return HealthVerdict(False, f"position departs from the integral of velocity by "
                                             f"{np.round(departure, 2).tolist()} m/s over {self.consistency_window_s:g}"
-                                            f" s (bound {self.max_departure_mps:g} m/s)")  # fmt: skip
+                                            f" s (bound {self.max_departure_mps:g} m/s)")
         return HealthVerdict(True)
 
 

@@ -77,14 +77,14 @@ class MonitorConfig:
 
     def monitor(self) -> InnovationMonitor:
         return InnovationMonitor(self.window, self.mean_nis_bound, self.max_gated, self.max_frozen,
-                                 self.consistency_window_s, self.max_departure_mps)  # fmt: skip
+                                 self.consistency_window_s, self.max_departure_mps)
 
 
 MOCAP_MONITOR = MonitorConfig()
 # The position-vs-velocity test fires only past what a healthy PX4 EKF2 shows (up to 0.87 m/s over 2 s on SIH):
 # a position running away from its velocity, not a biased velocity.
 ESTIMATE_MONITOR = MonitorConfig(window=50, mean_nis_bound=6.0, max_gated=10, max_frozen=25,
-                                 consistency_window_s=2.0, max_departure_mps=1.2)  # fmt: skip
+                                 consistency_window_s=2.0, max_departure_mps=1.2)
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,7 @@ class MeasurementModel:
         c, m = self.ekf, self.monitor
         text = (f"{self.source}: position {1e3 * c.r_pos_m:g} mm, velocity {c.r_vel_mps:g} m/s, process "
                 f"{1e3 * c.q_pos_m_per_sqrt_s:g} mm/sqrt(s); divergence: mean NIS of {m.window} > "
-                f"{m.mean_nis_bound:g}, {m.max_gated} gated in a row")  # fmt: skip
+                f"{m.mean_nis_bound:g}, {m.max_gated} gated in a row")
         if m.consistency_window_s > 0.0:
             text += f", position vs velocity > {m.max_departure_mps:g} m/s over {m.consistency_window_s:g} s"
         return text
@@ -117,7 +117,7 @@ def measurement_model(source: SourceName, overrides: Any = None, identified: Any
     if identified is not None:
         noise = {name: getattr(identified, field) for field, name in (
             ("position_m", "r_pos_m"), ("velocity_mps", "r_vel_mps"), ("attitude_rad", "r_att_rad"))
-            if getattr(identified, field, None) is not None}  # fmt: skip
+            if getattr(identified, field, None) is not None}
         if noise and source == "autopilot_estimate":
             # an estimator's output wanders (correlated, not white); the identified number is its white part
             # only, so it may raise the source's noise but never lower it
@@ -130,7 +130,7 @@ def measurement_model(source: SourceName, overrides: Any = None, identified: Any
             ("process_noise_m_per_sqrt_s", "q_pos_m_per_sqrt_s")) if getattr(overrides, field, None) is not None}
         mon_changes = {name: getattr(overrides, field) for field, name in (
             ("nis_window", "window"), ("mean_nis_bound", "mean_nis_bound"),
-            ("max_departure_mps", "max_departure_mps")) if getattr(overrides, field, None) is not None}  # fmt: skip
+            ("max_departure_mps", "max_departure_mps")) if getattr(overrides, field, None) is not None}
         if ekf_changes:
             ekf = EkfConfig(**{**_fields(ekf), **ekf_changes})
         if mon_changes:
@@ -182,12 +182,12 @@ def classify_still_positions(pos_m: Sequence[np.ndarray] | np.ndarray, block: in
     ratio = float(np.sum(block_var) / predicted) if predicted > 0.0 else math.inf
     if ratio > ALLAN_RATIO_BOUND:
         return Detection("autopilot_estimate", f"the position at rest wanders (block-mean variance {ratio:.1f}x "
-                                               "white noise's): a fused estimate", noise_m, ratio)  # fmt: skip
+                                               "white noise's): a fused estimate", noise_m, ratio)
     if noise_m > MOCAP_MAX_NOISE_M:
         return Detection("autopilot_estimate", f"white but {1e3 * noise_m:.1f} mm of noise: not motion capture",
-                         noise_m, ratio)  # fmt: skip
+                         noise_m, ratio)
     return Detection("mocap", f"white noise of {1e3 * noise_m:.1f} mm around a fixed point (block-mean ratio "
-                              f"{ratio:.1f}): motion capture", noise_m, ratio)  # fmt: skip
+                              f"{ratio:.1f}): motion capture", noise_m, ratio)
 
 
 class SourceDetector:
@@ -222,5 +222,5 @@ class SourceDetector:
             return Detection(self._by_profile, "the autopilot sends its own estimator's output")
         if not self.ready:
             return Detection("autopilot_estimate", f"only {len(self._pos)} positions on the ground: too few to "
-                                                   "tell motion capture")  # fmt: skip
+                                                   "tell motion capture")
         return classify_still_positions(self._pos)

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.link.connection import IGNORE_BODY_RATES, CommandTimeoutError, LinkError
+from companion.link.connection import CommandTimeoutError, LinkError
 from flightcore import px4
 
 if TYPE_CHECKING:
@@ -206,7 +206,7 @@ ARDUPILOT_STREAMABLE = frozenset(
         "POSITION_TARGET_LOCAL_NED", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "AUTOPILOT_VERSION",
         "ESC_TELEMETRY_1_TO_4",
     }
-)  # fmt: skip
+)
 
 
 def check_stream_rates(rates_hz: Mapping[str, float]) -> None:
@@ -221,7 +221,7 @@ def check_stream_rates(rates_hz: Mapping[str, float]) -> None:
 ARDUPILOT_EKF_READY_FLAGS = (
     mavlink2.EKF_ATTITUDE | mavlink2.EKF_VELOCITY_HORIZ | mavlink2.EKF_VELOCITY_VERT | mavlink2.EKF_POS_HORIZ_REL
     | mavlink2.EKF_POS_VERT_ABS
-)  # fmt: skip
+)
 _STATUSTEXT_CHUNK = 50
 
 
@@ -307,7 +307,7 @@ class Readiness:
         if not self.ekf_ok:
             short = self.ekf_flags_required & ~(self.ekf_flags or 0)
             out.append(f"autopilot EKF not ready (EKF_STATUS_REPORT flags 0x{self.ekf_flags or 0:x}, "
-                       f"lacking 0x{short:x})")  # fmt: skip
+                       f"lacking 0x{short:x})")
         if prearm and not self.prearm_ok:
             why = f": {self.last_prearm_text}" if self.last_prearm_text else ""
             out.append(f"pre-arm checks failing (SYS_STATUS){why}")
@@ -320,7 +320,6 @@ class Readiness:
 class AutopilotProfile(Protocol):
     name: str
     thrust_semantics: str
-    attitude_target_type_mask: int
     setpoint_stream_required_before_offboard: bool
     stream_before_control: bool
     mode_before_arming: bool
@@ -347,7 +346,6 @@ class AutopilotProfile(Protocol):
 @dataclass
 class _Common:
     rates_hz: Mapping[str, float] | None = None
-    attitude_target_type_mask: int = IGNORE_BODY_RATES
 
     def armed(self, heartbeat: HeartbeatLike) -> bool:
         return bool(heartbeat.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -510,7 +508,7 @@ class ArduCopterProfile(_Common):
     def hold_mode_command(self) -> CommandSpec:
         if self.guided_nogps:
             return _set_mode(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(COPTER_LAND), 0.0,
-                             "LAND (Hold: no position hold without a position)")  # fmt: skip
+                             "LAND (Hold: no position hold without a position)")
         return _set_mode(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(COPTER_BRAKE), 0.0, "BRAKE (Hold)")
 
     def land_command(self) -> CommandSpec:
@@ -614,14 +612,14 @@ async def _probe(link: MavlinkLink, names: tuple[str, ...], bytewise: bool) -> t
     for name in names:
         try:
             return name, await link.param_get(name, bytewise=bytewise, timeout_s=_PARAM_PROBE_TIMEOUT_S,
-                                              retries=_PARAM_PROBE_RETRIES)  # fmt: skip
+                                              retries=_PARAM_PROBE_RETRIES)
         except CommandTimeoutError:
             continue
     return None
 
 
 async def _write(link: MavlinkLink, report: ConfigureReport, name: str, old: float, new: float, param_type: int,
-                 reason: str, bytewise: bool, on_write: Callable[[ParamWrite], None] | None) -> float:  # fmt: skip
+                 reason: str, bytewise: bool, on_write: Callable[[ParamWrite], None] | None) -> float:
     echoed = await link.param_set(name, new, param_type, bytewise=bytewise)
     write = ParamWrite(name, old, echoed, param_type, reason)
     report.writes.append(write)
@@ -652,7 +650,7 @@ async def configure_autopilot(
         value = await link.param_get(req.name, bytewise=bytewise)
         if not req.satisfied(value):
             value = await _write(link, report, req.name, value, float(req.patched(value)), req.param_type,
-                                 req.reason, bytewise, on_write)  # fmt: skip
+                                 req.reason, bytewise, on_write)
         report.params[req.name] = value
     profile.check_params(report.params)
     sysid = companion_sysid if companion_sysid is not None else link.source_system
@@ -663,7 +661,7 @@ async def configure_autopilot(
         if enforce:
             settings = tuple(s for s in settings if s.names != GCS_SYSID_PARAMS)
             report.notes.append(f"{options[0]} = {options[1]:g} accepts MAVLink only from the ground station: the GCS "
-                                "failsafe stays on the ground station's heartbeat, not the companion's")  # fmt: skip
+                                "failsafe stays on the ground station's heartbeat, not the companion's")
     for setting in settings:
         found = await _probe(link, setting.names, bytewise)
         if found is None:
@@ -674,7 +672,7 @@ async def configure_autopilot(
         new = setting.wanted(value)
         if new is not None:
             report.params[name] = await _write(link, report, name, value, new, setting.param_type, setting.reason,
-                                               bytewise, on_write)  # fmt: skip
+                                               bytewise, on_write)
         if setting.names == GCS_SYSID_PARAMS:
             # A heartbeat on the new id at once: the GCS failsafe's "last seen" may still be a previous
             # companion's (stale), and a vehicle armed before our next periodic heartbeat would be disarmed.
@@ -704,7 +702,7 @@ async def configure_autopilot(
 async def restore_params(
     link: MavlinkLink, profile: AutopilotProfile, report: ConfigureReport,
     on_restore: Callable[[ParamWrite, float | None], None] | None = None,
-) -> list[ParamWrite]:  # fmt: skip
+) -> list[ParamWrite]:
     """Write back the values ``report.writes`` replaced, newest first; returns the writes it could not undo.
 
     ``on_restore(write, echoed)`` is called for each (``echoed`` None: no answer)."""
@@ -712,7 +710,7 @@ async def restore_params(
     for write in reversed(report.writes):
         try:
             echoed: float | None = await link.param_set(write.name, write.old_value, write.param_type,
-                                                        bytewise=profile.param_bytewise)  # fmt: skip
+                                                        bytewise=profile.param_bytewise)
         except (TimeoutError, OSError, ValueError, LinkError):
             echoed = None
         if echoed is None or not math.isclose(echoed, write.old_value, abs_tol=1e-6):

@@ -83,12 +83,12 @@ class LinkError(RuntimeError):
 URL_FORMS = ("udpin:HOST:PORT (listen), udpout:HOST:PORT (send to), tcp:HOST:PORT (connect), "
              "tcpin:HOST:PORT (accept), a serial device DEVICE[,BAUD] (/dev/ttyACM0,921600), or MAVSDK's "
              "udpin://HOST:PORT, udp://[HOST]:PORT, udpout://, tcpout://, tcpin://, "
-             "serial://DEVICE[:BAUD]")  # fmt: skip
+             "serial://DEVICE[:BAUD]")
 _NET_PREFIXES = {"udpin": 0, "udpout": 1, "tcp": 1, "tcpin": 0}  # -> the lowest port (0: the OS picks one)
 # Other spellings of the same connections: pymavlink's "udp:" listens; MAVSDK's URLs (udp:// with an empty host
 # listens on every interface, as `mavsdk_server` and PX4's docs write it)
 _SCHEME_ALIASES = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpout": "tcp",
-                   "tcpin": "tcpin"}  # fmt: skip
+                   "tcpin": "tcpin"}
 _HOST = re.compile(r"[A-Za-z0-9._-]+")
 _SERIAL = re.compile(r"(?P<device>/[^,]+|COM[0-9]+)(?:,(?P<baud>[0-9]+))?")
 _MAVSDK_SERIAL = re.compile(r"serial://(?P<device>/[^:]+|COM[0-9]+)(?::(?P<baud>[0-9]+))?")
@@ -368,7 +368,7 @@ class MavlinkLink:
         conn.mav.set_send_callback(self._on_sent)
         if self._signing_key is not None:
             signing.enable_signing(conn.mav, self._signing_key,
-                                   on_reject=lambda reason: self.stats.rx_bad_reasons.update([reason]))  # fmt: skip
+                                   on_reject=lambda reason: self.stats.rx_bad_reasons.update([reason]))
         self._conn = conn
         self._param_lock = asyncio.Lock()
         self._info, self._last_hb_mono, self._link_lost = None, None, False  # rediscover after a reopen

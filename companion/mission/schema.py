@@ -703,7 +703,7 @@ def _problems_from(exc: ValidationError, root: yaml.Node, source: str) -> tuple[
 
 
 def _plant_problems(check: PlantCheck, block: dict[str, Any], base_dir: Path | None, root: yaml.Node | None,
-                    source: str) -> list[Problem]:  # fmt: skip
+                    source: str) -> list[Problem]:
     """The plant's judgement of the ``plant:`` block, each problem at its line (``plant.wind.mean_ned_mps[0]``)
     and in the mission's wording where the plant reports a pydantic error."""
     out: list[Problem] = []
@@ -721,7 +721,7 @@ def _plant_problems(check: PlantCheck, block: dict[str, Any], base_dir: Path | N
 
 
 def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool = True,
-                  check_plant: PlantCheck | None = None) -> Mission:  # fmt: skip
+                  check_plant: PlantCheck | None = None) -> Mission:
     """Validate mission YAML text; raises MissionError naming ``source``, line, column and field.
 
     ``check_plant`` (``plant.config.check_plant_block``, for ``check`` and ``fly``) also judges the ``plant:``
@@ -730,7 +730,7 @@ def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool
 
 
 def mission_from_document(doc: MissionDocument, check_vehicle_model: bool = True,
-                          check_plant: PlantCheck | None = None) -> Mission:  # fmt: skip
+                          check_plant: PlantCheck | None = None) -> Mission:
     """The mission a document (``companion.mission.document``) describes, validated as ``parse_mission`` says."""
     root, data, source = doc.root, doc.data, doc.source
     problems: list[Problem] = []
@@ -783,7 +783,7 @@ def plant_problems(mission: Mission, check: PlantCheck) -> list[Problem]:
 
 
 def load_mission(path: str | Path, check_vehicle_model: bool = True, check_plant: PlantCheck | None = None
-                 ) -> Mission:  # fmt: skip
+                 ) -> Mission:
     """Load and validate a mission file; every problem is reported in one MissionError."""
     return mission_from_document(read_document(path), check_vehicle_model, check_plant)
 

@@ -219,7 +219,7 @@ def common_period_s(omega_radps: np.ndarray, max_denominator: int = 12) -> float
     for wi in w:
         if not math.isfinite(wi / ref):
             raise TrajectoryError(f"angular frequencies {w.tolist()} are too far apart to share a period: "
-                                  "give duration_s", ("omega_radps",))  # fmt: skip
+                                  "give duration_s", ("omega_radps",))
         frac = Fraction(float(wi / ref)).limit_denominator(max_denominator)
         if abs(float(frac) - wi / ref) > 1e-6 * (wi / ref):
             raise TrajectoryError(

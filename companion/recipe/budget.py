@@ -84,7 +84,7 @@ class SolveTiming:
             "p99_s": num(self.p99_s), "max_s": num(self.max_s), "share_median": num(self.share_median),
             "share_p99": num(self.share_p99), "percentile": self.percentile, "judged_s": num(self.judged_s),
             "share_judged": num(self.share_judged), "fits": self.fits, "not_solved": self.not_solved,
-        }  # fmt: skip
+        }
 
 
 def controller_config(mission: Mission, kind: str, *, capped: bool = True) -> MpcConfig:
@@ -130,7 +130,7 @@ def measure(
         raise ValueError(f"percentile: must be in (0, 100], got {percentile}")
     cfg = controller_config(mission, kind, capped=False)
     base = {"controller": kind, "rate_hz": cfg.rate_hz, "horizon_steps": cfg.horizon_steps,
-            "budget_fraction": cfg.solve_budget_fraction, "percentile": float(percentile)}  # fmt: skip
+            "budget_fraction": cfg.solve_budget_fraction, "percentile": float(percentile)}
     cls, why = controller_class(kind)
     if cls is None:
         return SolveTiming(available=False, note=why, **base)
@@ -148,9 +148,9 @@ def measure(
 
     yaw = float(traj.sample(0.0).yaw_rad[0])
     result = closed_loop.fly(controller, model, model, ref_fn, _start_state(model, mission, cfg.dt_s),
-                             duration_s=solves * cfg.dt_s, physics_dt_s=cfg.dt_s / 5.0, yaw_ref_rad=yaw)  # fmt: skip
+                             duration_s=solves * cfg.dt_s, physics_dt_s=cfg.dt_s / 5.0, yaw_ref_rad=yaw)
     times = np.array([o.solve_time_s for o in result.outputs])
     bad = sum(o.status not in cfg.accepted_statuses for o in result.outputs)
     return SolveTiming(available=True, note="", solves=len(times), median_s=float(np.median(times)),
                        p99_s=float(np.percentile(times, 99)), max_s=float(np.max(times)), not_solved=bad,
-                       judged_s=float(np.percentile(times, percentile)), **base)  # fmt: skip
+                       judged_s=float(np.percentile(times, percentile)), **base)

@@ -74,7 +74,7 @@ def write_figure(plans: Sequence[tuple[str, Decision, VehicleModel]], path: str 
             ax = axes[2 * row + 1][col]
             outline = feasible.meridian_outline()
             ax.fill(outline[:, 0], outline[:, 1], color=colour, alpha=0.25, ec=colour, lw=1.5,
-                    label=f"{kind.upper()} achievable")  # fmt: skip
+                    label=f"{kind.upper()} achievable")
             r, z = feasible.meridian(demand)
             _scatter(ax, r, z, inside)
             k = m.worst_index

@@ -121,7 +121,7 @@ class Decision:
             "sets": self.sets.describe(),
             "reference": {"max_acc_mps2": self.reference.max_acc_mps2, "max_speed_mps": self.reference.max_speed_mps,
                           "samples": int(self.reference.t_s.size)},
-        }  # fmt: skip
+        }
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ class Segment:
         d = self.decision
         return {"t0_s": self.t0_s, "t1_s": self.t1_s, "controller": d.controller, "rule": d.rule,
                 "reason": d.reason, "pfm_lmpc": d.metrics["lmpc"].pfm, "af_lmpc": d.metrics["lmpc"].af,
-                "pfm_nmpc": d.metrics["nmpc"].pfm, "af_nmpc": d.metrics["nmpc"].af}  # fmt: skip
+                "pfm_nmpc": d.metrics["nmpc"].pfm, "af_nmpc": d.metrics["nmpc"].af}
 
 
 def mission_sets(mission: Mission, model: VehicleModel, config: RecipeConfig) -> AccelerationSets:
@@ -171,7 +171,7 @@ def evaluate(
             f = feasibility(ref.acc_enu_mps2 - shift, feasible, None, ref.weights)
             k = f.worst_index
             out[kind] = dataclasses.replace(f, worst_acc_enu_mps2=f.worst_acc_enu_mps2 + shift[k],
-                                            worst_boundary_enu_mps2=f.worst_boundary_enu_mps2 + shift[k])  # fmt: skip
+                                            worst_boundary_enu_mps2=f.worst_boundary_enu_mps2 + shift[k])
         else:
             raise ValueError(f"drag_frame: expected 'demand' or 'shifted', got {drag_frame!r}")
     return out
@@ -207,7 +207,7 @@ def _budget_text(t: SolveTiming) -> str:
     if t.fits is None:
         return f"{t.controller.upper()} budget not measured"
     return (f"{t.controller.upper()} p{t.percentile:g} {1e3 * t.judged_s:.2f} ms = {_pct(t.share_judged)} of "
-            f"{1e3 * t.dt_s:.0f} ms (budget {_pct(t.budget_fraction)})")  # fmt: skip
+            f"{1e3 * t.dt_s:.0f} ms (budget {_pct(t.budget_fraction)})")
 
 
 def decide(

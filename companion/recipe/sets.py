@@ -185,7 +185,7 @@ class VerticalCylinder(ConvexOrRevolvedSet):
 
     def describe(self) -> dict[str, float | list[float] | str]:
         return {"kind": "vertical_cylinder", "radius": float(self.radius), "z_lo": float(self.z_lo),
-                "z_hi": float(self.z_hi), "axis_xy": self.axis_xy.tolist()}  # fmt: skip
+                "z_hi": float(self.z_hi), "axis_xy": self.axis_xy.tolist()}
 
 
 @dataclass(frozen=True)
@@ -282,4 +282,4 @@ class TiltedThrustShell(ConvexOrRevolvedSet):
 
     def describe(self) -> dict[str, float | list[float] | str]:
         return {"kind": "tilted_thrust_shell", "apex": self.apex.tolist(), "rho_min": float(self.rho_min),
-                "rho_max": float(self.rho_max), "max_tilt_rad": float(self.max_tilt_rad)}  # fmt: skip
+                "rho_max": float(self.rho_max), "max_tilt_rad": float(self.max_tilt_rad)}

@@ -1,4 +1,4 @@
-# Identified by plant.autopilot.step_response from airframe default_quad:
+# Identified by mpcflight.identify.step_response from airframe default_quad:
 # attitude tau/gain from 5 deg roll, 5 deg pitch, 10 deg yaw steps; drag = secant at 1 m/s (ENU axes).
 # mass scale 1, drag scale 1.
 name: default_quad

@@ -166,7 +166,7 @@ def build_step_function(n_rotors: int) -> ca.Function:
     flags = ca.vertcat(ca.logic_not(measured), bad_setpoint, ca.logic_not(thrust_ok))
     out = ca.vertcat(rate_sp, torque, mixed, thrust, flags)
     return ca.Function(_step_function_name(n), [u, x, p, pm], [out, x_next], ["u", "state", "p", "pm"],
-                       ["out", "state_next"])  # fmt: skip
+                       ["out", "state_next"])
 
 
 def step_function(n_rotors: int) -> ca.Function:
@@ -229,7 +229,7 @@ class AttitudeController:
         self._p[:] = np.concatenate([
             att_p, self.rate_max_radps, [self.yaw_weight], self.rate_p, self.rate_i, self.rate_d, self.int_lim,
             [self.dgyro_cutoff_hz],
-        ])  # fmt: skip
+        ])
 
     def reset(self) -> None:
         """Forget integrators and filters (on arming, as PX4 does on takeoff)."""
@@ -270,7 +270,7 @@ class AttitudeController:
         return self._step()
 
     def fill(self, q_sp_frd_ned: np.ndarray, thrust_norm: float, q_frd_ned: np.ndarray, omega_frd_radps: np.ndarray,
-             dt_s: float, landed: bool = False) -> None:  # fmt: skip
+             dt_s: float, landed: bool = False) -> None:
         """``update``'s inputs into the native call's input buffer, nothing else changed."""
         tail = self.tail(thrust_norm, dt_s, landed)
         if not self._fill(q_sp_frd_ned, q_frd_ned, omega_frd_radps, tail):
@@ -290,7 +290,7 @@ class AttitudeController:
         """Rate loop + mixer only (PX4 ACRO / offboard body rates); rates are clipped to MC_*RATE_MAX."""
         omega, rate_sp = quat.floats(omega_frd_radps, 3), quat.floats(rate_sp_frd_radps, 3)
         self._u[:] = [*_IDENTITY_Q, *_IDENTITY_Q, *(omega or _NAN4[:3]), *(rate_sp or _NAN4[:3]),
-                      quat.number(thrust_norm), quat.number(dt_s), 1.0 if landed else 0.0, 1.0]  # fmt: skip
+                      quat.number(thrust_norm), quat.number(dt_s), 1.0 if landed else 0.0, 1.0]
         return self._step()
 
     @staticmethod
@@ -302,7 +302,7 @@ class AttitudeController:
     def _fill(self, q_sp: object, q: object, omega: object, tail: tuple[float, ...]) -> bool:
         """Inputs straight into the native call's buffer when they are plain arrays (the 100 Hz case)."""
         if not (type(q_sp) is np.ndarray and type(q) is np.ndarray and type(omega) is np.ndarray
-                and q_sp.shape == (4,) and q.shape == (4,) and omega.shape == (3,)):  # fmt: skip
+                and q_sp.shape == (4,) and q.shape == (4,) and omega.shape == (3,)):
             return False
         if q_sp.dtype is _F64 and q.dtype is _F64 and omega.dtype is _F64:  # Python floats straight into memory
             self._u_pack(self._u_mv, 0, *q_sp.tolist(), *q.tolist(), *omega.tolist(), *tail)

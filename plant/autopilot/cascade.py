@@ -44,7 +44,7 @@ def build_cascade_function(n_rotors: int) -> ca.Function:
     out_a, next_a = att(u_att, x_a, p_a, pm)
     return ca.Function(_function_name(n_rotors), [u, x_p, p_p, x_a, p_a, pm], [out_p, next_p, out_a, next_a],
                        ["u", "state_pos", "p_pos", "state_att", "p_att", "pm"],
-                       ["out_pos", "state_pos_next", "out_att", "state_att_next"])  # fmt: skip
+                       ["out_pos", "state_pos_next", "out_att", "state_att_next"])
 
 
 def cascade_function(n_rotors: int) -> ca.Function:
@@ -66,7 +66,7 @@ class PositionAttitudeCascade:
         _, x_p, p_p, out_p, next_p = position.buffers
         _, x_a, p_a, pm, out_a, next_a = attitude.buffers
         self._fn = codegen.Bound(cascade_function(attitude.mixer.n_rotors), [None, x_p, p_p, x_a, p_a, pm],
-                                 [out_p, next_p, out_a, next_a])  # fmt: skip
+                                 [out_p, next_p, out_a, next_a])
         self._u = self._fn.args[0]
         # the flight stack's case writes its Python floats straight into the input's memory (half the cost of
         # ``u[:] = list``)
@@ -94,21 +94,21 @@ class PositionAttitudeCascade:
                 and pos_sp_ned_m.dtype is f64 and vel_sp_ned_mps.dtype is f64 and pos_ned_m.dtype is f64
                 and vel_ned_mps.dtype is f64 and q_frd_ned.dtype is f64 and omega_frd_radps.dtype is f64
                 and pos_sp_ned_m.shape == s3 and vel_sp_ned_mps.shape == s3 and pos_ned_m.shape == s3
-                and vel_ned_mps.shape == s3 and q_frd_ned.shape == (4,) and omega_frd_radps.shape == s3):  # fmt: skip
+                and vel_ned_mps.shape == s3 and q_frd_ned.shape == (4,) and omega_frd_radps.shape == s3):
             # the flight stack's case (float64 vectors, checked inline: no call per vector): one write of every
             # Python float into the input (thrust 0.0: the loop's is used)
             self._u_pack(self._u_mv, 0, *pos_sp_ned_m.tolist(), *vel_sp_ned_mps.tolist(), *pos_ned_m.tolist(),
                          *vel_ned_mps.tolist(), *position.tail(yaw_sp_rad, dt_s, landed, vel_max_up_mps),
-                         *q_frd_ned.tolist(), *omega_frd_radps.tolist(), *attitude.tail(0.0, dt_s, landed))  # fmt: skip
+                         *q_frd_ned.tolist(), *omega_frd_radps.tolist(), *attitude.tail(0.0, dt_s, landed))
         elif (_plain(pos_sp_ned_m, 3) and _plain(vel_sp_ned_mps, 3) and _plain(pos_ned_m, 3)
-                and _plain(vel_ned_mps, 3) and _plain(q_frd_ned, 4) and _plain(omega_frd_radps, 3)):  # fmt: skip
+                and _plain(vel_ned_mps, 3) and _plain(q_frd_ned, 4) and _plain(omega_frd_radps, 3)):
             # other float arrays (e.g. float32): the same numbers through numpy's conversion
             u[:] = [*pos_sp_ned_m.tolist(), *vel_sp_ned_mps.tolist(), *pos_ned_m.tolist(), *vel_ned_mps.tolist(),
                     *position.tail(yaw_sp_rad, dt_s, landed, vel_max_up_mps), *q_frd_ned.tolist(),
-                    *omega_frd_radps.tolist(), *attitude.tail(0.0, dt_s, landed)]  # fmt: skip
+                    *omega_frd_radps.tolist(), *attitude.tail(0.0, dt_s, landed)]
         else:  # each controller's own checks (and errors naming the field), then their inputs copied over
             position.fill(pos_sp_ned_m, vel_sp_ned_mps, yaw_sp_rad, pos_ned_m, vel_ned_mps, dt_s, landed,
-                          vel_max_up_mps)  # fmt: skip
+                          vel_max_up_mps)
             attitude.fill(_IDENTITY, 0.0, q_frd_ned, omega_frd_radps, dt_s, landed)
             u[:_N_POS_U], u[_N_POS_U:] = position.buffers[0], attitude.buffers[0][4:]
         self._fn.eval()
@@ -128,7 +128,7 @@ class PositionAttitudeCascade:
         ``setpoint`` = pos_sp + vel_sp (6, NaN = not set), ``state`` = pos, vel, q, omega (13, finite)."""
         position, attitude = self.position, self.attitude
         self._u_pack(self._u_mv, 0, *setpoint, *state[0:6], *position.tail(yaw_sp_rad, dt_s, landed, vel_max_up_mps),
-                     *state[6:13], *attitude.tail(0.0, dt_s, landed))  # fmt: skip
+                     *state[6:13], *attitude.tail(0.0, dt_s, landed))
         self._fn.eval()
         pos_out = position.finish()
         return pos_out, attitude.finish()

@@ -156,12 +156,12 @@ class VehicleSnapshot:
 
     @classmethod
     def of_state(cls, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, landed_state: int,
-                 yaw_rad: float) -> VehicleSnapshot:  # fmt: skip
+                 yaw_rad: float) -> VehicleSnapshot:
         """The autopilot's per-tick snapshot: the same checks as the constructor, made on floats for the plain
         float64 arrays the physics hands over (anything else goes through the constructor and its errors)."""
         if (type(pos_ned_m) is np.ndarray and type(vel_ned_mps) is np.ndarray and pos_ned_m.dtype is _F64
                 and vel_ned_mps.dtype is _F64 and pos_ned_m.shape == (3,) and vel_ned_mps.shape == (3,)
-                and landed_state in _LANDED_STATES and type(yaw_rad) is float):  # fmt: skip
+                and landed_state in _LANDED_STATES and type(yaw_rad) is float):
             isf = math.isfinite
             p0, p1, p2 = pos_ned_m.tolist()
             v0, v1, v2 = vel_ned_mps.tolist()
@@ -171,12 +171,12 @@ class VehicleSnapshot:
 
     @classmethod
     def of_checked(cls, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, landed_state: int,
-                   yaw_rad: float) -> VehicleSnapshot:  # fmt: skip
+                   yaw_rad: float) -> VehicleSnapshot:
         """``of_state`` for a caller that has made its checks (float64 (3,) arrays, all finite, a MAV_LANDED_STATE,
         a finite float yaw): no second pass over the same numbers."""
         snap = object.__new__(cls)
         snap.__dict__.update(pos_ned_m=pos_ned_m, vel_ned_mps=vel_ned_mps, landed_state=landed_state,
-                             yaw_rad=yaw_rad, battery_remaining_frac=None)  # fmt: skip
+                             yaw_rad=yaw_rad, battery_remaining_frac=None)
         return snap
 
 

@@ -193,7 +193,7 @@ class FlightStack:
 
     # ---- the 100 Hz loop ------------------------------------------------------------------------------
     def update(self, t_us: int, truth: VehicleState, on_ground: bool,
-               state_floats: list[float] | None = None) -> np.ndarray:  # fmt: skip
+               state_floats: list[float] | None = None) -> np.ndarray:
         """One 100 Hz tick on ``truth``; ``state_floats``: the same state as Python floats in VehicleState's order
         (pos, vel, q, omega first: ``Multirotor.state_floats``), which saves converting ``truth`` again."""
         t_s = t_us * 1e-6
@@ -235,19 +235,19 @@ class FlightStack:
                 # the position loop's setpoint straight into the attitude cascade: one native call for both
                 if state is not None and inputs is self._sp_value and self._sp_floats is not None:
                     pos_out, out = self.cascade.update_floats(self._sp_floats, inputs[2], state, ATTITUDE_DT_S,
-                                                              landed, inputs[3])  # fmt: skip
+                                                              landed, inputs[3])
                 else:
                     pos_out, out = self.cascade.update(
                         inputs[0], inputs[1], inputs[2], truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned,
                         truth.omega_frd_radps, ATTITUDE_DT_S, landed, inputs[3],
-                    )  # fmt: skip
+                    )
                 q_sp, thrust = pos_out.q_sp_frd_ned, pos_out.thrust_norm
             else:
                 q_sp, thrust = self._attitude_setpoint(source, truth, yaw_now, landed)
                 if idle_on_ground:
                     q_sp, thrust = wxyz_from_euler_zyx(0.0, 0.0, yaw_now), 0.0  # spin at idle on the ground
                 out = self.attitude.update(q_sp, thrust, truth.q_frd_ned, truth.omega_frd_radps, ATTITUDE_DT_S,
-                                           landed=landed)  # fmt: skip
+                                           landed=landed)
             internals.q_sp_frd_ned = q_sp
             internals.thrust_sp_norm = thrust
         internals.rate_sp_frd_radps = out.rate_sp_frd_radps
@@ -264,7 +264,7 @@ class FlightStack:
             return self._direct_setpoint(source, yaw_now)
         pos_sp, vel_sp, yaw, vel_max_up = inputs
         out = self.position.update(pos_sp, vel_sp, yaw, truth.pos_ned_m, truth.vel_ned_mps, ATTITUDE_DT_S, landed,
-                                   vel_max_up)  # fmt: skip
+                                   vel_max_up)
         return out.q_sp_frd_ned, out.thrust_norm
 
     def _position_inputs(self, source: str, yaw_now: float) -> _PositionInputs | None:
@@ -316,7 +316,7 @@ def _state_floats(truth: VehicleState) -> list[float] | None:
     nd, f64, s3 = np.ndarray, _F64, (3,)
     if not (type(pos) is nd and type(vel) is nd and type(q) is nd and type(omega) is nd and pos.dtype is f64
             and vel.dtype is f64 and q.dtype is f64 and omega.dtype is f64 and pos.shape == s3 and vel.shape == s3
-            and q.shape == (4,) and omega.shape == s3):  # fmt: skip
+            and q.shape == (4,) and omega.shape == s3):
         return None
     return _checked_floats([*pos.tolist(), *vel.tolist(), *q.tolist(), *omega.tolist()])
 

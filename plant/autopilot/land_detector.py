@@ -35,7 +35,7 @@ MINIMAL_THRUST_FRAC = 0.1  # PX4: "minimal thrust" is 10 % of the way from MPC_T
 HOVERISH_FRAC = 0.9  # thrust this close to hover counts as trying to fly
 HIT_GROUND_DESCENT_FRAC = 0.5  # descent setpoint beyond this fraction of MPC_LAND_SPEED = "in descend"
 _PARAM_NAMES = ("LNDMC_TRIG_TIME", "MPC_THR_MIN", "MPC_THR_HOVER", "LNDMC_LOW_T_THR", "LNDMC_Z_VEL_MAX",
-                "LNDMC_XY_VEL_MAX", "MPC_LAND_SPEED")  # fmt: skip
+                "LNDMC_XY_VEL_MAX", "MPC_LAND_SPEED")
 _F64 = np.dtype(np.float64)
 
 

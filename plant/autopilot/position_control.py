@@ -196,7 +196,7 @@ def build_step_function() -> ca.Function:
     # Integrator. Vertical: stop integrating into the thrust limit that is already hit.
     err_z = vel_err[2]
     at_limit = ca.logic_or(ca.logic_and(thr[2] >= -p["thr_min"], err_z >= 0.0),
-                           ca.logic_and(thr[2] <= -p["thr_max"], err_z <= 0.0))  # fmt: skip
+                           ca.logic_and(thr[2] <= -p["thr_max"], err_z <= 0.0))
     err_z = ca.if_else(at_limit, 0.0, err_z)
     # Horizontal: tracking anti-windup towards what the limited thrust actually produces (PX4, Rundqwist).
     acc_xy_produced = thr[0:2] * (GRAVITY_MPS2 / p["hover"])
@@ -204,7 +204,7 @@ def build_step_function() -> ca.Function:
     produced_sq = acc_xy_produced[0] * acc_xy_produced[0] + acc_xy_produced[1] * acc_xy_produced[1]
     limited = ca.if_else(acc_xy[0] * acc_xy[0] + acc_xy[1] * acc_xy[1] > produced_sq, acc_xy_produced, acc_xy)
     err_xy = ca.if_else(vel_p[0] > 0.0, vel_err[0:2] - (2.0 / _safe(vel_p[0], 1e-300)) * (acc_xy - limited),
-                        vel_err[0:2])  # fmt: skip
+                        vel_err[0:2])
     err = ca.vertcat(err_xy, err_z)
     err = ca.if_else(ca.fabs(err) <= quat.FLOAT_MAX, err, 0.0)
     new_int = vel_int + vel_i * err * dt
@@ -277,7 +277,7 @@ class PositionController:
             self.pos_p, self.vel_p, self.vel_i, self.vel_d,
             [self.hover_thrust, self.thr_min, self.thr_max, self.tilt_max_rad, p["MPC_XY_VEL_MAX"],
              p["MPC_Z_VEL_MAX_DN"], p["MPC_THR_XY_MARG"], p["MPC_VELD_LP"]],
-        ])  # fmt: skip
+        ])
 
     def reset(self, yaw_rad: float = 0.0) -> None:
         """Forget integrators and filters (mode change); ``yaw_rad`` is held until a yaw setpoint comes."""
@@ -323,7 +323,7 @@ class PositionController:
 
     def fill(self, pos_sp_ned_m: np.ndarray, vel_sp_ned_mps: np.ndarray, yaw_sp_rad: float, pos_ned_m: np.ndarray,
              vel_ned_mps: np.ndarray, dt_s: float, landed: bool = False,
-             vel_max_up_mps: float | None = None) -> None:  # fmt: skip
+             vel_max_up_mps: float | None = None) -> None:
         """``update``'s inputs into the native call's input buffer (``inputs``), nothing else changed."""
         tail = self.tail(yaw_sp_rad, dt_s, landed, vel_max_up_mps)
         u = self._u
@@ -335,7 +335,7 @@ class PositionController:
             u[:] = [c for v, name in zip(vectors, names, strict=True) for c in _floats3(v, name)] + list(tail)
 
     def tail(self, yaw_sp_rad: float, dt_s: float, landed: bool = False,
-             vel_max_up_mps: float | None = None) -> tuple[float, float, float, float, float]:  # fmt: skip
+             vel_max_up_mps: float | None = None) -> tuple[float, float, float, float, float]:
         """The input's last five entries (yaw setpoint in and held, dt, landed, climb limit), after the vectors."""
         up_max = self._up_max_default if vel_max_up_mps is None else float(vel_max_up_mps)
         yaw_in = math.nan if yaw_sp_rad is None else quat.number(yaw_sp_rad)

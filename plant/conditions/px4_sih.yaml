@@ -23,7 +23,7 @@ mismatch: {thrust_scale: 1.21}
 
 params:
   # SIH's attitude loop answers in tau 0.17-0.19 s (the default 0.153 s): a lower attitude P gain gives
-  # tau 0.182 s with the scaled thrust (python -m plant.autopilot.step_response's fit).
+  # tau 0.182 s with the scaled thrust (python -m mpcflight.identify.step_response's fit).
   MC_ROLL_P: 5.4
   MC_PITCH_P: 5.4
   # ~90 ms of dead time between a setpoint and its effect. The plant applies it in lockstep only

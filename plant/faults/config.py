@@ -37,7 +37,7 @@ class _Fault(BaseModel):
     def label(self) -> str:
         """``kind@start+duration`` with the fault's own fields: what events and STATUSTEXT say."""
         extra = ",".join(f"{k}={_fmt(v)}" for k, v in self.model_dump(exclude={"kind", "start_s", "duration_s",
-                                                                               "after"}).items())  # fmt: skip
+                                                                               "after"}).items())
         return f"{self.kind}@{_fmt(self.start_s)}+{_fmt(self.duration_s)}" + (f":{extra}" if extra else "")
 
 
@@ -177,7 +177,7 @@ FaultConfig = Annotated[
 ]
 LINK_KINDS = ("link_loss", "packet_loss", "latency", "duplicate", "reorder")
 KINDS = (*LINK_KINDS, "sensor_dropout", "sensor_bias", "sensor_outliers", "wind_gust", "weak_motor",
-         "attitude_stuck", "attitude_slow")  # fmt: skip
+         "attitude_stuck", "attitude_slow")
 _ADAPTER: TypeAdapter[Any] = TypeAdapter(FaultConfig)
 
 
@@ -219,7 +219,7 @@ def parse_fault_spec(text: str) -> dict[str, Any]:
     m = _SPEC.match(text)
     if m is None:
         raise FaultSpecError(f"{text!r}: expected KIND@START+DURATION[:key=value,...], "
-                             f"e.g. packet_loss@2+3:loss_pct=30 (kinds: {', '.join(KINDS)})")  # fmt: skip
+                             f"e.g. packet_loss@2+3:loss_pct=30 (kinds: {', '.join(KINDS)})")
     out: dict[str, Any] = {"kind": m["kind"], "start_s": m["start"].strip(), "duration_s": m["duration"].strip()}
     for item in _split_items(m["rest"] or ""):
         if not item.strip():

@@ -62,7 +62,7 @@ class FaultInjector:
         for i, f in enumerate(faults):
             if f.kind == "weak_motor" and f.rotor >= n_rotors:
                 raise ValueError(f"faults: #{i} weak_motor: rotor {f.rotor}: the airframe has {n_rotors} rotors "
-                                 f"(0..{n_rotors - 1})")  # fmt: skip
+                                 f"(0..{n_rotors - 1})")
         self.schedule = Schedule(faults)
         self.enabled = bool(faults)
         self.seed = int(seed)
@@ -90,7 +90,7 @@ class FaultInjector:
         for sf in self.schedule.faults:
             if sf.kind in _SENSOR_KINDS and sf.fault.sensor not in suite.names:
                 raise ValueError(f"faults: #{sf.index} {sf.kind}: sensor {sf.fault.sensor} is disabled in the "
-                                 "conditions' sensors")  # fmt: skip
+                                 "conditions' sensors")
         self.sensors = FaultySensors(suite, self.sensors_cfg, self.seed)
         return self.sensors
 
@@ -142,12 +142,12 @@ class FaultInjector:
             for direction in (IN, OUT):
                 shim.set_faults(direction, [sf.fault for sf in active if sf.kind in LINK_KINDS
                                             and sf.fault.link in ("both", shim.name)
-                                            and sf.fault.direction in ("both", direction)])  # fmt: skip
+                                            and sf.fault.direction in ("both", direction)])
         if self.sensors is not None:
             for sensor in self.sensors.suite.names:
                 if self._has("sensor_outliers"):
                     self.sensors.set_outliers(sensor, [sf.fault for sf in active if sf.kind == "sensor_outliers"
-                                                       and sf.fault.sensor == sensor])  # fmt: skip
+                                                       and sf.fault.sensor == sensor])
             if self.endpoint is not None:
                 self.endpoint.suppressed_msg_ids = self.sensors.suppressed_messages()
                 self.endpoint.unhealthy_sensor_bits = self.sensors.unhealthy_bits()

@@ -46,7 +46,7 @@ class LinkShim:
     def __init__(self, name: str, seed: int) -> None:
         self.name = name
         self.dirs = {IN: _Direction(random.Random(f"{seed}:{name}:in")),
-                     OUT: _Direction(random.Random(f"{seed}:{name}:out"))}  # fmt: skip
+                     OUT: _Direction(random.Random(f"{seed}:{name}:out"))}
         self._held: list[tuple[int, int, str, bytes, Any]] = []  # (release_us, order, direction, data, addr)
         self._order = 0
 

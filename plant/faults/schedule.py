@@ -76,7 +76,7 @@ class Schedule:
 
     def _next_change(self) -> int:
         times = [sf.end_us if sf.active else sf.start_us for sf in self.faults
-                 if not sf.done and sf.start_us is not None]  # fmt: skip
+                 if not sf.done and sf.start_us is not None]
         return min(times, default=NEVER_US)  # type: ignore[type-var]
 
     def update(self, t_us: int) -> list[Transition]:

@@ -31,7 +31,7 @@ DROPOUT_MESSAGES: dict[str, frozenset[int]] = {
     "flow": frozenset(),
     "attitude": frozenset({mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION}),
     "imu": frozenset({mavlink.MAVLINK_MSG_ID_HIGHRES_IMU}),
-}  # fmt: skip
+}
 HEALTH_BITS: dict[str, int] = {
     "mocap": mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_GPS,
     "flow": mavlink.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW,
@@ -41,7 +41,7 @@ HEALTH_BITS: dict[str, int] = {
 # The value an outlier moves, per sensor and channel.
 _OUTLIER_FIELD = {("mocap", "main"): "pos_ned_m", ("flow", "main"): "vel_ned_mps",
                   ("attitude", "main"): "q_frd_ned", ("imu", "gyro"): "gyro_frd_radps",
-                  ("imu", "accel"): "accel_frd_mps2"}  # fmt: skip
+                  ("imu", "accel"): "accel_frd_mps2"}
 
 
 def _unit3(rng: random.Random) -> list[float]:

@@ -28,7 +28,7 @@ STREAMABLE = frozenset({
     _M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, _M.MAVLINK_MSG_ID_GPS_RAW_INT, _M.MAVLINK_MSG_ID_HIGHRES_IMU,
     _M.MAVLINK_MSG_ID_BATTERY_STATUS, _M.MAVLINK_MSG_ID_HOME_POSITION, _M.MAVLINK_MSG_ID_SYSTEM_TIME,
     _M.MAVLINK_MSG_ID_VFR_HUD, _M.MAVLINK_MSG_ID_ATTITUDE_TARGET,
-})  # fmt: skip
+})
 # ArduPilot's ap_message ids that are not in pymavlink's common dialect or that this plant does not build: known
 # to ArduPilot (no "No ap_message" text), never sent here.
 KNOWN_NOT_BUILT = frozenset({
@@ -37,7 +37,7 @@ KNOWN_NOT_BUILT = frozenset({
     _M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT, _M.MAVLINK_MSG_ID_MISSION_CURRENT, _M.MAVLINK_MSG_ID_POWER_STATUS,
     _M.MAVLINK_MSG_ID_VIBRATION, _M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, _M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
     _M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 193,  # EKF_STATUS_REPORT (ardupilotmega dialect)
-})  # fmt: skip
+})
 # MAV_DATA_STREAM id -> the messages of its group this plant builds (STREAM_*_msgs in GCS_MAVLink_Parameters.cpp)
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     _M.MAV_DATA_STREAM_RAW_SENSORS: (),
@@ -68,13 +68,13 @@ class ArduPilotLink:
     @staticmethod
     def heartbeat(mav: mavlink.MAVLink, s: telemetry.TelemetrySnapshot) -> mavlink.MAVLink_message:
         base = (_M.MAV_MODE_FLAG_STABILIZE_ENABLED | _M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-                | _M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # fmt: skip
+                | _M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
         if s.custom_mode in _POSITION_CONTROL_MODES:
             base |= _M.MAV_MODE_FLAG_GUIDED_ENABLED
         if s.armed:
             base |= _M.MAV_MODE_FLAG_SAFETY_ARMED
         return mav.heartbeat_encode(_M.MAV_TYPE_QUADROTOR, _M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, s.custom_mode,
-                                    s.system_status, 3)  # fmt: skip
+                                    s.system_status, 3)
 
     @staticmethod
     def interval_refusal(msg_id: int) -> tuple[int, str] | None:
@@ -96,7 +96,7 @@ class ArduPilotLink:
     def request_data_stream(link: Any, msg: Any, now_us: int) -> None:
         """REQUEST_DATA_STREAM: a group's rate (0 Hz or start_stop 0 stops it); MAV_DATA_STREAM_ALL sets all."""
         groups = DATA_STREAMS.values() if msg.req_stream_id == _M.MAV_DATA_STREAM_ALL else (
-            DATA_STREAMS.get(msg.req_stream_id, ()),)  # fmt: skip
+            DATA_STREAMS.get(msg.req_stream_id, ()),)
         rate = float(msg.req_message_rate) if msg.start_stop else 0.0
         for group in groups:
             for msg_id in group:
@@ -105,4 +105,4 @@ class ArduPilotLink:
     @staticmethod
     def autopilot_version(mav: mavlink.MAVLink) -> mavlink.MAVLink_message:
         return mav.autopilot_version_encode(CAPABILITIES, FIRMWARE_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                            0x1209, 0x5740, 0x4D50434631, [0] * 18)  # fmt: skip
+                                            0x1209, 0x5740, 0x4D50434631, [0] * 18)

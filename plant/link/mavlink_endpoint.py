@@ -36,7 +36,7 @@ _ACK_CACHE_PRUNE = 256  # above this many remembered answers, the expired ones a
 _RUN_AGAIN_ON_RETRY = frozenset({
     mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
     mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION,
-})  # fmt: skip
+})
 _FINITE_PARAMS = {  # how many leading parameters a command needs finite
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: 2,
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: 1,
@@ -64,7 +64,7 @@ _MESSAGE_ID_COMMANDS = {  # commands whose param1 is a message id: its largest v
 CONTROL_MESSAGES = frozenset({
     "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET",
     "MISSION_CLEAR_ALL",
-})  # fmt: skip
+})
 
 
 class VehicleServices(Protocol):
@@ -218,7 +218,7 @@ class UdpLink:
             log.warning("%s: could not send %s: %s", self.name, what, exc)
 
     def publish(self, msg_ids: list[int], snap: telemetry.TelemetrySnapshot, suppressed: frozenset[int],
-                unhealthy: int) -> None:  # fmt: skip
+                unhealthy: int) -> None:
         """The streamed messages ``msg_ids`` built from ``snap`` and sent, in order; ``suppressed`` ones are
         skipped (a sensor dropout), ``unhealthy`` health bits cleared in SYS_STATUS."""
         mav, remote, stats, shim = self.mav, self.remote, self.stats, self.shim
@@ -358,10 +358,10 @@ class MavlinkEndpoint:
             self.links = [
                 UdpLink("offboard", self, (host, offboard_local_port), (remote, offboard_port), ONBOARD_RATES_HZ,
                         signing_key=signing_key, link_id=0),
-            ]  # fmt: skip
+            ]
         if gcs_port > 0:
             self.links.append(UdpLink("gcs", self, (host, gcs_local_port), (remote, gcs_port), GCS_RATES_HZ,
-                                      signing_key=signing_key, link_id=1))  # fmt: skip
+                                      signing_key=signing_key, link_id=1))
         # (source system, source component, command, parameters' bytes) -> (loop time, result, text)
         self._ack_cache: dict[tuple[int, int, int, bytes], tuple[float, int, str]] = {}
         self._statustext_id = 0  # the last chunked STATUSTEXT's id (1..65535)
@@ -497,7 +497,7 @@ class MavlinkEndpoint:
         elif kind == "MISSION_CLEAR_ALL":
             if self._for_us(msg, link):
                 link.send(link.mav.mission_ack_encode(source[0], source[1], mavlink.MAV_MISSION_ACCEPTED,
-                                                      msg.mission_type))  # fmt: skip
+                                                      msg.mission_type))
         elif kind == "SYSTEM_TIME" and link is self.links[0]:
             # The companion answering a lockstep tick without flying (the autopilot has the vehicle): releases
             # the instant like a setpoint would, but is not one, so it does not keep an offboard signal alive.
@@ -523,7 +523,7 @@ class MavlinkEndpoint:
         elif kind == "SET_MODE" and self._for_us(msg, link):
             # Legacy message, no ACK in the protocol; PX4 still answers with COMMAND_ACK for DO_SET_MODE.
             params = (float(msg.base_mode), float(msg.custom_mode >> 16 & 0xFF), float(msg.custom_mode >> 24 & 0xFF),
-                      0.0, 0.0, 0.0, 0.0)  # fmt: skip
+                      0.0, 0.0, 0.0, 0.0)
             if self.personality is not None:
                 params = self.personality.set_mode_params(msg)
             result, text = self.vehicle.command(mavlink.MAV_CMD_DO_SET_MODE, params, source)
@@ -559,7 +559,7 @@ class MavlinkEndpoint:
         self.vehicle.attitude_target(msg, source)
 
     def _answered(self, link: UdpLink, kind: str, cmd: int, params: tuple[float, ...], source: tuple[int, int],
-                  result: int, text: str, confirmation: int = 0, retry: bool = False) -> None:  # fmt: skip
+                  result: int, text: str, confirmation: int = 0, retry: bool = False) -> None:
         """Tell the vehicle (its run log) about a command it was answered for; ``retry``: from the cache."""
         answered = getattr(self.vehicle, "command_answered", None)
         if answered is not None:
@@ -579,7 +579,7 @@ class MavlinkEndpoint:
         now = asyncio.get_running_loop().time()
         cached = self._ack_cache.get(key)
         retry = (confirmation > 0 and cached is not None and now - cached[0] < ACK_CACHE_S
-                 and cmd not in _RUN_AGAIN_ON_RETRY)  # fmt: skip
+                 and cmd not in _RUN_AGAIN_ON_RETRY)
         if retry:
             result, text = cached[1], cached[2]  # a retry of a command we already executed
         else:
@@ -731,7 +731,7 @@ def decode_thrust_body(msg: Any) -> tuple[float, float, float]:
             payload = bytes(buf[10:10 + buf[1]])  # MAVLink 2: 10 header bytes, then the payload
             if len(payload) > _SET_ATTITUDE_TARGET_BASE_LEN:
                 have = struct.unpack_from("<3f", payload.ljust(_SET_ATTITUDE_TARGET_BASE_LEN + 12, b"\0"),
-                                          _SET_ATTITUDE_TARGET_BASE_LEN)  # fmt: skip
+                                          _SET_ATTITUDE_TARGET_BASE_LEN)
         msg.thrust_body = have
     return tuple(float(x) for x in have)  # type: ignore[return-value]
 

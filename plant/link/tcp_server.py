@@ -28,7 +28,7 @@ class TcpServerLink(UdpLink):
     stream = True  # frames may span reads: the parser keeps a partial frame
 
     def __init__(self, name: str, endpoint: Any, bind: tuple[str, int], rates_hz: dict[int, float],
-                 **kwargs: Any) -> None:  # fmt: skip
+                 **kwargs: Any) -> None:
         super().__init__(name, endpoint, bind, ("", 0), rates_hz, **kwargs)
         self.server: asyncio.AbstractServer | None = None
         self.first_client = asyncio.Event()

@@ -113,12 +113,12 @@ def frame_v2(mav: mavlink.MAVLink, msg_id: int, crc_extra: bytes, payload: bytes
     """An unsigned MAVLink 2 frame of ``payload`` stamped with ``mav``'s sequence and ids (pymavlink's bytes)."""
     body = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 drops trailing zeros, keeps at least one byte
     frame = _HEADER_V2.pack(253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
-                            msg_id >> 16) + body  # fmt: skip
+                            msg_id >> 16) + body
     return frame + _CRC.pack(mavlink.mcrf4xx(frame[1:] + crc_extra))
 
 
 def _fast_pack(self: mavlink.MAVLink_message, mav: mavlink.MAVLink, crc_extra: int, payload: bytes,
-               force_mavlink1: bool = False) -> bytes:  # fmt: skip
+               force_mavlink1: bool = False) -> bytes:
     """MAVLink_message._pack for unsigned MAVLink 2 (the bytes pymavlink produces, tested against it)."""
     if force_mavlink1 or mav.signing.sign_outgoing or mavlink.mcrf4xx is None:
         return mavlink.MAVLink_message._pack(self, mav, crc_extra, payload, force_mavlink1=force_mavlink1)
@@ -298,7 +298,7 @@ def _highres_imu(s: TelemetrySnapshot) -> tuple[Any, ...]:
     return (
         s.imu_time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.21, 0.0, 0.42,
         pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0,
-    )  # fmt: skip
+    )
 
 
 def _global_position_int(s: TelemetrySnapshot) -> tuple[Any, ...]:
@@ -309,7 +309,7 @@ def _global_position_int(s: TelemetrySnapshot) -> tuple[Any, ...]:
     return (
         s.time_us // 1000, lat, lon, alt, round(-p[2] * 1e3),
         _cms(v[0]), _cms(v[1]), _cms(v[2]), hdg,
-    )  # fmt: skip
+    )
 
 
 def _gps_raw_int(s: TelemetrySnapshot) -> tuple[Any, ...]:
@@ -323,7 +323,7 @@ def _gps_raw_int(s: TelemetrySnapshot) -> tuple[Any, ...]:
     return (
         s.time_us, mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 70, 90, vel_cms, cog, 12,
         alt, 500, 800, 200, 0, 0,
-    )  # fmt: skip
+    )
 
 
 def _sys_status(s: TelemetrySnapshot) -> tuple[Any, ...]:
@@ -332,7 +332,7 @@ def _sys_status(s: TelemetrySnapshot) -> tuple[Any, ...]:
     return (
         present, present, health, int(s.cpu_load * 1000), int(s.battery_voltage_v * 1000),
         -1, s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
-    )  # fmt: skip
+    )
 
 
 def _extended_sys_state(s: TelemetrySnapshot) -> tuple[Any, ...]:
@@ -345,7 +345,7 @@ def _battery_status(s: TelemetrySnapshot) -> tuple[Any, ...]:
     return (
         0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, voltages, -1, -1, -1,
         s.battery_remaining_pct, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
-    )  # fmt: skip
+    )
 
 
 def _home_position(s: TelemetrySnapshot) -> tuple[Any, ...]:
@@ -353,7 +353,7 @@ def _home_position(s: TelemetrySnapshot) -> tuple[Any, ...]:
     return (
         round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_amsl_m * 1e3),
         0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.time_us,
-    )  # fmt: skip
+    )
 
 
 def _system_time(s: TelemetrySnapshot) -> tuple[Any, ...]:
@@ -375,7 +375,7 @@ def _vfr_hud(s: TelemetrySnapshot) -> tuple[Any, ...]:
     speed = math.hypot(v[0], v[1])
     return (
         speed, speed, int(math.degrees(yaw) % 360.0), int(s.thrust_sp_norm * 100), s.home.alt_amsl_m - p[2], -v[2],
-    )  # fmt: skip
+    )
 
 
 def _attitude_target(s: TelemetrySnapshot) -> tuple[Any, ...]:
@@ -467,4 +467,4 @@ def autopilot_version(mav: mavlink.MAVLink) -> mavlink.MAVLink_message:
     return mav.autopilot_version_encode(
         AUTOPILOT_CAPABILITIES, px4_version, px4_version, 0, 0,
         [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x4D50434631, [0] * 18,
-    )  # fmt: skip
+    )

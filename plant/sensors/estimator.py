@@ -71,10 +71,10 @@ class FusedPositionOutput:
         if dt != self._dt_s:
             s = self.spec
             a_u, b_w, a_v = (math.exp(-dt / s.pos_drift_tau_s), math.exp(-dt / s.pos_wander_tau_s),
-                             math.exp(-dt / s.vel_error_tau_s))  # fmt: skip
+                             math.exp(-dt / s.vel_error_tau_s))
             self._lag = math.exp(-dt / s.vel_lag_s) if s.vel_lag_s > 0.0 else 0.0
             self._coef = (a_u, math.sqrt(1.0 - a_u * a_u), b_w, s.pos_wander_tau_s * (1.0 - b_w), a_v,
-                          math.sqrt(1.0 - a_v * a_v))  # fmt: skip
+                          math.sqrt(1.0 - a_v * a_v))
             self._dt_s = dt
         return self._coef
 
@@ -106,7 +106,7 @@ class FusedPositionOutput:
 
 
 def inconsistency_mps(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray,
-                      window_s: float | None = None) -> np.ndarray:  # fmt: skip
+                      window_s: float | None = None) -> np.ndarray:
     """d(pos)/dt - vel (N x 3 samples -> rows of m/s): how far the position departs from the integral of its
     own velocity, the figure issue 13 measured on PX4 (5-14 cm/s rms, peaks 0.7 m/s).
 

@@ -206,7 +206,7 @@ class Sample:
     _fields = ("t_sample_s", "t_available_s", "values", "seq")
 
     def __init__(self, t_sample_s: float, t_available_s: float, values: Any, seq: int,
-                 keys: tuple[str, ...] | None = None, lazy: tuple[Any, ...] | None = None) -> None:  # fmt: skip
+                 keys: tuple[str, ...] | None = None, lazy: tuple[Any, ...] | None = None) -> None:
         self.t_sample_s = t_sample_s
         self.t_available_s = t_available_s
         self.seq = seq  # index of the sample slot (dropped samples leave gaps)
@@ -227,7 +227,7 @@ class Sample:
         elif self._raw is None:
             values = self._values
             self._raw = tuple(np.asarray(values[k], dtype=float).reshape(-1).tolist()
-                              for k in (self._keys or tuple(values)))  # fmt: skip
+                              for k in (self._keys or tuple(values)))
         return self._raw
 
     @property
@@ -245,14 +245,14 @@ class Sample:
             raise ValueError(f"Sample has no field(s) {sorted(unknown)}")
         fields.update(changes)
         return Sample(fields["t_sample_s"], fields["t_available_s"], fields["values"], fields["seq"],
-                      self._keys or None)  # fmt: skip
+                      self._keys or None)
 
     def __iter__(self) -> Iterator[Any]:
         return iter((self.t_sample_s, self.t_available_s, self.values, self.seq))
 
     def __repr__(self) -> str:
         return (f"Sample(t_sample_s={self.t_sample_s!r}, t_available_s={self.t_available_s!r}, "
-                f"values={self.values!r}, seq={self.seq!r})")  # fmt: skip
+                f"values={self.values!r}, seq={self.seq!r})")
 
 
 _F64 = np.dtype(np.float64)
@@ -322,7 +322,7 @@ class _Truth(NamedTuple):
             return None
         if not (pos.dtype is _F64 and vel.dtype is _F64 and q.dtype is _F64 and omega.dtype is _F64
                 and sf.dtype is _F64 and pos.shape == (3,) and vel.shape == (3,) and q.shape == (4,)
-                and omega.shape == (3,) and sf.shape == (3,)):  # fmt: skip
+                and omega.shape == (3,) and sf.shape == (3,)):
             return None
         p, v, (q0, q1, q2, q3), w, f = pos.tolist(), vel.tolist(), q.tolist(), omega.tolist(), sf.tolist()
         # One finiteness test for all 16 numbers (NaN or inf anywhere makes the sum non-finite; a sum that
@@ -533,7 +533,7 @@ class _Sensor:
 # The measures inline the quaternion and interpolation pieces above (the same operations in the same order, so
 # the same numbers): on the per-block path a call costs about as much as the arithmetic it saves.
 def _measure_mocap(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
-                   bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+                   bias: dict[str, Vec3]) -> tuple[list[float], ...]:
     (p0, p1, p2), b, (s0, s1, s2) = now.pos_ned_m, bias["main"], std["main"]
     if w > 0.0:  # _lerp3
         a0, a1, a2 = prev.pos_ned_m
@@ -542,7 +542,7 @@ def _measure_mocap(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, 
 
 
 def _measure_flow(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
-                  bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+                  bias: dict[str, Vec3]) -> tuple[list[float], ...]:
     qw, qx, qy, qz = now.q_frd_ned
     (v0, v1, v2), b, (s0, s1, s2) = now.vel_ned_mps, bias["main"], std["main"]
     if w > 0.0:  # _lerp3 inline
@@ -561,7 +561,7 @@ def _measure_flow(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, s
 
 
 def _measure_imu(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
-                 bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+                 bias: dict[str, Vec3]) -> tuple[list[float], ...]:
     (g0, g1, g2), bg, sg = now.omega_frd_radps, bias["gyro"], std["gyro"]
     (f0, f1, f2), ba, sa = now.specific_force_frd_mps2, bias["accel"], std["accel"]
     if w > 0.0:  # _lerp3, twice
@@ -576,7 +576,7 @@ def _measure_imu(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, st
 
 
 def _measure_attitude(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
-                      bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+                      bias: dict[str, Vec3]) -> tuple[list[float], ...]:
     b, (s0, s1, s2) = bias["main"], std["main"]
     e0, e1, e2 = b[0] + n[i] * s0, b[1] + n[i + 1] * s1, b[2] + n[i + 2] * s2  # a small body rotation, rotvec
     angle = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)  # _qrotvec
@@ -599,11 +599,11 @@ def _measure_attitude(prev: _Truth, now: _Truth, w: float, n: list[float], i: in
     if qw < 0.0:
         norm = -norm
     return ([qw / norm, qx / norm, qy / norm, qz / norm],
-            [r0 + n[i + 3] * t0, r1 + n[i + 4] * t1, r2 + n[i + 5] * t2])  # fmt: skip
+            [r0 + n[i + 3] * t0, r1 + n[i + 4] * t1, r2 + n[i + 5] * t2])
 
 
 def _measure_baro(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
-                  bias: dict[str, Vec3]) -> tuple[list[float], ...]:  # fmt: skip
+                  bias: dict[str, Vec3]) -> tuple[list[float], ...]:
     alt = -_lerp3(now.pos_ned_m, prev.pos_ned_m, w)[2] + bias["main"][0] + n[i] * std["main"][0]
     return ([alt],)
 

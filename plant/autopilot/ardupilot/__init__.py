@@ -25,10 +25,10 @@ HOVER_THRUST_NORM = 0.39  # ArduCopter SITL quad: MOT_THST_HOVER learnt 0.39 (me
 DEFAULT_TCP_PORT = 5760
 # Position-sourced messages ArduPilot does not send before its EKF origin is set.
 NO_ORIGIN_MSG_IDS = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                               mavlink.MAVLINK_MSG_ID_HOME_POSITION})  # fmt: skip
+                               mavlink.MAVLINK_MSG_ID_HOME_POSITION})
 NOT_READY_BITS = mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
 NO_ORIGIN_BITS = (mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-                  | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)  # fmt: skip
+                  | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
 
 
 def ardupilot_airframe(airframe: Airframe, hover_thrust_norm: float = HOVER_THRUST_NORM) -> Airframe:
@@ -43,7 +43,7 @@ class ArduCopterSetup:
     SIM_EKF_READY_S) from the command line."""
 
     def __init__(self, cfg_params: dict[str, float], tcp_port: int = DEFAULT_TCP_PORT,
-                 origin_delay_s: float | None = None) -> None:  # fmt: skip
+                 origin_delay_s: float | None = None) -> None:
         self.copter_params = copter_param_table()
         self.cfg_params = dict(cfg_params)
         self.tcp_port = tcp_port

@@ -33,11 +33,11 @@ from plant.autopilot.params import ParamTable
 
 STABILIZE, GUIDED, LOITER, RTL, LAND, BRAKE, GUIDED_NOGPS = 0, 4, 5, 6, 9, 17, 20
 MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE",
-              GUIDED_NOGPS: "GUIDED_NOGPS"}  # fmt: skip
+              GUIDED_NOGPS: "GUIDED_NOGPS"}
 # ArduCopter modes the plant does not fly (mode.h numbers): refused with "Mode change to X failed: not emulated"
 _OTHER_MODES = {1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 7: "CIRCLE", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
                 15: "AUTOTUNE", 16: "POSHOLD", 18: "THROW", 19: "AVOID_ADSB", 21: "SMART_RTL", 22: "FLOWHOLD",
-                23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE"}  # fmt: skip
+                23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE"}
 ARMABLE = frozenset({STABILIZE, GUIDED, GUIDED_NOGPS, LOITER})
 REQUIRES_POSITION = frozenset({GUIDED, LOITER, RTL, BRAKE})
 GUIDED_MODES = frozenset({GUIDED, GUIDED_NOGPS})
@@ -343,7 +343,7 @@ class CopterCommander:
             self.guided_submode = "hold" if mode == GUIDED else "angle"
             yaw = self.hold_yaw_rad
             self.angle = GuidedTarget(q_frd_ned=np.array([math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)]),
-                                      t_update_s=math.inf)  # fmt: skip
+                                      t_update_s=math.inf)
         self.land_pause_until_s = self._t_s + LAND_WITH_DELAY_S if (mode == LAND and pause_land) else -math.inf
         if mode == RTL:
             here_alt = -(self.hold_position_ned_m[2] - self.home_position_ned_m[2])

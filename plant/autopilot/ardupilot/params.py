@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from plant.autopilot.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, ParamSpec, ParamTable
 
 INT8, INT16, INT32, REAL32 = (mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_INT32,
-                              mavlink.MAV_PARAM_TYPE_REAL32)  # fmt: skip
+                              mavlink.MAV_PARAM_TYPE_REAL32)
 ARMING_DELAY_S = 2.0  # ArduCopter/config.h ARMING_DELAY_SEC: a build constant, not a parameter
 LAND_WITH_DELAY_S = 4.0  # config.h LAND_WITH_DELAY_MS: a failsafe landing holds altitude this long first
 EKF_READY_DEFAULT_S = 25.0  # measured on ArduCopter SITL: arming refused for ~25 s after boot

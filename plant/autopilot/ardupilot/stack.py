@@ -55,7 +55,7 @@ class ClimbRateController:
         self.alt_target_m, self.integ_mps2 = None, 0.0
 
     def update(self, climb_mps: float, alt_m: float, vz_up_mps: float, cos_tilt: float, hover_norm: float,
-               dt_s: float) -> float:  # fmt: skip
+               dt_s: float) -> float:
         if self.alt_target_m is None:
             self.alt_target_m, self.vel_ff_mps = alt_m, vz_up_mps
         # the demanded climb rate shaped by an acceleration limit (AC_PosControl's kinematic shaping), so that a
@@ -77,7 +77,7 @@ class CopterFlightStack(FlightStack):
     table of the controllers; ``copter_params`` ArduCopter's."""
 
     def __init__(self, airframe: Airframe, params: ParamTable, copter_params: ParamTable,
-                 home_alt_amsl_m: float = 0.0) -> None:  # fmt: skip
+                 home_alt_amsl_m: float = 0.0) -> None:
         super().__init__(airframe, params, home_alt_amsl_m)
         self.cascade = None  # modes feed the position loop and the attitude loop one after the other
         self.copter_params = copter_params
@@ -150,7 +150,7 @@ class CopterFlightStack(FlightStack):
 
     # ---- the 100 Hz loop ------------------------------------------------------------------------------
     def update(self, t_us: int, truth: VehicleState, on_ground: bool,
-               state_floats: list[float] | None = None) -> np.ndarray:  # fmt: skip
+               state_floats: list[float] | None = None) -> np.ndarray:
         t_s = t_us * 1e-6
         c = self.commander
         if self._deferred_events:
@@ -237,7 +237,7 @@ class CopterFlightStack(FlightStack):
         if mode == cc.LOITER:  # pilot climb rate from a throttle stick at minimum: full descent
             dn = float(self.copter_params.get("PILOT_SPEED_DN")) or float(self.copter_params.get("PILOT_SPEED_UP"))
             return self._position("position", truth, np.array([hold[0], hold[1], np.nan]),
-                                  np.array([np.nan, np.nan, dn / 100.0]), c.hold_yaw_rad)  # fmt: skip
+                                  np.array([np.nan, np.nan, dn / 100.0]), c.hold_yaw_rad)
         if mode == cc.BRAKE:
             return self._position("position", truth, hold, _NAN3, c.hold_yaw_rad)
         if mode == cc.LAND:
@@ -256,7 +256,7 @@ class CopterFlightStack(FlightStack):
         if alt_m > float(p.get("LAND_ALT_LOW")) / 100.0:
             speed = float(p.get("LAND_SPEED_HIGH")) or float(p.get("WPNAV_SPEED_DN"))
         return self._position("position", truth, np.array([hold[0], hold[1], np.nan]),
-                              np.array([np.nan, np.nan, speed / 100.0]), c.hold_yaw_rad)  # fmt: skip
+                              np.array([np.nan, np.nan, speed / 100.0]), c.hold_yaw_rad)
 
     def _rtl(self, truth: VehicleState) -> tuple[str, np.ndarray, float, float]:
         c = self.commander
@@ -264,7 +264,7 @@ class CopterFlightStack(FlightStack):
         z_rtl = home[2] - c.rtl_alt_m
         if c.rtl_stage == "climb":
             return self._position("position", truth, np.array([c.hold_position_ned_m[0], c.hold_position_ned_m[1],
-                                  z_rtl]), _NAN3, c.hold_yaw_rad)  # fmt: skip
+                                  z_rtl]), _NAN3, c.hold_yaw_rad)
         if c.rtl_stage == "return":
             speed = float(self.copter_params.get("WPNAV_SPEED")) / 100.0
             d = np.array([home[0] - pos[0], home[1] - pos[1]])
@@ -273,15 +273,15 @@ class CopterFlightStack(FlightStack):
             carrot = pos[:2] + (d / dist * step if dist > 1e-6 else 0.0)
             vel = d / dist * min(speed, dist) if dist > 1e-6 else np.zeros(2)
             return self._position("position", truth, np.array([carrot[0], carrot[1], z_rtl]),
-                                  np.array([vel[0], vel[1], np.nan]), c.hold_yaw_rad)  # fmt: skip
+                                  np.array([vel[0], vel[1], np.nan]), c.hold_yaw_rad)
         if c.rtl_stage == "loiter":
             return self._position("position", truth, np.array([home[0], home[1], z_rtl]), _NAN3, c.hold_yaw_rad)
         return self._land(truth, np.array([home[0], home[1], z_rtl]))
 
     def _position(self, source: str, truth: VehicleState, pos_sp: np.ndarray, vel_sp: np.ndarray,
-                  yaw: float) -> tuple[str, np.ndarray, float, float]:  # fmt: skip
+                  yaw: float) -> tuple[str, np.ndarray, float, float]:
         out = self.position.update(pos_sp, vel_sp, yaw, truth.pos_ned_m, truth.vel_ned_mps, ATTITUDE_DT_S,
-                                   self.commander.land_complete)  # fmt: skip
+                                   self.commander.land_complete)
         climb = -float(vel_sp[2]) if math.isfinite(vel_sp[2]) else -(float(pos_sp[2]) - float(truth.pos_ned_m[2]))
         return source, out.q_sp_frd_ned, out.thrust_norm, climb
 

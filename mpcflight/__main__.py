@@ -1,0 +1,3 @@
+from mpcflight.cli import main
+
+raise SystemExit(main())
