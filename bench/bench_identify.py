@@ -1,7 +1,7 @@
 """Identification on the plant, where the truth is known: one identification flight per airframe, the fitted
 parameters against the plant's own, then missions flown with the packaged, the identified and the true model.
 
-Truth per airframe (with the conditions' mismatch applied, ``plant.sim.build_airframe``): the hover thrust and
+Truth per airframe (with the conditions' mismatch applied, ``plant.preflight.build_airframe``): the hover thrust and
 first-order-plus-dead-time attitude response that ``mpcflight.identify.step_response`` measures inside the plant
 (no MAVLink), the drag secant at 1 m/s, the true mass. The identification flight is ``missions/identify.yaml``
 flown with the packaged model (what a user has before identifying); ``identify`` is given the true mass (a user
@@ -56,7 +56,7 @@ def true_model(plant_block: dict[str, Any], dead_time: bool = True) -> dict[str,
     from plant.autopilot.attitude_control import ATTITUDE_DEFAULTS
     from plant.autopilot.position_control import POSITION_DEFAULTS
     from plant.config import plant_config_from_mapping
-    from plant.sim import build_airframe
+    from plant.preflight import build_airframe
 
     airframe = build_airframe(plant_config_from_mapping(plant_block))
     params = dict(ATTITUDE_DEFAULTS) | dict(POSITION_DEFAULTS) | dict(plant_block.get("params", {}))

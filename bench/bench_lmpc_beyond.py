@@ -61,8 +61,8 @@ plant:
 
 def steady_radius_m(a_max_mps2: float) -> float:
     """Radius of the steady circle at the reference's angular rate that the LMPC's tilt bound allows."""
+    from companion.model.small_angle import small_angle_tilt_rad
     from companion.model.vehicle_model import GRAVITY_MPS2, load_vehicle_model
-    from companion.recipe.achievable import small_angle_tilt_rad
 
     model = load_vehicle_model("default_quad")
     w = math.sqrt(a_max_mps2 / RADIUS_M)

@@ -60,7 +60,7 @@ def lissajous(hours: float) -> Flight:
 def writer_cost(seconds: float = 20.0) -> dict[str, float]:
     """CPU the companion's writer spends per second of flight (one core = 1.0), at the real rates."""
     from companion.control.types import ControlOutput
-    from companion.flight_log import CompanionLog
+    from companion.flight.log import CompanionLog
 
     with tempfile.TemporaryDirectory() as tmp:
         log = CompanionLog(Path(tmp) / "c.mcap", {"run": {"mission": "bench"}})

@@ -32,7 +32,6 @@ __all__ = [
     "pose_in_frame",
     "quantize_m",
     "timestamp",
-    "yaw_quaternion_wxyz",
 ]
 
 WORLD_FRAME = "world"
@@ -74,12 +73,6 @@ def _vec3(v: Sequence[float]) -> tuple[float, float, float]:
 def _quat(q_wxyz: Sequence[float]) -> fm.Quaternion:
     w, x, y, z = (float(c) for c in q_wxyz)
     return fm.Quaternion(x=x, y=y, z=z, w=w)
-
-
-def yaw_quaternion_wxyz(yaw_rad: float) -> tuple[float, float, float, float]:
-    """A level attitude with this heading (ENU yaw, about z-up)."""
-    half = 0.5 * float(yaw_rad)
-    return float(np.cos(half)), 0.0, 0.0, float(np.sin(half))
 
 
 def frame_transforms(

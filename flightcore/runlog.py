@@ -26,6 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from enum import Enum
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import FrameType
 from typing import Any, Protocol, runtime_checkable
@@ -243,8 +244,6 @@ _VERSIONED = ("mpcflight", "mcap", "foxglove-sdk", "pymavlink", "numpy", "osqp",
 
 def software_versions() -> dict[str, str]:
     """Versions that produced a log (run metadata), so a number in a report can be traced to its code."""
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {"python": sys.version.split()[0]}
     for name in _VERSIONED:
         try:

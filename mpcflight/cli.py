@@ -5,28 +5,34 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import sys
+from collections.abc import Sequence
 
 from flightcore.cli_args import parse_args
 from mpcflight.commands import VERBS
 
 
-def build_parser() -> argparse.ArgumentParser:
+def chosen_verb(argv: Sequence[str]) -> str | None:
+    """The verb of a command line (its first word that is one), or None (``--help``, a typo)."""
+    return next((word for word in argv if word in VERBS), None)
+
+
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The whole CLI; only ``verb``'s module is imported when one is named, the others show their help line."""
     p = argparse.ArgumentParser(prog="mpcflight", description=__doc__)
     p.add_argument("-v", "--verbose", action="store_true")
     sub = p.add_subparsers(dest="command", required=True)
-    for verb in VERBS:
-        try:
-            module = importlib.import_module(f"mpcflight.commands.{verb}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"mpcflight.commands.{verb}":
-                raise
-            continue  # a verb whose module is not there yet
-        module.register(sub)
+    for name, help_line in VERBS.items():
+        if verb is None or name == verb:
+            importlib.import_module(f"mpcflight.commands.{name}").register(sub)
+        else:
+            sub.add_parser(name, help=help_line)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(build_parser(), argv)
+    words = sys.argv[1:] if argv is None else argv
+    args = parse_args(build_parser(chosen_verb(words) or "-"), words)
     if isinstance(args, int):
         return args  # argparse printed why (a bad argument: 2)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,

@@ -31,12 +31,19 @@ from typing import TYPE_CHECKING
 
 import yaml
 
-from companion.mission.schema import Mission
+from companion.flight.companion import Companion, CompanionOptions, FlightOutcome
+from companion.mission.schema import Mission, plant_problems
+from flightcore import px4
+from flightcore.signing import SigningKeyError, load_signing_key
+from mpcflight.analysis.summary import print_summary
+from mpcflight.logread import LogError, merge_logs
+from mpcflight.reporting import load_mission_or_report, report_outcome
+from plant.config import PlantConfigError, check_plant_block, load_plant_config
+from plant.preflight import build_airframe
+from plant.sim import PlantSim, SimOptions
 
 if TYPE_CHECKING:
-    from companion.app import CompanionOptions
     from mpcflight.analysis.summary import FlightSummary
-    from plant.sim import PlantSim
 
 PORT_ATTEMPTS = 3  # an in-process flight whose picked port was taken meanwhile flies again on new ones
 
@@ -81,9 +88,6 @@ def free_udp_port() -> int:
 def check_plant_conditions(mission: Mission, conditions: Path) -> str | None:
     """What ``python -m plant --conditions FILE --check`` says of the conditions (schema, airframe, mismatch),
     in this process instead of an interpreter start-up; the message names the mission's plant block."""
-    from plant.config import PlantConfigError, load_plant_config
-    from plant.sim import build_airframe
-
     try:
         build_airframe(load_plant_config(conditions))
     except (PlantConfigError, ValueError, OSError) as exc:
@@ -92,8 +96,6 @@ def check_plant_conditions(mission: Mission, conditions: Path) -> str | None:
 
 
 def _check_signing_key(opts: FlyOptions) -> str | None:
-    from flightcore.signing import SigningKeyError, load_signing_key
-
     if opts.signing_key_file is None:
         return None
     try:
@@ -144,9 +146,6 @@ def _remove_parts(parts: Path) -> None:
 def _plant_block_refused(mission: Mission) -> bool:
     """The mission's plant block judged before anything is created, its problems printed at their lines in the
     mission's file (as ``mpcflight check`` prints them)."""
-    from companion.mission.schema import plant_problems
-    from plant.config import check_plant_block
-
     problems = plant_problems(mission, check_plant_block)
     for problem in problems:
         print(problem, file=sys.stderr)
@@ -196,9 +195,6 @@ def fly(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
 
 def _finish(run_name: str, parts: Path, opts: FlyOptions, companion_rc: int, plant_rc: int) -> FlyResult:
     """Merge the two parts into the run's log, print its summary (kept in the result: read the log once)."""
-    from mpcflight.analysis.summary import print_summary
-    from mpcflight.logread import LogError, merge_logs
-
     out = opts.log_dir / f"{run_name}.mcap"
     try:
         merge_logs([parts / "plant.mcap", parts / "companion.mcap"], out)
@@ -215,8 +211,8 @@ def _finish(run_name: str, parts: Path, opts: FlyOptions, companion_rc: int, pla
 def fly_in_process(mission: Mission, mission_path: Path, opts: FlyOptions) -> FlyResult:
     """A lockstep flight with the plant and the companion as two tasks on one event loop in this process.
 
-    Each side is the code its process runs (``plant.sim.PlantSim``, ``companion.app.Companion``) on its own
-    MAVLink endpoint and loopback UDP sockets on fresh ports, so the log and the numbers are those of ``fly``
+    Each side is the code its process runs (``plant.sim.PlantSim``, ``companion.flight.companion.Companion``) on
+    its own MAVLink endpoint and loopback UDP sockets on fresh ports, so the log and the numbers are those of ``fly``
     for the same seeds. For sweeps: a worker process imports everything once and flies run after run. No
     signal handlers are installed (any thread may call this; there is no vehicle to land), ``on_started`` is
     not called, and a real-time flight needs ``fly``'s two processes.
@@ -258,9 +254,6 @@ def _flight_logging() -> Iterator[None]:
 async def _fly_tasks(mission_path: Path, conditions: Path, parts: Path, opts: FlyOptions) -> tuple[int, int]:
     """Plant and companion as ``python -m plant --lockstep`` and ``mpcflight run --lockstep`` would run them;
     their return codes."""
-    from flightcore.signing import load_signing_key
-    from mpcflight.commands.common import load_mission_or_report
-
     mission = load_mission_or_report(mission_path)  # as the companion process reads it
     if mission is None:
         return 2, 0
@@ -288,11 +281,6 @@ def _port_taken(exc: BaseException | None) -> bool:
 async def _fly_once(mission: Mission, conditions: Path, parts: Path, opts: FlyOptions, key: bytes | None
                     ) -> tuple[int, int]:
     """One attempt of ``_fly_tasks`` on fresh ports; ``PortTaken`` if either side could not bind its port."""
-    from companion.app import CompanionOptions
-    from flightcore import px4
-    from plant.config import load_plant_config
-    from plant.sim import PlantSim, SimOptions
-
     client_port, plant_port = free_udp_port(), free_udp_port()
     rate = mission.controller.pair("lmpc" if mission.controller.type == "auto" else mission.controller.type)[0]
     sim = PlantSim(load_plant_config(conditions), SimOptions(
@@ -330,9 +318,6 @@ async def _plant_rc(sim: PlantSim, stats_path: Path) -> int:
 
 async def _companion_rc(mission: Mission, copts: CompanionOptions) -> int:
     """The companion's flight and its return code, as ``mpcflight run`` (an exception is a crash: rc 1)."""
-    from companion.app import Companion, FlightOutcome
-    from mpcflight.commands.run import report_outcome
-
     try:
         outcome = await Companion(mission, copts).run()
     except TimeoutError as exc:

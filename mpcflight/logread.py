@@ -30,6 +30,7 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
 from mcap.writer import CompressionType
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 from flightcore.runlog import McapWriter
 
@@ -129,8 +130,6 @@ def proto_to_dict(message: Any) -> dict[str, Any]:
 
 
 def _protobuf_factory(schema: Schema | None) -> Decoder:
-    from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
-
     if schema is None:
         raise ValueError("a protobuf channel needs its schema")
     decode = ProtobufDecoderFactory().decoder_for("protobuf", schema)

@@ -24,7 +24,11 @@ from flightcore.cli_args import (
     writable_file,
 )
 from flightcore.signing import SigningKeyError, load_signing_key
+from plant.autopilot.ardupilot.params import copter_param_table
+from plant.autopilot.params import ParamError, ParamTable
 from plant.config import PlantConfig, PlantConfigError, load_plant_config, plant_config_from_mapping
+from plant.preflight import build_airframe, check_faults
+from plant.sim import PlantSim, SimOptions
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,16 +88,7 @@ def _param(name: str, ardupilot: bool = False) -> Callable[[str], float]:
     a ParamError once the vehicle is built (the tables are imported only when the option is given)."""
 
     def parse(text: str) -> float:
-        from plant.autopilot.params import ParamError
-
-        if ardupilot:
-            from plant.autopilot.ardupilot.params import copter_param_table
-
-            spec = copter_param_table().spec(name)
-        else:
-            from plant.autopilot.params import ParamTable
-
-            spec = ParamTable().spec(name)
+        spec = copter_param_table().spec(name) if ardupilot else ParamTable().spec(name)
         try:
             value = float(text)
             typed = int(value) if spec.is_int and value.is_integer() else value
@@ -140,15 +135,6 @@ def resolve_config(args: argparse.Namespace) -> PlantConfig:
     return cfg
 
 
-def check_faults(cfg: PlantConfig, airframe) -> None:
-    """Faults that need the airframe or the sensors to be judged (a rotor index, a disabled sensor)."""
-    from plant.faults.injector import FaultInjector
-    from plant.sensors.sensors import SensorSuite
-
-    injector = FaultInjector(cfg.faults, n_rotors=len(airframe.rotors), seed=cfg.seed, sensors_cfg=cfg.sensors)
-    injector.wrap_sensors(SensorSuite(cfg.sensors, seed=cfg.seed))
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(build_parser(), argv)
     if isinstance(args, int):
@@ -159,8 +145,6 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger("pymavlink").setLevel(logging.WARNING)
     try:
         cfg = resolve_config(args)
-        from plant.sim import SimOptions, build_airframe
-
         airframe = build_airframe(cfg)  # airframe errors surface here, before any socket opens
         check_faults(cfg, airframe)
         signing_key = load_signing_key(args.signing_key) if args.signing_key else None
@@ -183,8 +167,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 async def _run(cfg: PlantConfig, opts, stats_path: Path | None) -> int:
-    from plant.sim import PlantSim
-
     sim = PlantSim(cfg, opts)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

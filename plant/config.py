@@ -6,30 +6,24 @@ A mission's ``plant:`` block is exactly this document; errors name the file, the
 
 from __future__ import annotations
 
-import difflib
-import types
-import typing
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator
 
-from flightcore.yaml_safe import YamlLimitError, load_with_nodes, locate
+from flightcore.problems import FieldProblem, located, render, suggest, yaml_problem
+from flightcore.strict import StrictModel, field_problems
+from flightcore.yaml_safe import load_with_nodes
+from plant.dynamics.airframe import AIRFRAMES_DIR, available_airframes, resolve_airframe_path
 from plant.dynamics.wind import WindConfig
 from plant.faults.config import FaultConfig, validate_faults
+from plant.preflight import build_airframe, check_faults
 from plant.sensors.sensors import SensorsConfig
 
-
-@dataclass(frozen=True)
-class PlantProblem:
-    """One problem of a conditions mapping, at its location in it (for a caller that knows the lines)."""
-
-    loc: tuple[str | int, ...]
-    message: str  # the plant's wording: "Input should be greater than or equal to 0"
-    error: dict[str, Any] | None = None  # the pydantic error (type, ctx, input), for a caller's own wording
-    known: tuple[str, ...] = ()  # for an unknown field: the fields known there
+# One problem of a conditions mapping, at its location in it (for a caller that knows the lines), worded as
+# every file's problems are (flightcore.problems.describe)
+PlantProblem = FieldProblem
 
 
 class PlantConfigError(ValueError):
@@ -40,17 +34,13 @@ class PlantConfigError(ValueError):
         self.problems = problems or []
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class HomeConfig(_Strict):
+class HomeConfig(StrictModel):
     lat_deg: float = Field(default=47.397742, ge=-90.0, le=90.0)
     lon_deg: float = Field(default=8.545594, ge=-180.0, le=180.0)
     alt_amsl_m: float = Field(default=488.0, ge=-500.0, le=9000.0)
 
 
-class InitialState(_Strict):
+class InitialState(StrictModel):
     """Where the vehicle stands at start. ``yaw_rad`` is the NED heading (0 = north, pi/2 = east): PX4 SITL
     starts facing north, so 0 is PX4's start."""
 
@@ -58,7 +48,7 @@ class InitialState(_Strict):
     yaw_rad: float = Field(default=0.0, allow_inf_nan=False)
 
 
-class Mismatch(_Strict):
+class Mismatch(StrictModel):
     """Scales applied to the airframe's true parameters (model-mismatch studies)."""
 
     mass_scale: float = Field(default=1.0, gt=0.2, lt=5.0)
@@ -66,7 +56,7 @@ class Mismatch(_Strict):
     thrust_scale: float = Field(default=1.0, gt=0.2, lt=5.0)
 
 
-class ClockConfig(_Strict):
+class ClockConfig(StrictModel):
     """The plant clock against the wall in real time. PX4 lockstep SITL runs at 0.85-0.993 of wall time,
     depending on load (issue 13): a companion that assumes the autopilot's clock keeps up with its own must
     meet one that does not. The rate is drawn per ``period_s`` of plant time, ``rate * (1 + jitter * n)`` with
@@ -88,7 +78,7 @@ class ClockConfig(_Strict):
         return self.rate == 1.0 and self.jitter == 0.0 and self.step_jitter_ms == 0.0
 
 
-class PlantConfig(_Strict):
+class PlantConfig(StrictModel):
     airframe: str = "default_quad"
     mismatch: Mismatch = Field(default_factory=Mismatch)
     wind: WindConfig = Field(default_factory=WindConfig)
@@ -118,44 +108,8 @@ def plant_config_from_mapping(data: Any, source: str = "plant conditions", base_
         context = {"base_dir": base_dir} if base_dir is not None else None
         return PlantConfig.model_validate(data, context=context)
     except ValidationError as exc:
-        found = _problems(exc)
-        text = "; ".join(f"{'.'.join(str(p) for p in q.loc) or '<root>'}: {q.message}" for q in found)
-        raise PlantConfigError(f"{source}: {text}", found) from None
-
-
-def _problems(exc: ValidationError) -> list[PlantProblem]:
-    out = []
-    for err in exc.errors()[:100]:  # as many as anyone reads; a list of a million bad items is one mistake
-        loc = tuple(err["loc"])
-        known = _fields_at(loc[:-1]) if err["type"] == "extra_forbidden" else ()
-        message = err["msg"].removeprefix("Value error, ")
-        message = message if len(message) <= 600 else message[:597] + "..."  # a fault spec quotes its input
-        out.append(PlantProblem(loc, message, dict(err), known))
-    return out
-
-
-def _fields_at(loc: tuple[str | int, ...]) -> tuple[str, ...]:
-    """The field names of the model at ``loc`` in PlantConfig (through lists and optionals), () if none."""
-    tp: Any = PlantConfig
-    for elem in loc:
-        tp = _unwrap(tp)
-        if isinstance(tp, type) and issubclass(tp, BaseModel) and elem in tp.model_fields:
-            tp = tp.model_fields[elem].annotation
-        elif typing.get_origin(tp) in (list, tuple) and isinstance(elem, int):
-            tp = typing.get_args(tp)[0]
-        else:
-            return ()
-    tp = _unwrap(tp)
-    return tuple(tp.model_fields) if isinstance(tp, type) and issubclass(tp, BaseModel) else ()
-
-
-def _unwrap(tp: Any) -> Any:
-    while typing.get_origin(tp) in (typing.Annotated, Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if typing.get_origin(tp) is not typing.Annotated and len(args) != 1:
-            return tp
-        tp = args[0]
-    return tp
+        found = field_problems(exc, PlantConfig)[0]  # as many as anyone reads: a million bad items is one mistake
+        raise PlantConfigError(render(located(found, source)), found) from None
 
 
 def check_plant_block(data: dict[str, Any], base_dir: Path | None = None) -> list[PlantProblem]:
@@ -171,9 +125,6 @@ def check_plant_block(data: dict[str, Any], base_dir: Path | None = None) -> lis
         return found + ([unknown] if unknown and not any(p.loc[:1] == ("airframe",) for p in found) else [])
     if unknown:
         return [unknown]
-    from plant.cli import check_faults
-    from plant.sim import build_airframe
-
     try:
         airframe = build_airframe(cfg)
     except (ValueError, OSError) as exc:
@@ -187,16 +138,13 @@ def check_plant_block(data: dict[str, Any], base_dir: Path | None = None) -> lis
 
 def _unknown_airframe(name: Any) -> PlantProblem | None:
     """A packaged airframe's name that names none (a path is judged when it is loaded)."""
-    from plant.dynamics.airframe import AIRFRAMES_DIR, available_airframes, resolve_airframe_path
-
     if not isinstance(name, str):
         return None
     path = resolve_airframe_path(name)
     if path.parent != AIRFRAMES_DIR or path.is_file():
         return None
     known = available_airframes()
-    close = difflib.get_close_matches(name, known, n=1) if len(name) < 100 else []
-    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    hint = suggest(name, known)
     return PlantProblem(("airframe",), f"no airframe {name[:60]!r}{hint}; packaged airframes: " + ", ".join(known))
 
 
@@ -223,24 +171,13 @@ def load_plant_config(path: str | Path) -> PlantConfig:
         raise PlantConfigError(f"{path}: cannot read: {exc}") from None
     try:
         root, data = load_with_nodes(text)  # within flightcore.yaml_safe's limits (depth, expanded size)
-    except YamlLimitError as exc:
-        mark = exc.problem_mark
-        where = f":{mark.line + 1}:{mark.column + 1}" if mark else ""
-        raise PlantConfigError(f"{path}{where}: {exc.field + ': ' if exc.field else ''}{exc.message}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}:{mark.column + 1}" if mark else ""
-        raise PlantConfigError(f"{path}{where}: invalid YAML: {getattr(exc, 'problem', exc)}") from None
+    except yaml.YAMLError as exc:  # a syntax error, or over a limit: at its line
+        raise PlantConfigError(str(yaml_problem(exc, str(path)))) from None
     try:
         return plant_config_from_mapping(data, str(path), base_dir=path.parent)
     except PlantConfigError as exc:
         if root is None or not exc.problems:
             raise
-        located = []  # one line per problem, in the file's order
-        for problem in exc.problems:
-            at_key = problem.error is not None and problem.error["type"] == "extra_forbidden"
-            mark, _ = locate(root, problem.loc, at_key)
-            field = ".".join(str(p) for p in problem.loc) or "<root>"  # the plant's spelling, as without a file
-            located.append((mark.line, mark.column, f"{path}:{mark.line + 1}:{mark.column + 1}: {field}: "
-                                                    f"{problem.message}"))
-        raise PlantConfigError("\n".join(text for *_, text in sorted(located)), exc.problems) from None
+        in_file = located(exc.problems, str(path), root)  # one line per problem, in the file's order
+        in_order = sorted(in_file, key=lambda p: (p.line or 0, p.column or 0))
+        raise PlantConfigError(render(in_order), exc.problems) from None

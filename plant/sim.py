@@ -20,11 +20,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore import px4
 from flightcore.heap import frozen_heap
+from plant.autopilot.ardupilot import ArduCopterSetup
 from plant.autopilot.commander import PreflightStatus
 from plant.autopilot.flight_stack import FlightStack
 from plant.autopilot.params import ParamTable
 from plant.config import PlantConfig
-from plant.dynamics.airframe import Airframe, load_airframe
 from plant.dynamics.multirotor import Multirotor, VehicleState
 from plant.dynamics.wind import WindModel
 from plant.faults.injector import SKIP, FaultInjector
@@ -34,6 +34,7 @@ from plant.link import telemetry
 from plant.link.mavlink_endpoint import MavlinkEndpoint
 from plant.link.telemetry import HomeLocation, TelemetrySnapshot
 from plant.pacing import ClockPacer
+from plant.preflight import build_airframe
 from plant.sensors.sensors import SENSOR_NAMES, SensorSuite
 
 log = logging.getLogger(__name__)
@@ -69,23 +70,6 @@ class SimOptions:
     origin_delay_s: float | None = None  # ardupilot: EKF origin this long after the first connection
 
 
-def build_airframe(cfg: PlantConfig) -> Airframe:
-    """The true airframe with the conditions' mismatch scales applied."""
-    base = load_airframe(cfg.airframe)
-    m = cfg.mismatch
-    if (m.mass_scale, m.drag_scale, m.thrust_scale) == (1.0, 1.0, 1.0):
-        return base
-    return base.model_copy(
-        update={
-            "mass_kg": base.mass_kg * m.mass_scale,
-            "inertia_kgm2": tuple(i * m.mass_scale for i in base.inertia_kgm2),
-            "drag_lin_n_per_mps": tuple(d * m.drag_scale for d in base.drag_lin_n_per_mps),
-            "drag_quad_n_per_mps2": tuple(d * m.drag_scale for d in base.drag_quad_n_per_mps2),
-            "thrust_coeff_n_per_radps2": base.thrust_coeff_n_per_radps2 * m.thrust_scale,
-        }
-    )
-
-
 class PlantSim:
     def __init__(self, cfg: PlantConfig, opts: SimOptions) -> None:
         self.cfg = cfg
@@ -93,8 +77,6 @@ class PlantSim:
         self.airframe = build_airframe(cfg)
         self.copter = None  # the ArduCopter personality's setup (plant.autopilot.ardupilot), None for PX4
         if opts.autopilot == "ardupilot":
-            from plant.autopilot.ardupilot import ArduCopterSetup
-
             self.copter = ArduCopterSetup(cfg.params, opts.tcp_port, opts.origin_delay_s)
             self.airframe = self.copter.airframe(self.airframe)
         self.params = ParamTable()

@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.control.types import Controller, ControlOutput, ReferenceWindow
-from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu, rotation_zyx
+from companion.model.state_layout import MODEL_STATE
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu
+from flightcore.frames import matrix_from_euler_zyx
 
 ReferenceFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -48,8 +50,8 @@ def equivalent_disturbance(
     model: VehicleModel, truth: VehicleModel, x: np.ndarray, thrust_n: float, ext_force_enu_n: np.ndarray
 ) -> np.ndarray:
     """d such that ``model``'s eq. 1 gives the acceleration ``truth`` has at state x with this thrust."""
-    body_z = rotation_zyx(x[6], x[7], x[8])[:, 2]
-    v = x[3:6]
+    body_z = matrix_from_euler_zyx(x[MODEL_STATE.roll], x[MODEL_STATE.pitch], x[MODEL_STATE.yaw])[:, 2]
+    v = x[MODEL_STATE.vel]
     true_force = body_z * thrust_n - truth.drag * v + ext_force_enu_n
     return model.mass_kg / truth.mass_kg * true_force - body_z * thrust_n + model.drag * v
 
@@ -119,9 +121,9 @@ def fly(
     xs = np.array(log_x)
     return ClosedLoopResult(
         t_s=np.array(log_t),
-        pos_enu_m=xs[:, 0:3],
-        vel_enu_mps=xs[:, 3:6],
-        att_rad=xs[:, 6:9],
+        pos_enu_m=xs[:, MODEL_STATE.pos],
+        vel_enu_mps=xs[:, MODEL_STATE.vel],
+        att_rad=xs[:, MODEL_STATE.att],
         ref_pos_enu_m=np.array(log_ref),
         outputs=outs,
     )

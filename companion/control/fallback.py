@@ -24,8 +24,10 @@ import numpy as np
 
 from companion.control.commands import command_from_plan_input, within_limits
 from companion.control.linear_model import HoverLinearModel, lqr_gain
+from companion.control.registry import FLOWN_SETPOINTS, controller_kind
 from companion.control.types import Controller, ControlOutput, MpcConfig, ReferenceWindow, ResolvedLimits
 from companion.control.yaw import hf_from_world
+from companion.model.state_layout import MODEL_STATE
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 
 LEVEL_NAMES = {0: "primary", 1: "shifted_plan", 2: "lqr_hover", 3: "level_hover"}
@@ -114,7 +116,8 @@ class FallbackChain:
 
     def _yaw(self, x0: np.ndarray) -> float:
         if self._yaw_hold is None:
-            self._yaw_hold = float(x0[8]) if np.isfinite(x0[8]) else 0.0
+            yaw = x0[MODEL_STATE.yaw]
+            self._yaw_hold = float(yaw) if np.isfinite(yaw) else 0.0
         return self._yaw_hold
 
     def _shifted_plan(self, x0: np.ndarray, dist: np.ndarray) -> tuple | None:
@@ -124,7 +127,7 @@ class FallbackChain:
         if k >= self._plan.shape[0]:
             return None
         att_cmd, thrust_n, thrust_norm = command_from_plan_input(
-            self.model, self.limits, self._plan[k], x0[6:9], self._yaw(x0)
+            self.model, self.limits, self._plan[k], x0[MODEL_STATE.att], self._yaw(x0)
         )
         return att_cmd, thrust_n, thrust_norm, f"; plan step {k}/{self._plan.shape[0]}"
 
@@ -135,12 +138,13 @@ class FallbackChain:
         if not np.all(np.isfinite(dist)):
             dist, note = np.zeros(3), "; disturbance ignored (non-finite)"
         if self._hold_pos is None:
-            self._hold_pos = x0[:3].copy()
-        roll_hf, pitch_hf = hf_from_world(x0[6], x0[7], x0[8])
-        xi = np.array([*x0[:6], roll_hf, pitch_hf])
+            self._hold_pos = x0[MODEL_STATE.pos].copy()
+        m = MODEL_STATE
+        roll_hf, pitch_hf = hf_from_world(x0[m.roll], x0[m.pitch], x0[m.yaw])
+        xi = np.array([*x0[m.pos_vel], roll_hf, pitch_hf])  # MPC_STATE
         xi_hover, u_hover = self.lin.hover_state_input(self._hold_pos, dist)
         u = u_hover - self.k_lqr @ (xi - xi_hover)
-        att_cmd, thrust_n, thrust_norm = command_from_plan_input(self.model, self.limits, u, x0[6:9], self._yaw(x0))
+        att_cmd, thrust_n, thrust_norm = command_from_plan_input(self.model, self.limits, u, x0[m.att], self._yaw(x0))
         return att_cmd, thrust_n, thrust_norm, f"; holding {np.round(self._hold_pos, 3).tolist()}{note}"
 
     def _level_hover(self, x0: np.ndarray, dist: np.ndarray) -> tuple:
@@ -264,3 +268,15 @@ class SafeHover:
         """(att_cmd_rad, thrust_n, thrust_norm) of the safe hover, within the limits."""
         thrust_n = float(np.clip(self.hover_thrust_n, self.limits.min_thrust_n, self.limits.max_thrust_n))
         return np.array([0.0, 0.0, self.yaw_rad]), thrust_n, self.model.thrust_n_to_norm(thrust_n)
+
+
+def build_chain(kind: str, model: VehicleModel, cfg: MpcConfig) -> FallbackChain:
+    """What flies: the registered ``kind`` (``registry.build_controller``) inside its fallback chain.
+
+    The chain replays attitude-and-thrust plans and the flight loop sends attitude targets, so a kind that
+    sends anything else is refused here, before the flight, not on the first tick.
+    """
+    entry = controller_kind(kind)
+    if entry.sends not in FLOWN_SETPOINTS:
+        raise ValueError(f"controller {kind!r} sends {entry.sends} setpoints; the flight loop sends {FLOWN_SETPOINTS}")
+    return FallbackChain(entry.build(model, cfg), model, cfg)

@@ -15,15 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from companion.model.state_layout import MPC_INPUT, MPC_STATE
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 
-NX = 8
-NU = 3
-IX_POS = slice(0, 3)
-IX_VEL = slice(3, 6)
-IX_ATT = slice(6, 8)  # roll_hf, pitch_hf
-IU_ATT = slice(0, 2)
-IU_THRUST = 2
+NX, NU = MPC_STATE.size, MPC_INPUT.size  # xi_L = MPC_STATE (roll, pitch heading-free), u_L = MPC_INPUT
 _MIN_LIFT_FRACTION = 0.05  # a demanded vertical force below 5 % of the weight is trimmed at that value
 
 
@@ -34,15 +29,17 @@ def continuous_hover_model(model: VehicleModel) -> tuple[np.ndarray, np.ndarray,
     a = np.zeros((NX, NX))
     b = np.zeros((NX, NU))
     bd = np.zeros((NX, 3))
-    a[IX_POS, IX_VEL] = np.eye(3)
-    a[IX_VEL, IX_VEL] = -np.diag(drag) / m
-    a[3, 7] = GRAVITY_MPS2  # pitch_hf tilts thrust towards +x
-    a[4, 6] = -GRAVITY_MPS2  # roll_hf tilts thrust towards -y
-    for i, axis in enumerate((model.roll, model.pitch)):
-        a[6 + i, 6 + i] = -1.0 / axis.tau_s
-        b[6 + i, i] = axis.gain / axis.tau_s
-    b[5, IU_THRUST] = 1.0 / m
-    bd[IX_VEL, :] = np.eye(3) / m
+    x, u = MPC_STATE, MPC_INPUT
+    vx, vy, vz = range(x.vel.start, x.vel.stop)
+    a[x.pos, x.vel] = np.eye(3)
+    a[x.vel, x.vel] = -np.diag(drag) / m
+    a[vx, x.pitch] = GRAVITY_MPS2  # pitch_hf tilts thrust towards +x
+    a[vy, x.roll] = -GRAVITY_MPS2  # roll_hf tilts thrust towards -y
+    for i, (axis, tilt) in enumerate(((model.roll, x.roll), (model.pitch, x.pitch))):
+        a[tilt, tilt] = -1.0 / axis.tau_s
+        b[tilt, u.att_cmd.start + i] = axis.gain / axis.tau_s
+    b[vz, u.thrust] = 1.0 / m
+    bd[x.vel, :] = np.eye(3) / m
     return a, b, bd
 
 
@@ -117,8 +114,8 @@ class HoverLinearModel:
 
     def attitude_command_for(self, att_hf_now: np.ndarray, att_hf_next: np.ndarray) -> np.ndarray:
         """Command that moves the first-order attitude from ``now`` to ``next`` in one step (exact in ZOH)."""
-        a_att = np.diag(self.a[IX_ATT, IX_ATT])
-        b_att = np.diag(self.b[IX_ATT, IU_ATT])
+        a_att = np.diag(self.a[MPC_STATE.att, MPC_STATE.att])
+        b_att = np.diag(self.b[MPC_STATE.att, MPC_INPUT.att_cmd])
         return (np.asarray(att_hf_next) - a_att * np.asarray(att_hf_now)) * (1.0 / b_att)
 
     def hover_state_input(self, pos_enu_m: np.ndarray, dist_enu_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

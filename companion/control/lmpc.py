@@ -22,15 +22,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from companion.control.commands import command_from_plan_input
-from companion.control.linear_model import (
-    IU_ATT,
-    IX_ATT,
-    IX_POS,
-    NU,
-    NX,
-    HoverLinearModel,
-    TrimWorkspace,
-)
+from companion.control.config import lmpc_config
+from companion.control.linear_model import NU, NX, HoverLinearModel, TrimWorkspace
 from companion.control.mpc_common import (
     OSQP_INFTY,
     QpSolver,
@@ -39,8 +32,10 @@ from companion.control.mpc_common import (
     osqp_status,
     terminal_cost,
 )
+from companion.control.registry import ControllerKind, register
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow, ResolvedLimits
 from companion.control.yaw import YawCommander, hf_from_world
+from companion.model.state_layout import MODEL_STATE, MPC_INPUT, MPC_STATE
 from companion.model.vehicle_model import VehicleModel
 
 __all__ = ["DEFAULT_FORMULATION", "Formulation", "LinearMpc", "osqp_status"]
@@ -106,12 +101,13 @@ class _Constraints:
 
     def __init__(self, limits: ResolvedLimits, n: int, lin: HoverLinearModel, soft_l1: float, soft_l2: float) -> None:
         poly, bound = _polygon_rows(limits.max_tilt_rad)
-        a_att, b_att = np.diag(lin.a[IX_ATT, IX_ATT]), np.diag(lin.b[IX_ATT, IU_ATT])
+        att, att_cmd = MPC_STATE.att, MPC_INPUT.att_cmd
+        a_att, b_att = np.diag(lin.a[att, att]), np.diag(lin.b[att, att_cmd])
         att_gain = float(max(lin.model.roll.gain, lin.model.pitch.gain))
         # states: speed box on v, tilt octagon on (roll_hf, pitch_hf): the full description, 7 rows
         cx = np.zeros((3 + 4, NX))
-        cx[0:3, 3:6] = np.eye(3)
-        cx[3:7, IX_ATT] = poly
+        cx[0:3, MPC_STATE.vel] = np.eye(3)
+        cx[3:7, MPC_STATE.att] = poly
         self.cx = cx
         state_bound = bound * max(att_gain, 1.0)
         self.ux = np.concatenate([np.full(3, limits.max_speed_mps), np.full(4, state_bound)])
@@ -136,15 +132,15 @@ class _Constraints:
         for _ in range(n):
             powers.append(lin.a @ powers[-1])
         stack = np.array(powers)
-        self._a_pow_v = np.ascontiguousarray(stack[1:, 3:6, :])
-        self._g_sum_v = np.ascontiguousarray(np.cumsum(stack[:-1], axis=0)[:, 3:6, :])
+        self._a_pow_v = np.ascontiguousarray(stack[1:, MPC_STATE.vel, :])
+        self._g_sum_v = np.ascontiguousarray(np.cumsum(stack[:-1], axis=0)[:, MPC_STATE.vel, :])
         self._b, self._bd, self._gravity_n = lin.b, lin.bd, lin.gravity_force_n()
         self._brake_tilt = ENVELOPE_BRAKE * bound
         self._thrust_range = (limits.min_thrust_n, limits.max_thrust_n)
         # inputs: tilt octagon on the commands, thrust range
         cu = np.zeros((4 + 1, NU))
-        cu[0:4, IU_ATT] = poly
-        cu[4, 2] = 1.0
+        cu[0:4, MPC_INPUT.att_cmd] = poly
+        cu[4, MPC_INPUT.thrust] = 1.0
         self.cu = cu
         self.cu_t = np.ascontiguousarray(cu.T)
         self.uu = np.concatenate([np.full(4, bound), [limits.max_thrust_n]])
@@ -192,7 +188,7 @@ class _Constraints:
         1 cm/s a tick; to a braking plan's speeds from 0.8 of the limit on, or to a weaker braking (1/sqrt(2) of
         the tilt on both axes), it overshot a 2 m/s box to 2.3-2.6 m/s (tests/test_lmpc.py).
         """
-        v0 = xi0[3:6]
+        v0 = xi0[MPC_STATE.vel]
         vmax = self.ux[0]
         if np.abs(v0).max() <= ENVELOPE_FROM * vmax:
             return None
@@ -531,8 +527,9 @@ class LinearMpc(PlanReplay):
         self._d_eff = self._stack[:, NX + NU :]
         self._trim = TrimWorkspace(model, n + 1)
         self._hover_va = np.zeros((n + 1, 3))  # "position" mode: the velocity and acceleration of hover
-        self._a_att = np.diag(lin.a[IX_ATT, IX_ATT]).copy()  # attitude_command_for's first-order step
-        self._inv_b_att = 1.0 / np.diag(lin.b[IX_ATT, IU_ATT])
+        att, att_cmd = MPC_STATE.att, MPC_INPUT.att_cmd
+        self._a_att = np.diag(lin.a[att, att]).copy()  # attitude_command_for's first-order step
+        self._inv_b_att = 1.0 / np.diag(lin.b[att, att_cmd])
         self._xi0 = np.empty(NX)
         self._dxi0 = np.empty(NX)
         self._plan: np.ndarray | None = None
@@ -548,14 +545,15 @@ class LinearMpc(PlanReplay):
 
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
         self._tick += 1  # a tick elapses even when the input is rejected, so shifted plans stay aligned
-        x0 = check_vector("x0", x0, 9)
+        m = MODEL_STATE
+        x0 = check_vector("x0", x0, m.size)
         dist = check_vector("dist_enu_n", dist_enu_n, 3)
         check_reference(ref, self.horizon_steps, self.dt_s, self._grid_s)
         t_start = time.perf_counter()
         xi0 = self._xi0
-        xi0[:6] = x0[:6]
-        xi0[6], xi0[7] = hf_from_world(x0[6], x0[7], x0[8])
-        self._reference_into(ref, dist, float(x0[8]))
+        xi0[MPC_STATE.pos_vel] = x0[m.pos_vel]
+        xi0[MPC_STATE.roll], xi0[MPC_STATE.pitch] = hf_from_world(x0[m.roll], x0[m.pitch], x0[m.yaw])
+        self._reference_into(ref, dist, float(x0[m.yaw]))
         xi_ref, u_ref = self._xi_ref, self._u_ref
         self._affine_into(self._qp.r_affine)
         du, dxi, status, iters = self._qp.solve(
@@ -576,13 +574,13 @@ class LinearMpc(PlanReplay):
             self._plan = u_plan
             self._plan_tick = self._tick
         yaw_ref = None if ref.yaw_rad is None else float(ref.yaw_rad[0])
-        yaw_cmd = self._yaw.update(float(x0[8]), yaw_ref)
-        att_cmd, thrust_n, thrust_norm = command_from_plan_input(self.model, self.limits, u_plan[0], x0[6:9], yaw_cmd)
+        yaw_cmd = self._yaw.update(float(x0[m.yaw]), yaw_ref)
+        att_cmd, thrust_n, thrust_norm = command_from_plan_input(self.model, self.limits, u_plan[0], x0[m.att], yaw_cmd)
         return ControlOutput(
             att_cmd_rad=att_cmd,
             thrust_n=thrust_n,
             thrust_norm=thrust_norm,
-            predicted_pos_enu_m=dxi[:, IX_POS] + xi_ref[:, IX_POS],
+            predicted_pos_enu_m=dxi[:, MPC_STATE.pos] + xi_ref[:, MPC_STATE.pos],
             predicted_inputs=u_plan,
             status=status,
             solver_iterations=iters,
@@ -635,13 +633,13 @@ class LinearMpc(PlanReplay):
         """:meth:`reference` into ``_xi_ref``, ``_u_ref``, ``_d_eff`` (views of ``_stack``)."""
         n = self.horizon_steps
         xi_ref, u_ref = self._xi_ref, self._u_ref
-        xi_ref[:, IX_POS] = ref.pos_enu_m[: n + 1]
+        xi_ref[:, MPC_STATE.pos] = ref.pos_enu_m[: n + 1]
         if self.cfg.reference_mode == "full":
             vel = ref.vel_enu_mps[: n + 1]
             acc = ref.acc_enu_mps2[: n + 1]
         else:
             vel = acc = self._hover_va
-        xi_ref[:, 3:6] = vel
+        xi_ref[:, MPC_STATE.vel] = vel
         if self.cfg.trim_correction:
             trim = self._trim
             trim.solve(vel, acc, dist_enu_n, yaw_rad)
@@ -650,12 +648,13 @@ class LinearMpc(PlanReplay):
         else:
             att_hf, thrust_z = self.lin.trim(vel, acc, dist_enu_n)
             self._d_eff[:] = dist_enu_n
-        xi_ref[:, IX_ATT] = att_hf
+        att = MPC_STATE.att
+        xi_ref[:, att] = att_hf
         # HoverLinearModel.attitude_command_for, in place: (next - a now) / b
-        u_att = np.multiply(xi_ref[:-1, IX_ATT], self._a_att, out=u_ref[:, IU_ATT])
-        np.subtract(xi_ref[1:, IX_ATT], u_att, out=u_att)
+        u_att = np.multiply(xi_ref[:-1, att], self._a_att, out=u_ref[:, MPC_INPUT.att_cmd])
+        np.subtract(xi_ref[1:, att], u_att, out=u_att)
         u_att *= self._inv_b_att
-        u_ref[:, 2] = thrust_z[:-1]
+        u_ref[:, MPC_INPUT.thrust] = thrust_z[:-1]
 
     def _affine_into(self, out: np.ndarray) -> np.ndarray:
         """Eq. 8 into ``out`` (N, 8): r_k = A xi_ref_k + B u_ref_k + Bd d_k - xi_ref_{k+1} (gravity in the Bd term)."""
@@ -664,3 +663,9 @@ class LinearMpc(PlanReplay):
         r += self._gravity_r
         r -= self._xi_ref[1:]
         return r
+
+
+register(ControllerKind(
+    name="lmpc", factory=LinearMpc, config=lmpc_config, recipe=True,
+    summary="the paper's linear MPC: hover linearisation, one sparse/condensed QP per tick on OSQP",
+))

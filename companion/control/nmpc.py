@@ -40,14 +40,14 @@ import casadi as ca
 import numpy as np
 
 from companion.control.commands import clip_tilt, compensate_thrust
-from companion.control.linear_model import IU_ATT as IU_ATT_HF
-from companion.control.linear_model import IX_ATT as IX_ATT_HF
 from companion.control.linear_model import HoverLinearModel, TrimWorkspace
 from companion.control.mpc_common import check_reference, check_vector, terminal_cost
-from companion.control.nmpc_model import IU_ATT, IU_THRUST, IX_ATT, NMPC_CFLAGS, NU, NX, PredictionModel
+from companion.control.nmpc_model import NMPC_CFLAGS, NU, NX, PredictionModel
 from companion.control.nmpc_qp import NMPC_RHO, RtiQp
+from companion.control.registry import ControllerKind, register
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
+from companion.model.state_layout import MODEL_STATE, MPC_INPUT, MPC_STATE
 from companion.model.vehicle_model import VehicleModel
 from flightcore import codegen
 
@@ -113,8 +113,9 @@ class NonlinearMpc(PlanReplay):
         self.lin = HoverLinearModel.build(model, self.dt_s)  # for the trim and the LMPC's terminal cost
         self._trim = TrimWorkspace(model, 1)  # its constants (mass, drag, minimum lift) for the native trim
         self._full_reference = self.cfg.reference_mode == "full"
-        self._a_att = np.diag(self.lin.a[IX_ATT_HF, IX_ATT_HF]).copy()  # attitude_command_for's first-order step
-        self._inv_b_att = 1.0 / np.diag(self.lin.b[IX_ATT_HF, IU_ATT_HF])
+        att, att_cmd = MPC_STATE.att, MPC_INPUT.att_cmd
+        self._a_att = np.diag(self.lin.a[att, att]).copy()  # attitude_command_for's first-order step
+        self._inv_b_att = 1.0 / np.diag(self.lin.b[att, att_cmd])
         w = self.cfg.weights
         self.p_term = p_term = terminal_cost(self.lin, w)  # the LMPC's
         self.prediction = PredictionModel(model, self.dt_s, n, substeps, compiled)
@@ -169,8 +170,9 @@ class NonlinearMpc(PlanReplay):
         u_att = (att[:, 1:] - att[:, :-1] * ca.repmat(a_att, 1, k - 1)) * ca.repmat(inv_b, 1, k - 1)
         xi_ref = ca.vertcat(pos, vel, att)
         u_ref = ca.vertcat(u_att, thrust[:, :-1])
-        x0 = ca.SX.sym("x0", 9)
-        xi0 = ca.vertcat(x0[:6], *reheading(x0[6], x0[7], x0[8], yaw))  # the measured tilt at the horizon's yaw
+        x0, m = ca.SX.sym("x0", MODEL_STATE.size), MODEL_STATE
+        # the measured tilt at the horizon's yaw
+        xi0 = ca.vertcat(x0[m.pos_vel], *reheading(x0[m.roll], x0[m.pitch], x0[m.yaw], yaw))
         return ca.Function(f"nmpc_ref_n{k - 1}", [pos, vel, acc, dist, yaw, x0], [xi_ref, u_ref, xi0],
                            ["pos", "vel", "acc", "dist", "yaw", "x0"], ["xi_ref", "u_ref", "xi0"])
 
@@ -183,7 +185,7 @@ class NonlinearMpc(PlanReplay):
         n = self.horizon_steps
         xi_ref, u_ref = self._qp.reference_arrays
         xi0, dist, yaw = self._qp.measurement_arrays  # shared with the QP's data function: set once, read by both
-        self._x0 = np.zeros(9)
+        self._x0 = np.zeros(MODEL_STATE.size)
         args = [np.zeros(3 * (n + 1)), np.zeros(3 * (n + 1)), np.zeros(3 * (n + 1)), dist, yaw, self._x0]
         self._ref_bound = codegen.Bound(fn, args, [xi_ref.reshape(-1), u_ref.reshape(-1), xi0])
         self._ref_pos, self._ref_vel, self._ref_acc = (a.reshape(n + 1, 3) for a in args[:3])
@@ -233,13 +235,14 @@ class NonlinearMpc(PlanReplay):
         states = xi_ref + ca.reshape(z[: qp.nxs], NX, n + 1)
         inputs = u_ref + ca.reshape(z[qp.nxs :], NU, n)
         c, s = ca.cos(yaw), ca.sin(yaw)
-        roll, pitch = inputs[IU_ATT.start, :], inputs[IU_ATT.start + 1, :]
-        tilt_cos = ca.cos(states[IX_ATT.start, :n]) * ca.cos(states[IX_ATT.start + 1, :n])
-        plan = ca.vertcat(c * roll - s * pitch, s * roll + c * pitch, inputs[IU_THRUST, :] * tilt_cos)  # hf_from_world
+        roll, pitch = inputs[MPC_INPUT.att_cmd.start, :], inputs[MPC_INPUT.att_cmd.start + 1, :]
+        tilt_cos = ca.cos(states[MPC_STATE.roll, :n]) * ca.cos(states[MPC_STATE.pitch, :n])
+        plan = ca.vertcat(c * roll - s * pitch, s * roll + c * pitch,  # hf_from_world
+                          inputs[MPC_INPUT.thrust, :] * tilt_cos)
         step = ca.mmax(ca.fabs(z - dev))
         names_in = ["x_s", "y_s", "sd", "se_c", "dev", "xi_ref", "u_ref", "yaw"]
         return ca.Function(f"nmpc_solution_n{n}", [x_s, y_s, sd, se_c, dev, xi_ref, u_ref, yaw],
-                           [states, inputs, plan, y_s / se_c, states[0:3, :], step, ca.sum1(z)], names_in,
+                           [states, inputs, plan, y_s / se_c, states[MPC_STATE.pos, :], step, ca.sum1(z)], names_in,
                            ["states", "inputs", "plan", "y", "pos", "step", "check"])
 
     def _bind_solution(self, compiled: bool) -> None:
@@ -282,12 +285,12 @@ class NonlinearMpc(PlanReplay):
 
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
         self._tick += 1  # a tick elapses even when the input is rejected, so shifted plans stay aligned
-        x0 = check_vector("x0", x0, 9)
+        x0 = check_vector("x0", x0, MODEL_STATE.size)
         dist = check_vector("dist_enu_n", dist_enu_n, 3)
         check_reference(ref, self.horizon_steps, self.dt_s, self._grid_s)  # the LMPC's grid contract
         t_start = time.perf_counter()
         yaw_ref = None if ref.yaw_rad is None else float(ref.yaw_rad[0])
-        yaw = self._yaw.update(x0[8].item(), yaw_ref)
+        yaw = self._yaw.update(x0[MODEL_STATE.yaw].item(), yaw_ref)
         self._x0[:] = x0
         xi_ref, u_ref = self.reference(ref, dist, yaw)
         xi0, dist = self._xi0, self._ref_dist  # x0 at the horizon's yaw (``reheading``), the QP's own storage
@@ -339,7 +342,7 @@ class NonlinearMpc(PlanReplay):
         if solved:  # the plan and positions leave with the output: out of the buffers the next solve overwrites
             plan, pos = self._sol_plan.copy(), self._sol_pos.copy()
         else:
-            plan, pos = self._plan_of(states, inputs, yaw), states[:, 0:3].copy()
+            plan, pos = self._plan_of(states, inputs, yaw), states[:, MPC_STATE.pos].copy()
         if accepted:
             np.copyto(self._kept_states, states)  # kept for the next tick's shift (and ``solution``)
             np.copyto(self._kept_inputs, inputs)
@@ -443,6 +446,7 @@ class NonlinearMpc(PlanReplay):
         states, or eq. 1 rolled out from ``xi0`` when there are none); the first state is ``xi0``.
         """
         n = self.horizon_steps
+        r, p, thrust, max_tilt = MPC_STATE.roll, MPC_STATE.pitch, MPC_INPUT.thrust, self.limits.max_tilt_rad
         inputs = np.array(inputs_hf, dtype=float)
         inputs[:, 0], inputs[:, 1] = world_from_hf(inputs_hf[:, 0], inputs_hf[:, 1], yaw)
         rollout = states_hf is None
@@ -450,10 +454,10 @@ class NonlinearMpc(PlanReplay):
             states = np.empty((n + 1, NX))
         else:
             states = np.array(states_hf, dtype=float)
-            states[:, 6], states[:, 7] = world_from_hf(states_hf[:, 6], states_hf[:, 7], yaw)
+            states[:, r], states[:, p] = world_from_hf(states_hf[:, r], states_hf[:, p], yaw)
         states[0] = xi0
         for k in range(n):
-            inputs[k, 2] = compensate_thrust(inputs_hf[k, 2], states[k, 6], states[k, 7], self.limits.max_tilt_rad)
+            inputs[k, thrust] = compensate_thrust(inputs_hf[k, thrust], states[k, r], states[k, p], max_tilt)
             if rollout:
                 states[k + 1] = self.prediction.step(states[k], inputs[k], dist, yaw)
         return states, inputs
@@ -486,7 +490,7 @@ class NonlinearMpc(PlanReplay):
         for k in range(n + 1 - shift, n + 1):  # extend the horizon with the last input held
             self.prediction.step_into(states[k], states[k - 1], g.inputs[-1], dist, g.yaw_rad)
         if yaw != g.yaw_rad:  # same heading-free tilt, new heading (eq. 3 both ways)
-            for arr, sl in ((states, IX_ATT), (inputs, IU_ATT)):
+            for arr, sl in ((states, MPC_STATE.att), (inputs, MPC_INPUT.att_cmd)):
                 roll_hf, pitch_hf = hf_from_world(arr[:, sl.start], arr[:, sl.start + 1], g.yaw_rad)
                 arr[:, sl.start], arr[:, sl.start + 1] = world_from_hf(roll_hf, pitch_hf, yaw)
         states[0] = xi0
@@ -497,7 +501,8 @@ class NonlinearMpc(PlanReplay):
         """The plan in the heading-free, vertical-thrust form (what ``_solution_function`` computes natively)."""
         plan = np.empty_like(inputs)
         plan[:, 0], plan[:, 1] = hf_from_world(inputs[:, 0], inputs[:, 1], yaw)
-        plan[:, 2] = inputs[:, IU_THRUST] * np.cos(states[:-1, 6]) * np.cos(states[:-1, 7])
+        thrust = MPC_INPUT.thrust
+        plan[:, thrust] = inputs[:, thrust] * np.cos(states[:-1, MPC_STATE.roll]) * np.cos(states[:-1, MPC_STATE.pitch])
         return plan
 
     def _output(
@@ -526,3 +531,9 @@ class NonlinearMpc(PlanReplay):
             controller=self.name,
         )
         return out, finite
+
+
+register(ControllerKind(
+    name="nmpc", factory=NonlinearMpc, recipe=True, warm_start=True,
+    summary="the paper's nonlinear MPC: eq. 1 by RK4, RTI-SQP on CasADi + OSQP",
+))

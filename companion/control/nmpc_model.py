@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from companion.model import symbolic
+from companion.model.state_layout import MPC_INPUT, MPC_STATE
 from companion.model.vehicle_model import VehicleModel
 from flightcore import codegen
 
@@ -26,13 +27,7 @@ from flightcore import codegen
 # speed; no fused multiply-add keeps it the VM's arithmetic.
 NMPC_CFLAGS = ("-O1", "-ffp-contract=off")
 
-NX = 8
-NU = 3
-IX_POS = slice(0, 3)
-IX_VEL = slice(3, 6)
-IX_ATT = slice(6, 8)
-IU_ATT = slice(0, 2)
-IU_THRUST = 2
+NX, NU = MPC_STATE.size, MPC_INPUT.size  # xi_N = MPC_STATE (roll, pitch at the held yaw), u_N = MPC_INPUT
 
 
 def stage_expr(model: VehicleModel, xi: ca.SX, u: ca.SX, d: ca.SX, yaw: ca.SX, dt_s: float, substeps: int) -> ca.SX:

@@ -32,8 +32,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from companion.control.mpc_common import OSQP_INFTY, QpSolver, shift_stages
-from companion.control.nmpc_model import IU_THRUST, IX_ATT, IX_VEL, NU, NX
+from companion.control.nmpc_model import NU, NX
 from companion.control.types import ResolvedLimits
+from companion.model.state_layout import MPC_INPUT, MPC_STATE
 from flightcore import codegen
 
 _C = 1.0 / math.sqrt(2.0)
@@ -321,12 +322,12 @@ class RtiQp:
         # state rows, stage k + 1
         row0 = self.m_eq + N_STATE_ROWS * k
         col_x = NX * (k + 1)
-        pat.add(row0 + np.arange(3), col_x + IX_VEL.start + np.arange(3), 1.0)
+        pat.add(row0 + np.arange(3), col_x + MPC_STATE.vel.start + np.arange(3), 1.0)
         for j, normal in enumerate(OCTAGON_NORMALS):
             for axis in (0, 1):
                 if normal[axis] != 0.0:
-                    pat.add(row0 + 3 + j, col_x + IX_ATT.start + axis, normal[axis])
-        self._sl_ts = pat.add(row0 + 7 + 0 * np.arange(2), col_x + IX_ATT.start + np.arange(2))
+                    pat.add(row0 + 3 + j, col_x + MPC_STATE.att.start + axis, normal[axis])
+        self._sl_ts = pat.add(row0 + 7 + 0 * np.arange(2), col_x + MPC_STATE.att.start + np.arange(2))
         # input rows, stage k
         row0 = self.m_eq + self.m_x + N_INPUT_ROWS * k
         col_u = nxs + NU * k
@@ -334,7 +335,7 @@ class RtiQp:
             for axis in (0, 1):
                 if abs(normal[axis]) > 1e-12:
                     pat.add(row0 + j, col_u + axis, normal[axis])
-        pat.add(row0 + 8, col_u + IU_THRUST, 1.0)
+        pat.add(row0 + 8, col_u + MPC_INPUT.thrust, 1.0)
         self.a_mat, self._perm_a = pat.build()
         if np.any(np.diff(self.a_mat.indptr) == 0):  # kkt_residual's column sums need every column filled
             raise AssertionError("empty column in the NMPC's QP")
@@ -357,9 +358,10 @@ class RtiQp:
         q_diag = perm[self._sl_q_diag].reshape(n, NX)
         term = perm[self._sl_p]
         at = {(int(i), int(j)): term[e] for e, (i, j) in enumerate(zip(iu, ju, strict=True))}
+        r, p = MPC_STATE.roll, MPC_STATE.pitch
         self._curv_x = tuple(
             np.append(blk[1:], at[key]) for blk, key in (
-                (q_diag[:, 6], (6, 6)), (q_diag[:, 7], (7, 7)), (perm[self._sl_q_att], (6, 7)),
+                (q_diag[:, r], (r, r)), (q_diag[:, p], (p, p)), (perm[self._sl_q_att], (r, p)),
             )
         )
 
@@ -367,9 +369,9 @@ class RtiQp:
         """The LMPC's heading-free weights seen from world Euler angles at ``yaw_rad`` (T' W T)."""
         rot = heading_rotation(yaw_rad)
         t_x = np.eye(NX)
-        t_x[IX_ATT, IX_ATT] = rot
+        t_x[MPC_STATE.att, MPC_STATE.att] = rot
         t_u = np.eye(NU)
-        t_u[:2, :2] = rot
+        t_u[MPC_INPUT.att_cmd, MPC_INPUT.att_cmd] = rot
         self.q_w = t_x.T @ self._q_hf @ t_x
         self.p_w = t_x.T @ self._p_hf @ t_x
         self.r_w = t_u.T @ self._r_hf @ t_u
@@ -388,12 +390,13 @@ class RtiQp:
     def bounds(self, xi0: np.ndarray) -> QpBounds:
         """Limits never tighter than the measured state, so a state already past them keeps the QP feasible."""
         lim = self.limits
-        vx, vy, vz, roll, pitch = xi0[IX_VEL.start : IX_ATT.stop].tolist()  # plain floats: called every tick
+        # plain floats: called every tick
+        vx, vy, vz, roll, pitch = xi0[MPC_STATE.vel.start : MPC_STATE.att.stop].tolist()
         tilt = lim.max_tilt_rad
         now = math.acos(min(1.0, math.cos(roll) * math.cos(pitch)))
         if now <= tilt and max(abs(vx), abs(vy), abs(vz)) <= lim.max_speed_mps:
             return self._nominal_bounds
-        speed = np.maximum(lim.max_speed_mps, np.abs(xi0[IX_VEL]))
+        speed = np.maximum(lim.max_speed_mps, np.abs(xi0[MPC_STATE.vel]))
         if now > tilt:
             tilt = min(now, 0.5 * math.pi - 1e-3)
         return QpBounds(speed, true_tilt_support(tilt), (1.0 - math.cos(tilt)) / self._sin_tilt)
@@ -473,18 +476,18 @@ class RtiQp:
         dev_k1, dev_u = x_k1 - xr_k1, u_k - ur_k
         # dynamics row k + 1 at the guess: f(w_g) + A dxi_k + B du_k - xi_{k+1} in deviations
         eq = xn_k - x_k1 + dev_k1 - ca.mtimes(a_k, x_k - xr_k) - ca.mtimes(b_k, dev_u)
-        roll, pitch = x_k1[6], x_k1[7]
+        roll, pitch = x_k1[MPC_STATE.roll], x_k1[MPC_STATE.pitch]
         cos_r, cos_p = ca.cos(roll), ca.cos(pitch)
         grad_s = ca.vertcat(ca.sin(roll) * cos_p, cos_r * ca.sin(pitch)) / self._sin_tilt
-        proj = ca.DM(OCTAGON_NORMALS) @ xr_k1[6:8]
+        proj = ca.DM(OCTAGON_NORMALS) @ xr_k1[MPC_STATE.att]
         tilt_fn = (1.0 - cos_r * cos_p) / self._sin_tilt
-        vel_ref = xr_k1[3:6]
+        vel_ref = xr_k1[MPC_STATE.vel]
         lo_x = ca.vertcat(-speed - vel_ref, -support - proj, -OSQP_INFTY)
-        hi_x = ca.vertcat(speed - vel_ref, support - proj, tilt_max - tilt_fn + ca.dot(grad_s, dev_k1[6:8]))
-        proj_u = ca.DM(DISC_NORMALS) @ ur_k[0:2]
+        hi_x = ca.vertcat(speed - vel_ref, support - proj, tilt_max - tilt_fn + ca.dot(grad_s, dev_k1[MPC_STATE.att]))
+        proj_u = ca.DM(DISC_NORMALS) @ ur_k[MPC_INPUT.att_cmd]
         half = self.tilt * DISC_INSCRIBED
-        lo_u = ca.vertcat(-half - proj_u, self.limits.min_thrust_n - ur_k[IU_THRUST])
-        hi_u = ca.vertcat(half - proj_u, self.limits.max_thrust_n - ur_k[IU_THRUST])
+        lo_u = ca.vertcat(-half - proj_u, self.limits.min_thrust_n - ur_k[MPC_INPUT.thrust])
+        hi_u = ca.vertcat(half - proj_u, self.limits.max_thrust_n - ur_k[MPC_INPUT.thrust])
         a_v, b_v = -jac_k[:n_a], -jac_k[n_a:]
         unscaled = [eq, eq, lo_x, hi_x, lo_u, hi_u, a_v, b_v, grad_s, dev_k1, dev_u]
         scales = [s_eq, s_eq, s_x, s_x, s_u, s_u, s_a, s_b, s_g, s_dx, s_du]
@@ -536,7 +539,7 @@ class RtiQp:
         self._p_dirty = True
         if not curved:
             return
-        att = states[1:, IX_ATT]
+        att = states[1:, MPC_STATE.att]
         cr, sr, cp, sp = np.cos(att[:, 0]), np.sin(att[:, 0]), np.cos(att[:, 1]), np.sin(att[:, 1])
         scale = mu_x / self._sin_tilt  # Hessian of (1 - cos r cos p) / sin T: [[cr cp, -sr sp], [-sr sp, cr cp]]
         h_diag, h_off = scale * cr * cp, -scale * sr * sp
@@ -544,10 +547,10 @@ class RtiQp:
         d[self._curv_x[1]] += h_diag
         d[self._curv_x[2]] += h_off
         self._q_dirty = True
-        att_dev = self.dev[NX : self.nxs].reshape(self.n, NX)[:, IX_ATT]
+        att_dev = self.dev[NX : self.nxs].reshape(self.n, NX)[:, MPC_STATE.att]
         q_x = self.q[NX : self.nxs].reshape(self.n, NX)
-        q_x[:, 6] = -(h_diag * att_dev[:, 0] + h_off * att_dev[:, 1])
-        q_x[:, 7] = -(h_off * att_dev[:, 0] + h_diag * att_dev[:, 1])
+        q_x[:, MPC_STATE.roll] = -(h_diag * att_dev[:, 0] + h_off * att_dev[:, 1])
+        q_x[:, MPC_STATE.pitch] = -(h_off * att_dev[:, 0] + h_diag * att_dev[:, 1])
 
     def solve(self, y_warm: np.ndarray) -> tuple[np.ndarray, np.ndarray, str, int]:
         """Push the assembled (scaled) data, solve warm-started at the guess and ``y_warm``.

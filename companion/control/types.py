@@ -13,12 +13,11 @@ from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
-from pydantic import ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from companion.model.vehicle_model import VehicleModel
-
-_STRICT = ConfigDict(extra="forbid", frozen=True)
+from flightcore.strict import STRICT_CONFIG
 
 PositiveTriple = tuple[float, float, float]
 
@@ -29,7 +28,7 @@ def _non_negative(name: str, values: tuple[float, ...]) -> tuple[float, ...]:
     return values
 
 
-@pydantic_dataclass(config=_STRICT)
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class MpcWeights:
     """Diagonal tracking weights of eq. 7 (SI units: m, m/s, rad, N).
 
@@ -74,7 +73,7 @@ class MpcWeights:
         return np.array([*self.r_att, self.r_thrust], dtype=float)
 
 
-@pydantic_dataclass(config=_STRICT)
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class QpSettings:
     """OSQP settings; the same object configures the LMPC and the NMPC's RTI QP so they compare fairly.
 
@@ -153,7 +152,7 @@ class QpSettings:
         return kw
 
 
-@pydantic_dataclass(config=_STRICT)
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class MpcConfig:
     """Meta-parameters of a trajectory MPC (paper defaults for the LMPC: 40 Hz, 70 steps).
 
@@ -203,8 +202,10 @@ class MpcConfig:
     max_speed_mps: float | None = Field(default=None, gt=0.0)
     trim_correction: bool = True
     yaw_rate_max_radps: float = Field(default=1.0, gt=0.0)
+    # inf: no budget (lockstep, ``control.config``), the one infinite setting; NaN still fails ge=0
     solve_budget_fraction: float = Field(
-        default=0.6, ge=0.0, description="solve time allowed as a fraction of the sample time (paper: 60 %)"
+        default=0.6, ge=0.0, allow_inf_nan=True,
+        description="solve time allowed as a fraction of the sample time (paper: 60 %)",
     )
     accepted_statuses: tuple[str, ...] = ("solved", "solved_capped")
     capped_min_iter: int = Field(
@@ -349,7 +350,46 @@ class ControlOutput:
 
 
 class Controller(Protocol):
-    """What the app (and the fallback chain) needs from a trajectory controller."""
+    """What the flight loop (through the fallback chain), the recipe's budget and the benchmarks need from a
+    trajectory controller. A kind is registered in ``companion.control.registry``; docs/controllers.md and
+    ``companion/control/template.py`` show one end to end.
+
+    Set-up: the kind's factory, ``(model: VehicleModel, cfg: MpcConfig) -> Controller`` (the LMPC's and NMPC's
+    ``__init__``), does everything that does not change per tick. ``name`` is the registered kind's name,
+    ``dt_s`` (``cfg.dt_s``) the period the caller ticks at and samples the reference at, ``horizon_steps`` N.
+
+    ``solve(x0, dist_enu_n, ref)``, once per tick:
+
+    * in: ``x0`` the estimate [p_enu_m(3), v_enu_mps(3), roll, pitch, yaw] (the EKF's, predicted to the instant
+      the command acts), ``dist_enu_n`` the EKF's external force (N), held over the horizon, and ``ref`` the
+      ReferenceWindow: at least N + 1 points at ``t_s[0] + k dt_s``. Time enters only as ``ref.t_s`` (mission
+      seconds, ``t_s[0]`` the instant planned for); the wall clock only times the solve. Input that breaks this
+      (shape, non-finite, another grid) raises ValueError or TypeError (``mpc_common.check_vector``,
+      ``check_reference``); the fallback chain catches any exception.
+    * out: a ControlOutput with ``controller = name``: the command (world Euler attitude; thrust in N within
+      ``cfg.limits(model)`` and its normalised value by the model's thrust map), the predicted positions
+      (N + 1, 3), the plan ``predicted_inputs`` (N, 3) in the heading-free form [roll_cmd_hf, pitch_cmd_hf,
+      thrust_z_n], ``status`` (in ``cfg.accepted_statuses``, "solved" or "solved_capped", when the command may
+      fly), the solver's iterations, ``solve_time_s`` (wall time around the solver and its data update) and
+      ``info`` (diagnostics; not logged).
+    * every call is a tick, accepted or not, so that a ``PlanReplay`` shifted plan stays aligned with time.
+
+    The fallback chain (``fallback.FallbackChain``, around every flown controller) rejects a tick on an exception,
+    a status not in ``cfg.accepted_statuses``, a non-finite command or plan, ``solve_time_s`` over
+    ``cfg.solve_budget_s`` or a command outside the limits, and then flies the last accepted plan shifted by the
+    ticks since, an LQR hover from ``cfg.weights`` on the hover model (8 states, 3 inputs), or a level hover.
+    Hence a controller's configuration is an MpcConfig and its plan has that form.
+
+    ``reset()`` forgets what carries over between ticks (warm start, last plan, held yaw): it is called when the
+    controller takes over (the flight's start, every ``auto`` switch) and when the mission resumes after a fault.
+    Between ticks a controller warm-starts itself from its last solution. A kind registered with
+    ``warm_start=True`` (the NMPC) also has ``warm_start(states, inputs, dt_s=, yaw_cmd_rad=)``, called after
+    ``reset()`` at an ``auto`` switch with the other controller's ``PlanReplay.shifted_plan``.
+
+    Statistics: per tick in the ControlOutput (status, iterations, solve time; the chain adds the fallback level
+    and reason) to ``/companion/control``; the chain counts its levels (``FallbackChain.counts``), the flight loop
+    deadline misses and fallbacks, the selection the NMPC's budget overruns in real time.
+    """
 
     name: str
     dt_s: float
@@ -360,7 +400,7 @@ class Controller(Protocol):
         ...
 
     def reset(self) -> None:
-        """Forget warm starts and held yaw (after a mode change or a long gap)."""
+        """Forget warm starts, the last plan and the held yaw (a new controller takes over, a resume)."""
         ...
 
 

@@ -1,9 +1,10 @@
 """Extended-state EKF disturbance observer (eq. 2 of the LMPC/NMPC paper) in world ENU / body FLU.
 
-State ``[p_enu_m(3), v_enu_mps(3), roll, pitch, yaw (rad), d_enu_n(3)]`` (12). The process model is eq. 1
-(``companion.model.symbolic``, RK4 with its exact CasADi Jacobians) driven by the attitude and thrust the
-companion last commanded; the disturbance force is a random walk ("slowly varying"), so whatever eq. 1 does
-not explain (wind, mass and drag mismatch, thrust-map error) ends up in ``d``, which the MPCs hold constant.
+State ``[p_enu_m(3), v_enu_mps(3), roll, pitch, yaw (rad), d_enu_n(3)]`` (12, ``state_layout.EKF_STATE``).
+The process model is eq. 1 (``companion.model.symbolic``, RK4 with its exact CasADi Jacobians) driven by the
+attitude and thrust the companion last commanded; the disturbance force is a random walk ("slowly varying"),
+so whatever eq. 1 does not explain (wind, mass and drag mismatch, thrust-map error) ends up in ``d``, which the
+MPCs hold constant.
 Measurements: position (mocap), world-frame velocity (the link's), Euler angles (IMU). filterpy's
 ``ExtendedKalmanFilter`` holds x and P; its prediction (F P F^T + Q) and Joseph-form update run as compiled
 CasADi kernels with the same arithmetic (to rounding; tests/test_ekf.py compares them with filterpy's), because
@@ -47,21 +48,18 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
-from pydantic import ConfigDict, Field
+from pydantic import Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 from scipy.linalg import lapack
 
-from companion.model import symbolic
+from companion.model import state_layout, symbolic
+from companion.model.state_layout import EKF_STATE, MODEL_INPUT, MODEL_STATE
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 from flightcore import codegen
 from flightcore.frames import wrap_pi
+from flightcore.strict import STRICT_CONFIG
 
-DIM_X = 12
-POS = slice(0, 3)
-VEL = slice(3, 6)
-ATT = slice(6, 9)
-DIST = slice(9, 12)
-_YAW = 8
+DIM_X = EKF_STATE.size
 
 # Upper bound on RK4 substeps in one prediction: max_gap_s / max_substep_s is validated against it.
 _MAX_SUBSTEPS = 20000
@@ -69,7 +67,7 @@ _MAX_SUBSTEPS = 20000
 _MAX_PENDING = 64
 
 
-@pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid", allow_inf_nan=False))
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class EkfConfig:
     """Noise, gating and timing of the observer; defaults tuned for mocap/flow/IMU rates of the paper's quad.
 
@@ -140,19 +138,19 @@ class Estimate:
 
     @property
     def pos_enu_m(self) -> np.ndarray:
-        return self.x[POS].copy()
+        return self.x[EKF_STATE.pos].copy()
 
     @property
     def vel_enu_mps(self) -> np.ndarray:
-        return self.x[VEL].copy()
+        return self.x[EKF_STATE.vel].copy()
 
     @property
     def att_rad(self) -> np.ndarray:
-        return self.x[ATT].copy()
+        return self.x[EKF_STATE.att].copy()
 
     @property
     def dist_enu_n(self) -> np.ndarray:
-        return self.x[DIST].copy()
+        return self.x[EKF_STATE.dist].copy()
 
 
 @dataclass
@@ -192,7 +190,7 @@ class _Pending:
 # no fused multiply-add keeps the native arithmetic the VM's.
 EKF_CFLAGS = ("-O1", "-ffp-contract=off")
 _KINDS = ("pos", "vel", "att")
-_SLICES = {"pos": POS, "vel": VEL, "att": ATT}
+_SLICES = {"pos": EKF_STATE.pos, "vel": EKF_STATE.vel, "att": EKF_STATE.att}
 
 
 def _predict_expr(model: VehicleModel) -> ca.Function:
@@ -203,17 +201,18 @@ def _predict_expr(model: VehicleModel) -> ca.Function:
     noise density times dt plus the input-lag term: B is dt * df/du, so the continuous G q G^T dt is
     B q B^T / dt. Structural zeros of F are skipped by CasADi, which is most of the saving.
     """
-    x, u, dt = ca.SX.sym("x", DIM_X), ca.SX.sym("u", 4), ca.SX.sym("dt")
+    x, u, dt = ca.SX.sym("x", DIM_X), ca.SX.sym("u", MODEL_INPUT.size), ca.SX.sym("dt")
     p_mat = ca.SX.sym("P", DIM_X, DIM_X)
-    q_density, input_density = ca.SX.sym("q_density", DIM_X), ca.SX.sym("input_density", 4)
-    x9, d = x[:9], x[DIST]
+    q_density, input_density = ca.SX.sym("q_density", DIM_X), ca.SX.sym("input_density", MODEL_INPUT.size)
+    eq1, dist = EKF_STATE.model, EKF_STATE.dist
+    x9, d = x[eq1], x[dist]
     x_next = symbolic.rk4_expr(model, x9, u, d, dt)
     f_mat = ca.SX.eye(DIM_X)
-    f_mat[:9, :9] = ca.jacobian(x_next, x9)
-    f_mat[:9, DIST] = ca.jacobian(x_next, d)
+    f_mat[eq1, eq1] = ca.jacobian(x_next, x9)
+    f_mat[eq1, dist] = ca.jacobian(x_next, d)
     b_mat = ca.jacobian(x_next, u)
     q_mat = ca.diag(q_density * dt)
-    q_mat[:9, :9] += ca.mtimes(b_mat * ca.repmat(input_density.T, 9, 1), b_mat.T) / dt
+    q_mat[eq1, eq1] += ca.mtimes(b_mat * ca.repmat(input_density.T, MODEL_STATE.size, 1), b_mat.T) / dt
     p_next = ca.mtimes(ca.mtimes(f_mat, p_mat), f_mat.T) + q_mat
     return ca.Function("ekf_predict", [x, p_mat, u, dt, q_density, input_density],
                        [ca.vertcat(x_next, d), ca.densify(p_next)],
@@ -240,7 +239,8 @@ def _update_expr(kind: str) -> ca.Function:
                        ["x", "P", "innovation", "r_var"], ["nis", "x_post", "P_post"])
 
 
-_SOURCES = (__file__, symbolic.__file__)  # what the kernels' code depends on (with the model: the cache key)
+# what the kernels' code depends on (with the model: the cache key)
+_SOURCES = (__file__, symbolic.__file__, state_layout.__file__)
 
 
 @functools.lru_cache(maxsize=8)
@@ -331,7 +331,8 @@ class DisturbanceEKF:
         self._t_s = 0.0
         self._t_last_meas_s = 0.0
         self._u: np.ndarray | None = None  # None: hover, level, hold the estimated yaw
-        self._u_var = np.zeros(4)  # variance of (realised - commanded) input, from recent command steps
+        # variance of (realised - commanded) input, from recent command steps
+        self._u_var = np.zeros(MODEL_INPUT.size)
         self._pending = _Pending()
         self._history: list[_Entry] = []
         self._streak = dict.fromkeys(_KINDS, 0)
@@ -358,24 +359,24 @@ class DisturbanceEKF:
 
     @property
     def pos_enu_m(self) -> np.ndarray:
-        return self._kf.x[POS].copy()
+        return self._kf.x[EKF_STATE.pos].copy()
 
     @property
     def vel_enu_mps(self) -> np.ndarray:
-        return self._kf.x[VEL].copy()
+        return self._kf.x[EKF_STATE.vel].copy()
 
     @property
     def att_rad(self) -> np.ndarray:
         """[roll, pitch, yaw]; the yaw is continuous (not wrapped), see ``yaw_wrapped_rad``."""
-        return self._kf.x[ATT].copy()
+        return self._kf.x[EKF_STATE.att].copy()
 
     @property
     def yaw_wrapped_rad(self) -> float:
-        return float(wrap_pi(self._kf.x[_YAW]))
+        return float(wrap_pi(self._kf.x[EKF_STATE.yaw]))
 
     @property
     def dist_enu_n(self) -> np.ndarray:
-        return self._kf.x[DIST].copy()
+        return self._kf.x[EKF_STATE.dist].copy()
 
     @property
     def P(self) -> np.ndarray:
@@ -419,7 +420,7 @@ class DisturbanceEKF:
         for event in (e for e in self._pending.events if e.t_s <= self._t_s):
             self._u = self._merged_input(self._u, event.value)
         self._pending = _Pending([e for e in self._pending.events if e.t_s > self._t_s])
-        self._u_var = np.zeros(4)
+        self._u_var = np.zeros(MODEL_INPUT.size)
         self._history = []
         self._record(_Event(self._t_s, "mark", np.zeros(0)))
         self._streak = dict.fromkeys(self._streak, 0)
@@ -443,12 +444,12 @@ class DisturbanceEKF:
         if dist_enu_n is not None:
             dist = _as_vector3(dist_enu_n, "dist_enu_n")
         else:
-            dist = x[DIST].copy() if keep_disturbance else None
+            dist = x[EKF_STATE.dist].copy() if keep_disturbance else None
         self.initialize(
             self._t_s if t_s is None else t_s,
-            x[POS] if pos_enu_m is None else pos_enu_m,
-            x[VEL] if vel_enu_mps is None else vel_enu_mps,
-            x[ATT] if att_rad is None else att_rad,
+            x[EKF_STATE.pos] if pos_enu_m is None else pos_enu_m,
+            x[EKF_STATE.vel] if vel_enu_mps is None else vel_enu_mps,
+            x[EKF_STATE.att] if att_rad is None else att_rad,
             dist,
         )
         self.counters.resets += 1
@@ -461,11 +462,12 @@ class DisturbanceEKF:
         """
         if not self.initialized:
             return
-        self._kf.x[DIST] = 0.0
+        self._kf.x[EKF_STATE.dist] = 0.0
         p = self._kf.P
-        p[DIST, :] = 0.0
-        p[:, DIST] = 0.0
-        p[DIST, DIST] = np.diag(self._p0_diag[DIST])
+        dist = EKF_STATE.dist
+        p[dist, :] = 0.0
+        p[:, dist] = 0.0
+        p[dist, dist] = np.diag(self._p0_diag[dist])
         self._history = []
         self._record(_Event(self._t_s, "mark", np.zeros(0)))
 
@@ -505,7 +507,7 @@ class DisturbanceEKF:
         the state's yaw when nothing is)."""
         if not np.isnan(value).any():
             return value.copy()
-        base = held if held is not None else self._input_for(None, float(self._kf.x[_YAW]))
+        base = held if held is not None else self._input_for(None, float(self._kf.x[EKF_STATE.yaw]))
         return np.where(np.isnan(value), base, value)
 
     def predict_to(self, t_s: float) -> None:
@@ -564,7 +566,7 @@ class DisturbanceEKF:
         """An uninitialised filter starts at the first position; it keeps its last attitude as a guess."""
         if event.kind != "pos":
             return UpdateResult(False, -1.0, "not-initialized")
-        self.initialize(event.t_s, event.value, att_rad=self._kf.x[ATT])
+        self.initialize(event.t_s, event.value, att_rad=self._kf.x[EKF_STATE.att])
         return UpdateResult(True, -1.0, "initialized")
 
     def _submit(self, event: _Event) -> UpdateResult:
@@ -640,7 +642,7 @@ class DisturbanceEKF:
 
     def _effective_input(self) -> np.ndarray:
         """The held command, its yaw moved to the 2 pi branch nearest the state's (continuous) yaw."""
-        return self._input_for(self._u, float(self._kf.x[_YAW]))
+        return self._input_for(self._u, float(self._kf.x[EKF_STATE.yaw]))
 
     def _input_for(self, u_held: np.ndarray | None, yaw: float) -> np.ndarray:
         """A command as eq. 1 takes it (None: level hover holding ``yaw``), yaw unwrapped against ``yaw``."""
@@ -648,7 +650,8 @@ class DisturbanceEKF:
             return np.array([0.0, 0.0, yaw / self.model.yaw.gain, self.model.mass_kg * GRAVITY_MPS2])
         u = u_held.copy()
         target = yaw / self.model.yaw.gain
-        u[2] += 2.0 * math.pi * round((target - u[2]) / (2.0 * math.pi))
+        i = MODEL_INPUT.yaw_cmd
+        u[i] += 2.0 * math.pi * round((target - u[i]) / (2.0 * math.pi))
         return u
 
     def _apply(self, event: _Event, new: bool, live: bool) -> UpdateResult:
@@ -659,7 +662,7 @@ class DisturbanceEKF:
         """
         checkpoint = self._snapshot()
         if event.kind == "input":
-            yaw = float(self._kf.x[_YAW])
+            yaw = float(self._kf.x[EKF_STATE.yaw])
             merged = self._merged_input(self._u, event.value)
             step = self._input_for(merged, yaw) - self._input_for(self._u, yaw)
             self._u_var = self._u_var + np.square(step)

@@ -11,8 +11,10 @@ Chosen from HEARTBEAT.autopilot, as MAVSDK does. A profile is the one place per 
   be streamed when (``stream_before_control``: PX4 ignores setpoints outside OFFBOARD and wants the stream
   first; ArduCopter obeys them in GUIDED, so nothing goes out before the companion has control);
 * the hover thrust parameter that calibrates the linear thrust map (``MPC_THR_HOVER``, ``MOT_THST_HOVER``);
-* parameters written at connect (each recorded as a :class:`ParamWrite`, restored by :func:`restore_params`);
-* the message streams it can send.
+* parameters written at connect (each recorded as a :class:`ParamWrite`, restored by :func:`restore_params`)
+  and read for its timing (``timing_params``);
+* the message streams it can send, and whether its LOCAL_POSITION_NED is its own estimator's output
+  (``fused_local_position``, for ``estimation.source: auto``).
 
 A profile only builds messages and reads heartbeats; the :class:`~companion.link.connection.MavlinkLink`
 sends them. :func:`configure_autopilot` applies a profile's parameters and stream rates over a link.
@@ -30,6 +32,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.link.connection import CommandTimeoutError, LinkError
 from flightcore import px4
+from flightcore.mavlink_streams import check_stream_rate, stream_message_id
 
 if TYPE_CHECKING:
     from companion.link.connection import MavlinkLink
@@ -147,16 +150,8 @@ def _set_mode(base_mode: int, custom: float, sub: float, what: str) -> CommandSp
 def _rates(defaults: Mapping[str, float], overrides: Mapping[str, float] | None) -> tuple[StreamRequest, ...]:
     merged = dict(defaults)
     for name, rate_hz in (overrides or {}).items():
-        if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz >= 0.0):
-            raise ValueError(f"stream rate for {name} must be finite and >= 0 Hz, got {rate_hz!r}")
-        merged[name] = float(rate_hz)
-    out = []
-    for name, rate_hz in merged.items():
-        msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
-        if msg_id is None:
-            raise ValueError(f"stream {name!r} is not a MAVLink message name")
-        out.append(StreamRequest(int(msg_id), name, float(rate_hz)))
-    return tuple(out)
+        merged[name] = check_stream_rate(name, rate_hz)
+    return tuple(StreamRequest(stream_message_id(name), name, float(rate_hz)) for name, rate_hz in merged.items())
 
 
 # Streams the EKF and the mission logic read, at the rates a mocap + flow + IMU vehicle delivers them, and the
@@ -209,11 +204,6 @@ ARDUPILOT_STREAMABLE = frozenset(
 )
 
 
-def check_stream_rates(rates_hz: Mapping[str, float]) -> None:
-    """Raise ValueError naming the stream if a rate override is not a MAVLink message at a finite rate >= 0."""
-    _rates({}, rates_hz)
-
-
 # ---- readiness ----------------------------------------------------------------------------------------------
 
 # EKF_STATUS_REPORT flags ArduCopter's EKF must report before the companion arms: the attitude, both velocities
@@ -239,22 +229,19 @@ class Readiness:
     sys_present: int | None = None
     sys_health: int | None = None
     ekf_flags: int | None = None
-    landed_state: int = mavlink2.MAV_LANDED_STATE_UNDEFINED
     last_prearm_text: str = ""
     last_text: str = ""
     _chunks: dict[int, list[str]] = field(default_factory=dict)
 
     def on_message(self, msg: Any) -> str | None:
-        """Update from SYS_STATUS / EKF_STATUS_REPORT / EXTENDED_SYS_STATE / STATUSTEXT; a whole STATUSTEXT
-        (chunks joined) is returned, for the caller to log as an event."""
+        """Update from SYS_STATUS / EKF_STATUS_REPORT / STATUSTEXT; a whole STATUSTEXT (chunks joined) is
+        returned, for the caller to log as an event. (The landed state is the vehicle status's.)"""
         kind = msg.get_type()
         if kind == "SYS_STATUS":
             self.sys_present = int(msg.onboard_control_sensors_present)
             self.sys_health = int(msg.onboard_control_sensors_health)
         elif kind == "EKF_STATUS_REPORT":
             self.ekf_flags = int(msg.flags)
-        elif kind == "EXTENDED_SYS_STATE":
-            self.landed_state = int(msg.landed_state)
         elif kind == "STATUSTEXT":
             text = self._assemble(msg)
             if text:
@@ -326,6 +313,8 @@ class AutopilotProfile(Protocol):
     param_bytewise: bool
     hover_thrust_param: str
     motor_start_delay_s: float
+    timing_params: tuple[str, ...]  # read at connect for note_params (ArduCopter's MOT_SPOOL_TIME)
+    fused_local_position: bool | None  # its LOCAL_POSITION_NED is its own estimator's output (None: data decides)
 
     def offboard_mode_command(self) -> CommandSpec: ...
     def hold_mode_command(self) -> CommandSpec: ...
@@ -336,6 +325,7 @@ class AutopilotProfile(Protocol):
     def mode_name(self, heartbeat: HeartbeatLike) -> str: ...
     def armed(self, heartbeat: HeartbeatLike) -> bool: ...
     def stream_requests(self) -> tuple[StreamRequest, ...]: ...
+    def skipped_streams(self) -> tuple[str, ...]: ...
     def param_requirements(self) -> tuple[ParamRequirement, ...]: ...
     def param_settings(self, companion_sysid: int) -> tuple[ParamSetting, ...]: ...
     def check_params(self, values: Mapping[str, float]) -> None: ...
@@ -359,6 +349,10 @@ class _Common:
 
     def stream_requests(self) -> tuple[StreamRequest, ...]:
         return _rates(DEFAULT_STREAM_RATES_HZ, self.rates_hz)
+
+    def skipped_streams(self) -> tuple[str, ...]:
+        """Mission stream overrides this autopilot cannot send (left out of ``stream_requests``)."""
+        return ()
 
     def param_requirements(self) -> tuple[ParamRequirement, ...]:
         return ()
@@ -402,6 +396,8 @@ class PX4Profile(_Common):
     param_bytewise: bool = True
     hover_thrust_param: str = "MPC_THR_HOVER"
     motor_start_delay_s: float = 0.0  # thrust follows the command from arming (measured motion covers the rest)
+    timing_params: tuple[str, ...] = ()
+    fused_local_position: bool | None = None  # may pass motion capture through (or be our plant): data decides
 
     def offboard_mode_command(self) -> CommandSpec:
         return _set_mode(
@@ -495,6 +491,8 @@ class ArduCopterProfile(_Common):
     hover_thrust_param: str = "MOT_THST_HOVER"
     arming_delay_s: float = COPTER_ARMING_DELAY_S
     spool_time_s: float = COPTER_SPOOL_TIME_S
+    timing_params: tuple[str, ...] = ("MOT_SPOOL_TIME",)
+    fused_local_position: bool | None = True  # ArduPilot sends only its EKF's output
 
     @property
     def motor_start_delay_s(self) -> float:
@@ -684,14 +682,15 @@ async def configure_autopilot(
             report.hover_thrust = hover[1]
         else:
             report.notes.append(f"{hover[0]} = {hover[1]}: not a hover thrust; the vehicle model's is used")
-    if isinstance(profile, ArduCopterProfile):
-        spool = await _probe(link, ("MOT_SPOOL_TIME",), bytewise)
-        if spool is not None:
-            report.params[spool[0]] = spool[1]
+    for name in profile.timing_params:
+        found = await _probe(link, (name,), bytewise)
+        if found is not None:
+            report.params[found[0]] = found[1]
     profile.note_params(report.params)
     if request_streams:
-        if isinstance(profile, ArduCopterProfile) and profile.skipped_streams():
-            report.notes.append(f"streams {list(profile.skipped_streams())}: ArduCopter cannot send them, not asked")
+        skipped = profile.skipped_streams()
+        if skipped:
+            report.notes.append(f"streams {list(skipped)}: {profile.name} cannot send them, not asked")
         for stream in profile.stream_requests():
             report.stream_results[stream.name] = await link.set_message_interval(
                 stream.msg_id, stream.rate_hz

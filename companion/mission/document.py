@@ -2,8 +2,8 @@
 
 Everything here needs only PyYAML, so that ``mpcflight check`` refuses a broken or hostile file (a syntax error,
 a YAML bomb, 500 levels of nesting) before it imports the schema's numerical stack (pydantic, NumPy, SciPy):
-the refusal costs the interpreter's start and nothing more. The problems are the schema's own type, with the
-file, line, column and field.
+the refusal costs the interpreter's start and nothing more. The problems are ``flightcore.problems.Problem``
+(file, line, column, field), as every file reader's.
 """
 
 from __future__ import annotations
@@ -14,23 +14,11 @@ from typing import Any
 
 import yaml
 
-from flightcore.yaml_safe import YamlLimitError, load_with_nodes
+from flightcore.problems import MAX_PROBLEMS, Problem, cut, render, yaml_problem
+from flightcore.yaml_safe import load_with_nodes
 
-MAX_PROBLEMS = 100  # reported per file; a list of a million wrong items is one mistake, not a million lines
-_MESSAGE_CHARS = 600  # one problem's message is cut here (a validator's message may quote the input)
-
-
-@dataclass(frozen=True)
-class Problem:
-    file: str
-    line: int  # 1-based
-    column: int  # 1-based
-    field: str  # dotted path, e.g. "trajectory.vertices[2]"
-    message: str
-
-    def __str__(self) -> str:
-        where = f"{self.file}:{self.line}:{self.column}"
-        return f"{where}: {self.field}: {self.message}" if self.field else f"{where}: {self.message}"
+__all__ = ["MAX_PROBLEMS", "MissionDocument", "MissionError", "Problem", "cut", "load_document", "load_nodes",
+           "read_document"]
 
 
 class MissionError(ValueError):
@@ -38,19 +26,14 @@ class MissionError(ValueError):
     (at most MAX_PROBLEMS, then one that counts the rest)."""
 
     def __init__(self, problems: list[Problem], omitted: int = 0):
-        ordered = sorted(problems, key=lambda p: (p.line, p.column, p.field))
+        ordered = sorted(problems, key=lambda p: (p.line or 0, p.column or 0, p.field))
         omitted += max(0, len(ordered) - MAX_PROBLEMS)
         if omitted:
             last = ordered[min(MAX_PROBLEMS, len(ordered)) - 1]
             ordered = [*ordered[:MAX_PROBLEMS],
                        Problem(last.file, last.line, last.column, "", f"and {omitted} more problems not shown")]
         self.problems = ordered
-        super().__init__("\n".join(str(p) for p in self.problems))
-
-
-def cut(text: str, limit: int = _MESSAGE_CHARS) -> str:
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
+        super().__init__(render(self.problems))
 
 
 @dataclass(frozen=True)
@@ -66,19 +49,8 @@ def load_nodes(text: str, source: str) -> tuple[yaml.Node | None, Any]:
     """The node tree and the data, within the YAML limits (flightcore.yaml_safe); MissionError otherwise."""
     try:
         return load_with_nodes(text)
-    except YamlLimitError as exc:
-        mark = exc.problem_mark
-        line, col = (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
-        raise MissionError([Problem(source, line, col, exc.field, exc.message)]) from None
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line, col = (mark.line + 1, mark.column + 1) if mark is not None else (1, 1)
-        detail = " ".join(str(x) for x in (exc.context, exc.problem) if x)
-        if exc.context_mark is not None and mark is not None and exc.context_mark.line != mark.line:
-            detail += f" (opened on line {exc.context_mark.line + 1})"
-        raise MissionError([Problem(source, line, col, "", f"YAML syntax error: {cut(detail)}")]) from None
-    except yaml.YAMLError as exc:
-        raise MissionError([Problem(source, 1, 1, "", f"YAML error: {cut(str(exc))}")]) from None
+    except yaml.YAMLError as exc:  # a syntax error, or over a limit (depth, expanded size): at its line
+        raise MissionError([yaml_problem(exc, source)]) from None
 
 
 def _check_duplicates(node: yaml.Node, found: list[tuple[yaml.Node, str]], seen: set[int] | None = None) -> None:

@@ -7,7 +7,7 @@ What ``mpcflight identify`` needs from a flight, and what a tracking mission doe
 * steady speeds along x, y and z (legs flown rest to rest), so drag shows against tilt and thrust.
 
 The reference is an ordinary trajectory the MPC tracks (hover, then the legs); the excitation is added to the
-MPC's setpoint on its way out (``Companion._control_step``), so the MPC keeps the vehicle in place between
+MPC's setpoint on its way out (``companion.flight.track.Tracker``), so the MPC keeps the vehicle in place between
 pulses and the amplitudes stay the ones asked for. Times here are the trajectory's own (0 = the track starts).
 """
 
@@ -15,10 +15,20 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from companion.mission.trajectories import Concatenation, Hover, Repeated, Trajectory, TrajectoryError, polygon
+from companion.mission.trajectories import (
+    Concatenation,
+    Hover,
+    Repeated,
+    Trajectory,
+    TrajectoryError,
+    config_heading,
+    polygon,
+    register_builder,
+)
 
 EXCITED_AXES = ("roll", "pitch", "yaw", "thrust")
 # Pulse sequences as (sign, length in pulse units): a doublet, and the 3-2-1-1 of flight-test practice (its
@@ -151,3 +161,14 @@ def excitation_at(traj: Trajectory, t_track_s: float) -> ExcitationSample:
     if ident is None or not 0.0 <= t_track_s < traj.duration_s:
         return NO_EXCITATION
     return ident.excitation(t_track_s % ident.duration_s)
+
+
+def _identification(cfg: Any) -> Trajectory:
+    return IdentificationTrajectory(
+        cfg.position_enu_m, cfg.axes, cfg.amplitude.model_dump(), cfg.pulse_s.model_dump(), cfg.signal,
+        cfg.repeats_per_axis, cfg.settle_s, cfg.leg_m, cfg.leg_speed_mps, cfg.climb_m, cfg.leg_acc_mps2,
+        config_heading(cfg),
+    )
+
+
+register_builder("identify", _identification)

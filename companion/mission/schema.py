@@ -7,21 +7,16 @@ composing the YAML node tree alongside the data and walking it with pydantic's e
 
 from __future__ import annotations
 
-import difflib
 import math
-import re
-import types
-import typing
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal, Protocol, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 import yaml
 from pydantic import (
-    BaseModel,
+    AfterValidator,
     BeforeValidator,
-    ConfigDict,
     Field,
     PrivateAttr,
     Strict,
@@ -41,9 +36,13 @@ from companion.mission.document import (
     load_nodes,
     read_document,
 )
-from companion.mission.trajectories import TRAJECTORY_TYPES, Repeated, Trajectory, TrajectoryError
-from companion.model.vehicle_model import _PACKAGED as _PACKAGED_VEHICLE_MODELS
-from flightcore.yaml_safe import dotted, locate, short_repr
+from companion.mission.identification import IdentificationTrajectory  # noqa: F401 -- registers `identify`
+from companion.mission.trajectories import Repeated, Trajectory, TrajectoryError
+from companion.model.vehicle_model import PACKAGED_MODELS_DIR
+from flightcore.mavlink_streams import check_stream_rates
+from flightcore.problems import FieldProblem, located, suggest
+from flightcore.strict import FieldProblems, StrictModel, field_problems
+from flightcore.yaml_safe import locate, short_repr
 
 MAX_HORIZON_S = 5.0  # a prediction horizon longer than this is a typo, not a tuning
 MAX_TRACK_S = 3600.0  # no battery lasts longer
@@ -88,20 +87,15 @@ def _scalar_to_list(value: Any) -> Any:
 SpeedList = Annotated[list[Speed], BeforeValidator(_scalar_to_list), Field(min_length=1)]
 
 
-class _FieldProblems(ValueError):
-    """Raised from model validators: problems at locations relative to the model being validated."""
-
-    def __init__(self, problems: list[tuple[tuple[str | int, ...], str]]):
-        super().__init__("; ".join(f"{_dotted(loc)}: {msg}" if loc else msg for loc, msg in problems))
-        self.problems = problems
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+def _plain_name(name: str) -> str:
+    """A mission's name names its log files: no directory in it."""
+    if "/" in name or "\\" in name:
+        raise ValueError(f"must not contain '/' or '\\', got {short_repr(name)}")
+    return name
 
 
 # ---------------------------------------------------------------------------------------------- controller
-class Weights(_Strict):
+class Weights(StrictModel):
     """MPC cost weights; any left out take the controller's tuned defaults."""
 
     q_pos: NonNegVec3 | None = None
@@ -111,7 +105,7 @@ class Weights(_Strict):
     r_thrust: Pos | None = None
 
 
-class ControllerConfig(_Strict):
+class ControllerConfig(StrictModel):
     type: Literal["lmpc", "nmpc", "auto"] = "auto"
     rate_hz: Annotated[float, Strict(), Field(gt=0.0, le=100.0)] | None = None
     horizon_steps: Annotated[int, Strict(), Field(ge=1, le=200)] | None = None
@@ -139,7 +133,7 @@ class ControllerConfig(_Strict):
                 )
                 break
         if problems:
-            raise _FieldProblems(problems)
+            raise FieldProblems(problems)
         if self.type != "auto":  # a fixed controller gets concrete values; `auto` waits for the recipe
             self.rate_hz, self.horizon_steps = self.pair(self.type)
         return self
@@ -151,7 +145,7 @@ class ControllerConfig(_Strict):
 
 
 # ---------------------------------------------------------------------------------------------- trajectories
-class _TrajBase(_Strict):
+class _TrajBase(StrictModel):
     repeats: Annotated[int, Strict(), Field(ge=1, le=1000)] = 1
     # Constant heading of the reference (ENU, 0 = east); None: hold the vehicle's heading at take-off
     yaw_rad: Annotated[float, Strict(), Field(ge=-2.0 * math.pi, le=2.0 * math.pi)] | None = None
@@ -193,7 +187,7 @@ class CircleConfig(_TrajBase):
     @model_validator(mode="after")
     def _one_speed(self) -> CircleConfig:
         if (self.speed_mps is None) == (self.period_s is None):
-            raise _FieldProblems([(("speed_mps",), "give exactly one of speed_mps or period_s")])
+            raise FieldProblems([(("speed_mps",), "give exactly one of speed_mps or period_s")])
         return self
 
 
@@ -232,8 +226,8 @@ MAX_WAYPOINTS = 20_000
 MAX_GATES = 5_000
 
 
-def _too_many(field: str, n: int, limit: int, what: str) -> _FieldProblems:
-    return _FieldProblems(
+def _too_many(field: str, n: int, limit: int, what: str) -> FieldProblems:
+    return FieldProblems(
         [
             (
                 (field,),
@@ -256,7 +250,7 @@ class WaypointsConfig(_TrajBase):
         if len(self.waypoints_enu_m) > MAX_WAYPOINTS:
             raise _too_many("waypoints_enu_m", len(self.waypoints_enu_m), MAX_WAYPOINTS, "waypoints")
         if self.durations_s is not None and len(self.durations_s) != len(self.waypoints_enu_m) - 1:
-            raise _FieldProblems(
+            raise FieldProblems(
                 [
                     (
                         ("durations_s",),
@@ -268,7 +262,7 @@ class WaypointsConfig(_TrajBase):
         return self
 
 
-class GateConfig(_Strict):
+class GateConfig(StrictModel):
     centre_enu_m: Vec3
     yaw_rad: Num = 0.0
 
@@ -302,17 +296,17 @@ class StepConfig(_TrajBase):
         last = self.step_at_s
         if self.back_at_s is not None:
             if self.back_at_s <= self.step_at_s:
-                raise _FieldProblems([(("back_at_s",), f"must be > step_at_s ({self.step_at_s} s)")])
+                raise FieldProblems([(("back_at_s",), f"must be > step_at_s ({self.step_at_s} s)")])
             last = self.back_at_s
         if self.duration_s <= last:
-            raise _FieldProblems([(("duration_s",), f"must be > the last jump at {last} s")])
+            raise FieldProblems([(("duration_s",), f"must be > the last jump at {last} s")])
         return self
 
 
 IdentifyAxis = Literal["roll", "pitch", "yaw", "thrust"]
 
 
-class IdentifyAmplitudes(_Strict):
+class IdentifyAmplitudes(StrictModel):
     """Pulse heights: attitude in rad, thrust as a fraction of the hover thrust (a 0.3 rad yaw doublet of 0.6 s
     pulses saturates the plant's yaw rate: its fit said tau 0.42 s, gain 1.23 for a true 0.27 s, 1.02)."""
 
@@ -322,7 +316,7 @@ class IdentifyAmplitudes(_Strict):
     thrust: Annotated[float, Strict(), Field(gt=0.0, le=0.3)] = 0.1
 
 
-class IdentifyPulses(_Strict):
+class IdentifyPulses(StrictModel):
     """Length of one pulse unit per axis, s (a doublet is two units, a 3-2-1-1 seven)."""
 
     roll: Annotated[float, Strict(), Field(ge=0.05, le=2.0)] = 0.3
@@ -374,7 +368,7 @@ def validate_trajectory_config(data: dict[str, Any]) -> Any:
 
 
 # ---------------------------------------------------------------------------------------------- faults
-class FaultsConfig(_Strict):
+class FaultsConfig(StrictModel):
     """What the companion does when its state cannot be trusted (docs/missions.md, `faults`)."""
 
     resume: Bool = False  # re-engage Offboard and continue the mission when the fault clears
@@ -386,7 +380,7 @@ class FaultsConfig(_Strict):
 NoiseM = Annotated[float, Strict(), Field(gt=0.0, le=10.0)]
 
 
-class EstimationConfig(_Strict):
+class EstimationConfig(StrictModel):
     """Where the position and velocity come from, and the EKF's noise for them (docs/missions.md, `estimation`;
     companion/estimation/sources.py). Unset numbers keep the source's model."""
 
@@ -412,8 +406,8 @@ def _duration_field(cfg: Any) -> str:
     return "gates" if cfg.type == "gates" else "repeats"
 
 
-class Mission(_Strict):
-    name: Annotated[str, Strict(), Field(min_length=1, max_length=100, pattern=r"^[^/\\]+$")]
+class Mission(StrictModel):
+    name: Annotated[str, Strict(), Field(min_length=1, max_length=100), AfterValidator(_plain_name)]
     description: Str = ""
     vehicle_model: Annotated[str, Strict(), Field(min_length=1)] = "default_quad"
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
@@ -438,8 +432,6 @@ class Mission(_Strict):
     @field_validator("stream_rates_hz")
     @classmethod
     def _known_streams(cls, rates_hz: dict[str, float]) -> dict[str, float]:
-        from companion.link.autopilot import check_stream_rates  # pymavlink only when a mission sets rates
-
         if rates_hz:
             check_stream_rates(rates_hz)
         return rates_hz
@@ -449,9 +441,9 @@ class Mission(_Strict):
         try:
             traj = Trajectory.from_config(self.trajectory)
         except TrajectoryError as exc:
-            raise _FieldProblems([(("trajectory", *exc.loc), str(exc))]) from exc
+            raise FieldProblems([(("trajectory", *exc.loc), str(exc))]) from exc
         if traj.duration_s > MAX_TRACK_S:
-            raise _FieldProblems(
+            raise FieldProblems(
                 [
                     (
                         ("trajectory", _duration_field(self.trajectory)),
@@ -465,11 +457,11 @@ class Mission(_Strict):
             sampled = base.sample(times)
         arrays = (sampled.pos_enu_m, sampled.vel_enu_mps, sampled.acc_enu_mps2)
         if not all(np.all(np.isfinite(x)) for x in arrays):
-            raise _FieldProblems([(("trajectory",), "produces non-finite values: check its magnitudes")])
+            raise FieldProblems([(("trajectory",), "produces non-finite values: check its magnitudes")])
         z = sampled.pos_enu_m[:, 2]
         if np.min(z) < MIN_ALTITUDE_M:
             k = int(np.argmin(z))
-            raise _FieldProblems(
+            raise FieldProblems(
                 [
                     (
                         ("trajectory",),
@@ -500,7 +492,7 @@ class Mission(_Strict):
 def _vehicle_model_path(value: str, source: Path | None) -> Path:
     path = Path(value)
     if not path.suffix and len(path.parts) == 1:
-        return _PACKAGED_VEHICLE_MODELS / f"{value}.yaml"
+        return PACKAGED_MODELS_DIR / f"{value}.yaml"
     if path.is_absolute():
         return path
     if source is not None and (source.parent / path).exists():
@@ -509,215 +501,16 @@ def _vehicle_model_path(value: str, source: Path | None) -> Path:
 
 
 # ---------------------------------------------------------------------------------------------- errors
-class PlantProblem(Protocol):
-    """One problem of a ``plant:`` block as the plant's check reports it (``plant.config.PlantProblem``)."""
-
-    @property
-    def loc(self) -> tuple[str | int, ...]: ...  # inside the block
-    @property
-    def message(self) -> str: ...  # the plant's own wording
-    @property
-    def error(self) -> dict[str, Any] | None: ...  # the pydantic error behind it, for the mission's wording
-    @property
-    def known(self) -> tuple[str, ...]: ...  # an unknown field's known siblings
-
-
-# The plant's judgement of a ``plant:`` block (mapping, the mission's folder) -> its problems. The onboard
-# companion never imports the plant: the tools that fly or check missions pass ``plant.config.check_plant_block``.
-PlantCheck = Callable[[dict[str, Any], Path | None], list[PlantProblem]]
-
-
-def _dotted(loc: tuple[str | int, ...]) -> str:
-    return dotted(loc)
-
-
-def _locate(root: yaml.Node, loc: tuple[str | int, ...], at_key: bool) -> tuple[yaml.Mark, str]:
-    """Walk the YAML nodes along a pydantic location; returns the best mark and the displayed field path."""
-    return locate(root, loc, at_key)
-
-
-def _type_at(loc: tuple[str | int, ...]) -> Any:
-    """The schema type at a pydantic location (following discriminator tags), for suggesting field names."""
-    tp: Any = Mission
-    for elem in loc:
-        tp = _unwrap(tp)
-        if isinstance(tp, type) and issubclass(tp, BaseModel):
-            if elem not in tp.model_fields:
-                return None
-            tp = tp.model_fields[elem].annotation
-            continue
-        if typing.get_origin(tp) in (Union, types.UnionType):
-            members = [m for m in typing.get_args(tp) if isinstance(m, type) and issubclass(m, BaseModel)]
-            tagged = [m for m in members if "type" in m.model_fields and elem in _literal_values(m, "type")]
-            if tagged:
-                tp = tagged[0]
-                continue
-            return None
-        if typing.get_origin(tp) in (list, tuple) and isinstance(elem, int):
-            tp = typing.get_args(tp)[0]
-            continue
-        return None
-    return _unwrap(tp)
-
-
-def _unwrap(tp: Any) -> Any:
-    while True:
-        origin = typing.get_origin(tp)
-        if origin is Annotated:
-            tp = typing.get_args(tp)[0]
-        elif origin in (Union, types.UnionType):
-            args = [a for a in typing.get_args(tp) if a is not type(None)]
-            if len(args) != 1:
-                return tp
-            tp = args[0]
-        else:
-            return tp
-
-
-def _literal_values(model: type[BaseModel], field: str) -> tuple[Any, ...]:
-    return typing.get_args(_unwrap(model.model_fields[field].annotation))
-
-
-def _suggest(word: Any, choices: list[str]) -> str:
-    if not isinstance(word, str) or len(word) > 100:  # a list, or a page of text: no name is close to it
-        return ""
-    close = difflib.get_close_matches(word, choices, n=1, cutoff=0.6)
-    return f" (did you mean '{close[0]}'?)" if close else ""
-
-
-# What YAML 1.1 reads as text though it looks like a number: an exponent without a dot or without a sign
-_EXPONENT_TEXT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
-
-
-def _number_hint(value: Any, integer: bool = False) -> str:
-    """How to write ``1e9`` so that YAML reads a number (PyYAML follows YAML 1.1: ``1.0e+9``, not ``1e9``)."""
-    if not isinstance(value, str) or not _EXPONENT_TEXT.fullmatch(value.strip()):
-        return ""
-    text = value.strip()
-    number = float(text)
-    plain = str(int(number)) if number.is_integer() and abs(number) < 1e16 else repr(number)
-    if integer:
-        return f": write {plain} (YAML 1.1 reads {text} as text)" if number.is_integer() else ""
-    mantissa, _, exponent = text.lower().partition("e")
-    mantissa += "0" if mantissa.endswith(".") else ("" if "." in mantissa else ".0")
-    spelled = f"{mantissa}e{exponent if exponent[0] in '+-' else '+' + exponent}"
-    also = f" or {plain}" if "e" not in plain and len(plain) <= 20 else ""
-    return f": write {spelled}{also} (YAML 1.1 reads {text} as text: an exponent needs a dot and a sign)"
-
-
-def _describe(err: dict[str, Any], known_fields: tuple[str, ...] | None = None) -> str:
-    """A pydantic error in the file's terms; values are quoted at most ~80 characters (a YAML bomb's value,
-    a page of text) and numbers YAML read as text say how to write them."""
-    kind, ctx, value = err["type"], err.get("ctx", {}), err.get("input")
-    got = short_repr(value)
-    if kind == "missing":
-        return "required field missing"
-    if kind == "extra_forbidden":
-        field = cut(str(err["loc"][-1]), 40)
-        if known_fields is None:
-            parent = _type_at(tuple(err["loc"][:-1]))
-            known = (
-                list(parent.model_fields) if isinstance(parent, type) and issubclass(parent, BaseModel) else []
-            )
-        else:
-            known = list(known_fields)
-        hint = _suggest(field, known)
-        listed = f"; known fields: {', '.join(known)}" if known and not hint else ""
-        return f"unknown field '{field}'{hint}{listed}"
-    if kind == "union_tag_invalid":
-        tag = ctx.get("tag")
-        return (
-            f"unknown trajectory type {short_repr(tag)}{_suggest(tag, list(TRAJECTORY_TYPES))}; known types: "
-            + ", ".join(TRAJECTORY_TYPES)
-        )
-    if kind == "union_tag_not_found":
-        return "missing 'type' (one of: " + ", ".join(TRAJECTORY_TYPES) + ")"
-    if kind == "literal_error":
-        options = re.findall(r"'([^']*)'", str(ctx.get("expected", "")))
-        return f"must be one of {', '.join(options)}, got {got}{_suggest(value, options)}"
-    simple = {
-        "greater_than": lambda: f"must be > {ctx['gt']:g}, got {got}",
-        "greater_than_equal": lambda: f"must be >= {ctx['ge']:g}, got {got}",
-        "less_than": lambda: f"must be < {ctx['lt']:g}, got {got}",
-        "less_than_equal": lambda: f"must be <= {ctx['le']:g}, got {got}",
-        "finite_number": lambda: f"must be a finite number, got {got}",
-        "float_type": lambda: f"must be a number, got {got}{_number_hint(value)}",
-        "float_parsing": lambda: f"must be a number, got {got}{_number_hint(value)}",
-        "int_type": lambda: f"must be an integer, got {got}{_number_hint(value, integer=True)}",
-        "int_parsing": lambda: f"must be an integer, got {got}{_number_hint(value, integer=True)}",
-        "int_from_float": lambda: f"must be a whole number, got {got}",
-        "bool_type": lambda: f"must be true or false, got {got}",
-        "bool_parsing": lambda: f"must be true or false, got {got}",
-        "string_type": lambda: f"must be a string, got {got}",
-        "list_type": lambda: f"must be a list, got {got}",
-        "tuple_type": lambda: f"must be a list, got {got}",
-        "dict_type": lambda: f"must be a mapping, got {got}",
-        "model_type": lambda: f"must be a mapping of fields, got {got}",
-        "model_attributes_type": lambda: f"must be a mapping of fields, got {got}",
-        "string_pattern_mismatch": lambda: f"must not contain '/' or '\\', got {got}",
-        "string_too_short": lambda: "must not be empty",
-        "too_short": lambda: _length_message(ctx, value),
-        "too_long": lambda: _length_message(ctx, value),
-    }
-    if kind in simple:
-        return simple[kind]()
-    if kind == "value_error" and isinstance(ctx.get("error"), ValueError):
-        return cut(str(ctx["error"]))
-    return cut(str(err["msg"]))
-
-
-def _length_message(ctx: dict[str, Any], value: Any) -> str:
-    lo, hi = ctx.get("min_length"), ctx.get("max_length")
-    n = ctx.get("actual_length", len(value) if hasattr(value, "__len__") else "?")
-    if lo is not None and lo == hi:
-        return f"must have exactly {lo} items, got {n}"
-    if lo is not None:
-        return f"must have at least {lo} items, got {n}"
-    return f"must have at most {hi} items, got {n}"
-
-
-def _strip_tag(loc: tuple[str | int, ...]) -> tuple[str | int, ...]:
-    """Drop the discriminator tag pydantic puts after "trajectory" (it is not a key of the file)."""
-    if len(loc) >= 2 and loc[0] == "trajectory" and loc[1] in TRAJECTORY_TYPES:
-        return (loc[0], *loc[2:])
-    return loc
-
-
-def _problems_from(exc: ValidationError, root: yaml.Node, source: str) -> tuple[list[Problem], int]:
-    """The located problems (the first MAX_PROBLEMS errors) and how many errors were left out."""
-    out: list[Problem] = []
-    errors = exc.errors()
-    for err in errors[:MAX_PROBLEMS]:
-        loc = _strip_tag(tuple(err["loc"]))
-        error = err.get("ctx", {}).get("error")
-        if err["type"] == "value_error" and isinstance(error, _FieldProblems):
-            items = [(loc + rel, msg, False) for rel, msg in error.problems]
-        elif err["type"] == "union_tag_invalid":
-            items = [((*loc, "type"), _describe(err), False)]
-        else:
-            items = [(loc, _describe(err), err["type"] == "extra_forbidden")]
-        for item_loc, msg, at_key in items:
-            mark, shown = _locate(root, item_loc, at_key)
-            out.append(Problem(source, mark.line + 1, mark.column + 1, shown, msg))
-    return out, max(0, len(errors) - MAX_PROBLEMS)
+# The plant's judgement of a ``plant:`` block (mapping, the mission's folder) -> its problems at locations inside
+# the block, in the words of flightcore.problems (the mission's own). The onboard companion never imports the
+# plant: the tools that fly or check missions pass ``plant.config.check_plant_block``.
+PlantCheck = Callable[[dict[str, Any], Path | None], list[FieldProblem]]
 
 
 def _plant_problems(check: PlantCheck, block: dict[str, Any], base_dir: Path | None, root: yaml.Node | None,
                     source: str) -> list[Problem]:
-    """The plant's judgement of the ``plant:`` block, each problem at its line (``plant.wind.mean_ned_mps[0]``)
-    and in the mission's wording where the plant reports a pydantic error."""
-    out: list[Problem] = []
-    for item in check(block, base_dir)[:MAX_PROBLEMS]:
-        err = item.error
-        own = err is None or err["type"] in ("union_tag_invalid", "union_tag_not_found")
-        message = cut(item.message) if own else _describe(err, item.known)
-        loc = ("plant", *item.loc)
-        if root is None:
-            out.append(Problem(source, 1, 1, _dotted(loc), message))
-            continue
-        mark, shown = _locate(root, loc, err is not None and err["type"] == "extra_forbidden")
-        out.append(Problem(source, mark.line + 1, mark.column + 1, shown, message))
-    return out
+    """The plant's judgement of the ``plant:`` block, each problem at its line (``plant.wind.mean_ned_mps[0]``)."""
+    return located(check(block, base_dir)[:MAX_PROBLEMS], source, root, ("plant",))
 
 
 def parse_mission(text: str, source: str = "<string>", check_vehicle_model: bool = True,
@@ -738,7 +531,8 @@ def mission_from_document(doc: MissionDocument, check_vehicle_model: bool = True
     try:
         mission = Mission.model_validate(data)
     except ValidationError as exc:
-        problems, omitted = _problems_from(exc, root, source)
+        found, omitted = field_problems(exc, Mission)
+        problems = located(found, source, root)
     if check_plant is not None and isinstance(data.get("plant"), dict):  # with the rest: every problem at once
         base_dir = Path(source).parent if source != "<string>" else None
         problems += _plant_problems(check_plant, data["plant"], base_dir, root, source)
@@ -748,9 +542,9 @@ def mission_from_document(doc: MissionDocument, check_vehicle_model: bool = True
     if check_vehicle_model:
         path = mission.vehicle_model_path()
         if not path.is_file():
-            mark, shown = _locate(root, ("vehicle_model",), False)
-            known = sorted(p.stem for p in _PACKAGED_VEHICLE_MODELS.glob("*.yaml"))
-            hint = _suggest(mission.vehicle_model, known)
+            mark, shown = locate(root, ("vehicle_model",))
+            known = sorted(p.stem for p in PACKAGED_MODELS_DIR.glob("*.yaml"))
+            hint = suggest(mission.vehicle_model, known)
             raise MissionError(
                 [
                     Problem(
@@ -779,7 +573,7 @@ def plant_problems(mission: Mission, check: PlantCheck) -> list[Problem]:
             root = None  # the file changed since it was loaded: the problems keep their fields, at line 1
     where = str(source) if source is not None else "<mission>"
     found = _plant_problems(check, block, source.parent if source is not None else None, root, where)
-    return sorted(found, key=lambda p: (p.line, p.column, p.field))
+    return sorted(found, key=lambda p: (p.line or 0, p.column or 0, p.field))
 
 
 def load_mission(path: str | Path, check_vehicle_model: bool = True, check_plant: PlantCheck | None = None
@@ -788,17 +582,21 @@ def load_mission(path: str | Path, check_vehicle_model: bool = True, check_plant
     return mission_from_document(read_document(path), check_vehicle_model, check_plant)
 
 
-from companion.mission.reference import MissionReference, ReferenceSample, mission_reference  # noqa: E402
+def build_trajectory(cfg: Any) -> Trajectory:
+    """A trajectory from its mission block: a mapping is validated first (TrajectoryError or pydantic's
+    ValidationError on bad input), a validated config is built as it is."""
+    if isinstance(cfg, dict):
+        cfg = validate_trajectory_config(dict(cfg))
+    return Trajectory.from_config(cfg)
+
 
 __all__ = [
     "Mission",
     "MissionError",
-    "MissionReference",
     "Problem",
-    "ReferenceSample",
+    "build_trajectory",
     "load_mission",
     "mission_from_document",
-    "mission_reference",
     "parse_mission",
     "plant_problems",
     "validate_trajectory_config",

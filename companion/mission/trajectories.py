@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -143,11 +143,8 @@ class Trajectory(ABC):
 
     @classmethod
     def from_config(cls, cfg: Any) -> Trajectory:
-        """Build from a validated trajectory config (``companion.mission.schema``) or a plain mapping."""
-        if isinstance(cfg, Mapping):
-            from companion.mission.schema import validate_trajectory_config
-
-            cfg = validate_trajectory_config(dict(cfg))
+        """Build from a validated trajectory config (``companion.mission.schema.validate_trajectory_config``; a
+        plain mapping goes through ``companion.mission.schema.build_trajectory``)."""
         builder = _BUILDERS.get(cfg.type)
         if builder is None:
             raise TrajectoryError(f"unknown trajectory type {cfg.type!r}", ("type",))
@@ -675,7 +672,7 @@ class Step(Trajectory):
 
 
 # Builders from validated config objects (companion.mission.schema); one per `type`.
-def _heading(cfg: Any) -> float:
+def config_heading(cfg: Any) -> float:
     """The config's constant yaw; 0 when the mission leaves it out (``None``: hold the vehicle's heading, which
     ``mission_reference`` applies through ``Placed`` once the heading is known)."""
     yaw = getattr(cfg, "yaw_rad", None)
@@ -687,11 +684,11 @@ def _gate_list(cfg: Any) -> list[Gate]:
 
 
 _BUILDERS: dict[str, Callable[[Any], Trajectory]] = {
-    "hover": lambda c: Hover(c.position_enu_m, c.duration_s, _heading(c)),
+    "hover": lambda c: Hover(c.position_enu_m, c.duration_s, config_heading(c)),
     "lissajous": lambda c: Lissajous(
-        c.centre_enu_m, c.amplitude_m, c.omega_radps, c.phase_rad, c.duration_s, _heading(c)
+        c.centre_enu_m, c.amplitude_m, c.omega_radps, c.phase_rad, c.duration_s, config_heading(c)
     ),
-    "figure_eight": lambda c: figure_eight(c.centre_enu_m, c.size_m, c.period_s, c.vertical_m, _heading(c)),
+    "figure_eight": lambda c: figure_eight(c.centre_enu_m, c.size_m, c.period_s, c.vertical_m, config_heading(c)),
     "circle": lambda c: circle(
         c.centre_enu_m,
         c.radius_m,
@@ -700,39 +697,31 @@ _BUILDERS: dict[str, Callable[[Any], Trajectory]] = {
         c.turns,
         c.start_angle_rad,
         c.clockwise,
-        _heading(c),
+        config_heading(c),
     ),
     "helix": lambda c: Helix(
-        c.centre_enu_m, c.radius_m, c.climb_m, c.turns, c.speed_mps, c.start_angle_rad, c.clockwise, _heading(c)
+        c.centre_enu_m, c.radius_m, c.climb_m, c.turns, c.speed_mps, c.start_angle_rad, c.clockwise, config_heading(c)
     ),
     "polygon": lambda c: polygon(
-        c.vertices, c.speed_mps, c.acc_mps2, c.stop_s, c.closed, c.profile, _heading(c)
+        c.vertices, c.speed_mps, c.acc_mps2, c.stop_s, c.closed, c.profile, config_heading(c)
     ),
-    "zigzag": lambda c: zigzag(c.vertices, c.speed_mps, c.corner_acc_mps2, c.profile, _heading(c)),
+    "zigzag": lambda c: zigzag(c.vertices, c.speed_mps, c.corner_acc_mps2, c.profile, config_heading(c)),
     "waypoints": lambda c: waypoints(
-        c.waypoints_enu_m, c.durations_s, c.max_speed_mps, c.max_acc_mps2, _heading(c)
+        c.waypoints_enu_m, c.durations_s, c.max_speed_mps, c.max_acc_mps2, config_heading(c)
     ),
     "gates": lambda c: gates(
-        c.start_enu_m, _gate_list(c), c.end_enu_m, c.max_speed_mps, c.max_acc_mps2, _heading(c)
+        c.start_enu_m, _gate_list(c), c.end_enu_m, c.max_speed_mps, c.max_acc_mps2, config_heading(c)
     ),
     "step": lambda c: Step(
-        c.from_enu_m, c.to_enu_m, c.step_at_s, c.duration_s, c.back_at_s, _heading(c), c.preview
+        c.from_enu_m, c.to_enu_m, c.step_at_s, c.duration_s, c.back_at_s, config_heading(c), c.preview
     ),
 }
 _BUILDERS["screw"] = _BUILDERS["helix"]
 
 
-def _identification(cfg: Any) -> Trajectory:
-    from companion.mission.identification import IdentificationTrajectory  # it builds on this module
-
-    return IdentificationTrajectory(
-        cfg.position_enu_m, cfg.axes, cfg.amplitude.model_dump(), cfg.pulse_s.model_dump(), cfg.signal,
-        cfg.repeats_per_axis, cfg.settle_s, cfg.leg_m, cfg.leg_speed_mps, cfg.climb_m, cfg.leg_acc_mps2,
-        _heading(cfg),
-    )
-
-
-_BUILDERS["identify"] = _identification
+def register_builder(kind: str, builder: Callable[[Any], Trajectory]) -> None:
+    """A trajectory type defined in a module of its own (built on this one) joins ``from_config``."""
+    _BUILDERS[kind] = builder
 
 TRAJECTORY_TYPES: tuple[str, ...] = tuple(sorted(_BUILDERS))
 

@@ -4,8 +4,9 @@ The numeric reference is ``vehicle_model.dynamics_enu``; this module exists beca
 EKF need exact Jacobians and a discrete step that CasADi can differentiate, and tests pin both to the numeric
 model. Frames and layout as there: world ENU, body FLU, Z-Y-X Euler angles.
 
-Vectors: x = [p_enu_m(3), v_enu_mps(3), roll, pitch, yaw] (9), u = [roll_cmd, pitch_cmd, yaw_cmd (rad),
-thrust_n] (4), d = disturbance force ENU in N (3), held constant over a step.
+Vectors (``companion.model.state_layout``): x = [p_enu_m(3), v_enu_mps(3), roll, pitch, yaw] (9, ``MODEL_STATE``),
+u = [roll_cmd, pitch_cmd, yaw_cmd (rad), thrust_n] (4, ``MODEL_INPUT``), d = disturbance force ENU in N (3), held
+constant over a step.
 """
 
 from __future__ import annotations
@@ -13,26 +14,18 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from companion.model.state_layout import MODEL_INPUT, MODEL_STATE
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 
-STATE_DIM = 9
-INPUT_DIM = 4
 DIST_DIM = 3
-
-# Index slices into x and u, so callers do not hard-code the layout.
-POS = slice(0, 3)
-VEL = slice(3, 6)
-ATT = slice(6, 9)
-ATT_CMD = slice(0, 3)
-THRUST = 3
 
 
 def _symbols() -> tuple[ca.SX, ca.SX, ca.SX]:
-    return ca.SX.sym("x", STATE_DIM), ca.SX.sym("u", INPUT_DIM), ca.SX.sym("d", DIST_DIM)
+    return ca.SX.sym("x", MODEL_STATE.size), ca.SX.sym("u", MODEL_INPUT.size), ca.SX.sym("d", DIST_DIM)
 
 
 def _body_z_enu(roll: ca.SX, pitch: ca.SX, yaw: ca.SX) -> ca.SX:
-    """Third column of ``rotation_zyx``: where the thrust points (the only column eq. 1 uses)."""
+    """Third column of ``frames.matrix_from_euler_zyx``: where the thrust points (the only column eq. 1 uses)."""
     cr, sr = ca.cos(roll), ca.sin(roll)
     cp, sp = ca.cos(pitch), ca.sin(pitch)
     cy, sy = ca.cos(yaw), ca.sin(yaw)
@@ -41,14 +34,14 @@ def _body_z_enu(roll: ca.SX, pitch: ca.SX, yaw: ca.SX) -> ca.SX:
 
 def dynamics_expr(model: VehicleModel, x: ca.SX, u: ca.SX, d: ca.SX) -> ca.SX:
     """Eq. 1 as an SX expression of given symbols (for callers composing larger graphs, e.g. NMPC)."""
-    vel = x[VEL]
-    att = x[ATT]
+    vel = x[MODEL_STATE.vel]
+    att = x[MODEL_STATE.att]
     drag = ca.DM(model.drag.tolist())
     gain = ca.DM(model.gain.tolist())
     tau = ca.DM(model.tau_s.tolist())
-    acc = (_body_z_enu(att[0], att[1], att[2]) * u[THRUST] - drag * vel + d) / model.mass_kg
+    acc = (_body_z_enu(att[0], att[1], att[2]) * u[MODEL_INPUT.thrust] - drag * vel + d) / model.mass_kg
     acc = acc - ca.DM([0.0, 0.0, GRAVITY_MPS2])
-    att_dot = (gain * u[ATT_CMD] - att) / tau
+    att_dot = (gain * u[MODEL_INPUT.att_cmd] - att) / tau
     return ca.vertcat(vel, acc, att_dot)
 
 

@@ -10,26 +10,30 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from flightcore.yaml_safe import YamlLimitError, safe_load
+from companion.model.state_layout import MODEL_STATE
+from flightcore.frames import matrix_from_euler_zyx
+from flightcore.problems import located, render, yaml_problem
+from flightcore.strict import StrictModel, field_problems
+from flightcore.yaml_safe import safe_load
 
 GRAVITY_MPS2 = 9.80665
-_PACKAGED = Path(__file__).resolve().parent.parent / "vehicle_models"
+PACKAGED_MODELS_DIR = Path(__file__).resolve().parent.parent / "vehicle_models"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class AttitudeAxis(_Strict):
+class AttitudeAxis(StrictModel):
     """First-order attitude response t_dot = (k * t_cmd - t) / tau, identified from a step response."""
+
+    model_config = ConfigDict(frozen=True)
 
     tau_s: float = Field(gt=0.0, le=2.0)
     gain: float = Field(gt=0.0, le=2.0)
 
 
-class VehicleLimits(_Strict):
+class VehicleLimits(StrictModel):
+    model_config = ConfigDict(frozen=True)
+
     max_tilt_rad: float = Field(default=0.6, gt=0.0, lt=1.5)
     min_thrust_n: float = Field(default=0.0, ge=0.0)
     max_thrust_n: float = Field(gt=0.0)
@@ -42,16 +46,20 @@ class VehicleLimits(_Strict):
         return self
 
 
-class MeasurementNoise(_Strict):
+class MeasurementNoise(StrictModel):
     """1 sigma of each measurement the EKF fuses, as ``mpcflight identify`` measured it (None: the source's
     default). A mission's ``estimation`` block still overrides these."""
+
+    model_config = ConfigDict(frozen=True)
 
     position_m: float | None = Field(default=None, gt=0.0, le=10.0)
     velocity_mps: float | None = Field(default=None, gt=0.0, le=10.0)
     attitude_rad: float | None = Field(default=None, gt=0.0, le=0.5)
 
 
-class VehicleModel(_Strict):
+class VehicleModel(StrictModel):
+    model_config = ConfigDict(frozen=True)
+
     name: str
     mass_kg: float = Field(gt=0.0, le=100.0)
     hover_thrust: float = Field(gt=0.05, lt=1.0, description="normalised thrust that hovers (MPC_THR_HOVER)")
@@ -115,7 +123,7 @@ def load_vehicle_model(name_or_path: str | Path) -> VehicleModel:
     """Load a vehicle model by packaged name (``default_quad``) or path; errors name the file and the field."""
     path = Path(name_or_path)
     if not path.suffix:
-        path = _PACKAGED / f"{name_or_path}.yaml"
+        path = PACKAGED_MODELS_DIR / f"{name_or_path}.yaml"
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -124,47 +132,26 @@ def load_vehicle_model(name_or_path: str | Path) -> VehicleModel:
         raise VehicleModelError(f"{path}: cannot read the vehicle model: {exc}") from None
     try:
         data = safe_load(text)  # within flightcore.yaml_safe's limits (nesting depth, expanded size)
-    except YamlLimitError as exc:
-        mark = exc.problem_mark
-        where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
-        raise VehicleModelError(f"{path}{where}: {exc.problem}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
-        raise VehicleModelError(f"{path}{where}: invalid YAML: {getattr(exc, 'problem', None) or exc}") from None
+    except yaml.YAMLError as exc:  # a syntax error, or over a limit: at its line
+        raise VehicleModelError(str(yaml_problem(exc, str(path)))) from None
     if not isinstance(data, dict):
         raise VehicleModelError(f"{path}: a vehicle model must be a YAML mapping, got {type(data).__name__}")
     try:
         return VehicleModel.model_validate(data)
     except ValidationError as exc:
-        problems = [f"{'.'.join(str(p) for p in e['loc']) or '(file)'}: {e['msg']}" for e in exc.errors()]
-        raise VehicleModelError(f"{path}: " + "; ".join(problems)) from None
-
-
-def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Body FLU -> world ENU rotation matrix for Z-Y-X Euler angles."""
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+        raise VehicleModelError(render(located(field_problems(exc, VehicleModel)[0], str(path)))) from None
 
 
 def dynamics_enu(
     model: VehicleModel, state: np.ndarray, att_cmd_rad: np.ndarray, thrust_n: float, dist_enu_n: np.ndarray
 ) -> np.ndarray:
-    """Eq. 1: state [p(3), v(3), roll, pitch, yaw] in ENU -> its time derivative.
+    """Eq. 1: state [p(3), v(3), roll, pitch, yaw] in ENU (``state_layout.MODEL_STATE``) -> its time derivative.
 
     ``att_cmd_rad`` is [roll_cmd, pitch_cmd, yaw_cmd]; ``dist_enu_n`` the disturbance force held constant.
     """
-    v = state[3:6]
-    att = state[6:9]
-    body_z_enu = rotation_zyx(att[0], att[1], att[2])[:, 2]
+    v = state[MODEL_STATE.vel]
+    att = state[MODEL_STATE.att]
+    body_z_enu = matrix_from_euler_zyx(att[0], att[1], att[2])[:, 2]  # body FLU -> world ENU
     acc = (body_z_enu * thrust_n - model.drag * v + dist_enu_n) / model.mass_kg
     acc[2] -= GRAVITY_MPS2
     att_dot = (model.gain * np.asarray(att_cmd_rad) - att) / model.tau_s

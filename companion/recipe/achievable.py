@@ -14,41 +14,14 @@ reference velocity v it shifts them by -D v / m (``drag_shift``), applied per sa
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from companion.control.types import ResolvedLimits
-from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, rotation_zyx
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 from companion.recipe.sets import TiltedThrustShell, VerticalCylinder
-
-SMALL_ANGLE_TOLERANCE = 0.01  # linearised thrust direction within 1 % of the true one (of the thrust)
-_DIRECTIONS = np.linspace(0.0, 2.0 * math.pi, 721)
-
-
-def linearisation_error(tilt_rad: float) -> float:
-    """Worst ||R(roll, pitch) e_z - [pitch, -roll, 1]|| over the directions of a tilt of ``tilt_rad``.
-
-    (roll, pitch) range over the circle hypot(roll, pitch) = tilt (the LMPC's tilt constraint is that disc);
-    the error is the part of the unit thrust direction the hover linearisation drops (about tilt² / 2).
-    """
-    worst = 0.0
-    for ang in _DIRECTIONS:
-        roll, pitch = tilt_rad * math.sin(ang), tilt_rad * math.cos(ang)
-        body_z = rotation_zyx(roll, pitch, 0.0)[:, 2]
-        worst = max(worst, float(np.linalg.norm(body_z - np.array([pitch, -roll, 1.0]))))
-    return worst
-
-
-@functools.lru_cache(maxsize=16)  # a root search (~60 ms) that every flight's controller set-up asks for
-def small_angle_tilt_rad(tolerance: float = SMALL_ANGLE_TOLERANCE) -> float:
-    """Largest tilt whose linearisation error (``linearisation_error``) is ``tolerance``."""
-    if not (math.isfinite(tolerance) and 0.0 < tolerance < 0.2):
-        raise ValueError(f"small-angle tolerance: must be in (0, 0.2), got {tolerance}")
-    return float(brentq(lambda t: linearisation_error(t) - tolerance, 1e-4, 1.0, xtol=1e-10))
 
 
 @dataclass(frozen=True)

@@ -11,21 +11,22 @@ machine's, not the solver's: ``percentile=50`` judges the median instead.
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from companion.control import closed_loop
+from companion.control.config import base_config
+from companion.control.config import controller_config as flight_config
 from companion.control.linear_model import HoverLinearModel
+from companion.control.registry import available
 from companion.control.types import Controller, MpcConfig
 from companion.control.yaw import world_from_hf
 from companion.mission.schema import Mission
 from companion.model.vehicle_model import VehicleModel
 
-CONTROLLERS = ("lmpc", "nmpc")
-_CLASSES = {"lmpc": ("companion.control.lmpc", "LinearMpc"), "nmpc": ("companion.control.nmpc", "NonlinearMpc")}
+CONTROLLERS = ("lmpc", "nmpc")  # the pair the recipe's rules compare: registry.recipe_kinds() (a test holds them equal)
 
 
 @dataclass(frozen=True)
@@ -89,26 +90,7 @@ class SolveTiming:
 
 def controller_config(mission: Mission, kind: str, *, capped: bool = True) -> MpcConfig:
     """The MpcConfig ``kind`` would fly this mission with (companion.control.config decides)."""
-    from companion.control.config import controller_config as flight_config
-
     return flight_config(mission, kind, capped=capped)
-
-
-def controller_class(kind: str) -> tuple[type | None, str]:
-    """(class, "") if the controller's module is importable, else (None, why not)."""
-    module_name, class_name = _CLASSES[kind]
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name != module_name:
-            return None, f"{module_name} failed to import: {exc}"
-        return None, f"{module_name} is not there (not written yet)"
-    except Exception as exc:  # a module that is there but broken must not stop the plan
-        return None, f"{module_name} failed to import: {type(exc).__name__}: {exc}"
-    cls = getattr(module, class_name, None)
-    if cls is None:
-        return None, f"{module_name} has no {class_name}"
-    return cls, ""
 
 
 def _start_state(model: VehicleModel, mission: Mission, dt_s: float) -> np.ndarray:
@@ -128,14 +110,15 @@ def measure(
         raise ValueError(f"solves: must be >= 0, got {solves}")
     if not (math.isfinite(percentile) and 0.0 < percentile <= 100.0):
         raise ValueError(f"percentile: must be in (0, 100], got {percentile}")
-    cfg = controller_config(mission, kind, capped=False)
+    entry, why = available(kind)  # the controller registry: (None, why not) when its module does not import
+    # a kind that cannot be built is still reported at its rate and horizon: the shared configuration's
+    cfg = controller_config(mission, kind, capped=False) if entry is not None else base_config(mission, kind)
     base = {"controller": kind, "rate_hz": cfg.rate_hz, "horizon_steps": cfg.horizon_steps,
             "budget_fraction": cfg.solve_budget_fraction, "percentile": float(percentile)}
-    cls, why = controller_class(kind)
-    if cls is None:
+    if entry is None:
         return SolveTiming(available=False, note=why, **base)
     try:
-        controller: Controller = cls(model, cfg)
+        controller: Controller = entry.build(model, cfg)
     except Exception as exc:  # report, do not crash the plan: the recipe decides without it
         return SolveTiming(available=False, note=f"could not be built: {type(exc).__name__}: {exc}", **base)
     if solves == 0:

@@ -24,15 +24,17 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import ConfigDict, Field
+from pydantic import Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from companion.mission.schema import Mission
 from companion.mission.trajectories import Repeated, Trajectory
+from companion.model.small_angle import small_angle_tilt_rad
 from companion.model.vehicle_model import VehicleModel, load_vehicle_model
-from companion.recipe.achievable import AccelerationSets, acceleration_sets, drag_shift, small_angle_tilt_rad
+from companion.recipe.achievable import AccelerationSets, acceleration_sets, drag_shift
 from companion.recipe.budget import CONTROLLERS, SolveTiming, controller_config, measure
 from companion.recipe.feasibility import Feasibility, Weighting, feasibility, sample_weights
+from flightcore.strict import STRICT_CONFIG
 
 _BREAKPOINT_SIDE_S = 1e-6
 
@@ -43,7 +45,7 @@ def default_small_angle_rad() -> float:
     return small_angle_tilt_rad()
 
 
-@pydantic_dataclass(config=ConfigDict(extra="forbid", frozen=True))
+@pydantic_dataclass(frozen=True, config=STRICT_CONFIG)
 class RecipeConfig:
     """Recipe settings. ``lmpc_small_angle_rad`` None = ``default_small_angle_rad()`` (docs/recipe.md)."""
 

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import logging
 
+from companion.mission.schema import MissionError, parse_mission
+from companion.model.vehicle_model import load_vehicle_model
+from companion.recipe.recipe import RecipeConfig, evaluate, mission_sets, reference_accelerations
 from mpcflight.logread import LogError, read_attachments
 
 __all__ = ["FEASIBILITY_KEYS", "mission_feasibility"]
@@ -20,13 +23,6 @@ MISSION_ATTACHMENT = "mission.yaml"
 
 def mission_feasibility(log_path: str) -> tuple[dict[str, float], str]:
     """({af_lmpc, pfm_lmpc, af_nmpc, pfm_nmpc}, where from), or ({}, why not) when it cannot be had."""
-    try:  # HOOK: companion.recipe (section II-F, III-D); without it analyze reports AF/PFM as n/a
-        from companion.recipe.recipe import RecipeConfig, evaluate, mission_sets, reference_accelerations
-    except ImportError as exc:
-        return {}, f"companion.recipe is not available ({exc})"
-    from companion.mission.schema import MissionError, parse_mission
-    from companion.model.vehicle_model import load_vehicle_model
-
     try:
         text = read_attachments(log_path, {MISSION_ATTACHMENT}).get(MISSION_ATTACHMENT)
     except LogError as exc:

@@ -21,8 +21,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
 from flightcore.frames import euler_zyx_from_wxyz, ned_to_enu, quat_frd_ned_to_flu_enu
+from mpcflight.analysis.plots import subplots
 from mpcflight.analysis.summary import (
     ATTITUDE_LOOP_TOPIC,
     CONTROL_TOPIC,
@@ -34,6 +37,7 @@ from mpcflight.analysis.summary import (
     format_summary,
 )
 from mpcflight.analysis.tables import COLUMNS, fmt_value, run_row
+from mpcflight.identify.model_fit import report_lines
 from mpcflight.logread import LogMessage
 
 __all__ = ["ReportSeries", "write_report"]
@@ -178,8 +182,6 @@ def _shade(ax: Any, phases: list[tuple[float, str]], t_end: float, modes: tuple[
 
 
 def _phase_legend(fig: Any, phases: list[tuple[float, str]]) -> None:
-    from matplotlib.patches import Patch
-
     seen = list(dict.fromkeys(p for _, p in phases))
     if seen:
         fig.legend(handles=[Patch(color=PHASE_COLOURS.get(p, "#f0f0f0"), label=p) for p in seen],
@@ -187,10 +189,6 @@ def _phase_legend(fig: Any, phases: list[tuple[float, str]]) -> None:
 
 
 def _figures(s: ReportSeries, summary: FlightSummary) -> list[tuple[str, str]]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     out: list[tuple[str, str]] = []
     t_end = s.ref_pos.t[-1] if len(s.ref_pos) else 1.0  # the phases end with the reference
@@ -200,7 +198,7 @@ def _figures(s: ReportSeries, summary: FlightSummary) -> list[tuple[str, str]]:
     te, pe = s.est_pos.arrays()
 
     if len(tp) or len(tr):
-        fig = plt.figure(figsize=(13, 5.5))
+        fig = Figure(figsize=(13, 5.5))
         ax3 = fig.add_subplot(1, 2, 1, projection="3d")
         ax2 = fig.add_subplot(1, 2, 2)
         for (t, p), label, style in (((tr, pr), "reference", dict(color="tab:blue", ls="--", lw=1.2)),
@@ -214,11 +212,10 @@ def _figures(s: ReportSeries, summary: FlightSummary) -> list[tuple[str, str]]:
         ax2.grid(alpha=0.3), ax2.legend(loc="best")
         ax3.set_title("path (ENU)"), ax2.set_title("path, top view")
         out.append(("Path: truth, estimate and reference", _png(fig)))
-        plt.close(fig)
 
     tv, vv = s.truth_vel.arrays()
     trv, vr = s.ref_vel.arrays()
-    fig, axes = plt.subplots(3, 2, figsize=(13, 8), sharex=True)
+    fig, axes = subplots(3, 2, figsize=(13, 8), sharex=True)
     for k, axis in enumerate("xyz"):
         for col, (truth, ref, unit) in enumerate((((tp, pp), (tr, pr), "m"), ((tv, vv), (trv, vr), "m/s"))):
             ax = axes[k, col]
@@ -235,9 +232,8 @@ def _figures(s: ReportSeries, summary: FlightSummary) -> list[tuple[str, str]]:
     axes[2, 0].set_xlabel("t [s]"), axes[2, 1].set_xlabel("t [s]")
     _phase_legend(fig, s.phases)
     out.append(("Position and velocity per axis (ENU), mission phases shaded", _png(fig)))
-    plt.close(fig)
 
-    fig, axes = plt.subplots(4, 1, figsize=(13, 8.5), sharex=True)
+    fig, axes = subplots(4, 1, figsize=(13, 8.5), sharex=True)
     tc, ac = s.cmd_att.arrays()
     ta, aa = s.truth_att.arrays()
     for k, name in enumerate(("roll", "pitch", "yaw")):
@@ -259,21 +255,19 @@ def _figures(s: ReportSeries, summary: FlightSummary) -> list[tuple[str, str]]:
     axes[3].set_ylabel("thrust [N]"), axes[3].set_xlabel("t [s]"), axes[3].grid(alpha=0.3)
     axes[3].legend(loc="best", fontsize=8)
     out.append(("Attitude and thrust: setpoints against the response (ENU Euler)", _png(fig)))
-    plt.close(fig)
 
     tk, ek = s.track_error.arrays()
     if len(tk):
-        fig, ax = plt.subplots(figsize=(13, 3.8))
+        fig, ax = subplots(figsize=(13, 3.8))
         _shade(ax, s.phases, t_end)
         for k, axis in enumerate("xyz"):
             ax.plot(tk, 100 * ek[:, k], lw=0.7, label=f"e_{axis}")
         ax.plot(tk, 100 * ek[:, 3], color="k", lw=1.0, label="|e|")
         ax.set_ylabel("p_true - p_ref [cm]"), ax.set_xlabel("t [s]"), ax.grid(alpha=0.3), ax.legend(ncol=4)
         out.append(("Tracking error over the hold and track phases", _png(fig)))
-        plt.close(fig)
 
     if s.solve_hist.sum():
-        fig, ax = plt.subplots(figsize=(13, 3.8))
+        fig, ax = subplots(figsize=(13, 3.8))
         edges = np.concatenate([[_SOLVE_BINS_S[0] / 1.06], _SOLVE_BINS_S]) * 1e3
         used = np.flatnonzero(s.solve_hist[:-1])
         lo, hi = max(0, used.min() - 2), min(len(edges) - 2, used.max() + 3)
@@ -284,12 +278,11 @@ def _figures(s: ReportSeries, summary: FlightSummary) -> list[tuple[str, str]]:
             ax.legend()
         ax.set_xlabel("solve time [ms]"), ax.set_ylabel("ticks"), ax.grid(alpha=0.3)
         out.append(("Solver time histogram", _png(fig)))
-        plt.close(fig)
 
     td, dd = s.est_dist.arrays()
     tw, fw = s.truth_aero.arrays()
     if len(td):
-        fig, axes = plt.subplots(3, 1, figsize=(13, 6.5), sharex=True)
+        fig, axes = subplots(3, 1, figsize=(13, 6.5), sharex=True)
         drag = summary.model_drag_n_per_mps
         unmodelled = fw + np.asarray(drag) * vv if (drag is not None and len(tw) == len(tv)) else None
         for k, axis in enumerate("xyz"):
@@ -303,20 +296,18 @@ def _figures(s: ReportSeries, summary: FlightSummary) -> list[tuple[str, str]]:
             axes[k].set_ylabel(f"F_{axis} [N]"), axes[k].grid(alpha=0.3)
         axes[0].legend(loc="best", fontsize=8), axes[2].set_xlabel("t [s]")
         out.append(("Disturbance estimate against the true aerodynamic (wind and drag) force, ENU", _png(fig)))
-        plt.close(fig)
 
     tz, rz = s.residual.arrays()
     if len(tz):
-        fig, ax = plt.subplots(figsize=(13, 3.8))
+        fig, ax = subplots(figsize=(13, 3.8))
         for k, axis in enumerate("xyz"):
             ax.plot(tz, 1e3 * rz[:, k], lw=0.6, label=f"{axis}")
         ax.set_ylabel("z - estimate [mm]"), ax.set_xlabel("t [s]"), ax.grid(alpha=0.3), ax.legend(ncol=3)
         out.append(("EKF position residuals (measurement minus the estimate propagated to its instant)", _png(fig)))
-        plt.close(fig)
 
     tm, mm = s.motors.arrays()
     if len(tm):
-        fig, ax = plt.subplots(figsize=(13, 3.8))
+        fig, ax = subplots(figsize=(13, 3.8))
         tsat, sat = s.saturated.arrays()
         ax.fill_between(tsat, 0, 1, where=sat[:, 0] > 0.5, color="tab:red", alpha=0.25, step="mid",
                         label="mixer saturated", transform=ax.get_xaxis_transform())
@@ -325,7 +316,6 @@ def _figures(s: ReportSeries, summary: FlightSummary) -> list[tuple[str, str]]:
         ax.set_ylabel("motor command [0..1]"), ax.set_xlabel("t [s]"), ax.grid(alpha=0.3)
         ax.legend(ncol=s.n_motors + 1, fontsize=8)
         out.append(("Actuators: motor commands and saturation", _png(fig)))
-        plt.close(fig)
     return out
 
 
@@ -338,18 +328,12 @@ def _metrics_table(summary: FlightSummary) -> str:
 
 def _identification_section(ident: Any) -> list[str]:
     """``mpcflight identify`` on this log: its table and each fit's measured against modelled response."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from mpcflight.identify.model_fit import report_lines
 
     body = ["<h2>Identification (mpcflight identify on this log)</h2>",
             "<pre>" + html.escape("\n".join(report_lines(ident))) + "</pre>"]
     shown = [f for f in ident.fitted if len(f.t_s)]
     if shown:
-        fig, axes = plt.subplots(len(shown), 1, figsize=(13, 2.6 * len(shown)), squeeze=False)
+        fig, axes = subplots(len(shown), 1, figsize=(13, 2.6 * len(shown)), squeeze=False)
         for ax, f in zip(axes[:, 0], shown, strict=True):
             scale = 57.29577951308232 if f.unit == "rad" else 1.0
             unit = "deg" if f.unit == "rad" else f.unit
@@ -360,7 +344,6 @@ def _identification_section(ident: Any) -> list[str]:
         axes[-1, 0].set_xlabel("t [s]")
         body.append("<h3>Measured vs modelled</h3><img alt='identification fits' "
                     f"src='data:image/png;base64,{_png(fig)}'>")
-        plt.close(fig)
     return body
 
 

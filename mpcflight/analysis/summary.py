@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pymavlink import mavutil
 from rich.console import Console
 from rich.table import Table
 
@@ -553,8 +554,6 @@ def autopilot_mode_name(autopilot: int, mav_type: int, custom_mode: int) -> str:
     """A HEARTBEAT's custom mode as its autopilot names it: ArduPilot's mode numbers by vehicle type (copter:
     STABILIZE, GUIDED, LAND, ...; pymavlink's tables), PX4's main/sub mode otherwise."""
     if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        from pymavlink import mavutil  # only for an ArduPilot log (its import costs ~0.2 s)
-
         names = mavutil.mode_mapping_bynumber(mav_type) or mavutil.mode_mapping_acm
         return str(names.get(custom_mode, f"MODE_{custom_mode}"))
     return px4_mode_name(custom_mode)

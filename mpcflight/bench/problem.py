@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.control.closed_loop import ClosedLoopResult, ReferenceFn, fly
+from companion.control.registry import BUILTIN_MODULES, available
 from companion.control.types import Controller, ControlOutput, MpcConfig, MpcWeights, ReferenceWindow
 from companion.mission.schema import load_mission
 from companion.mission.trajectories import Trajectory
@@ -115,20 +116,11 @@ def run_closed_loop(
     return result, timed
 
 
-def nmpc_factory() -> ControllerFactory | None:
-    """The companion's NMPC (companion/control/nmpc.py, ``NonlinearMpc(model, cfg)``) if it is there."""
-    try:
-        from companion.control.nmpc import NonlinearMpc
-    except ImportError:
-        return None
-    return NonlinearMpc
-
-
 def our_controllers() -> dict[str, ControllerFactory]:
-    from companion.control.lmpc import LinearMpc
-
-    out: dict[str, ControllerFactory] = {"lmpc": LinearMpc}
-    nmpc = nmpc_factory()
-    if nmpc is not None:
-        out["nmpc"] = nmpc
+    """The companion's controllers a mission can name (``registry.BUILTIN_MODULES``), those that import here."""
+    out: dict[str, ControllerFactory] = {}
+    for name in BUILTIN_MODULES:
+        kind, _ = available(name)
+        if kind is not None:
+            out[name] = kind.build
     return out

@@ -8,27 +8,31 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rich.console import Console
+from rich.table import Table
+
+from companion.model.vehicle_model import VehicleModel, load_vehicle_model
 from flightcore.cli_args import writable_dir, writable_file
+from mpcflight.analysis.feasibility import mission_feasibility
+from mpcflight.analysis.report import ReportSeries, write_report
+from mpcflight.analysis.summary import describe_parts, format_summary, summarize
+from mpcflight.analysis.tables import comparison, fmt_value, run_row, to_csv, to_json, to_markdown
+from mpcflight.commands import VERBS
+from mpcflight.identify.model_fit import identify
+from mpcflight.identify.project_log import EXCITATION, log_vehicle_model, read_project_log
+from mpcflight.identify.series import IdentifyError
+from mpcflight.logread import LogError, inspect
 
 if TYPE_CHECKING:
     from mpcflight.logread import LogInfo
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-
-    from mpcflight.analysis.feasibility import mission_feasibility
-    from mpcflight.analysis.summary import describe_parts, format_summary, summarize
-    from mpcflight.analysis.tables import comparison, run_row, to_csv, to_json, to_markdown
-    from mpcflight.logread import LogError, inspect
-
     summaries = []
     failed = 0
     for path in args.logs:
         observer = None
         if args.report:
-            from mpcflight.analysis.report import ReportSeries
-
             observer = ReportSeries()
         try:
             empty = _nothing_to_analyse(inspect(path))
@@ -54,8 +58,6 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {line}", file=sys.stderr)
         print(format_summary(summary))
         if observer is not None:
-            from mpcflight.analysis.report import write_report
-
             out = _report_path(path, args.report_dir)
             write_report(summary, observer, out, _identification(path))
             print(f"report: {out}")
@@ -102,10 +104,6 @@ _COMPARED = (("rmse_cm", "RMSE cm"), ("max_cm", "max cm"), ("solve_mean_ms", "so
 
 
 def _print_comparison(console, groups) -> None:
-    from rich.table import Table
-
-    from mpcflight.analysis.tables import fmt_value
-
     table = Table(title="Comparison: mean ± std over trials", box=None, padding=(0, 1))
     for heading in ("mission", "controller", "trials", *(h for _, h in _COMPARED)):
         table.add_column(heading, no_wrap=True)
@@ -116,12 +114,6 @@ def _print_comparison(console, groups) -> None:
 
 def _identification(path: Path) -> object | None:
     """``identify`` on a log of the identification mission (it holds the pulses), for the report; None else."""
-    from companion.model.vehicle_model import VehicleModel, load_vehicle_model
-    from mpcflight.identify.model_fit import identify
-    from mpcflight.identify.project_log import EXCITATION, log_vehicle_model, read_project_log
-    from mpcflight.identify.series import IdentifyError
-    from mpcflight.logread import LogError, inspect
-
     try:
         if EXCITATION not in inspect(path).topics:
             return None
@@ -134,7 +126,7 @@ def _identification(path: Path) -> object | None:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    a = sub.add_parser("analyze", help="metrics, comparison tables and a flight report from run logs")
+    a = sub.add_parser("analyze", help=VERBS["analyze"])
     a.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="MCAP run logs (merged or one process's)")
     a.add_argument("--md", type=writable_file, metavar="FILE", help="write the tables as Markdown")
     a.add_argument("--csv", type=writable_file, metavar="FILE", help="write one row per run as CSV")

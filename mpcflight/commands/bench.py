@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 
 from flightcore.cli_args import existing_file, positive_float, positive_int, writable_dir, writable_file
+from mpcflight.bench.report import BenchOptions, run_bench
+from mpcflight.commands import VERBS
 
 PARTS = ("solvers", "realtime", "peers")
 
 
 def run(args: argparse.Namespace) -> int:
-    from mpcflight.bench.report import BenchOptions, run_bench
-
     parts = tuple(p for p in PARTS if p not in set(args.skip)) if args.only is None else tuple(args.only)
     opts = BenchOptions(short=args.short, parts=parts, solves=args.solves, peer_rate_hz=args.peer_rate_hz,
                         peer_horizon_steps=args.peer_horizon, peer_solves=args.peer_solves,
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    b = sub.add_parser("bench", help="solver timing, lockstep real-time factor, and do-mpc / CasADi peers")
+    b = sub.add_parser("bench", help=VERBS["bench"])
     b.add_argument("--short", action="store_true", help="a quick pass (CI): fewer solves, short flights")
     b.add_argument("--only", nargs="+", choices=PARTS, help="run only these parts")
     b.add_argument("--skip", nargs="+", choices=PARTS, default=[], help="leave these parts out")

@@ -10,16 +10,17 @@ import argparse
 import sys
 from pathlib import Path
 
+from companion.mission.document import MissionError, read_document
+from mpcflight.commands import VERBS
+
 
 def run(args: argparse.Namespace) -> int:
-    # The YAML document first (PyYAML only): a broken or hostile file is refused before the schema's numerical
-    # stack is even imported, in the time the interpreter takes to start.
-    from companion.mission.document import MissionError, read_document
-
     bad = 0
     for path in args.missions:
         try:
             document = read_document(path)
+            # The YAML document first (PyYAML only): a broken or hostile file is refused before the schema's
+            # numerical stack is even imported, in the time the interpreter takes to start.
             from companion.mission.schema import mission_from_document
             from plant.config import check_plant_block
 
@@ -36,6 +37,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    c = sub.add_parser("check", help="validate mission files (and their plant: block)")
+    c = sub.add_parser("check", help=VERBS["check"])
     c.add_argument("missions", type=Path, nargs="+")
     c.set_defaults(func=run)

@@ -16,7 +16,10 @@ import yaml
 
 from flightcore.cli_args import writable_dir
 from flightcore.yaml_safe import safe_load
-from mpcflight.commands.common import load_mission_or_report
+from mpcflight.analysis.summary import summarize
+from mpcflight.commands import VERBS
+from mpcflight.fly import FlyOptions, fly
+from mpcflight.reporting import load_mission_or_report
 
 PAIRS = {"lmpc": (40, 70), "nmpc": (20, 30)}
 # Table VI of the paper (way-point step, five trials in physical reality): mean, std.
@@ -59,9 +62,6 @@ def variant(mission_path: Path, controller: str, out_dir: Path) -> Path:
 
 
 def fly_row(path: Path, controller: str, log_dir: Path) -> Row:
-    from mpcflight.analysis.summary import summarize
-    from mpcflight.fly import FlyOptions, fly
-
     mission = load_mission_or_report(path)
     if mission is None:
         return Row(path.stem, controller, None, None, None, 0, None)
@@ -130,7 +130,7 @@ def controllers(text: str) -> list[str]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    c = sub.add_parser("compare", help="fly missions with the LMPC and the NMPC and compare them")
+    c = sub.add_parser("compare", help=VERBS["compare"])
     c.add_argument("missions", type=Path, nargs="+")
     c.add_argument("--controllers", type=controllers, default="lmpc,nmpc", metavar="NAMES",
                    help="comma-separated, each flown at its paper pair: lmpc (40 Hz x 70), nmpc (20 Hz x 30)")

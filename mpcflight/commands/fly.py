@@ -7,15 +7,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from flightcore.cli_args import writable_dir
-from mpcflight.commands.common import load_mission_or_report
+from mpcflight.commands import VERBS
+from mpcflight.fly import FlyOptions, fly
+from mpcflight.reporting import load_mission_or_report
 
 if TYPE_CHECKING:  # the schema imports the trajectories (scipy): seconds that `mpcflight --help` need not wait
     from companion.mission.schema import Mission
 
 
 def run(args: argparse.Namespace) -> int:
-    from mpcflight.fly import FlyOptions, fly
-
     mission = load_mission_or_report(args.mission)
     if mission is None:
         return 2
@@ -36,7 +36,7 @@ def with_faults(mission: Mission, specs: list[str]) -> Mission:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    f = sub.add_parser("fly", help="fly a mission against the plant (two processes, lockstep by default)")
+    f = sub.add_parser("fly", help=VERBS["fly"])
     f.add_argument("mission", type=Path)
     f.add_argument("--realtime", action="store_true", help="wall-clock time instead of lockstep")
     f.add_argument("--log-dir", type=writable_dir, default="logs", metavar="DIR",

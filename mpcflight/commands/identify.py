@@ -11,16 +11,16 @@ import json
 import sys
 from pathlib import Path
 
+from companion.model.vehicle_model import VehicleModel, VehicleModelError, load_vehicle_model
 from flightcore.cli_args import float_range, writable_file
+from mpcflight.commands import VERBS
+from mpcflight.identify.model_fit import identify, model_yaml, report_lines, to_json
+from mpcflight.identify.project_log import log_vehicle_model
+from mpcflight.identify.readers import read_flight
+from mpcflight.identify.series import IdentifyError
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.model.vehicle_model import VehicleModel, VehicleModelError, load_vehicle_model
-    from mpcflight.identify.model_fit import identify, model_yaml, report_lines, to_json
-    from mpcflight.identify.project_log import log_vehicle_model
-    from mpcflight.identify.readers import read_flight
-    from mpcflight.identify.series import IdentifyError
-
     series = []
     for path in args.logs:
         try:
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("identify", help="fit the vehicle model from flight logs (MCAP, ULog, DataFlash, tlog)",
+    p = sub.add_parser("identify", help=VERBS["identify"],
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("logs", type=Path, nargs="+", help="flight logs: .mcap (fly/run), .ulg, .bin, .tlog")
     p.add_argument("--out", type=writable_file, help="write the model YAML here (missions load it as vehicle_model)")

@@ -17,8 +17,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
+from companion.model.vehicle_model import load_vehicle_model
+from companion.recipe.recipe import RecipeConfig, choose, measure_budget, segments
 from flightcore.cli_args import count, finite_float, writable_file
-from mpcflight.commands.common import load_mission_or_report
+from flightcore.strict import field_problems
+from mpcflight.analysis.recipe_figure import write_figure
+from mpcflight.commands import VERBS
+from mpcflight.reporting import load_mission_or_report
 
 # Tables III and V of the paper (PFM and AF in %, a_max m/s², v_max m/s), keyed by our mission names.
 PAPER_TABLES: dict[str, dict[str, float]] = {
@@ -46,9 +53,6 @@ PAPER_CHOICE = {"lissajous_1": "lmpc", "lissajous_2": "lmpc", "lissajous_3": "lm
 
 
 def _plan_one(path: Path, config: Any) -> dict[str, Any] | None:
-    from companion.model.vehicle_model import load_vehicle_model
-    from companion.recipe.recipe import choose, measure_budget, segments
-
     mission = load_mission_or_report(path)
     if mission is None:
         return None
@@ -215,16 +219,12 @@ def _as_json(plans: list[dict[str, Any]], compare: bool) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pydantic import ValidationError
-
-    from companion.recipe.recipe import RecipeConfig
-
     try:
         config = RecipeConfig(solves=args.solves, lmpc_small_angle_rad=args.lmpc_small_angle_rad,
                               budget_percentile=args.budget_percentile, drag_frame=args.drag_frame)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        print(f"plan: --{str(err['loc'][0]).replace('_', '-')}: {err['msg']}", file=sys.stderr)
+        first = field_problems(exc, RecipeConfig)[0][0]  # the options, checked as a file's fields are
+        print(f"plan: --{str(first.loc[0]).replace('_', '-')}: {first.message}", file=sys.stderr)
         return 2
     plans, bad = [], 0
     for path in args.missions:
@@ -239,8 +239,6 @@ def run(args: argparse.Namespace) -> int:
         else:
             _print_text(plans, args.compare_paper)
         if args.figure is not None:
-            from companion.recipe.figure import write_figure
-
             try:
                 args.figure.parent.mkdir(parents=True, exist_ok=True)
                 written = write_figure([(p["mission"].name, p["decision"], p["model"]) for p in plans], args.figure)
@@ -263,7 +261,7 @@ def _figure_path(text: str) -> Path:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("plan", help="feasibility (PFM, AF) and solve-time budget: LMPC or NMPC, and why")
+    p = sub.add_parser("plan", help=VERBS["plan"])
     p.add_argument("missions", type=Path, nargs="+")
     p.add_argument("--figure", type=_figure_path, help="write a figure like the paper's Fig. 5 (png, pdf, svg)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")

@@ -15,21 +15,21 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from companion.flight.companion import Companion, CompanionOptions, FlightOutcome, install_stop_handlers
 from companion.link.autopilot import READY_TIMEOUT_S
-from companion.link.connection import DEFAULT_URL, URL_FORMS, check_url
+from companion.link.connection import DEFAULT_URL, URL_FORMS, LinkError, check_url
 from companion.link.self_faults import SelfFault, parse_self_fault
 from flightcore.cli_args import float_range, int_range, path_problem, writable_file
 from flightcore.signing import SigningKeyError, load_signing_key
-from mpcflight.commands.common import load_mission_or_report
+from mpcflight.analysis.summary import print_summary
+from mpcflight.commands import VERBS
+from mpcflight.reporting import load_mission_or_report, report_outcome
 
 if TYPE_CHECKING:
-    from companion.app import CompanionOptions, FlightOutcome
     from companion.mission.schema import Mission
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.app import CompanionOptions
-
     mission = load_mission_or_report(args.mission)
     if mission is None:
         return 2
@@ -63,19 +63,14 @@ def run(args: argparse.Namespace) -> int:
         return 2
     rc = report_outcome(outcome)
     if log_path is not None and log_path.exists() and not args.no_summary:
-        from mpcflight.analysis.summary import print_summary
-
         print_summary(log_path, "run")
         print(f"log: {log_path}")  # not under --no-summary: `fly` prints its merged log's, not this part's
     return rc
 
 
 async def _run_companion(mission: Mission, opts: CompanionOptions) -> tuple[FlightOutcome | None, str]:
-    """``app.run_companion``, except that a link that cannot be opened, or on which no autopilot answered,
-    is (None, why): the run never began, so it is an argument error and its log holds nothing."""
-    from companion.app import Companion, FlightOutcome, install_stop_handlers
-    from companion.link.connection import LinkError
-
+    """``companion.flight.companion.run_companion``, except that a link that cannot be opened, or on which no
+    autopilot answered, is (None, why): the run never began, so it is an argument error and its log holds nothing."""
     companion = Companion(mission, opts)
     install_stop_handlers(companion)
     try:
@@ -107,15 +102,6 @@ def default_log_path(mission_name: str, log_dir: Path = Path("logs")) -> Path:
     return log_dir / f"{mission_name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.mcap"
 
 
-def report_outcome(outcome: FlightOutcome) -> int:
-    """Print how the flight ended; the return code (also ``mpcflight.fly.fly_in_process``'s companion rc)."""
-    print(f"companion: {outcome.reason} ({outcome.ticks} ticks, {outcome.deadline_misses} deadline misses, "
-          f"fallbacks {outcome.fallbacks or 'none'})", file=sys.stderr)
-    if outcome.reason == "stopped: landed and disarmed":
-        return 130  # interrupted by the user, and the vehicle is safely down
-    return 0 if outcome.ok else 1
-
-
 def _url(text: str) -> str:
     try:
         return check_url(text)
@@ -131,7 +117,7 @@ def _self_fault(text: str) -> SelfFault:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    r = sub.add_parser("run", help="run the companion against an autopilot that is already running")
+    r = sub.add_parser("run", help=VERBS["run"])
     r.add_argument("mission", type=Path)
     r.add_argument("--url", type=_url, default=DEFAULT_URL, help=f"MAVLink connection string: {URL_FORMS}")
     r.add_argument("--lockstep", action="store_true", help="the autopilot is our plant in lockstep")

@@ -8,6 +8,9 @@ import sys
 from pathlib import Path
 
 from flightcore.cli_args import positive_int, writable_dir
+from mpcflight.commands import VERBS
+from mpcflight.sweep import SweepError, load_sweep, report_sweep, run_sweep
+from mpcflight.sweep.store import ResultStore
 
 EXAMPLES = """examples:
   mpcflight sweep sweeps/table1.yaml                          # Table I: 5 x 6 grid x 10 trials, every core
@@ -19,8 +22,6 @@ EXAMPLES = """examples:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mpcflight.sweep import SweepError, load_sweep, report_sweep, run_sweep
-
     if args.sweep is None and args.mission is None:
         print("sweep: give a sweep file or --mission", file=sys.stderr)
         return 2
@@ -30,8 +31,6 @@ def run(args: argparse.Namespace) -> int:
         out_dir = args.out or Path("logs") / "sweeps" / sweep.name
         runs = sweep.runs()
         if args.dry_run:
-            from mpcflight.sweep.store import ResultStore
-
             plan = ResultStore(out_dir).resume(runs, args.retry_failed)
             for run in plan.pending:
                 print(f"{run.run_id}: {run.controller} {run.rate_hz:g} Hz x {run.horizon_steps} steps")
@@ -61,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    s = sub.add_parser("sweep", help="fly a grid of mission/controller parameters (Tables I-II), resumable",
+    s = sub.add_parser("sweep", help=VERBS["sweep"],
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("sweep", type=Path, nargs="?", help="sweep file (sweeps/*.yaml; see docs/sweeps.md)")
     s.add_argument("--mission", type=Path, help="base mission (replaces the sweep file's)")

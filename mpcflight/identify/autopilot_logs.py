@@ -30,6 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pymavlink import DFReader, mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pyulog import ULog
 
 from companion.link.measurements import (
     MeasurementError,
@@ -177,8 +180,6 @@ _PX4_ARMING_STATE_ARMED = 2
 def read_ulog(path: str | Path) -> FlightSeries:
     """A PX4 ULog (.ulg): commands from vehicle_attitude_setpoint, attitude from vehicle_attitude, position and
     velocity from vehicle_local_position; flying while armed and not landed."""
-    from pyulog import ULog
-
     p = _existing_file(path, "ULog")
     try:
         with _quiet() as said:
@@ -280,8 +281,6 @@ def _dataflash_index(path: Path) -> tuple[dict[str, Any], dict[str, list[int]]]:
 
     Its Python indexer, not the C one (dfindexer), which printf()s every bad byte of a corrupt log straight to
     the process's stdout, past any redirection (0.5 s for a 29 MB log instead of 0.05 s)."""
-    from pymavlink import DFReader
-
     class _Index(DFReader.DFReader_binary):
         def init_arrays_fast(self, progress_callback: Any = None) -> None:
             self.init_arrays(progress_callback=progress_callback)
@@ -559,9 +558,6 @@ _CLOCK_RESET_S = 1.0
 def _tlog_messages(p: Path) -> list[Any]:
     """Every message in a telemetry log, decoded as MAVLink 2 (which reads MAVLink 1 frames too) without letting
     pymavlink switch the process-wide dialect on the first byte."""
-    from pymavlink import mavutil
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
     conn = mavutil.mavlogfile(str(p), robust_parsing=True)
     conn.mav = mavlink2.MAVLink(conn, srcSystem=conn.source_system, srcComponent=conn.source_component)
     conn.mav.robust_parsing = True

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mpcflight.identify import autopilot_logs
+from mpcflight.identify.project_log import read_project_log
 from mpcflight.identify.series import FlightSeries, IdentifyError
 
 _MCAP_MAGIC = b"\x89MCAP"
@@ -42,11 +44,7 @@ def read_flight(path: str | Path) -> FlightSeries:
     path = Path(path)
     fmt = log_format(path)
     if fmt == "mcap":
-        from mpcflight.identify.project_log import read_project_log
-
         return read_project_log(path)
-    from mpcflight.identify import autopilot_logs
-
     reader = {"ulog": autopilot_logs.read_ulog, "dataflash": autopilot_logs.read_dataflash,
               "tlog": autopilot_logs.read_tlog}[fmt]
     return reader(path)

@@ -9,19 +9,13 @@ it), time in seconds on the autopilot's clock, so a command and the response to 
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from flightcore.frames import flu_to_frd, ned_to_enu
+from flightcore.frames import euler_zyx_flu_enu_from_euler_frd_ned_rows, euler_zyx_flu_enu_from_wxyz_frd_ned_rows
 
-# body FLU -> FRD and world NED -> ENU as rotations (columns = images of the basis vectors), so that
-# q_flu_enu = R_ned_enu * q_frd_ned * R_flu_frd for many samples at once (flightcore.frames does one)
-_R_NED_TO_ENU = Rotation.from_matrix(ned_to_enu(np.eye(3)).T)
-_R_FLU_TO_FRD = Rotation.from_matrix(flu_to_frd(np.eye(3)).T)
 _Q_UNIT_TOL = 1e-2  # as companion.link.measurements: float32 rounding passes, a zeroed/garbled q does not
 
 
@@ -36,9 +30,7 @@ def att_flu_enu_from_q_frd_ned(q_frd_ned_wxyz: np.ndarray) -> np.ndarray:
     ok = np.isfinite(norm) & (np.abs(norm - 1.0) < _Q_UNIT_TOL)
     att_rad = np.full((len(q), 3), np.nan)
     if ok.any():
-        q_ok = q[ok] / norm[ok, None]
-        rot = _R_NED_TO_ENU * Rotation.from_quat(q_ok[:, [1, 2, 3, 0]]) * _R_FLU_TO_FRD
-        att_rad[ok] = _euler_zyx(rot)
+        att_rad[ok] = euler_zyx_flu_enu_from_wxyz_frd_ned_rows(q[ok] / norm[ok, None])
     return att_rad
 
 
@@ -48,15 +40,8 @@ def att_flu_enu_from_euler_frd_ned(rpy_frd_ned_rad: np.ndarray) -> np.ndarray:
     ok = np.all(np.isfinite(rpy), axis=1)
     att_rad = np.full((len(rpy), 3), np.nan)
     if ok.any():
-        rot = _R_NED_TO_ENU * Rotation.from_euler("ZYX", rpy[ok][:, ::-1]) * _R_FLU_TO_FRD
-        att_rad[ok] = _euler_zyx(rot)
+        att_rad[ok] = euler_zyx_flu_enu_from_euler_frd_ned_rows(rpy[ok])
     return att_rad
-
-
-def _euler_zyx(rot: Rotation) -> np.ndarray:
-    with warnings.catch_warnings():  # at +-90 deg pitch scipy warns of gimbal lock; the angles are still valid
-        warnings.simplefilter("ignore", UserWarning)
-        return rot.as_euler("ZYX")[:, ::-1]
 
 
 

@@ -26,8 +26,11 @@ from typing import Any
 
 import numpy as np
 import yaml
+from rich.console import Console
+from rich.table import Table
 from scipy.optimize import least_squares
 
+from companion.model.vehicle_model import VehicleModel
 from flightcore.frames import euler_zyx_from_wxyz, ned_to_enu, wrap_pi, wxyz_from_euler_zyx
 from plant.autopilot.attitude_control import ATTITUDE_DEFAULTS, AttitudeController
 from plant.autopilot.param_values import merged_params
@@ -282,8 +285,6 @@ def vehicle_model_dict(
 
 def write_vehicle_model(path: Path, model: Mapping[str, Any], header: str = "") -> None:
     """Validate against the companion's schema, then write YAML."""
-    from companion.model.vehicle_model import VehicleModel  # the schema is the companion's; only checked here
-
     VehicleModel.model_validate(dict(model))
     text = "".join(f"# {line}\n" for line in header.splitlines()) + yaml.safe_dump(
         dict(model), sort_keys=False
@@ -293,9 +294,6 @@ def write_vehicle_model(path: Path, model: Mapping[str, Any], header: str = "") 
 
 
 def _print_table(result: Mapping[str, Any]) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     table = Table(title="attitude step response, first-order fit t_dot = (K t_cmd - t) / tau")
     for col in (
         "axis",

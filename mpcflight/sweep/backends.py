@@ -17,6 +17,11 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from typing import Any
 
+from distributed import Client, LocalCluster
+from distributed import as_completed as dask_completed
+
+from mpcflight.sweep.worker import init_worker
+
 __all__ = ["Backend", "DaskBackend", "LocalBackend", "make_backend"]
 
 Job = dict[str, Any]
@@ -52,8 +57,6 @@ class LocalBackend(Backend):
     name = "local"
 
     def __init__(self, workers: int | None = None) -> None:
-        from mpcflight.sweep.worker import init_worker
-
         self.workers = max(1, workers or os.cpu_count() or 1)
         # spawn: a fresh interpreter per worker, nothing inherited from the sweep's threads or event loops
         self._pool = ProcessPoolExecutor(
@@ -79,10 +82,6 @@ class DaskBackend(Backend):
     name = "dask"
 
     def __init__(self, address: str, workers: int | None = None) -> None:
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError as exc:
-            raise RuntimeError("--cluster needs dask.distributed: pip install 'dask[distributed]'") from exc
         self._cluster = None
         if address == "local":
             n = max(1, workers or os.cpu_count() or 1)
@@ -101,8 +100,6 @@ class DaskBackend(Backend):
         self._futures: list[Any] = []
 
     def run(self, fn: Callable[[Job], dict[str, Any]], jobs: list[Job]) -> Iterator[tuple[Job, dict[str, Any]]]:
-        from distributed import as_completed as dask_completed
-
         futures = {self._client.submit(fn, job, key=f"flight-{job['run_id']}-{job['fingerprint']}", pure=False): job
                    for job in jobs}
         self._futures = list(futures)

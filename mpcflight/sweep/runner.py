@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import psutil
 import yaml
 
 from mpcflight.sweep.backends import make_backend
@@ -128,8 +129,6 @@ def run_sweep(
     flown = 0
     backend_name = ""
     if plan.pending:
-        import psutil
-
         before = {p.pid for p in psutil.Process().children()}  # not ours to stop on an interrupt
         backend = make_backend(cluster, workers)
         backend_name = f"{backend.name}, {backend.workers} workers"

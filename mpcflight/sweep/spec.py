@@ -21,10 +21,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator
 
 from companion.mission.schema import Mission, MissionError, parse_mission
+from flightcore.problems import Problem, located, render, yaml_problem
+from flightcore.strict import StrictModel, field_problems
 from flightcore.yaml_safe import YamlLimitError, safe_load
+from plant.config import PlantConfigError, plant_config_from_mapping
+from plant.preflight import build_airframe
 
 __all__ = [
     "ALIASES",
@@ -71,18 +75,14 @@ def canonical_key(key: str) -> str:
     return f"controller.weights.{m.group(1)}" if m else key
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-
-
-class BudgetConfig(_Strict):
+class BudgetConfig(StrictModel):
     """The paper's budget filter: a pair counts only if its solve time stays under this share of the sample time."""
 
     fraction: Annotated[float, Field(gt=0.0, le=10.0)] = 0.6
     statistic: Literal["mean", "p50", "p99", "max"] = "mean"  # the paper filtered on CPU usage: the mean
 
 
-class TableConfig(_Strict):
+class TableConfig(StrictModel):
     """Which grid axes make the rows and columns of the table and heat map (default: the first two)."""
 
     rows: str | None = None
@@ -90,7 +90,7 @@ class TableConfig(_Strict):
     metric: Literal["rmse_cm", "mean_cm", "max_cm"] = "rmse_cm"
 
 
-class SweepFile(_Strict):
+class SweepFile(StrictModel):
     name: Annotated[str, Field(min_length=1, max_length=60, pattern=r"^[A-Za-z0-9_.+-]+$")]
     description: str = ""
     mission: str | None = None
@@ -176,10 +176,8 @@ class Sweep:
             data = safe_load(path.read_text(encoding="utf-8"))  # within flightcore.yaml_safe's limits
         except OSError as exc:
             raise SweepError(f"{self.source}: mission: cannot read {path}: {exc.strerror}") from None
-        except YamlLimitError as exc:
-            raise SweepError(f"{self.source}: mission: {path}{_line(exc)}: {exc.problem}") from None
-        except yaml.YAMLError as exc:
-            raise SweepError(f"{self.source}: mission: {path} is not valid YAML ({exc})") from None
+        except yaml.YAMLError as exc:  # a syntax error, or over a limit: at its line
+            raise SweepError(f"{self.source}: mission: {yaml_problem(exc, str(path))}") from None
         if not isinstance(data, dict):
             raise SweepError(f"{self.source}: mission: {path} is not a mission (a YAML mapping)")
         return data, path
@@ -245,22 +243,18 @@ def _validate(text: str, source: str, run_id: str, params: dict[str, Any]) -> Mi
         return parse_mission(text, f"{source} [{run_id}]")
     except MissionError as exc:
         where = ", ".join(f"{k}={_short_value(v)}" for k, v in params.items()) or "every run"
-        lines = [f"{source}: run {run_id} ({where}): {p.field + ': ' if p.field else ''}{p.message}"
-                 for p in exc.problems]
-        raise SweepError("\n".join(lines)) from None
+        run = f"{source}: run {run_id} ({where})"
+        raise SweepError(render(Problem(run, None, None, p.field, p.message) for p in exc.problems)) from None
 
 
 def _validate_plant(plant: dict[str, Any], source: str, run_id: str, params: dict[str, Any]) -> None:
     """The plant's own check of a variant's conditions (``python -m plant --check``), once per distinct block."""
-    from plant.config import PlantConfigError, plant_config_from_mapping
-    from plant.sim import build_airframe
-
     try:
         build_airframe(plant_config_from_mapping(plant, "plant"))
     except (PlantConfigError, ValueError, OSError) as exc:
         where = ", ".join(f"{k}={_short_value(v)}" for k, v in params.items()) or "every run"
-        problem = str(exc) if isinstance(exc, PlantConfigError) else f"plant: {exc}"  # schema errors name "plant"
-        raise SweepError(f"{source}: run {run_id} ({where}): {problem}") from None
+        lines = str(exc).splitlines() if isinstance(exc, PlantConfigError) else [f"plant: {exc}"]  # both name "plant"
+        raise SweepError("\n".join(f"{source}: run {run_id} ({where}): {line}" for line in lines)) from None
 
 
 def _get_path(data: dict[str, Any], key: str) -> Any:
@@ -358,20 +352,6 @@ def parse_assignment(text: str, option: str) -> tuple[str, str]:
     return canonical_key(key), value
 
 
-def _line(exc: YamlLimitError) -> str:
-    mark = exc.problem_mark
-    return f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
-
-
-def _problems(exc: ValidationError, source: str) -> str:
-    out = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"])
-        msg = err["msg"].removeprefix("Value error, ")
-        out.append(f"{source}: {loc + ': ' if loc else ''}{msg}")
-    return "\n".join(out)
-
-
 def load_sweep(
     path: Path | None = None,
     *,
@@ -393,10 +373,8 @@ def load_sweep(
             loaded = safe_load(Path(path).read_text(encoding="utf-8"))  # within flightcore.yaml_safe's limits
         except OSError as exc:
             raise SweepError(f"{path}: cannot read the sweep file: {exc.strerror}") from None
-        except YamlLimitError as exc:
-            raise SweepError(f"{path}{_line(exc)}: {exc.problem}") from None
-        except yaml.YAMLError as exc:
-            raise SweepError(f"{path}: invalid YAML: {exc}") from None
+        except yaml.YAMLError as exc:  # a syntax error, or over a limit: at its line
+            raise SweepError(str(yaml_problem(exc, str(path)))) from None
         if not isinstance(loaded, dict):
             raise SweepError(f"{path}: a sweep file must be a mapping (name, mission, grid, ...)")
         data = loaded
@@ -421,7 +399,7 @@ def load_sweep(
     try:
         spec = SweepFile.model_validate(data)
     except ValidationError as exc:
-        raise SweepError(_problems(exc, source)) from None
+        raise SweepError(render(located(field_problems(exc, SweepFile)[0], source))) from None
     sweep = Sweep(spec, source, base_dir)
     sweep.table_axes()  # fail now on a bad table axis
     return sweep

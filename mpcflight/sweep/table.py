@@ -17,10 +17,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from matplotlib.colors import LogNorm
+from matplotlib.patches import Rectangle
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+from scipy.stats import spearmanr
 
+from mpcflight.analysis.plots import subplots
 from mpcflight.sweep.paper import PAPER_TABLES
 from mpcflight.sweep.spec import BudgetConfig
 
@@ -177,11 +183,6 @@ def write_table(cells: list[CellStats], csv_path: Path, parquet_path: Path | Non
         w.writerows(rows)
     if parquet_path is None:
         return None
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
-        return None
     table = pa.Table.from_pylist([{k: r.get(k) for k in columns} for r in rows])
     pq.write_table(table, parquet_path)
     return parquet_path
@@ -308,8 +309,6 @@ class Structure:
 
 def horizon_structure(cells: list[CellStats]) -> Structure | None:
     """None when fewer than four cells have a value (nothing to rank)."""
-    from scipy.stats import spearmanr
-
     have = [c for c in cells if c.value_mean is not None]
     if len(have) < 4:
         return None
@@ -342,24 +341,19 @@ def write_heatmap(
     """
     if not any(c.value_mean is not None for c in cells):
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     groups = _groups(cells, rows, cols)
     paper_title, paper_table = PAPER_TABLES.get(paper, ("", {}))
     panels = len(groups) + (1 if paper_table else 0)
     row_vals, col_vals = _axis_values(cells, rows), _axis_values(cells, cols)
     fig_w = max(4.0, 1.0 + 1.15 * len(col_vals)) * min(panels, 3)
     fig_h = max(3.0, 1.2 + 0.55 * len(row_vals)) * math.ceil(panels / 3)
-    fig, axes = plt.subplots(math.ceil(panels / 3), min(panels, 3), figsize=(fig_w, fig_h), squeeze=False)
+    fig, axes = subplots(math.ceil(panels / 3), min(panels, 3), figsize=(fig_w, fig_h), squeeze=False)
     values = [c.value_mean for c in cells if c.value_mean is not None]
     vmin, vmax = min(values), max(values)
     if paper_table:
         vmin = min(vmin, *(m for m, _ in paper_table.values()))
         vmax = max(vmax, *(m for m, _ in paper_table.values()))
-    norm = matplotlib.colors.LogNorm(vmin=max(vmin, 1e-3), vmax=max(vmax, vmin * 1.01, 1e-3))
+    norm = LogNorm(vmin=max(vmin, 1e-3), vmax=max(vmax, vmin * 1.01, 1e-3))
     flat = axes.ravel()
     unit = _METRIC_LABEL[cells[0].metric]
     image = None
@@ -375,7 +369,7 @@ def write_heatmap(
                 ax.text(j, i, f"{c.value_mean:.1f}\n± {c.value_std:.1f}" + ("\nover budget" if over else ""),
                         ha="center", va="center", fontsize=7, color=_ink(norm, c.value_mean))
                 if over:
-                    ax.add_patch(matplotlib.patches.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///",
+                    ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///",
                                                               edgecolor="grey", linewidth=0))
         image = ax.imshow(grid, cmap="viridis_r", norm=norm, aspect="auto")
         _label_axes(ax, rows, cols, row_vals, col_vals, f"{title}{chr(10) + label if label else ''}")
@@ -395,7 +389,6 @@ def write_heatmap(
     if image is not None:
         fig.colorbar(image, ax=list(flat[:panels]), label=unit, shrink=0.8)
     fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
     return path
 
 

@@ -12,6 +12,7 @@ A worker flies one run at a time: a lockstep flight keeps one core busy.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import resource
 import signal
@@ -24,6 +25,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import psutil
+
+from companion.mission.schema import parse_mission
+from mpcflight.analysis.summary import CONTROL_TOPIC
+from mpcflight.fly import FlyOptions, fly_in_process
+from mpcflight.logread import inspect
+
 __all__ = ["fly_run", "init_worker", "kill_descendants", "preload"]
 
 _ONE_FLIGHT = threading.Lock()  # fd redirection is per process: one flight at a time per worker process
@@ -34,8 +42,6 @@ _MP_TRACKER = "multiprocessing.resource_tracker"
 def kill_descendants(pid: int | None = None, spare: set[int] | frozenset[int] = frozenset()) -> int:
     """SIGKILL every process below ``pid`` (default: this one), deepest first, except the children in ``spare``
     and their own descendants (processes that were there before us); returns how many."""
-    import psutil
-
     procs = []
     try:
         for child in psutil.Process(pid).children():
@@ -59,10 +65,6 @@ def _on_term(signum: int, frame: Any) -> None:
 
 def preload() -> None:
     """Import what a flight needs before the first run (a few seconds, once per worker process)."""
-    import mpcflight.analysis.summary
-    import mpcflight.fly  # noqa: F401
-    import plant.sim  # noqa: F401
-
 
 def init_worker() -> None:
     """Local worker start-up: die with the sweep, the flight with it (it flies in this process); then import
@@ -77,8 +79,6 @@ def init_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to handle, not each worker's
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
-            import ctypes
-
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
             if os.getppid() == 1:  # the sweep died before we got here
@@ -142,11 +142,6 @@ def fly_run(job: dict[str, Any]) -> dict[str, Any]:
 
 
 def _fly(job: dict[str, Any], out_dir: Path) -> dict[str, Any]:
-    from companion.mission.schema import parse_mission
-    from mpcflight.analysis.summary import CONTROL_TOPIC
-    from mpcflight.fly import FlyOptions, fly_in_process
-    from mpcflight.logread import inspect
-
     run_id = job["run_id"]
     for sub in ("missions", "logs", "output"):
         (out_dir / sub).mkdir(parents=True, exist_ok=True)

@@ -15,7 +15,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore import px4
-from flightcore.frames import wxyz_from_euler_zyx
+from flightcore.frames import wxyz_from_euler_zyx, yaw_zyx_floats
 from plant.autopilot import quat
 from plant.autopilot.attitude_control import AttitudeController
 from plant.autopilot.cascade import PositionAttitudeCascade
@@ -201,15 +201,15 @@ class FlightStack:
             self.setpoint = self.pending.pop(0)
         thrust_for_ld = self.internals.thrust_sp_norm if self.commander.armed else 0.0
         # pos, vel, q, omega as checked floats, once for everything below
-        state = _state_floats(truth) if state_floats is None else _checked_floats(state_floats)
+        state = truth_state_floats(truth) if state_floats is None else _checked_floats(state_floats)
         self.landed_state = self.land_detector.update(
             t_s, truth.vel_ned_mps if state is None else state[3:6], thrust_for_ld, self.commander.armed, on_ground
         )
         if state is not None:
-            yaw_now = quat.yaw_rad(state[6:10])  # Z-Y-X yaw on floats, not an Euler triple
+            yaw_now = yaw_zyx_floats(*state[6:10])  # Z-Y-X yaw on floats, not an Euler triple
             snapshot = VehicleSnapshot.of_checked(truth.pos_ned_m, truth.vel_ned_mps, self.landed_state, yaw_now)
         else:  # anything else: each part's own checks and errors
-            yaw_now = quat.yaw_rad(quat.floats(truth.q_frd_ned, 4))
+            yaw_now = yaw_zyx_floats(*quat.floats(truth.q_frd_ned, 4))
             snapshot = VehicleSnapshot.of_state(truth.pos_ned_m, truth.vel_ned_mps, self.landed_state, yaw_now)
         self.events.extend(self.commander.update(t_s, snapshot))
         source = self.commander.active_setpoint
@@ -309,7 +309,7 @@ class FlightStack:
 _F64 = np.dtype(np.float64)
 
 
-def _state_floats(truth: VehicleState) -> list[float] | None:
+def truth_state_floats(truth: VehicleState) -> list[float] | None:
     """pos, vel, q, omega of ``truth`` as 13 Python floats when they are float64 vectors of the right sizes and
     all finite (the physics' state: every tick), else None."""
     pos, vel, q, omega = truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned, truth.omega_frd_radps

@@ -25,7 +25,8 @@ import numpy as np
 import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightcore.yaml_safe import YamlLimitError, safe_load
+from flightcore.problems import yaml_problem
+from flightcore.yaml_safe import safe_load
 
 MAV_PARAM_TYPE_INT32 = mavlink.MAV_PARAM_TYPE_INT32
 MAV_PARAM_TYPE_REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
@@ -435,12 +436,8 @@ class ParamTable:
                 data = safe_load(fh)  # within flightcore.yaml_safe's limits (nesting depth, expanded size)
         except OSError as exc:
             raise ParamError(f"{path}: cannot read parameter file ({exc.strerror})") from exc
-        except YamlLimitError as exc:
-            mark = exc.problem_mark
-            where = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
-            raise ParamError(f"{path}{where}: {exc.problem}") from None
-        except yaml.YAMLError as exc:
-            raise ParamError(f"{path}: not valid YAML ({exc})") from exc
+        except yaml.YAMLError as exc:  # a syntax error, or over a limit: at its line
+            raise ParamError(str(yaml_problem(exc, str(path)))) from None
         if data is None:
             return {}
         if isinstance(data, Mapping) and set(data) == {"params"}:

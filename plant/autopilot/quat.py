@@ -1,10 +1,11 @@
 """The few quaternion (and scalar) operations the 100 Hz loops need, written once for numbers and CasADi SX.
 
 The attitude and position laws are CasADi expressions compiled to C (``flightcore.codegen``), so these helpers
-build SX graphs there; called with numpy arrays (tests, one-off conversions) they compute numbers, and the
-tests pin them to scipy's Rotation. A branch is ``_select(cond, a, b)``: a Python ``if`` on numbers, an
-``if_else`` node on symbols. Hamilton convention, ``[w, x, y, z]``, ``q`` rotates body vectors into the world
-frame, as in flightcore.frames.
+build SX graphs there; called with numpy arrays they compute numbers, so tests can pin them to scipy's Rotation
+and to the generated C. Code that only ever computes numbers uses ``flightcore.frames``, the one float kit
+(``frames.yaw_zyx_floats`` is ``yaw_rad``'s formula, ``frames.wxyz_mul_floats`` is ``mul``'s). A branch is
+``_select(cond, a, b)``: a Python ``if`` on numbers, an ``if_else`` node on symbols. Hamilton convention,
+``[w, x, y, z]``, ``q`` rotates body vectors into the world frame, as in flightcore.frames.
 """
 
 from __future__ import annotations

@@ -18,9 +18,11 @@ from typing import Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from flightcore.yaml_safe import YamlLimitError, safe_load
+from flightcore.problems import located, render, yaml_problem
+from flightcore.strict import StrictModel, field_problems
+from flightcore.yaml_safe import safe_load
 
 GRAVITY_MPS2 = 9.80665
 AIRFRAMES_DIR = Path(__file__).resolve().parent.parent / "airframes"
@@ -32,10 +34,6 @@ class AirframeError(ValueError):
     """A bad airframe file; the message names the file and the field (or YAML line)."""
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
 MAX_ROTOR_DISTANCE_M = 10.0  # as arm_length_m: no multirotor is larger
 MIN_HOVER_THRUST_NORM = 0.05  # thrust-to-weight above 20 is no airframe
 MAX_TORQUE_THRUST_RATIO_M = 1.0
@@ -44,7 +42,9 @@ MIN_GYRATION_M = 0.001
 MAX_BODY_DRAG = 100.0  # N/(m/s) linear, N/(m/s)^2 quadratic: the shipped airframes are below 0.5
 
 
-class Rotor(_Strict):
+class Rotor(StrictModel):
+    model_config = ConfigDict(frozen=True)
+
     position_frd_m: Vec3
     spin: int = Field(description="+1: CCW seen from above, yaw torque +k_m w^2 about body z; -1: CW")
 
@@ -74,7 +74,9 @@ def quad_x_rotors(arm_length_m: float) -> list[dict[str, Any]]:
     ]
 
 
-class Airframe(_Strict):
+class Airframe(StrictModel):
+    model_config = ConfigDict(frozen=True)  # read once, shared by the whole simulation
+
     name: str = Field(min_length=1)
     mass_kg: float = Field(gt=0.0, le=1000.0)
     inertia_kgm2: Vec3 = Field(description="principal inertia Ixx, Iyy, Izz about body FRD axes")
@@ -204,25 +206,6 @@ class Airframe(_Strict):
         return np.vstack([np.ones(self.n_rotors), -pos[:, 1], pos[:, 0], self.rotor_spins * ratio])
 
 
-def _format_loc(loc: tuple[int | str, ...]) -> str:
-    return ".".join(str(p) for p in loc) or "(file)"
-
-
-def _format_error(err: dict[str, Any]) -> str:
-    kind = err.get("type", "")
-    msg = str(err.get("msg", ""))
-    loc = _format_loc(tuple(err.get("loc", ())))
-    if kind == "missing":
-        return f"{loc}: missing required field"
-    if kind == "extra_forbidden":
-        return f"{loc}: unknown field"
-    msg = msg.removeprefix("Value error, ")
-    # A model-level check names its own field at the start of the message.
-    if loc == "(file)" and ": " in msg and msg.split(": ", 1)[0].isidentifier():
-        return msg
-    return f"{loc}: {msg}"
-
-
 def parse_airframe(data: Any, source: str = "<airframe>") -> Airframe:
     """Validate an already-parsed mapping; errors name ``source`` and each bad field."""
     if not isinstance(data, dict):
@@ -230,8 +213,7 @@ def parse_airframe(data: Any, source: str = "<airframe>") -> Airframe:
     try:
         return Airframe.model_validate(data)
     except ValidationError as exc:
-        lines = [f"{source}: {_format_error(e)}" for e in exc.errors()]
-        raise AirframeError("\n".join(lines)) from None
+        raise AirframeError(render(located(field_problems(exc, Airframe)[0], source))) from None
 
 
 def resolve_airframe_path(name_or_path: str | Path) -> Path:
@@ -259,14 +241,6 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
         raise AirframeError(f"{path}: cannot read: {exc}") from None
     try:
         data = safe_load(text)  # within flightcore.yaml_safe's limits (nesting depth, expanded size)
-    except YamlLimitError as exc:
-        mark = exc.problem_mark
-        where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
-        raise AirframeError(f"{path}: {where}{exc.problem}") from None
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
-        raise AirframeError(f"{path}: {where}YAML syntax error: {exc.problem or exc}") from None
-    except yaml.YAMLError as exc:
-        raise AirframeError(f"{path}: YAML error: {exc}") from None
+    except yaml.YAMLError as exc:  # a syntax error, or over a limit: at its line
+        raise AirframeError(str(yaml_problem(exc, str(path)))) from None
     return parse_airframe(data, str(path))

@@ -21,7 +21,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from scipy import linalg, signal
+
+from flightcore.strict import StrictModel
 
 Vec3 = tuple[float, float, float]
 _BLOCK_SAMPLES = 1024  # gusts are filtered in blocks; the sequence does not depend on the query pattern
@@ -31,17 +34,15 @@ class WindError(ValueError):
     """A bad wind series file or series entry; the message names the file and row."""
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
 MAX_GUST_CORRELATION_S = 1000.0
 # below this L/V the gusts are white at any sample rate we run, and far below it the filter's coefficients
 # (1/tau^2) overflow: an airspeed of 1e36 m/s once made scipy's tf2ss return infinities
 MIN_GUST_CORRELATION_S = 1e-3
 
 
-class DrydenConfig(_Strict):
+class DrydenConfig(StrictModel):
+    model_config = ConfigDict(frozen=True)
+
     sigma_uvw_mps: Vec3 = Field(description="turbulence intensity: longitudinal, lateral, vertical (m/s)")
     length_uvw_m: Vec3 = Field(description="turbulence length scales L_u, L_v, L_w (m)")
     airspeed_mps: float = Field(default=5.0, gt=0.0, description="airspeed V that sets the filter bandwidth")
@@ -96,17 +97,21 @@ class DrydenConfig(_Strict):
         )
 
 
-class WindSample(_Strict):
+class WindSample(StrictModel):
+    model_config = ConfigDict(frozen=True)
+
     t_s: float = Field(ge=0.0)
     wind_ned_mps: Vec3
 
 
-class WindConfig(_Strict):
+class WindConfig(StrictModel):
     """Wind of a run.
 
     A relative ``series_file`` (CSV ``t_s,vn,ve,vd``) is resolved against the validation context's
     ``base_dir`` (``WindConfig.model_validate(data, context={"base_dir": d})``), else the working directory.
     """
+
+    model_config = ConfigDict(frozen=True)
 
     mean_ned_mps: Vec3 = (0.0, 0.0, 0.0)
     gusts: DrydenConfig | None = None
@@ -195,8 +200,6 @@ def load_series_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def dryden_filters(cfg: DrydenConfig, sample_rate_hz: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """Discrete (b, a) per gust axis u, v, w, scaled to a stationary std of sigma for unit white input."""
-    from scipy import linalg, signal  # only gusty conditions pay for scipy.signal's import (~1.4 s)
-
     dt = 1.0 / sample_rate_hz
     v = cfg.airspeed_mps
     filters = []
@@ -245,8 +248,6 @@ class WindModel:
             self._next_block()
 
     def _next_block(self) -> None:
-        from scipy import signal
-
         noise = self._rng.standard_normal((3, _BLOCK_SAMPLES))
         uvw = np.empty((3, _BLOCK_SAMPLES))
         for i, (b, a) in enumerate(self._filters):

@@ -14,8 +14,10 @@ import re
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
+from pydantic import ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 
+from flightcore.problems import inline
+from flightcore.strict import StrictModel, field_problems
 from flightcore.yaml_safe import safe_load
 
 SENSORS = ("mocap", "flow", "attitude", "imu")
@@ -27,8 +29,8 @@ class FaultSpecError(ValueError):
     """A ``--fault`` string that cannot be read; the message names the spec and the field."""
 
 
-class _Fault(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Fault(StrictModel):
+    model_config = ConfigDict(frozen=True)
 
     start_s: float = Field(ge=0.0, le=_MAX_DURATION_S, allow_inf_nan=False, description="s after the reference")
     duration_s: float = Field(gt=0.0, le=_MAX_DURATION_S, allow_inf_nan=False)
@@ -236,19 +238,6 @@ def parse_fault_spec(text: str) -> dict[str, Any]:
     return out
 
 
-def _problems(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors():
-        loc = [str(p) for p in err["loc"]]
-        if loc and loc[0] in KINDS:  # the discriminator's own level: the kind is said already
-            loc = loc[1:]
-        msg = err["msg"].removeprefix("Value error, ")
-        if msg.startswith("channel: "):  # a cross-field check of the fault model names its field itself
-            loc, msg = ["channel"], msg.removeprefix("channel: ")
-        parts.append(f"{'.'.join(loc)}: {msg}" if loc else msg)
-    return "; ".join(parts)
-
-
 def validate_fault(value: Any, where: str = "fault") -> Any:
     """One ``faults:`` entry (a mapping or a spec string) -> its model; ValueError naming fault and field."""
     if isinstance(value, _Fault):
@@ -261,7 +250,7 @@ def validate_fault(value: Any, where: str = "fault") -> Any:
     try:
         return _ADAPTER.validate_python(data)
     except ValidationError as exc:
-        raise FaultSpecError(f"{where} {name or data!r}: {_problems(exc)}") from None
+        raise FaultSpecError(f"{where} {name or data!r}: {inline(field_problems(exc, FaultConfig)[0])}") from None
 
 
 def validate_faults(values: Any) -> list[Any]:

@@ -18,9 +18,8 @@ from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
-from scipy.spatial.transform import Rotation
 
-from flightcore.frames import rotation_to_wxyz, wxyz_to_rotation
+from flightcore.frames import wxyz_times_rotvec
 from plant.sensors.sensors import Sample, SensorsConfig, SensorSuite
 
 # What stops when a sensor drops out (the plant has no estimator: its messages carry the sensor's samples).
@@ -137,8 +136,7 @@ class FaultySensors:
             field = _OUTLIER_FIELD[(name, f.channel)]
             offset = [f.magnitude * c for c in _unit3(rng)]
             if field == "q_frd_ned":  # an attitude outlier is a rotation of ``magnitude`` rad in the body frame
-                rot = wxyz_to_rotation(values[field]) * Rotation.from_rotvec(offset)
-                values[field] = rotation_to_wxyz(rot)
+                values[field] = wxyz_times_rotvec(values[field], offset)
             else:
                 values[field] = values[field] + np.array(offset)
         return sample._replace(values=values)

@@ -14,7 +14,7 @@ import contextlib
 import logging
 from typing import Any
 
-from plant.link.mavlink_endpoint import UdpLink
+from plant.link.udp_link import UdpLink
 
 log = logging.getLogger(__name__)
 

@@ -40,8 +40,10 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import ConfigDict, Field, field_validator
 
+from flightcore.frames import wxyz_nlerp_floats
+from flightcore.strict import StrictModel
 from plant.sensors.estimator import FusedPositionOutput
 
 Vec3 = tuple[float, float, float]
@@ -65,11 +67,9 @@ def _vec3(value: Any, *, non_negative: bool) -> Vec3:
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Timing(StrictModel):
+    model_config = ConfigDict(frozen=True)
 
-
-class _Timing(_Strict):
     enabled: bool = True
     rate_hz: float = Field(default=100.0, gt=0.0, le=2000.0)
     latency_s: float = Field(default=0.0, ge=0.0, le=1.0)
@@ -154,7 +154,7 @@ class BaroSpec(_Timing):
     bias_m: float = Field(default=0.0, allow_inf_nan=False)
 
 
-class LocalPositionSpec(_Strict):
+class LocalPositionSpec(StrictModel):
     """Where LOCAL_POSITION_NED's position and velocity come from (and the global position messages' with them).
 
     ``mocap``: mocap's position and flow's velocity, each a sensor of its own (consistent to the mm). ``estimator``:
@@ -162,6 +162,8 @@ class LocalPositionSpec(_Strict):
     origin offset per seed (``plant/sensors/estimator.py``, the model and what its parameters give). The
     estimator's parameters are read only with ``source: estimator``.
     """
+
+    model_config = ConfigDict(frozen=True)
 
     source: Literal["mocap", "estimator"] = "mocap"
     pos_drift_std_mps: Vec3 = (0.07, 0.07, 0.05)  # std of the position's own drift rate, m/s per NED axis
@@ -182,7 +184,9 @@ class LocalPositionSpec(_Strict):
         return _vec3(v, non_negative=True)
 
 
-class SensorsConfig(_Strict):
+class SensorsConfig(StrictModel):
+    model_config = ConfigDict(frozen=True)
+
     mocap: MocapSpec = Field(default_factory=MocapSpec)
     flow: FlowSpec = Field(default_factory=FlowSpec)
     imu: ImuSpec = Field(default_factory=ImuSpec)
@@ -350,63 +354,6 @@ def _lerp3(b: list[float], p: list[float], w: float) -> list[float]:
     return [b[0] + w * (p[0] - b[0]), b[1] + w * (p[1] - b[1]), b[2] + w * (p[2] - b[2])]
 
 
-def _nlerp(q1: list[float], q0: list[float], w: float) -> list[float]:
-    """nlerp: over one physics block the rotation is small, so this is slerp to far below the noise."""
-    if w <= 0.0:
-        return q1
-    a0, a1, a2, a3 = q0
-    b0, b1, b2, b3 = q1
-    if a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3 < 0.0:  # the same rotation from the other hemisphere
-        a0, a1, a2, a3 = -a0, -a1, -a2, -a3
-    q = (b0 + w * (a0 - b0), b1 + w * (a1 - b1), b2 + w * (a2 - b2), b3 + w * (a3 - b3))
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
-
-
-# Hand-written quaternion pieces for the per-sample hot path, on floats (a scipy Rotation round trip costs
-# ~0.1-0.2 ms, a numpy 3-vector operation ~1 us). Tests pin them to scipy through the array wrappers below.
-def _qmul(p: list[float], q: list[float]) -> list[float]:
-    """Hamilton product of [w, x, y, z] quaternions (p then q applied in p's frame: body-frame q)."""
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return [
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ]
-
-
-def _qrotvec(rotvec: list[float]) -> list[float]:
-    angle = math.sqrt(rotvec[0] * rotvec[0] + rotvec[1] * rotvec[1] + rotvec[2] * rotvec[2])
-    if angle < 1e-12:
-        return [1.0, 0.5 * rotvec[0], 0.5 * rotvec[1], 0.5 * rotvec[2]]
-    s = math.sin(0.5 * angle) / angle
-    return [math.cos(0.5 * angle), s * rotvec[0], s * rotvec[1], s * rotvec[2]]
-
-
-def _rows(q: list[float]) -> tuple[tuple[float, float, float], ...]:
-    """Body -> world rotation matrix of a unit [w, x, y, z] quaternion, as rows."""
-    w, x, y, z = q
-    return (
-        (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
-        (2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)),
-        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)),
-    )
-
-
-def _quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    return np.array(_qmul(list(map(float, p)), list(map(float, q))))
-
-
-def _quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
-    return np.array(_qrotvec(list(map(float, rotvec))))
-
-
-def _rot_matrix(q: np.ndarray) -> np.ndarray:
-    return np.array(_rows(list(map(float, q))))
-
-
 # (truth at the previous update, truth now, fraction back towards the previous, the noise numbers, the index of
 # this sample's first one, noise std per channel, bias per channel) -> values as floats, one list per key of the
 # sensor's ``keys`` (_MEASURES). A measure reads its normals from index i on, 3 per noise channel, in a fixed order.
@@ -530,8 +477,9 @@ class _Sensor:
             del self._normal_blocks[b]
 
 
-# The measures inline the quaternion and interpolation pieces above (the same operations in the same order, so
-# the same numbers): on the per-block path a call costs about as much as the arithmetic it saves.
+# The measures inline ``_lerp3`` and the quaternion pieces of ``flightcore.frames`` (wxyz_mul_floats,
+# wxyz_from_rotvec_floats, matrix_rows_floats: the same operations in the same order, so the same numbers): on
+# the per-block path a call costs about as much as the arithmetic it saves.
 def _measure_mocap(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, std: dict[str, Vec3],
                    bias: dict[str, Vec3]) -> tuple[list[float], ...]:
     (p0, p1, p2), b, (s0, s1, s2) = now.pos_ned_m, bias["main"], std["main"]
@@ -546,10 +494,10 @@ def _measure_flow(prev: _Truth, now: _Truth, w: float, n: list[float], i: int, s
     qw, qx, qy, qz = now.q_frd_ned
     (v0, v1, v2), b, (s0, s1, s2) = now.vel_ned_mps, bias["main"], std["main"]
     if w > 0.0:  # _lerp3 inline
-        qw, qx, qy, qz = _nlerp(now.q_frd_ned, prev.q_frd_ned, w)
+        qw, qx, qy, qz = wxyz_nlerp_floats(now.q_frd_ned, prev.q_frd_ned, w)
         u0, u1, u2 = prev.vel_ned_mps
         v0, v1, v2 = v0 + w * (u0 - v0), v1 + w * (u1 - v1), v2 + w * (u2 - v2)
-    # _rows: body -> world rotation matrix
+    # matrix_rows_floats: body -> world rotation matrix
     r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
     r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
     r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
@@ -579,7 +527,7 @@ def _measure_attitude(prev: _Truth, now: _Truth, w: float, n: list[float], i: in
                       bias: dict[str, Vec3]) -> tuple[list[float], ...]:
     b, (s0, s1, s2) = bias["main"], std["main"]
     e0, e1, e2 = b[0] + n[i] * s0, b[1] + n[i + 1] * s1, b[2] + n[i + 2] * s2  # a small body rotation, rotvec
-    angle = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)  # _qrotvec
+    angle = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)  # wxyz_from_rotvec_floats
     if angle < 1e-12:
         ew, ex, ey, ez = 1.0, 0.5 * e0, 0.5 * e1, 0.5 * e2
     else:
@@ -588,10 +536,10 @@ def _measure_attitude(prev: _Truth, now: _Truth, w: float, n: list[float], i: in
     pw, px, py, pz = now.q_frd_ned
     (r0, r1, r2), (t0, t1, t2) = now.omega_frd_radps, std["rate"]
     if w > 0.0:  # _lerp3 inline
-        pw, px, py, pz = _nlerp(now.q_frd_ned, prev.q_frd_ned, w)
+        pw, px, py, pz = wxyz_nlerp_floats(now.q_frd_ned, prev.q_frd_ned, w)
         u0, u1, u2 = prev.omega_frd_radps
         r0, r1, r2 = r0 + w * (u0 - r0), r1 + w * (u1 - r1), r2 + w * (u2 - r2)
-    qw = pw * ew - px * ex - py * ey - pz * ez  # _qmul: the truth, then the error in its body frame
+    qw = pw * ew - px * ex - py * ey - pz * ez  # wxyz_mul_floats: the truth, then the error in its body frame
     qx = pw * ex + px * ew + py * ez - pz * ey
     qy = pw * ey - px * ez + py * ew + pz * ex
     qz = pw * ez + px * ey - py * ex + pz * ew

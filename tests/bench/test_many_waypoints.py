@@ -18,8 +18,15 @@ from scipy.interpolate import PPoly
 
 from bench.bench_waypoints import survey_mission, survey_path
 from companion.mission.minsnap import min_snap_within_limits, rest_to_rest_time_s, solve_min_snap
-from companion.mission.schema import MAX_GATES, MAX_TRACK_S, MAX_WAYPOINTS, MissionError, parse_mission
-from companion.mission.trajectories import PolynomialTrajectory, Trajectory, TrajectoryError, waypoints
+from companion.mission.schema import (
+    MAX_GATES,
+    MAX_TRACK_S,
+    MAX_WAYPOINTS,
+    MissionError,
+    build_trajectory,
+    parse_mission,
+)
+from companion.mission.trajectories import PolynomialTrajectory, TrajectoryError, waypoints
 
 N_COEF = 8
 
@@ -146,10 +153,10 @@ def test_too_many_waypoints_or_gates_refused_by_name() -> None:
     pts[:, 0] = np.arange(MAX_WAYPOINTS + 1) * 0.01
     pts[:, 2] = 1.0
     with pytest.raises(ValidationError, match=f"{MAX_WAYPOINTS + 1} waypoints: at most {MAX_WAYPOINTS:,}"):
-        Trajectory.from_config({"type": "waypoints", "waypoints_enu_m": pts.tolist()})
+        build_trajectory({"type": "waypoints", "waypoints_enu_m": pts.tolist()})
     gates = [{"centre_enu_m": [0.01 * k, 0.0, 1.0]} for k in range(MAX_GATES + 1)]
     with pytest.raises(ValidationError, match=f"{MAX_GATES + 1} gates: at most {MAX_GATES:,}"):
-        Trajectory.from_config({"type": "gates", "start_enu_m": [0, 1, 1], "gates": gates})
+        build_trajectory({"type": "gates", "start_enu_m": [0, 1, 1], "gates": gates})
 
 
 def test_too_long_a_waypoint_path_refused_at_its_field() -> None:

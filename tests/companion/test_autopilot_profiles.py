@@ -14,8 +14,8 @@ import pytest
 import yaml
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from companion.app import Companion, CompanionOptions
 from companion.control.fallback import SafeHover
+from companion.flight.companion import Companion, CompanionOptions
 from companion.link.autopilot import (
     ARDUPILOT_EKF_READY_FLAGS,
     COPTER_BRAKE,
@@ -193,7 +193,7 @@ def test_hover_thrust_from_the_autopilot_calibrates_the_thrust_map_and_the_safe_
     assert calibrated.mass_kg == model.mass_kg and calibrated.drag == pytest.approx(model.drag)
     comp = _companion()
     comp.profile = ArduCopterProfile()
-    comp._adopt_hover_thrust(0.39)
+    comp.setup.adopt_hover_thrust(0.39)
     _, thrust_n, thrust_norm = comp.safe.command()
     assert thrust_n == pytest.approx(model.mass_kg * GRAVITY_MPS2)
     assert thrust_norm == pytest.approx(0.39, abs=1e-6), "the safe hover asks for the autopilot's hover"
@@ -215,19 +215,19 @@ class _Wire:
 def _on_ground(comp: Companion) -> None:
     comp.link = _Wire()  # type: ignore[assignment]
     comp.profile = ArduCopterProfile()
-    comp.ekf.initialize(0.0, np.zeros(3), att_rad=np.zeros(3))
-    comp._latest_att = AttitudeMeasurement(0.0, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
-    comp._latest_vel = VelocityMeasurement(0.0, np.zeros(3))
-    comp._landed_state = mav2.MAV_LANDED_STATE_ON_GROUND
+    comp.estimate.ekf.initialize(0.0, np.zeros(3), att_rad=np.zeros(3))
+    comp.estimate.latest_att = AttitudeMeasurement(0.0, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+    comp.estimate.latest_vel = VelocityMeasurement(0.0, np.zeros(3))
+    comp.status.landed_state = mav2.MAV_LANDED_STATE_ON_GROUND
 
 
 def _sit(comp: Companion, t0_s: float, t1_s: float, thrust_n: float) -> None:
     """Command ``thrust_n`` every 25 ms while the vehicle measurably sits still on the ground."""
     for t in np.arange(t0_s, t1_s, 0.025):
-        comp._send(int(t * 1e3), np.zeros(3), comp.model.thrust_n_to_norm(thrust_n), thrust_n, float(t))
-        comp.ekf.update_position(float(t), np.zeros(3))
-        comp.ekf.update_velocity(float(t), np.zeros(3))
-        comp.ekf.update_attitude(float(t), np.zeros(3))
+        comp.setpoints.send(int(t * 1e3), np.zeros(3), comp.model.thrust_n_to_norm(thrust_n), thrust_n, float(t))
+        comp.estimate.ekf.update_position(float(t), np.zeros(3))
+        comp.estimate.ekf.update_velocity(float(t), np.zeros(3))
+        comp.estimate.ekf.update_attitude(float(t), np.zeros(3))
 
 
 def test_no_thrust_enters_the_ekf_during_the_arming_delay_and_spool_up():
@@ -235,31 +235,31 @@ def test_no_thrust_enters_the_ekf_during_the_arming_delay_and_spool_up():
     eq. 1 meanwhile ran the disturbance to -9.9 N (issue 13, 8)."""
     comp = _companion()
     _on_ground(comp)
-    comp._armed, comp._offboard, comp._t_armed_s = True, True, 0.0
-    comp._t_motors_ready_s = comp.profile.motor_start_delay_s
-    assert comp._produced_thrust_n(1.0, 20.0) == 0.0 and comp._produced_thrust_n(2.6, 20.0) == 20.0
+    comp.status.armed, comp.status.offboard, comp.status.t_armed_s = True, True, 0.0
+    comp.status.t_motors_ready_s = comp.profile.motor_start_delay_s
+    assert comp.inputs.produced_thrust_n(1.0, 20.0) == 0.0 and comp.inputs.produced_thrust_n(2.6, 20.0) == 20.0
     _sit(comp, 0.0, 2.4, 20.0)  # a take-off command while the motors idle
-    assert float(np.linalg.norm(comp.ekf.dist_enu_n)) < 0.5, comp.ekf.dist_enu_n
+    assert float(np.linalg.norm(comp.estimate.ekf.dist_enu_n)) < 0.5, comp.estimate.ekf.dist_enu_n
 
 
 def test_commanded_thrust_enters_once_the_vehicle_lifts_off():
     comp = _companion()
     _on_ground(comp)
-    comp._armed, comp._offboard = True, True
+    comp.status.armed, comp.status.offboard = True, True
     _sit(comp, 0.0, 1.0, 20.0)  # motors run, but the ground holds it (a spool-up longer than known)
-    assert float(np.linalg.norm(comp.ekf.dist_enu_n)) < 0.5, "not lifting: the ground's reaction, not a force"
-    comp._latest_vel = VelocityMeasurement(1.0, np.array([0.0, 0.0, 0.3]))
-    assert comp._lifting_off()
-    comp._landed_state = mav2.MAV_LANDED_STATE_IN_AIR
-    comp._latest_vel = VelocityMeasurement(1.0, np.zeros(3))
-    assert comp._lifting_off(), "the land detector says in air"
+    assert float(np.linalg.norm(comp.estimate.ekf.dist_enu_n)) < 0.5, "not lifting: the ground's reaction, not a force"
+    comp.estimate.latest_vel = VelocityMeasurement(1.0, np.array([0.0, 0.0, 0.3]))
+    assert comp.status.lifting_off()
+    comp.status.landed_state = mav2.MAV_LANDED_STATE_IN_AIR
+    comp.estimate.latest_vel = VelocityMeasurement(1.0, np.zeros(3))
+    assert comp.status.lifting_off(), "the land detector says in air"
 
 
 def test_airborne_is_measured_from_the_ground_the_vehicle_stood_on():
     """PX4's local z at rest was -0.39 .. +0.39 m between runs: 0.39 m up is still on the ground."""
     comp = _companion()
     _on_ground(comp)
-    comp.ekf.initialize(0.0, np.array([0.0, 0.0, 0.39]), att_rad=np.zeros(3))
-    assert comp._airborne, "without a ground reference: the local frame's 0"
-    comp._note_ground()
-    assert comp._ground_z_m == pytest.approx(0.39) and not comp._airborne
+    comp.estimate.ekf.initialize(0.0, np.array([0.0, 0.0, 0.39]), att_rad=np.zeros(3))
+    assert comp.status.airborne, "without a ground reference: the local frame's 0"
+    comp.status.note_ground()
+    assert comp.status.ground_z_m == pytest.approx(0.39) and not comp.status.airborne

@@ -51,7 +51,7 @@ def _hover_ref(t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
 
 
 def _command_from_force(force_enu_n: np.ndarray, yaw_rad: float) -> tuple[np.ndarray, float]:
-    """Attitude whose body z (``rotation_zyx`` column 3) points along the force, at the given yaw."""
+    """Attitude whose body z (``frames.matrix_from_euler_zyx`` column 3) points along the force, at the given yaw."""
     thrust = float(np.linalg.norm(force_enu_n))
     z = force_enu_n / thrust
     zx = math.cos(yaw_rad) * z[0] + math.sin(yaw_rad) * z[1]  # = sin(pitch) cos(roll)
@@ -531,7 +531,7 @@ def test_divergence_is_detected_before_the_block_reinit_and_reset_keeps_the_give
               if t >= 1.5]
     assert all(jumped[: MAX_GATED - 1]) and not jumped[MAX_GATED - 1]
     assert ekf.cfg.max_consecutive_rejects > MAX_GATED
-    # what the app does on that verdict (companion.app.Companion._reset_ekf): latest measurements, sane d
+    # what the app does on that verdict (companion.flight.estimate.StateEstimate.reset): latest measurements, sane d
     t_last, _, _ = flight.results[-1]
     last_pos = flight.truth[-1][:3] + offset
     resets = ekf.counters.resets

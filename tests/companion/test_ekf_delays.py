@@ -4,7 +4,7 @@ any radio link does). The truth is eq. 1 (``dynamics_enu``) at 500 Hz; a positio
 circle on the filter's estimate. Expected values come from the simulation's truth and from chi-square
 statistics, never from the filter.
 
-The companion's real-time loop (companion/app.py) does what ``_fly(..., stamped_when_acting=True)`` does:
+The companion's real-time loop (companion/flight/) does what ``_fly(..., stamped_when_acting=True)`` does:
 the clock is the autopilot's (companion/estimation/clock.py, not the newest stamp), inputs are stamped when
 they act, the plan starts from ``DisturbanceEKF.predicted`` at that instant. The other variant is what it did
 before: the newest stamp as the clock, commands stamped when computed.
@@ -28,7 +28,7 @@ SIGMA_POS_M = 0.002
 SIGMA_VEL_MPS = 0.05
 SIGMA_ATT_RAD = math.radians(0.5)
 PHYSICS_DT_S = 0.002
-FLIGHT_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3)  # the companion's in-flight tuning (companion/app.py)
+FLIGHT_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3)  # the companion's in-flight tuning (MOCAP_EKF)
 
 MODEL = VehicleModel.model_validate({
     "name": "test_quad", "mass_kg": 1.55, "hover_thrust": 0.6,

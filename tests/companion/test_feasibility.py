@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 from companion.control.types import MpcConfig
-from companion.model.vehicle_model import GRAVITY_MPS2, load_vehicle_model, rotation_zyx
-from companion.recipe.achievable import acceleration_sets, drag_shift, linearisation_error, small_angle_tilt_rad
+from companion.model.small_angle import linearisation_error, small_angle_tilt_rad
+from companion.model.vehicle_model import GRAVITY_MPS2, load_vehicle_model
+from companion.recipe.achievable import acceleration_sets, drag_shift
 from companion.recipe.feasibility import feasibility, relative_margin, sample_weights
 from companion.recipe.sets import Ball, Box, TiltedThrustShell, VerticalCylinder
+from flightcore.frames import matrix_from_euler_zyx
 
 RNG = np.random.default_rng(7)
 
@@ -160,8 +162,8 @@ def test_nmpc_set_is_eq1b_thrust_and_tilt_range() -> None:
     n = 400
     roll, pitch, yaw = RNG.uniform(-0.8, 0.8, n), RNG.uniform(-0.8, 0.8, n), RNG.uniform(-np.pi, np.pi, n)
     thrust = RNG.uniform(0.0, 1.3 * lim.max_thrust_n, n)
-    acc = np.array([rotation_zyx(r, p, y)[:, 2] * t / model.mass_kg for r, p, y, t in zip(roll, pitch, yaw, thrust,
-                                                                                          strict=True)])
+    acc = np.array([matrix_from_euler_zyx(r, p, y)[:, 2] * t / model.mass_kg
+                    for r, p, y, t in zip(roll, pitch, yaw, thrust, strict=True)])
     acc[:, 2] -= GRAVITY_MPS2
     tilt = np.arccos(np.cos(roll) * np.cos(pitch))
     ok = (tilt <= lim.max_tilt_rad) & (thrust >= lim.min_thrust_n) & (thrust <= lim.max_thrust_n)
@@ -188,7 +190,7 @@ def test_small_angle_bound_is_where_the_linearisation_error_reaches_the_toleranc
     ang = np.linspace(0.0, 2.0 * np.pi, 2000)
 
     def worst(t: float) -> float:
-        return max(np.linalg.norm(rotation_zyx(t * math.sin(a), t * math.cos(a), 0.0)[:, 2]
+        return max(np.linalg.norm(matrix_from_euler_zyx(t * math.sin(a), t * math.cos(a), 0.0)[:, 2]
                                   - np.array([t * math.cos(a), -t * math.sin(a), 1.0])) for a in ang)
 
     assert worst(tilt) == pytest.approx(0.01, abs=2e-5)

@@ -152,7 +152,7 @@ def test_hexacopter_supported_by_both() -> None:
 
 
 def test_is_landing_recognises_each_autopilots_land_mode() -> None:
-    """What a companion started mid-flight reads to decide whether it may take over (companion.app)."""
+    """What a companion started mid-flight reads to decide whether it may take over (companion.flight)."""
     from flightcore import px4
 
     px4_profile = PX4Profile()

@@ -14,7 +14,8 @@ from companion.control.linear_model import HoverLinearModel, continuous_hover_mo
 from companion.control.lmpc import DEFAULT_FORMULATION, LinearMpc
 from companion.control.types import MpcConfig, MpcWeights, QpSettings, ReferenceWindow
 from companion.control.yaw import hf_from_world, world_from_hf
-from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu, rotation_zyx
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu
+from flightcore.frames import matrix_from_euler_zyx
 
 DT = 1.0 / 40.0
 # the paper's Lissajous (2): a_max ~ 0.37 m/s^2, v_max ~ 0.74 m/s (checked below)
@@ -197,7 +198,7 @@ def test_hover_error_vanishes_under_a_constant_disturbance(mode: str) -> None:
     assert err[-1] < 1e-4
     assert np.linalg.norm(res.vel_enu_mps[-1]) < 1e-4
     # holding against the wind means leaning into it: the steady tilt's horizontal thrust cancels it
-    body_z = rotation_zyx(*res.att_rad[-1])[:, 2]
+    body_z = matrix_from_euler_zyx(*res.att_rad[-1])[:, 2]
     assert body_z[:2] * res.outputs[-1].thrust_n == pytest.approx(-force[:2], abs=0.02)
 
 
@@ -232,7 +233,7 @@ def test_exact_trim_produces_the_demanded_force_and_matches_the_linear_trim() ->
     demanded = MODEL.mass_kg * acc + MODEL.drag * vel - dist + [0.0, 0.0, MODEL.mass_kg * GRAVITY_MPS2]
     for k in range(1, 50):  # eq. 1 with eq. 3 and eq. 9 gives exactly the demanded force
         roll, pitch = world_from_hf(att_hf[k, 0], att_hf[k, 1], yaw)
-        force = rotation_zyx(roll, pitch, yaw)[:, 2] * thrust_z[k] / (math.cos(roll) * math.cos(pitch))
+        force = matrix_from_euler_zyx(roll, pitch, yaw)[:, 2] * thrust_z[k] / (math.cos(roll) * math.cos(pitch))
         np.testing.assert_allclose(force, demanded[k], atol=1e-9)
 
 
@@ -285,7 +286,7 @@ def test_eq9_compensation_restores_the_vertical_thrust_when_tilted() -> None:
     _, thrust_n, norm = command_from_plan_input(MODEL, lim, np.array([0.0, 0.0, thrust_z]), att_now, 0.5)
     assert thrust_n > thrust_z
     # independent: the vertical component of the tilted thrust is the planned vertical thrust
-    assert thrust_n * rotation_zyx(*att_now)[2, 2] == pytest.approx(thrust_z, rel=1e-12)
+    assert thrust_n * matrix_from_euler_zyx(*att_now)[2, 2] == pytest.approx(thrust_z, rel=1e-12)
     assert norm == pytest.approx(thrust_n / MODEL.max_thrust_full_n)
     _, level_n, _ = command_from_plan_input(MODEL, lim, np.array([0.0, 0.0, thrust_z]), np.zeros(3), 0.0)
     assert level_n == pytest.approx(thrust_z)

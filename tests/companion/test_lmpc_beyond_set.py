@@ -15,11 +15,12 @@ import pytest
 
 from companion.control.closed_loop import lissajous, window
 from companion.control.commands import within_limits
-from companion.control.linear_model import IX_ATT, HoverLinearModel
+from companion.control.linear_model import HoverLinearModel
 from companion.control.lmpc import RHO_PLATEAU, LinearMpc
 from companion.control.types import MpcConfig, QpSettings, ReferenceWindow
+from companion.model.small_angle import small_angle_tilt_rad
+from companion.model.state_layout import MPC_INPUT, MPC_STATE
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model
-from companion.recipe.achievable import small_angle_tilt_rad
 
 ROOT = Path(__file__).resolve().parents[2]
 MODEL = load_vehicle_model("default_quad")
@@ -59,7 +60,7 @@ def plan_attitudes(mpc: LinearMpc, x0: np.ndarray, inputs: np.ndarray) -> np.nda
     att = np.array(x0[6:8], dtype=float)
     out = []
     for u in inputs:
-        att = lin.a[IX_ATT, IX_ATT] @ att + lin.b[IX_ATT, :] @ u
+        att = lin.a[MPC_STATE.att, MPC_STATE.att] @ att + lin.b[MPC_STATE.att, :] @ u
         out.append(att)
     return np.array(out)
 
@@ -190,7 +191,7 @@ def test_the_state_tilt_rows_left_out_are_met_by_the_plan() -> None:
     assert out.status == "solved"
     att = plan_attitudes(mpc, x0, out.predicted_inputs)
     cons = mpc._cons
-    faces = np.abs(att @ cons.cx[3:, IX_ATT].T)
+    faces = np.abs(att @ cons.cx[3:, MPC_STATE.att].T)
     assert faces.max() <= cons.ux[3] + 1e-4
     assert faces.max() >= 0.95 * cons.ux[3]  # the plan rides the bound
 
@@ -226,7 +227,7 @@ def test_the_osqp_rho_policy_gives_the_same_plan() -> None:
 def test_linear_model_attitude_gain_is_the_zoh_gain() -> None:
     """The implied-rows argument's b = k (1 - a) holds for the discretised attitude of every axis."""
     lin = HoverLinearModel.build(quad(roll_tau_s=0.10, pitch_tau_s=0.16), 0.025)
-    a, b = np.diag(lin.a[IX_ATT, IX_ATT]), np.diag(lin.b[IX_ATT, :2])
+    a, b = np.diag(lin.a[MPC_STATE.att, MPC_STATE.att]), np.diag(lin.b[MPC_STATE.att, MPC_INPUT.att_cmd])
     np.testing.assert_allclose(b, 1.0 * (1.0 - a), rtol=1e-12)
 
 

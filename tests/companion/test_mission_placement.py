@@ -15,7 +15,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from companion.mission.schema import mission_reference, parse_mission
+from companion.mission.reference import mission_reference
+from companion.mission.schema import parse_mission
 
 NORTH_RAD = 0.5 * math.pi  # PX4's heading at start, in ENU
 LISSAJOUS = """
@@ -96,11 +97,11 @@ def test_schema_yaw_is_optional_and_the_frame_is_checked() -> None:
 
 
 def _companion(mission, pos_enu_m, yaw_rad, *, armed=False):
-    from companion.app import Companion, CompanionOptions
+    from companion.flight.companion import Companion, CompanionOptions
 
     comp = Companion(mission, CompanionOptions(url="udpin:127.0.0.1:0", progress=False))
-    comp.ekf.initialize(0.0, np.asarray(pos_enu_m, dtype=float), att_rad=np.array([0.0, 0.0, yaw_rad]))
-    comp._armed = armed
+    comp.estimate.ekf.initialize(0.0, np.asarray(pos_enu_m, dtype=float), att_rad=np.array([0.0, 0.0, yaw_rad]))
+    comp.status.armed = armed
     return comp
 
 
@@ -108,7 +109,7 @@ def test_the_companion_places_the_mission_where_the_vehicle_stands_facing_its_he
     mission = _mission()
     stand = np.array([0.5, 0.25, -0.39])
     comp = _companion(mission, stand, NORTH_RAD)
-    asyncio.run(comp._prepare_flight())
+    asyncio.run(comp.setup.prepare_flight())
     s = comp.reference.sample(_dense(comp.reference))
     np.testing.assert_allclose(s.yaw_rad, NORTH_RAD, atol=1e-12)
     hold = comp.reference.sample(comp.reference.phase_spans_s["start_hold"][0] + 0.1).pos_enu_m[0]
@@ -125,7 +126,7 @@ def test_an_airborne_takeover_keeps_the_mission_where_the_vehicle_took_off() -> 
         return home_ned
 
     comp.link.recv_match = recv_match  # type: ignore[method-assign]
-    asyncio.run(comp._prepare_flight())
+    asyncio.run(comp.setup.prepare_flight())
     ref = comp.reference
     s = ref.sample(_dense(ref))
     np.testing.assert_allclose(s.pos_enu_m[0], [1.0, 2.0, 1.4], atol=1e-12)  # flown from where it is
@@ -137,6 +138,6 @@ def test_an_airborne_takeover_keeps_the_mission_where_the_vehicle_took_off() -> 
         return None
 
     comp.link.recv_match = nothing  # type: ignore[method-assign]
-    asyncio.run(comp._prepare_flight())  # no HOME_POSITION: the local frame's origin
+    asyncio.run(comp.setup.prepare_flight())  # no HOME_POSITION: the local frame's origin
     hold = comp.reference.sample(comp.reference.phase_spans_s["start_hold"][0] + 0.1).pos_enu_m[0]
     np.testing.assert_allclose(hold, mission.trajectory_obj().start_pos_enu_m, atol=1e-9)

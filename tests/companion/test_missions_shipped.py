@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.mission.schema import Mission, load_mission, mission_reference
+from companion.mission.reference import mission_reference
+from companion.mission.schema import Mission, load_mission
 from companion.mission.trajectories import Lissajous
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

@@ -23,7 +23,8 @@ from companion.control.nmpc_qp import NMPC_RHO, ruiz_equilibration
 from companion.control.types import ControlOutput, MpcConfig, QpSettings, ReferenceWindow
 from companion.control.yaw import hf_from_world, world_from_hf
 from companion.mission.schema import load_mission
-from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model, rotation_zyx
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, load_vehicle_model
+from flightcore.frames import matrix_from_euler_zyx
 
 MODEL = load_vehicle_model("default_quad")
 
@@ -107,7 +108,7 @@ def test_reheading_keeps_the_thrust_direction() -> None:
     roll, pitch, yaw_from, yaw_to = 0.3, -0.45, 0.4, -1.1
     r2, p2 = reheading(roll, pitch, yaw_from, yaw_to)
     np.testing.assert_allclose(
-        rotation_zyx(r2, p2, yaw_to)[:, 2], rotation_zyx(roll, pitch, yaw_from)[:, 2], atol=1e-12
+        matrix_from_euler_zyx(r2, p2, yaw_to)[:, 2], matrix_from_euler_zyx(roll, pitch, yaw_from)[:, 2], atol=1e-12
     )
     assert reheading(roll, pitch, 0.7, 0.7) == pytest.approx((roll, pitch), abs=1e-12)
 
@@ -119,7 +120,7 @@ def test_reference_trim_holds_eq1_still_against_a_disturbance() -> None:
     xi_ref, u_ref = nm.reference(ReferenceWindow.hover([0.0, 0.0, 1.0], 10, nm.dt_s), d, yaw)
     np.testing.assert_allclose(numpy_step(MODEL, xi_ref[0], u_ref[0], d, yaw, nm.dt_s), xi_ref[1], atol=1e-9)
     # independently: the tilted thrust cancels weight and disturbance
-    force = rotation_zyx(xi_ref[0, 6], xi_ref[0, 7], yaw)[:, 2] * u_ref[0, 2]
+    force = matrix_from_euler_zyx(xi_ref[0, 6], xi_ref[0, 7], yaw)[:, 2] * u_ref[0, 2]
     np.testing.assert_allclose(force + d, [0.0, 0.0, MODEL.mass_kg * GRAVITY_MPS2], atol=1e-9)
 
 
@@ -465,7 +466,7 @@ def test_hover_is_offset_free_under_a_constant_disturbance() -> None:
               ext_force_enu_n=force, physics_dt_s=0.0025)
     err = res.position_error_m()
     assert err[0] > 1.0 and err[-1] < 1e-4
-    body_z = rotation_zyx(*res.att_rad[-1])[:, 2]
+    body_z = matrix_from_euler_zyx(*res.att_rad[-1])[:, 2]
     assert body_z[:2] * res.outputs[-1].thrust_n == pytest.approx(-force[:2], abs=0.02)
 
 

@@ -10,6 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from companion.model import symbolic
+from companion.model.state_layout import MODEL_INPUT, MODEL_STATE
 from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel, dynamics_enu
 
 
@@ -164,8 +165,8 @@ def test_numeric_function_equals_casadi_call_and_checks_arguments() -> None:
 def test_expressions_compose_into_larger_graphs() -> None:
     """The NMPC builds its own graphs from these pieces; a two-step rollout must equal two steps."""
     model = _quad()
-    x = ca.SX.sym("x", symbolic.STATE_DIM)
-    u = ca.SX.sym("u", symbolic.INPUT_DIM)
+    x = ca.SX.sym("x", MODEL_STATE.size)
+    u = ca.SX.sym("u", MODEL_INPUT.size)
     d = ca.SX.sym("d", symbolic.DIST_DIM)
     two = symbolic.rk4_expr(model, symbolic.rk4_expr(model, x, u, d, 0.02), u, d, 0.02)
     rollout = ca.Function("two", [x, u, d], [two])

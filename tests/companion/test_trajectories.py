@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from companion.mission.minsnap import min_snap_within_limits, solve_min_snap
-from companion.mission.schema import mission_reference, parse_mission
+from companion.mission.reference import mission_reference
+from companion.mission.schema import build_trajectory, parse_mission
 from companion.mission.trajectories import (
     Gate,
     Helix,
@@ -107,7 +108,7 @@ CONFIGS: dict[str, dict] = {
 
 
 def build(name: str) -> Trajectory:
-    return Trajectory.from_config(CONFIGS[name])
+    return build_trajectory(CONFIGS[name])
 
 
 def smooth_times(traj: Trajectory, n: int, margin: float, seed: int = 0) -> np.ndarray:
@@ -181,7 +182,7 @@ def test_repeats_of_closed_polygon_stop_between_laps() -> None:
 def test_repeats_refused_for_non_periodic_trajectories() -> None:
     cfg = dict(CONFIGS["polygon_smooth"], repeats=2)
     with pytest.raises(TrajectoryError) as info:
-        Trajectory.from_config(cfg)
+        build_trajectory(cfg)
     assert info.value.loc == ("repeats",)
 
 
@@ -373,7 +374,7 @@ def test_goal_tracking_window_keeps_a_moving_reference_up_to_the_goal_change() -
 
 
 def test_figure_eight_is_paper_002_reference() -> None:
-    traj = Trajectory.from_config(
+    traj = build_trajectory(
         {"type": "figure_eight", "centre_enu_m": [0, 0, 4], "size_m": 4.0, "period_s": 2 * math.pi}
     )
     t = np.linspace(0, 2 * math.pi, 200)

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
-from companion.model.vehicle_model import rotation_zyx
+from flightcore.frames import matrix_from_euler_zyx
 
 angles = st.floats(min_value=-0.6, max_value=0.6, allow_nan=False)
 yaws = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)
@@ -35,8 +35,8 @@ def test_eq3_round_trip_and_norm(roll_hf: float, pitch_hf: float, yaw: float) ->
 def test_eq3_gives_the_heading_free_thrust_direction(roll_hf: float, pitch_hf: float, yaw: float) -> None:
     """The heading-free angles tilt thrust as roll/pitch would at yaw 0 (small-angle model of eq. 6)."""
     roll, pitch = world_from_hf(roll_hf, pitch_hf, yaw)
-    body_z_world = rotation_zyx(roll, pitch, yaw)[:, 2]
-    body_z_hf = rotation_zyx(roll_hf, pitch_hf, 0.0)[:, 2]
+    body_z_world = matrix_from_euler_zyx(roll, pitch, yaw)[:, 2]
+    body_z_hf = matrix_from_euler_zyx(roll_hf, pitch_hf, 0.0)[:, 2]
     # second-order small: |angle| <= 0.02 rad -> error well below 1e-3
     assert body_z_world[:2] == pytest.approx(body_z_hf[:2], abs=1e-3)
     # and to first order body_z = [pitch_hf, -roll_hf] (positive pitch accelerates to +x, roll to -y)
@@ -47,7 +47,7 @@ def test_eq3_at_quarter_turn() -> None:
     """Nose north (yaw +90 deg ENU): tilting thrust east (hf pitch) is a pure positive roll (right wing down)."""
     roll, pitch = world_from_hf(0.0, 0.1, math.pi / 2)
     assert (roll, pitch) == pytest.approx((0.1, 0.0), abs=1e-12)
-    body_z = rotation_zyx(roll, pitch, math.pi / 2)[:, 2]
+    body_z = matrix_from_euler_zyx(roll, pitch, math.pi / 2)[:, 2]
     assert body_z == pytest.approx([math.sin(0.1), 0.0, math.cos(0.1)], abs=1e-12)
 
 

@@ -70,3 +70,56 @@ def test_rotate_matches_scipy():
         v = rng.normal(size=3)
         expected = Rotation.from_quat([q[1], q[2], q[3], q[0]]).apply(v)
         np.testing.assert_allclose(frames.rotate_wxyz(q, v), expected, atol=1e-12)
+
+
+def test_float_quaternion_pieces_match_scipy():
+    """The plant sensors' per-sample pieces (on lists of floats) against scipy's Rotation."""
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        p, q = Rotation.random(random_state=rng), Rotation.random(random_state=rng)
+        pw, qw = frames.rotation_to_wxyz(p).tolist(), frames.rotation_to_wxyz(q).tolist()
+        prod = np.array(frames.wxyz_mul_floats(pw, qw))
+        np.testing.assert_allclose(prod * np.sign(prod[0]), frames.rotation_to_wxyz(p * q), atol=1e-12)
+        np.testing.assert_allclose(np.array(frames.matrix_rows_floats(pw)), p.as_matrix(), atol=1e-12)
+        rv = rng.normal(size=3) * rng.choice([1e-14, 1e-3, 1.0])
+        qv = np.array(frames.wxyz_from_rotvec_floats(rv.tolist()))
+        np.testing.assert_allclose(qv / np.linalg.norm(qv), frames.rotation_to_wxyz(Rotation.from_rotvec(rv)),
+                                   atol=1e-12)
+        expected = frames.rotation_to_wxyz(p * Rotation.from_rotvec(rv))
+        np.testing.assert_allclose(frames.wxyz_times_rotvec(pw, rv), expected, atol=1e-15)
+
+
+def test_nlerp_ends_and_hemisphere():
+    a, b = frames.wxyz_from_euler_zyx(0.1, 0.2, 0.3).tolist(), frames.wxyz_from_euler_zyx(0.1, 0.2, 0.35).tolist()
+    assert frames.wxyz_nlerp_floats(b, a, 0.0) is b
+    np.testing.assert_allclose(frames.wxyz_nlerp_floats(b, a, 1.0), a, atol=1e-15)
+    # the other hemisphere's sign of ``a`` is the same rotation: the result does not flip
+    np.testing.assert_allclose(frames.wxyz_nlerp_floats(b, [-c for c in a], 0.5), frames.wxyz_nlerp_floats(b, a, 0.5),
+                               atol=1e-15)
+
+
+def test_matrix_and_yaw_helpers_agree_with_the_quaternion_ones():
+    for rpy in np.random.default_rng(5).uniform(-1.2, 1.2, size=(100, 3)):
+        q = frames.wxyz_from_euler_zyx(*rpy)
+        np.testing.assert_allclose(frames.matrix_from_euler_zyx(*rpy), wxyz_matrix(q), atol=1e-12)
+        assert frames.yaw_zyx_floats(*q.tolist()) == frames.euler_zyx_floats(*q.tolist())[2]
+    w, x, y, z = frames.wxyz_from_yaw(2.5 * math.pi)  # no hemisphere flip: w < 0 here
+    assert w < 0.0 and x == y == 0.0
+    np.testing.assert_allclose(frames.euler_zyx_from_wxyz(np.array([w, x, y, z])), [0.0, 0.0, 0.5 * math.pi],
+                               atol=1e-12)
+
+
+def wxyz_matrix(q: np.ndarray) -> np.ndarray:
+    return Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+
+
+def test_vectorised_euler_rows_match_the_per_message_path():
+    q = _random_quats(50, seed=6)
+    rows = frames.euler_zyx_flu_enu_from_wxyz_frd_ned_rows(q)
+    expected = np.array([frames.euler_zyx_from_wxyz(frames.quat_frd_ned_to_flu_enu(row)) for row in q])
+    np.testing.assert_allclose(rows, expected, atol=1e-9)
+    rpy = np.random.default_rng(7).uniform(-1.0, 1.0, size=(50, 3))
+    rows = frames.euler_zyx_flu_enu_from_euler_frd_ned_rows(rpy)
+    expected = np.array([frames.euler_zyx_from_wxyz(frames.quat_frd_ned_to_flu_enu(frames.wxyz_from_euler_zyx(*r)))
+                         for r in rpy])
+    np.testing.assert_allclose(rows, expected, atol=1e-9)

@@ -27,9 +27,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.app import LAND_TAKEOVER_MIN_ALT_M, Companion, CompanionOptions, Phase, takeover_refusal
 from companion.control.fallback import SafeHover, bound_setpoint
 from companion.estimation.health import MAX_GATED, NIS_WINDOW, Freshness, InnovationMonitor
+from companion.flight.companion import Companion, CompanionOptions, Phase
+from companion.flight.status import LAND_TAKEOVER_MIN_ALT_M, takeover_refusal
 from companion.link.measurements import AttitudeMeasurement, PositionMeasurement, VelocityMeasurement
 from companion.mission.schema import parse_mission
 from companion.model.vehicle_model import GRAVITY_MPS2
@@ -150,35 +151,35 @@ def test_a_diverged_ekf_is_reset_at_the_latest_measurements_with_the_last_sane_d
     comp = _companion()
     comp.phase = Phase.FLY
     pos, att = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.3])
-    comp._ingest(AttitudeMeasurement(0.0, att, np.array([1.0, 0, 0, 0]), np.zeros(3)))
-    comp._ingest(PositionMeasurement(0.0, pos))
+    comp.intake.ingest(AttitudeMeasurement(0.0, att, np.array([1.0, 0, 0, 0]), np.zeros(3)))
+    comp.intake.ingest(PositionMeasurement(0.0, pos))
     rng = np.random.default_rng(1)
     t = 0.0
     for _ in range(100):
         t += 0.02
-        comp._ingest(AttitudeMeasurement(t, att, np.array([1.0, 0, 0, 0]), np.zeros(3)))
-        comp._ingest(PositionMeasurement(t, pos + rng.normal(0, 0.002, 3)))
-        comp._ingest(VelocityMeasurement(t, rng.normal(0, 0.05, 3)))
-    assert comp.ekf_resets == 0, "no false alarm on a consistent hover"
-    comp._sane_dist = np.array([0.1, -0.05, 0.2])
+        comp.intake.ingest(AttitudeMeasurement(t, att, np.array([1.0, 0, 0, 0]), np.zeros(3)))
+        comp.intake.ingest(PositionMeasurement(t, pos + rng.normal(0, 0.002, 3)))
+        comp.intake.ingest(VelocityMeasurement(t, rng.normal(0, 0.05, 3)))
+    assert comp.estimate.ekf_resets == 0, "no false alarm on a consistent hover"
+    comp.estimate.sane_dist_enu_n = np.array([0.1, -0.05, 0.2])
     jumped = pos + np.array([0.5, 0.0, 0.0])
     for k in range(MAX_GATED):
         t += 0.02
-        comp._ingest(AttitudeMeasurement(t, att, np.array([1.0, 0, 0, 0]), np.zeros(3)))
-        comp._ingest(PositionMeasurement(t, jumped))
+        comp.intake.ingest(AttitudeMeasurement(t, att, np.array([1.0, 0, 0, 0]), np.zeros(3)))
+        comp.intake.ingest(PositionMeasurement(t, jumped))
         if k < MAX_GATED - 1:
-            assert comp.ekf_resets == 0
-    assert comp.ekf_resets == 1
-    assert np.allclose(comp.ekf.pos_enu_m, jumped, atol=1e-6)
-    assert np.allclose(comp.ekf.dist_enu_n, [0.1, -0.05, 0.2])
-    assert comp.ekf.counters.resets >= 1
+            assert comp.estimate.ekf_resets == 0
+    assert comp.estimate.ekf_resets == 1
+    assert np.allclose(comp.estimate.ekf.pos_enu_m, jumped, atol=1e-6)
+    assert np.allclose(comp.estimate.ekf.dist_enu_n, [0.1, -0.05, 0.2])
+    assert comp.estimate.ekf.counters.resets >= 1
     comp.phase = Phase.PREARM  # on the ground the same jump is not divergence (ground contact is unmodelled)
     comp2 = _companion()
-    comp2._ingest(AttitudeMeasurement(0.0, att, np.array([1.0, 0, 0, 0]), np.zeros(3)))
-    comp2._ingest(PositionMeasurement(0.0, np.zeros(3)))
+    comp2.intake.ingest(AttitudeMeasurement(0.0, att, np.array([1.0, 0, 0, 0]), np.zeros(3)))
+    comp2.intake.ingest(PositionMeasurement(0.0, np.zeros(3)))
     for k in range(3 * MAX_GATED):
-        comp2._ingest(PositionMeasurement(0.02 * (k + 1), np.array([0.5, 0.0, 0.0])))
-    assert comp2.ekf_resets == 0
+        comp2.intake.ingest(PositionMeasurement(0.02 * (k + 1), np.array([0.5, 0.0, 0.0])))
+    assert comp2.estimate.ekf_resets == 0
 
 
 def test_takeover_refusal():
@@ -429,18 +430,18 @@ def test_real_time_hold_that_cannot_get_through_is_done_by_the_autopilot_failsaf
 def test_ekf_resets_that_do_not_hold_make_the_state_untrusted():
     """Three divergence resets within 10 s (a stuck sensor the filter keeps trusting): a fault, until they age."""
     comp = _companion()
-    comp.ekf.initialize(0.0, np.array([0.0, 0.0, 1.0]))
+    comp.estimate.ekf.initialize(0.0, np.array([0.0, 0.0, 1.0]))
 
     def fresh_at(t_s: float):
-        comp.freshness.note_position(t_s)
-        comp.freshness.note_attitude(t_s)
-        return comp._state_verdict(t_s)
+        comp.estimate.freshness.note_position(t_s)
+        comp.estimate.freshness.note_attitude(t_s)
+        return comp.faults.state_verdict(t_s)
 
     assert fresh_at(1.0).ok
-    comp._divergences.note(1.0)
-    comp._divergences.note(3.0)
+    comp.faults.divergences.note(1.0)
+    comp.faults.divergences.note(3.0)
     assert fresh_at(4.0).ok
-    comp._divergences.note(4.0)
+    comp.faults.divergences.note(4.0)
     verdict = fresh_at(5.0)
     assert not verdict.ok and "diverged 3 times" in verdict.reason
     assert fresh_at(11.5).ok  # the first reset is more than 10 s old

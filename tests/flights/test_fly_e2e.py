@@ -128,7 +128,7 @@ def test_realtime_flight_counts_and_logs_every_deadline_miss(tmp_path):
     controls = [m.data for m in read_messages(log_path, {"/companion/control"})]
     assert len(controls) == s.control_ticks
     dt_s = 1.0 / 40.0
-    # The rule (companion/app.py): missed when lateness plus solve time passes the period.
+    # The rule (companion/flight/track.py): missed when lateness plus solve time passes the period.
     for c in controls:
         assert c["deadline_miss"] == (max(c["late_s"], 0.0) + c["solve_time_s"] > dt_s), c
     assert s.deadline_misses == sum(c["deadline_miss"] for c in controls)

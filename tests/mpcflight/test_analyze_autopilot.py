@@ -16,7 +16,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from companion.control.types import ControlOutput
-from companion.flight_log import CompanionLog
+from companion.flight.log import CompanionLog
 from flightcore import px4
 from mpcflight.analysis.summary import format_summary, summarize
 from tests.mpcflight.test_log_synth import MODEL

@@ -122,11 +122,18 @@ def test_bench_peers_prints_the_ratios(capsys):
     assert "skipped: do-mpc" not in out
 
 
-def test_bench_without_do_mpc_skips_it_with_a_message(capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "do_mpc", None)  # as if the peers extra were not installed
-    assert available_peers()["do-mpc"] is not None
-    assert main(["bench", "--short", "--only", "peers", "--peer-solves", "6", "--peer-horizon", "8"]) == 0
-    out = capsys.readouterr().out
+def test_bench_without_do_mpc_skips_it_with_a_message():
+    """In a fresh interpreter whose `import do_mpc` fails, as if the peers extra were not installed."""
+    script = (
+        "import sys; sys.modules['do_mpc'] = None\n"
+        "from mpcflight.bench.peers import available_peers\n"
+        "assert available_peers()['do-mpc'] is not None\n"
+        "from mpcflight.cli import main\n"
+        "raise SystemExit(main(['bench', '--short', '--only', 'peers', '--peer-solves', '6', '--peer-horizon', '8']))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = proc.stdout
     assert "skipped: do-mpc: do-mpc is not installed" in out and "mpcflight[peers]" in out
     assert "casadi-opti" in out and "peer / ours" in out
 

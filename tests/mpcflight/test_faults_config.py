@@ -61,24 +61,24 @@ def test_every_kind_has_a_minimal_valid_spec(kind):
 
 
 @pytest.mark.parametrize(("item", "expected"), [
-    ("packet_loss@2+3", "#0 'packet_loss@2+3': loss_pct: Field required"),
-    ("packet_loss@2+3:loss_pct=300", "loss_pct: Input should be less than or equal to 100"),
-    ("latency@1+0", "duration_s: Input should be greater than 0"),
-    ("latency@-1+2", "start_s: Input should be greater than or equal to 0"),
-    ("latency@1+2:delay=3", "delay: Extra inputs are not permitted"),
+    ("packet_loss@2+3", "#0 'packet_loss@2+3': loss_pct: required field missing"),
+    ("packet_loss@2+3:loss_pct=300", "loss_pct: must be <= 100, got 300"),
+    ("latency@1+0", "duration_s: must be > 0, got '0'"),
+    ("latency@-1+2", "start_s: must be >= 0, got '-1'"),
+    ("latency@1+2:delay=3", "delay: unknown field 'delay' (did you mean 'delay_ms'?)"),
     ("latency@1+2:delay_ms=nan", "delay_ms"),
-    ("link_loss@1+2:link=radio", "link: Input should be 'both', 'offboard' or 'gcs'"),
+    ("link_loss@1+2:link=radio", "link: must be one of both, offboard, gcs, got 'radio'"),
     ("link_loss@1", "expected KIND@START+DURATION"),
     ("link_loss@1+2:oops", "'oops' is not key=value"),
-    ("meteor@1+2", "'meteor' found using 'kind' does not match"),
+    ("meteor@1+2", "kind: unknown kind 'meteor'; known kinds: attitude_slow, attitude_stuck, duplicate"),
     ("sensor_bias@1+1:sensor=imu,bias=1/2/3", "channel: the imu has channels gyro and accel"),
     ("sensor_bias@1+1:sensor=mocap,channel=gyro,bias=1/2/3", "channel: mocap has one channel (main)"),
     ("sensor_bias@1+1:sensor=mocap,bias=1/2", "bias: need three numbers"),
-    ("sensor_dropout@1+1:sensor=baro", "sensor: Input should be"),
+    ("sensor_dropout@1+1:sensor=baro", "sensor: must be one of mocap, flow, attitude, imu, got 'baro'"),
     ("wind_gust@1+1:peak_mps=2,direction_ned=0/0/0", "direction_ned: must not be the zero vector"),
-    ("weak_motor@1+1:rotor=1", "thrust_loss_pct: Field required"),
-    ("attitude_slow@1+1:divisor=1", "divisor: Input should be greater than or equal to 2"),
-    ({"start_s": 1, "duration_s": 1}, "Unable to extract tag using discriminator 'kind'"),
+    ("weak_motor@1+1:rotor=1", "thrust_loss_pct: required field missing"),
+    ("attitude_slow@1+1:divisor=1", "divisor: must be >= 2, got 1"),
+    ({"start_s": 1, "duration_s": 1}, "missing 'kind' (one of: attitude_slow, attitude_stuck"),
 ])
 def test_errors_name_the_fault_and_the_field(item, expected):
     text = _error(item)
@@ -87,7 +87,8 @@ def test_errors_name_the_fault_and_the_field(item, expected):
 
 
 def test_the_index_names_which_fault():
-    assert "faults: #1 'duplicate@1+2': dup_pct: Field required" in _error("latency@1+2:delay_ms=5", "duplicate@1+2")
+    assert "faults: #1 'duplicate@1+2': dup_pct: required field missing" in _error("latency@1+2:delay_ms=5",
+                                                                                      "duplicate@1+2")
 
 
 def test_faults_must_be_a_list():
@@ -141,5 +142,5 @@ def test_fly_refuses_a_bad_fault_before_starting_anything(tmp_path):
                            "--log-dir", str(tmp_path), "--no-progress", "--fault", "packet_loss@1+2:loss_pct=0"],
                           capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 2
-    assert "faults: #0 'packet_loss@1+2:loss_pct=0': loss_pct: Input should be greater than 0" in proc.stderr
+    assert "faults: #0 'packet_loss@1+2:loss_pct=0': loss_pct: must be > 0, got 0" in proc.stderr
     assert not list(tmp_path.glob("*.mcap"))

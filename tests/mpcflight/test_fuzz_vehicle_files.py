@@ -18,8 +18,8 @@ from plant.config import PlantConfigError, load_plant_config, plant_config_from_
 from plant.dynamics.airframe import Airframe, AirframeError, load_airframe, parse_airframe
 from plant.dynamics.multirotor import Multirotor
 from plant.dynamics.wind import WindConfig, WindModel
+from plant.preflight import build_airframe
 from plant.sensors.sensors import SensorSuite
-from plant.sim import build_airframe
 from tests.fuzz_support import fuzz_settings, mutated, mutated_text, mutated_tree
 from tests.hostile_yaml import with_hostile_values
 
@@ -137,7 +137,7 @@ def test_vehicle_model_missing_file_is_a_vehicle_model_error(tmp_path):
     with pytest.raises(VehicleModelError, match="must be a YAML mapping, got list"):
         load_vehicle_model(tmp_path / "list.yaml")
     (tmp_path / "bad.yaml").write_text("mass_kg: [1\n")
-    with pytest.raises(VehicleModelError, match=r"bad.yaml:\d+:\d+: invalid YAML"):
+    with pytest.raises(VehicleModelError, match=r"bad.yaml:\d+:\d+: YAML syntax error"):
         load_vehicle_model(tmp_path / "bad.yaml")
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from companion.control.types import ControlOutput
-from companion.flight_log import CompanionLog
+from companion.flight.log import CompanionLog
 from companion.model.vehicle_model import load_vehicle_model
 from flightcore import px4
 from flightcore.frames import enu_to_ned, quat_flu_enu_to_frd_ned, wxyz_from_euler_zyx

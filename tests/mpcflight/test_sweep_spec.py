@@ -119,15 +119,15 @@ def test_relative_vehicle_model_is_resolved_for_the_variant(tmp_path):
          ["horizon_steps-200", "horizon too long"]),
         ({"set": {"controler.type": "lmpc"}}, ["controler", "unknown field"]),
         ({"grid": {"controller.rate_hz": []}}, ["grid.controller.rate_hz", "at least 1"]),
-        ({"trails": 3}, ["trails", "Extra inputs"]),
-        ({"trials": 0}, ["trials", "greater than or equal to 1"]),
+        ({"trails": 3}, ["trails: unknown field 'trails' (did you mean 'trials'?)"]),
+        ({"trials": 0}, ["trials: must be >= 1, got 0"]),
         ({"table": {"rows": "controller.horizon_steps"}, "grid": {"rate_hz": [20, 40]}},
          ["table.rows", "not a grid axis"]),
         ({"trial_seeds": ["description"]}, ["trial_seeds", "not an integer seed"]),
         ({"set": {"trajectory.type.x": 1}}, ["trajectory.type", "not a mapping"]),
         # the plant's conditions, checked as the plant checks them (the mission schema does not look inside)
         ({"grid": {"plant.mismatch.mass_scale": [1.0, -1]}}, ["mass_scale--1", "plant: mismatch.mass_scale"]),
-        ({"set": {"plant.wind.bogus": 1}}, ["every run", "plant: wind.bogus", "Extra inputs"]),
+        ({"set": {"plant.wind.bogus": 1}}, ["every run", "plant: wind.bogus: unknown field 'bogus'"]),
         ({"set": {"plant.airframe": "nope"}}, ["plant: ", "no such airframe"]),
     ],
 )
@@ -159,7 +159,7 @@ def test_missing_or_broken_sweep_file(tmp_path):
         load_sweep(tmp_path / "nope.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: [unclosed\n")
-    with pytest.raises(SweepError, match="invalid YAML"):
+    with pytest.raises(SweepError, match=r"bad.yaml:2:1: YAML syntax error: .*\(opened on line 1\)"):
         load_sweep(bad)
     (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
     with pytest.raises(SweepError, match="must be a mapping"):

@@ -150,7 +150,7 @@ PLANT_CASES = {
     "windd: {}": ("plant.windd", "unknown field 'windd' (did you mean 'wind'?)"),
     "airframe: nosuch": ("plant.airframe", "no airframe 'nosuch'; packaged airframes: default_quad"),
     "mismatch: {mass_scale: -1}": ("plant.mismatch.mass_scale", "must be > 0.2, got -1"),
-    "faults: ['packet_loss@1+2']": ("plant.faults", "#0 'packet_loss@1+2': loss_pct: Field required"),
+    "faults: ['packet_loss@1+2']": ("plant.faults", "#0 'packet_loss@1+2': loss_pct: required field missing"),
     "faults: ['weak_motor@1+2:rotor=4,thrust_loss_pct=30']": ("plant.faults", "rotor 4: the airframe has 4 rotors"),
 }
 

@@ -101,13 +101,13 @@ def loader_error(tmp_path: Path, data: dict | str) -> str:
 def test_bad_spin_names_the_rotor(tmp_path: Path) -> None:
     data = default_data()
     data["rotors"][2]["spin"] = 2
-    assert "rotors.2.spin: must be +1 or -1" in loader_error(tmp_path, data)
+    assert "rotors[2].spin: must be +1 or -1" in loader_error(tmp_path, data)
 
 
 def test_yaml_syntax_error_gives_the_line(tmp_path: Path) -> None:
     text = "name: broken\nmass_kg: 1.5\ninertia_kgm2: [0.01, 0.01\narm_length_m: 0.2\n"
     message = loader_error(tmp_path, text)
-    assert "YAML syntax error" in message and "line 4" in message
+    assert "x.yaml:4:" in message and "YAML syntax error" in message and "(opened on line 3)" in message
 
 
 def test_missing_and_unknown_fields_are_named(tmp_path: Path) -> None:
@@ -115,28 +115,29 @@ def test_missing_and_unknown_fields_are_named(tmp_path: Path) -> None:
     del data["mass_kg"]
     data["masss_kg"] = 1.55
     message = loader_error(tmp_path, data)
-    assert "mass_kg: missing required field" in message
-    assert "masss_kg: unknown field" in message
+    assert "mass_kg: required field missing" in message
+    assert "masss_kg: unknown field 'masss_kg' (did you mean 'mass_kg'?)" in message
     data = default_data()
     data["rotors"][0]["tilt"] = 0.1
-    assert "rotors.0.tilt: unknown field" in loader_error(tmp_path, data)
+    assert "rotors[0].tilt: unknown field 'tilt'" in loader_error(tmp_path, data)
 
 
 @pytest.mark.parametrize(
     ("field", "value", "expected"),
     [
-        ("mass_kg", -1.0, "mass_kg: Input should be greater than 0"),
-        ("mass_kg", "heavy", "mass_kg: Input should be a valid number"),
-        ("mass_kg", float("nan"), "mass_kg: Input should be a finite number"),
-        ("inertia_kgm2", [0.01, 0.01], "inertia_kgm2"),
+        ("mass_kg", -1.0, "mass_kg: must be > 0, got -1.0"),
+        ("mass_kg", "heavy", "mass_kg: must be a number, got 'heavy'"),
+        ("mass_kg", float("nan"), "mass_kg: must be a finite number, got nan"),
+        ("mass_kg", float("inf"), "mass_kg: must be a finite number, got inf"),
+        ("inertia_kgm2", [0.01, 0.01], "inertia_kgm2[2]: required field missing"),
         ("inertia_kgm2", [0.01, 0.01, 0.05], "inertia_kgm2: violates the triangle inequality"),
         ("drag_quad_n_per_mps2", [0.1, -0.1, 0.1], "drag_quad_n_per_mps2: components must be >= 0"),
-        ("motor_tau_s", 0.0, "motor_tau_s: Input should be greater than 0"),
+        ("motor_tau_s", 0.0, "motor_tau_s: must be > 0, got 0.0"),
         ("rotor_speed_min_radps", 2000.0, "rotor_speed_min_radps: must be below rotor_speed_max_radps"),
         ("rotor_speed_min_radps", 900.0, "rotor_speed_min_radps: idle thrust lifts the vehicle"),
         ("thrust_coeff_n_per_radps2", 3e-6, "thrust_coeff_n_per_radps2: max thrust"),
-        ("rotors", [{"position_frd_m": [0.1, 0.1, 0.0], "spin": 1}] * 2, "rotors: List should have at least"),
-        ("rotors", [{"position_frd_m": [0.1, 0.1], "spin": 1}] * 3, "rotors.0.position_frd_m"),
+        ("rotors", [{"position_frd_m": [0.1, 0.1, 0.0], "spin": 1}] * 2, "rotors: must have at least 3 items, got 2"),
+        ("rotors", [{"position_frd_m": [0.1, 0.1], "spin": 1}] * 3, "rotors[0].position_frd_m[2]: required field"),
     ],
 )
 def test_bad_values_name_the_field(tmp_path: Path, field: str, value: object, expected: str) -> None:

@@ -20,8 +20,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from flightcore import px4, signing
 from plant.config import plant_config_from_mapping
-from plant.link.mavlink_endpoint import UdpLink
 from plant.link.streams import ONBOARD_RATES_HZ
+from plant.link.udp_link import UdpLink
 from plant.sim import PlantSim, SimOptions
 from tests.fuzz_support import ABSURD_FLOATS, framed_payloads, fuzz_settings, mutated
 

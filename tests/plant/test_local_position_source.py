@@ -64,15 +64,15 @@ def test_default_is_mocap_and_the_estimator_is_chosen_by_name() -> None:
 @pytest.mark.parametrize(
     ("fields", "message"),
     [
-        ({"source": "ekf2"}, "sensors.local_position.source: Input should be 'mocap' or 'estimator'"),
+        ({"source": "ekf2"}, "sensors.local_position.source: must be one of mocap, estimator, got 'ekf2'"),
         ({"pos_drift_std_mps": -0.1}, "sensors.local_position.pos_drift_std_mps: a standard deviation cannot be"),
         ({"vel_error_std_mps": [0.1, 0.1]}, "sensors.local_position.vel_error_std_mps: need one value or three"),
-        ({"pos_wander_tau_s": 0.0}, "sensors.local_position.pos_wander_tau_s: Input should be greater than 0"),
-        ({"pos_drift_tau_s": math.nan}, "sensors.local_position.pos_drift_tau_s: Input should be a finite number"),
-        ({"vel_lag_s": 2.0}, "sensors.local_position.vel_lag_s: Input should be less than or equal to 1"),
-        ({"z_offset_max_m": -0.1}, "sensors.local_position.z_offset_max_m: Input should be greater than or equal"),
-        ({"z_offset_m": 20.0}, "sensors.local_position.z_offset_m: Input should be less than or equal to 10"),
-        ({"drift": 0.1}, "sensors.local_position.drift: Extra inputs are not permitted"),
+        ({"pos_wander_tau_s": 0.0}, "sensors.local_position.pos_wander_tau_s: must be > 0, got 0.0"),
+        ({"pos_drift_tau_s": math.nan}, "sensors.local_position.pos_drift_tau_s: must be a finite number, got nan"),
+        ({"vel_lag_s": 2.0}, "sensors.local_position.vel_lag_s: must be <= 1, got 2.0"),
+        ({"z_offset_max_m": -0.1}, "sensors.local_position.z_offset_max_m: must be >= 0, got -0.1"),
+        ({"z_offset_m": 20.0}, "sensors.local_position.z_offset_m: must be <= 10, got 20.0"),
+        ({"drift": 0.1}, "sensors.local_position.drift: unknown field 'drift'"),
     ],
 )
 def test_bad_values_are_refused_naming_the_field(fields: dict, message: str) -> None:

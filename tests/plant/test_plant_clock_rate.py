@@ -34,14 +34,14 @@ def test_the_default_clock_is_the_wall_and_needs_no_pacer() -> None:
 @pytest.mark.parametrize(
     ("clock", "message"),
     [
-        ({"rate": 0.0}, "clock.rate: Input should be greater than or equal to 0.05"),
-        ({"rate": math.inf}, "clock.rate: Input should be a finite number"),
-        ({"jitter": -0.01}, "clock.jitter: Input should be greater than or equal to 0"),
-        ({"jitter": 0.5}, "clock.jitter: Input should be less than or equal to 0.3"),
-        ({"period_s": 0.0}, "clock.period_s: Input should be greater than or equal to 0.05"),
-        ({"step_jitter_ms": -1}, "clock.step_jitter_ms: Input should be greater than or equal to 0"),
-        ({"rate": "fast"}, "clock.rate: Input should be a valid number"),
-        ({"speed": 2}, "clock.speed: Extra inputs are not permitted"),
+        ({"rate": 0.0}, "clock.rate: must be >= 0.05, got 0.0"),
+        ({"rate": math.inf}, "clock.rate: must be a finite number, got inf"),
+        ({"jitter": -0.01}, "clock.jitter: must be >= 0, got -0.01"),
+        ({"jitter": 0.5}, "clock.jitter: must be <= 0.3, got 0.5"),
+        ({"period_s": 0.0}, "clock.period_s: must be >= 0.05, got 0.0"),
+        ({"step_jitter_ms": -1}, "clock.step_jitter_ms: must be >= 0, got -1"),
+        ({"rate": "fast"}, "clock.rate: must be a number, got 'fast'"),
+        ({"speed": 2}, "clock.speed: unknown field 'speed'; known fields: rate, jitter, period_s, step_jitter_ms"),
     ],
 )
 def test_bad_clock_values_are_refused_naming_the_field(clock: dict, message: str) -> None:
@@ -59,7 +59,7 @@ def test_command_line_flags_override_the_file_field_by_field(tmp_path: Path) -> 
     assert cfg.clock == ClockConfig(rate=0.9, jitter=0.05, period_s=3.0, step_jitter_ms=1.5)
     assert cfg.sensors.local_position.source == "estimator"
     assert resolve_config(build_parser().parse_args(["--conditions", str(conditions)])).clock.rate == 0.95
-    with pytest.raises(PlantConfigError, match=r"command line: clock\.jitter: Input should be less than"):
+    with pytest.raises(PlantConfigError, match=r"command line: clock\.jitter: must be <= 0\.3, got 0\.9"):
         resolve_config(build_parser().parse_args(["--clock-jitter", "0.9"]))
 
 

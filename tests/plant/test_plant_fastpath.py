@@ -248,7 +248,7 @@ def test_streams_go_out_on_the_socket_in_order_with_sequence_numbers() -> None:
     import asyncio
     import socket
 
-    from plant.link.mavlink_endpoint import UdpLink
+    from plant.link.udp_link import UdpLink
 
     receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     receiver.bind(("127.0.0.1", 0))

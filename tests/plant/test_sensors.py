@@ -9,6 +9,7 @@ import pytest
 from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
 
+from flightcore import frames
 from flightcore.frames import rotation_to_wxyz, wxyz_from_euler_zyx, wxyz_to_rotation
 from plant.dynamics.multirotor import VehicleState
 from plant.sensors import sensors as sensors_mod
@@ -273,23 +274,9 @@ def test_attitude_bias_is_a_body_rotation() -> None:
     np.testing.assert_allclose(s.values["omega_frd_radps"], [0.1, 0.2, 0.3])
 
 
-def test_quaternion_helpers_match_scipy() -> None:
-    rng = np.random.default_rng(0)
-    for _ in range(50):
-        p, q = Rotation.random(random_state=rng), Rotation.random(random_state=rng)
-        pw, qw = rotation_to_wxyz(p), rotation_to_wxyz(q)
-        prod = sensors_mod._quat_mul(pw, qw)
-        np.testing.assert_allclose(prod * np.sign(prod[0]), rotation_to_wxyz(p * q), atol=1e-12)
-        np.testing.assert_allclose(sensors_mod._rot_matrix(pw), p.as_matrix(), atol=1e-12)
-        rv = rng.normal(size=3) * rng.choice([1e-14, 1e-3, 1.0])
-        qv = sensors_mod._quat_from_rotvec(rv)
-        np.testing.assert_allclose(
-            qv / np.linalg.norm(qv), rotation_to_wxyz(Rotation.from_rotvec(rv)), atol=1e-12
-        )
-
-
 def _composed_measure(name: str, prev, now, w: float, n: list[float], i: int, std, bias):
-    """A sensor's measure written with the quaternion and interpolation helpers (the form the measures inline)."""
+    """A sensor's measure written with the quaternion (``flightcore.frames``, pinned to scipy there) and
+    interpolation helpers: the form the measures inline."""
     m = sensors_mod
     if name == "mocap":
         p, b, s = m._lerp3(now.pos_ned_m, prev.pos_ned_m, w), bias["main"], std["main"]
@@ -301,12 +288,13 @@ def _composed_measure(name: str, prev, now, w: float, n: list[float], i: int, st
         return ([g[j] + bg[j] + n[i + j] * sg[j] for j in range(3)],
                 [f[j] + ba[j] + n[i + 3 + j] * sa[j] for j in range(3)])
     if name == "flow":
-        r = m._rows(m._nlerp(now.q_frd_ned, prev.q_frd_ned, w))
+        r = frames.matrix_rows_floats(frames.wxyz_nlerp_floats(now.q_frd_ned, prev.q_frd_ned, w))
         v, b, s = m._lerp3(now.vel_ned_mps, prev.vel_ned_mps, w), bias["main"], std["main"]
         frd = [r[0][j] * v[0] + r[1][j] * v[1] + r[2][j] * v[2] + b[j] + n[i + j] * s[j] for j in range(3)]
         return frd, [r[j][0] * frd[0] + r[j][1] * frd[1] + r[j][2] * frd[2] for j in range(3)]
     b, s = bias["main"], std["main"]
-    q = m._qmul(m._nlerp(now.q_frd_ned, prev.q_frd_ned, w), m._qrotvec([b[j] + n[i + j] * s[j] for j in range(3)]))
+    q = frames.wxyz_mul_floats(frames.wxyz_nlerp_floats(now.q_frd_ned, prev.q_frd_ned, w),
+                               frames.wxyz_from_rotvec_floats([b[j] + n[i + j] * s[j] for j in range(3)]))
     norm = math.sqrt(sum(c * c for c in q)) * (-1.0 if q[0] < 0.0 else 1.0)
     r, t = m._lerp3(now.omega_frd_radps, prev.omega_frd_radps, w), std["rate"]
     return [c / norm for c in q], [r[j] + n[i + 3 + j] * t[j] for j in range(3)]

@@ -10,27 +10,15 @@ from collections.abc import Callable
 
 from companion.control.types import Controller, MpcConfig
 from companion.model.vehicle_model import VehicleModel
+from mpcflight.bench.peers.dompc import DoMpc, available
+from mpcflight.bench.peers.opti import OptiMpc
 
 __all__ = ["PEERS", "available_peers"]
 
 
-def _dompc(model: VehicleModel, cfg: MpcConfig) -> Controller:
-    from mpcflight.bench.peers.dompc import DoMpc
-
-    return DoMpc(model, cfg)
-
-
-def _opti(model: VehicleModel, cfg: MpcConfig) -> Controller:
-    from mpcflight.bench.peers.opti import OptiMpc
-
-    return OptiMpc(model, cfg)
-
-
-PEERS: dict[str, Callable[[VehicleModel, MpcConfig], Controller]] = {"do-mpc": _dompc, "casadi-opti": _opti}
+PEERS: dict[str, Callable[[VehicleModel, MpcConfig], Controller]] = {"do-mpc": DoMpc, "casadi-opti": OptiMpc}
 
 
 def available_peers() -> dict[str, str | None]:
     """Peer name -> None if it can run here, else the reason it cannot."""
-    from mpcflight.bench.peers.dompc import available
-
     return {"do-mpc": available(), "casadi-opti": None}

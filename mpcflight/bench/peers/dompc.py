@@ -20,30 +20,35 @@ import casadi as ca
 import numpy as np
 
 from companion.control.types import MpcConfig
+from companion.model.state_layout import MPC_STATE
 from companion.model.vehicle_model import VehicleModel
 from mpcflight.bench.peers.ocp import PeerMpc, cost_states, step_function
 from mpcflight.bench.peers.opti import IPOPT_TOL
 
 __all__ = ["DoMpc", "available"]
 
+# Optional: the ``peers`` extra. It warns at import about its own optional features (ONNX, OPC UA, torch).
+_MISSING: str | None = None
+try:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        import do_mpc
+except ImportError as _exc:
+    do_mpc = None
+    _MISSING = f"do-mpc is not installed ({_exc.name}); pip install 'mpcflight[peers]'"
+
 
 def available() -> str | None:
     """None if do-mpc imports, else why not (the ``peers`` extra: pip install 'mpcflight[peers]')."""
-    try:
-        with warnings.catch_warnings():  # it warns at import about optional features (ONNX, OPC UA, torch)
-            warnings.simplefilter("ignore", UserWarning)
-            import do_mpc  # noqa: F401
-    except ImportError as exc:
-        return f"do-mpc is not installed ({exc.name}); pip install 'mpcflight[peers]'"
-    return None
+    return _MISSING
 
 
 class DoMpc(PeerMpc):
     name = "do-mpc"
 
     def __init__(self, model: VehicleModel, cfg: MpcConfig) -> None:
-        import do_mpc
-
+        if do_mpc is None:
+            raise RuntimeError(_MISSING)
         super().__init__(model, cfg)
         n = self.horizon_steps
         lim = self.limits
@@ -79,7 +84,7 @@ class DoMpc(PeerMpc):
         rows = ca.DM(self.oct_rows)
         mpc.set_nl_cons("tilt_cmd_hi", rows @ u[0:2], ub=self.oct_bound)
         mpc.set_nl_cons("tilt_cmd_lo", -(rows @ u[0:2]), ub=self.oct_bound)
-        tilt = cost_states(x, yaw)[6:8]
+        tilt = cost_states(x, yaw)[MPC_STATE.att]
         mpc.set_nl_cons("tilt_hi", rows @ tilt, ub=self.oct_bound)
         mpc.set_nl_cons("tilt_lo", -(rows @ tilt), ub=self.oct_bound)
         self._tvp = mpc.get_tvp_template()

@@ -21,13 +21,14 @@ from companion.control.commands import clip_tilt
 from companion.control.lmpc import LinearMpc
 from companion.control.types import ControlOutput, MpcConfig, ReferenceWindow
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
+from companion.model.state_layout import MODEL_STATE, MPC_INPUT, MPC_STATE
 from companion.model.symbolic import rk4_expr
 from companion.model.vehicle_model import VehicleModel
 
 __all__ = ["PeerMpc", "cost_states", "octagon", "step_function"]
 
-NXI = 8  # cost states [p, v, roll_hf, pitch_hf]
-NU = 3  # [roll_cmd_hf, pitch_cmd_hf, thrust_n]
+NXI = MPC_STATE.size  # cost states [p, v, roll_hf, pitch_hf]
+NU = MPC_INPUT.size  # [roll_cmd_hf, pitch_cmd_hf, thrust_n]
 
 
 def octagon(max_tilt_rad: float) -> tuple[np.ndarray, float]:
@@ -39,7 +40,7 @@ def octagon(max_tilt_rad: float) -> tuple[np.ndarray, float]:
 
 def step_function(model: VehicleModel, dt_s: float) -> ca.Function:
     """``F(x[9], u[3], yaw, yaw_cmd, d[3]) -> x_next``: eq. 3 back-rotation of the hf tilt, then RK4 of eq. 1."""
-    x, u, d = ca.SX.sym("x", 9), ca.SX.sym("u", NU), ca.SX.sym("d", 3)
+    x, u, d = ca.SX.sym("x", MODEL_STATE.size), ca.SX.sym("u", NU), ca.SX.sym("d", 3)
     yaw, yaw_cmd = ca.SX.sym("yaw"), ca.SX.sym("yaw_cmd")
     c, s = ca.cos(yaw), ca.sin(yaw)
     u4 = ca.vertcat(c * u[0] + s * u[1], -s * u[0] + c * u[1], yaw_cmd, u[2])
@@ -50,7 +51,8 @@ def step_function(model: VehicleModel, dt_s: float) -> ca.Function:
 def cost_states(x: ca.SX | ca.MX, yaw: ca.SX | ca.MX) -> ca.SX | ca.MX:
     """xi = [p, v, roll_hf, pitch_hf] of a state (inverse eq. 3 at the heading ``yaw``)."""
     c, s = ca.cos(yaw), ca.sin(yaw)
-    return ca.vertcat(x[0:6], c * x[6] - s * x[7], s * x[6] + c * x[7])
+    m = MODEL_STATE
+    return ca.vertcat(x[m.pos_vel], c * x[m.roll] - s * x[m.pitch], s * x[m.roll] + c * x[m.pitch])
 
 
 class PeerMpc:
@@ -81,7 +83,7 @@ class PeerMpc:
         """(xi_ref (N+1, 8), u_ref (N, 3) = [roll_cmd_hf, pitch_cmd_hf, thrust magnitude])."""
         xi_ref, u_ref, _ = self._lmpc.reference(ref, dist_enu_n, yaw_rad)
         u_ref = u_ref.copy()
-        tilt_cos = np.cos(xi_ref[:-1, 6]) * np.cos(xi_ref[:-1, 7])  # cos(tilt) is the same in {hf}
+        tilt_cos = np.cos(xi_ref[:-1, MPC_STATE.roll]) * np.cos(xi_ref[:-1, MPC_STATE.pitch])  # the same in {hf}
         u_ref[:, 2] = u_ref[:, 2] / np.maximum(tilt_cos, np.cos(self.limits.max_tilt_rad))
         return xi_ref, u_ref
 
@@ -103,7 +105,7 @@ class PeerMpc:
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
         x0 = np.asarray(x0, dtype=float)
         dist = np.asarray(dist_enu_n, dtype=float)
-        yaw = float(x0[8])
+        yaw = float(x0[MODEL_STATE.yaw])
         yaw_cmd = self._yaw.update(yaw, None if ref.yaw_rad is None else float(ref.yaw_rad[0]))
         xi_ref, u_ref = self.references(ref, dist, yaw)
         x_guess, u_guess = self._guess(x0, u_ref)
@@ -113,13 +115,13 @@ class PeerMpc:
         roll_hf, pitch_hf = clip_tilt(float(u_plan[0, 0]), float(u_plan[0, 1]), self.limits.max_tilt_rad)
         roll_cmd, pitch_cmd = world_from_hf(roll_hf, pitch_hf, yaw)
         thrust = float(np.clip(u_plan[0, 2], self.limits.min_thrust_n, self.limits.max_thrust_n))
-        hf = np.array([hf_from_world(r, p, yaw) for r, p in x_plan[:-1, 6:8]])
+        hf = np.array([hf_from_world(r, p, yaw) for r, p in x_plan[:-1, MODEL_STATE.tilt]])
         thrust_z = u_plan[:, 2] * np.cos(hf[:, 0]) * np.cos(hf[:, 1])
         return ControlOutput(
             att_cmd_rad=np.array([roll_cmd, pitch_cmd, yaw_cmd]),
             thrust_n=thrust,
             thrust_norm=self.model.thrust_n_to_norm(thrust),
-            predicted_pos_enu_m=x_plan[:, 0:3].copy(),
+            predicted_pos_enu_m=x_plan[:, MODEL_STATE.pos].copy(),
             predicted_inputs=np.column_stack([u_plan[:, 0:2], thrust_z]),
             status=status,
             solver_iterations=iters,

@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from companion.control.types import MpcConfig
+from companion.model.state_layout import MODEL_STATE, MPC_STATE
 from companion.model.vehicle_model import VehicleModel
 from mpcflight.bench.peers.ocp import PeerMpc, cost_states, step_function
 
@@ -49,8 +50,8 @@ class OptiMpc(PeerMpc):
             opti.subject_to(opti.bounded(-self.oct_bound, rows @ self._u[0:2, k], self.oct_bound))
             opti.subject_to(opti.bounded(lim.min_thrust_n, self._u[2, k], lim.max_thrust_n))
             xi_next = cost_states(self._x[:, k + 1], self._p_yaw)
-            opti.subject_to(opti.bounded(-self.oct_bound, rows @ xi_next[6:8], self.oct_bound))
-            opti.subject_to(opti.bounded(-lim.max_speed_mps, self._x[3:6, k + 1], lim.max_speed_mps))
+            opti.subject_to(opti.bounded(-self.oct_bound, rows @ xi_next[MPC_STATE.att], self.oct_bound))
+            opti.subject_to(opti.bounded(-lim.max_speed_mps, self._x[MODEL_STATE.vel, k + 1], lim.max_speed_mps))
         e_n = cost_states(self._x[:, n], self._p_yaw) - self._p_xi[:, n]
         cost += ca.bilin(p, e_n, e_n)
         opti.minimize(cost)

@@ -18,6 +18,7 @@ from plant.autopilot.ardupilot.params import ArduParamStore, copter_param_table
 from plant.autopilot.ardupilot.stack import CopterFlightStack
 from plant.autopilot.params import ParamTable
 from plant.dynamics.airframe import Airframe
+from plant.link.ardupilot import ArduPilotLink
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +80,6 @@ class ArduCopterSetup:
         return ArduParamStore(self.copter_params, params)
 
     def endpoint_options(self) -> dict[str, Any]:
-        from plant.link.ardupilot import ArduPilotLink
-
         return {"personality": ArduPilotLink(), "tcp_port": self.tcp_port}
 
     def attach(self, sim: Any) -> None:

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from plant.autopilot.ardupilot.params import LAND_WITH_DELAY_S
+from flightcore.frames import yaw_zyx_floats
+from plant.autopilot.ardupilot.params import ARMING_DELAY_S, LAND_WITH_DELAY_S
 from plant.autopilot.commander import CommandOutcome, Event, PreflightStatus, VehicleSnapshot
 from plant.autopilot.params import ParamTable
 
@@ -115,8 +116,6 @@ class CopterCommander:
 
     @property
     def in_arming_delay(self) -> bool:
-        from plant.autopilot.ardupilot.params import ARMING_DELAY_S
-
         return self.armed and self._t_s - self.t_armed_s < ARMING_DELAY_S - 1e-9
 
     def position_ok(self, pre: PreflightStatus | None = None) -> bool:
@@ -258,7 +257,7 @@ class CopterCommander:
         if self.custom_mode in GUIDED_MODES and self.guided_submode == "angle":
             a = self.angle
             if t - a.t_update_s > max(float(self.params.get("GUID_TIMEOUT")), 0.1):
-                yaw = _yaw_of(a.q_frd_ned) if vehicle.yaw_rad is None else vehicle.yaw_rad
+                yaw = yaw_zyx_floats(*(float(c) for c in a.q_frd_ned)) if vehicle.yaw_rad is None else vehicle.yaw_rad
                 a.q_frd_ned = np.array([math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)])
                 a.climb_mps, a.use_thrust = 0.0, False
                 a.t_update_s = math.inf  # timed out: stays level until the next target (no second timeout)
@@ -368,8 +367,3 @@ class CopterCommander:
         kind = "mode" if message.startswith(("Mode", "No such")) else "arming"
         kind = "failsafe" if "Failsafe" in message else kind
         self._events.append(Event(self._t_s, kind, message, severity))
-
-
-def _yaw_of(q: np.ndarray) -> float:
-    w, x, y, z = (float(c) for c in q)
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

@@ -20,12 +20,12 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightcore.frames import wxyz_from_euler_zyx
+from flightcore.frames import wxyz_from_euler_zyx, yaw_zyx_floats
 from plant.autopilot import quat
 from plant.autopilot.ardupilot import commander as cc
 from plant.autopilot.ardupilot.commander import CopterCommander
 from plant.autopilot.commander import PreflightStatus, VehicleSnapshot
-from plant.autopilot.flight_stack import ATTITUDE_DT_S, FlightStack, _state_floats, decode_position_target
+from plant.autopilot.flight_stack import ATTITUDE_DT_S, FlightStack, decode_position_target, truth_state_floats
 from plant.autopilot.params import ParamTable
 from plant.dynamics.airframe import GRAVITY_MPS2, Airframe
 from plant.dynamics.multirotor import VehicleState
@@ -106,7 +106,7 @@ class CopterFlightStack(FlightStack):
             self._pending_copter.append((t_now_us + delay_us, "reinit", ()))
             return False
         if mask & ATTITUDE_IGNORE:
-            q = wxyz_from_euler_zyx(0.0, 0.0, quat.yaw_rad(quat.floats(self.internals.q_sp_frd_ned, 4)))
+            q = wxyz_from_euler_zyx(0.0, 0.0, yaw_zyx_floats(*quat.floats(self.internals.q_sp_frd_ned, 4)))
         else:
             q = np.asarray(msg.q, dtype=float)
             q = q / np.linalg.norm(q)
@@ -168,8 +168,8 @@ class CopterFlightStack(FlightStack):
             else:  # re-init guided: position hold (GUIDED) or level, zero climb (GUIDED_NOGPS)
                 c._enter(c.custom_mode)
         pos, vel, q, omega = truth.pos_ned_m, truth.vel_ned_mps, truth.q_frd_ned, truth.omega_frd_radps
-        state = _state_floats(truth)
-        yaw_now = quat.yaw_rad(state[6:10] if state is not None else quat.floats(q, 4))
+        state = truth_state_floats(truth)
+        yaw_now = yaw_zyx_floats(*(state[6:10] if state is not None else quat.floats(q, 4)))
         thrust_for_ld = self.internals.thrust_sp_norm if c.armed else 0.0
         detected = self.land_detector.update(t_s, vel, thrust_for_ld, c.armed, on_ground)
         if detected != ON_GROUND or not on_ground:

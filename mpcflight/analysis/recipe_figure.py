@@ -17,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.patches import Annulus, Circle
 
 from companion.model.vehicle_model import VehicleModel
 from companion.recipe.achievable import drag_shift
 from companion.recipe.recipe import Decision
+from mpcflight.analysis.plots import subplots
 
 _COLOURS = {"lmpc": "tab:orange", "nmpc": "tab:blue"}
 
@@ -33,16 +35,10 @@ def _scatter(ax: Any, x: np.ndarray, y: np.ndarray, inside: np.ndarray) -> None:
 
 def write_figure(plans: Sequence[tuple[str, Decision, VehicleModel]], path: str | Path) -> Path:
     """Two rows per mission (horizontal, meridian), LMPC left and NMPC right; format from the suffix."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Annulus, Circle
-
     out = Path(path)
     if not plans:
         raise ValueError("write_figure: nothing to plot")
-    fig, axes = plt.subplots(2 * len(plans), 2, figsize=(10.0, 8.4 * len(plans)), squeeze=False)
+    fig, axes = subplots(2 * len(plans), 2, figsize=(10.0, 8.4 * len(plans)), squeeze=False)
     for row, (name, decision, model) in enumerate(plans):
         ref = decision.reference
         shift = drag_shift(model, ref.vel_enu_mps)
@@ -90,5 +86,4 @@ def write_figure(plans: Sequence[tuple[str, Decision, VehicleModel]], path: str 
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
-    plt.close(fig)
     return out

@@ -1,8 +1,10 @@
-"""Which controller flies when: a fixed LMPC or NMPC, or the AF/PFM recipe per segment (`controller: auto`).
+"""Which controller flies when: the one the mission names, or the AF/PFM recipe per segment (`controller: auto`).
 
-Both controllers of an `auto` mission are built before the flight; a switch happens only at a segment
-boundary and seeds the NMPC with the LMPC's plan so the command does not jump. An NMPC that overruns its
-budget in real time hands over to the LMPC for the rest of the flight.
+Every controller is built by its registered kind (``registry``) inside a fallback chain
+(``control.fallback.build_chain``). Both controllers of an `auto` mission (the recipe's kinds,
+``registry.recipe_kinds``: the LMPC and the NMPC) are built before the flight; a switch happens only at a segment
+boundary and seeds a kind that takes a warm start (the NMPC) with the other's plan so the command does not jump.
+An NMPC that overruns its budget in real time hands over to the LMPC for the rest of the flight.
 """
 
 from __future__ import annotations
@@ -10,11 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from companion.control.config import controller_config
-from companion.control.fallback import FallbackChain
-from companion.control.lmpc import LinearMpc
+from companion.control.fallback import FallbackChain, build_chain
+from companion.control.registry import controller_kind, recipe_kinds
 from companion.control.types import MpcConfig
 from companion.mission.schema import Mission
 from companion.model.vehicle_model import VehicleModel
+from companion.recipe.recipe import segments
 
 OVERRUNS_BEFORE_HANDOVER = 3
 
@@ -30,23 +33,15 @@ class PlannedSegment:
     details: dict = field(default_factory=dict)  # the recipe's metrics (af_/pfm_<controller>, rule), for the log
 
 
-def _build(kind: str, model: VehicleModel, cfg: MpcConfig) -> FallbackChain:
-    if kind == "nmpc":
-        from companion.control.nmpc import NonlinearMpc
-
-        return FallbackChain(NonlinearMpc(model, cfg), model, cfg)
-    return FallbackChain(LinearMpc(model, cfg), model, cfg)
-
-
 class ControllerSelection:
     def __init__(self, mission: Mission, model: VehicleModel, lockstep: bool) -> None:
         self.mission = mission
         self.model = model
         self.lockstep = lockstep
         kind = mission.controller.type
-        self.kinds = ("lmpc", "nmpc") if kind == "auto" else (kind,)
+        self.kinds = recipe_kinds() if kind == "auto" else (kind,)
         self.configs = {k: controller_config(mission, k, lockstep=lockstep) for k in self.kinds}
-        self.chains = {k: _build(k, model, self.configs[k]) for k in self.kinds}
+        self.chains = {k: build_chain(k, model, self.configs[k]) for k in self.kinds}
         self.plan: list[PlannedSegment] = []
         self.active = self.kinds[0]
         self.nmpc_disabled = ""
@@ -59,8 +54,6 @@ class ControllerSelection:
             self.plan = [PlannedSegment(0.0, duration_s, self.active, reason,
                                         {"t0_s": 0.0, "t1_s": duration_s, "controller": self.active, "reason": reason})]
             return self.plan
-        from companion.recipe.recipe import segments
-
         found = segments(self.mission, self.model)
         self.plan = [
             PlannedSegment(track_start_s + s.t0_s, track_start_s + s.t1_s, s.decision.controller, s.decision.reason,
@@ -89,14 +82,13 @@ class ControllerSelection:
 
     def switch(self, kind: str, yaw_cmd_rad: float) -> None:
         """Hand over at a boundary: the NMPC starts from the LMPC's plan; the LMPC restarts its own QP."""
-        previous = self.chains[self.active]
-        plan = previous.primary.shifted_plan(1) if hasattr(previous, "primary") else None  # one tick on
+        shifted = getattr(self.chains[self.active].primary, "shifted_plan", None)  # PlanReplay's, if it has one
+        plan = shifted(1) if shifted is not None else None  # one tick on
         self.active = kind
         nxt = self.chains[kind]
         nxt.reset()
-        primary = getattr(nxt, "primary", None)
-        if kind == "nmpc" and plan is not None and hasattr(primary, "warm_start"):
-            primary.warm_start(None, plan, dt_s=self.configs[self._other(kind)].dt_s, yaw_cmd_rad=yaw_cmd_rad)
+        if plan is not None and controller_kind(kind).warm_start:
+            nxt.primary.warm_start(None, plan, dt_s=self.configs[self._other(kind)].dt_s, yaw_cmd_rad=yaw_cmd_rad)
 
     def _other(self, kind: str) -> str:
         return next((k for k in self.kinds if k != kind), kind)

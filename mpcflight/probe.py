@@ -1,4 +1,4 @@
-"""``python -m companion.link.probe [URL]``: what the companion sees of an autopilot, before flying it.
+"""``python -m mpcflight.probe [URL]``: what the companion sees of an autopilot, before flying it.
 
 Connects, waits for the autopilot's HEARTBEAT, picks its profile, optionally configures it (parameter
 requirements and stream rates), then listens for a few seconds and prints message rates, the measurements'
@@ -86,7 +86,7 @@ async def probe(url: str, *, duration_s: float, configure: bool, rtt_samples: in
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m companion.link.probe", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m mpcflight.probe", description=__doc__)
     p.add_argument("url", nargs="?", default=DEFAULT_URL, help=f"pymavlink connection string ({DEFAULT_URL})")
     p.add_argument("--duration", type=float, default=3.0, help="seconds to listen")
     p.add_argument("--configure", action="store_true", help="apply the profile's params and stream rates")

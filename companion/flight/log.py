@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from companion.control.types import ControlOutput
+from companion.model.state_layout import EKF_STATE
 from flightcore import foxglove as fx
-from flightcore.frames import wxyz_from_euler_zyx
+from flightcore.frames import wxyz_from_euler_zyx, wxyz_from_yaw
 from flightcore.runlog import MavlinkJsonCodec, RunLog, object_schema, software_versions
 
 REFERENCE = "/companion/reference"
@@ -56,10 +57,10 @@ _SCHEMAS = {
         units={"solve_time_s": "wall time around the solver, s", "late_s": "tick start after its instant, s"}),
     ESTIMATE: object_schema("mpcflight.companion.Estimate", {
         "t_s": "number", "pos_enu_m": ("number", 3), "vel_enu_mps": ("number", 3), "att_rad": ("number", 3),
-        "dist_enu_n": ("number", 3), "cov_diag": ("number", 12), "counters": {"type": "object"},
+        "dist_enu_n": ("number", 3), "cov_diag": ("number", EKF_STATE.size), "counters": {"type": "object"},
     }, "EKF state [p, v, roll/pitch/yaw, disturbance force] (ENU) and the diagonal of its covariance."),
     COVARIANCE: object_schema("mpcflight.companion.Covariance", {
-        "t_s": "number", "state": ("string", 12), "P": ("number", 144),
+        "t_s": "number", "state": ("string", EKF_STATE.size), "P": ("number", EKF_STATE.size**2),
     }, "The EKF's full covariance, row-major over the states named in 'state'."),
     TRACKING_ERROR: object_schema("mpcflight.companion.TrackingError", {
         "t_s": "number", "error_enu_m": ("number", 3), "error_norm_m": "number",
@@ -82,7 +83,6 @@ _SCHEMAS = {
                             "af_nmpc": {"type": "number"}, "pfm_nmpc": {"type": "number"}},
              "required": ["t_s"]},
 }
-_EKF_STATES = ("px", "py", "pz", "vx", "vy", "vz", "roll", "pitch", "yaw", "dx", "dy", "dz")
 
 
 class CompanionLog:
@@ -158,7 +158,7 @@ class CompanionLog:
             "acc_enu_mps2": ref.acc_enu_mps2[0], "yaw_rad": yaw, "phase": str(ref.phase[0]),
             "mission_t_s": mission_t_s,
         })
-        self._log(REFERENCE_POSE, t_s, fx.pose_in_frame(self._ns(t_s), pos, fx.yaw_quaternion_wxyz(yaw)))
+        self._log(REFERENCE_POSE, t_s, fx.pose_in_frame(self._ns(t_s), pos, wxyz_from_yaw(yaw)))
         if self._path_enu_m is not None and t_s - self._t_path_s >= REFERENCE_PATH_PERIOD_S:
             self._publish_path(t_s)
 
@@ -194,7 +194,7 @@ class CompanionLog:
             self._log(TRACKING_ERROR, t_s, {"t_s": t_s, "error_enu_m": err, "error_norm_m": float(np.linalg.norm(err))})
         if t_s - self._t_cov_s >= COVARIANCE_PERIOD_S:
             self._t_cov_s = t_s
-            self._log(COVARIANCE, t_s, {"t_s": t_s, "state": list(_EKF_STATES), "P": np.asarray(p_mat).ravel()})
+            self._log(COVARIANCE, t_s, {"t_s": t_s, "state": list(EKF_STATE.names), "P": np.asarray(p_mat).ravel()})
 
     def _log_model(self, model: Any) -> None:
         """The identified model the EKF and MPC use, once: analysis needs its drag and mass."""

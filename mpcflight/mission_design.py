@@ -1,4 +1,4 @@
-"""Sizing shipped trajectories to the paper's tables (``python -m companion.mission.design`` prints them).
+"""Sizing shipped trajectories to the paper's tables (``python -m mpcflight.mission_design`` prints them).
 
 A Lissajous shape scaled by s in space and k in time has max speed s k V0 and max acceleration s k^2 A0, where
 V0, A0 belong to the unit shape; two targets (a_max, v_max) therefore fix k = (a/v)(V0/A0) and s = v/(k V0)

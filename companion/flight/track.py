@@ -1,0 +1,142 @@
+"""Flying the mission: its clock starts, and each tick estimate -> reference -> solve -> send -> log.
+
+The plan is for the instant the command acts on the vehicle (after the solve and, in real time, the uplink's
+delay), from the estimate carried to that instant, against the reference of that instant. The identification
+mission's pulses are added to the MPC's setpoint here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections import deque
+
+import numpy as np
+
+from companion.control.types import ControlOutput, ReferenceWindow
+from companion.flight.context import Flight
+from companion.flight.estimate import StateEstimate
+from companion.flight.inputs import EkfInputModel
+from companion.flight.outcome import Phase
+from companion.flight.progress import MissionProgress
+from companion.flight.setpoints import Setpoints
+from companion.flight.status import VehicleStatus
+from companion.flight.ticks import TickSource
+from companion.mission.identification import excitation_at, identification_of
+from companion.model.state_layout import EKF_STATE
+
+SANE_DIST_FRACTION = 0.5  # a disturbance estimate above this fraction of the weight is not "sane"
+
+
+class Tracker:
+    def __init__(self, flight: Flight, status: VehicleStatus, estimate: StateEstimate, ticks: TickSource,
+                 inputs: EkfInputModel, setpoints: Setpoints) -> None:
+        self.flight = flight
+        self.status = status
+        self.estimate = estimate
+        self.ticks = ticks
+        self.inputs = inputs
+        self.setpoints = setpoints
+        self._identifying = identification_of(flight.mission.trajectory_obj()) is not None  # pulses to add
+        self.solve_times: deque[float] = deque(maxlen=200)
+        self.deadline_misses = 0
+        self.fallbacks: dict[int, int] = {}
+        self.progress: MissionProgress | None = None
+
+    async def begin(self, t_s: float, stamp_ms: int) -> None:
+        """Armed, in the offboard mode, motors running (or airborne): the mission's clock starts now."""
+        flight = self.flight
+        self.setpoints.in_control = True
+        assert flight.reference is not None
+        if flight.runlog is not None:
+            flight.runlog.reference_path(t_s, flight.reference)
+        flight.t_fly0_s = t_s
+        await self.switch_to(flight.selection.wanted_at(0.0), force=True)
+        flight.phase = Phase.FLY
+        self.progress = MissionProgress(flight.reference.duration_s, flight.mission.name, flight.opts.progress)
+        flight.event("offboard", f"Offboard: flying '{flight.mission.name}' ({flight.reference.duration_s:.1f} s)")
+        if self.status.airborne:  # taken over in the air: fly this tick already, a level idle would drop it
+            self.control_step(t_s, stamp_ms, 0.0)
+
+    async def step(self, t_s: float, stamp_ms: int, late_s: float) -> None:
+        """One tick of the mission: the controller the recipe wants now, then its setpoint."""
+        selection = self.flight.selection
+        wanted = selection.wanted_at(t_s - self.flight.t_fly0_s)
+        if wanted != selection.active:
+            await self.switch_to(wanted)
+        self.control_step(t_s, stamp_ms, late_s)
+
+    async def switch_to(self, kind: str, force: bool = False) -> None:
+        """Change controller (and, in lockstep, the plant's tick period) before this tick's setpoint goes out."""
+        selection = self.flight.selection
+        if kind != selection.active or force:
+            yaw_cmd = float(self.setpoints.last_cmd[0][2])
+            if kind != selection.active:
+                selection.switch(kind, yaw_cmd)
+                self.flight.event("controller", f"switched to {kind}")
+            else:
+                selection.chain.reset()
+        await self.ticks.tell_period()
+
+    def control_step(self, t_s: float, stamp_ms: int, late_s: float) -> None:
+        flight = self.flight
+        assert flight.reference is not None
+        cfg, selection = flight.cfg, flight.selection
+        dt = cfg.dt_s
+        tau = t_s - flight.t_fly0_s
+        # The plan is for the instant this command acts on the vehicle: after the solve and, in real time, the
+        # uplink's delay. It starts from the estimate carried to that instant through the commands still in
+        # flight (the EKF's queued inputs) and tracks the reference of that instant; the filter's own clock
+        # stays at its newest measurement, a downlink delay ago (``DisturbanceEKF.predicted``). Never moved on
+        # here: measurements still queued in the socket (a starved process, a slow link) would all arrive late
+        # and each re-filter the history, starving the loop further. The cost of predicting is bounded by the
+        # stale-state bound (no control step past it).
+        delay_s = self.ticks.planning_delay_s(self.solve_times)
+        t_act_s = self.inputs.effect_time_s(t_s + delay_s)
+        tau_act = t_act_s - flight.t_fly0_s
+        est = self.estimate.ekf.predicted(t_act_s)
+        x0, dist = est.x[EKF_STATE.model], est.dist_enu_n
+        t_window = tau_act + dt * np.arange(cfg.horizon_steps + 1)
+        ref = flight.reference.window(t_window)  # a goal change (way-point step) is not seen before it happens
+        window = ReferenceWindow(t_s=t_window, pos_enu_m=ref.pos_enu_m, vel_enu_mps=ref.vel_enu_mps,
+                                 acc_enu_mps2=ref.acc_enu_mps2, yaw_rad=ref.yaw_rad)
+        out = selection.chain.solve(x0, dist, window)
+        self.solve_times.append(out.solve_time_s)
+        if self.status.airborne and self.estimate.innovations.verdict().ok:
+            if float(np.linalg.norm(dist)) < SANE_DIST_FRACTION * flight.safe.weight_n:
+                self.estimate.sane_dist_enu_n = dist
+            flight.safe.note_trusted(t_s, out.att_cmd_rad, out.thrust_n)
+        if selection.note_solve(selection.active, out.solve_time_s):
+            flight.event("controller", f"{selection.nmpc_disabled}: the LMPC takes over", logging.WARNING)
+        out = self._excite(t_s, tau, out)
+        # Missed: the setpoint for this instant left after the next instant was due.
+        deadline_miss = max(late_s, 0.0) + out.solve_time_s > dt
+        if deadline_miss:
+            self.deadline_misses += 1
+        if out.fallback_level:
+            self.fallbacks[out.fallback_level] = self.fallbacks.get(out.fallback_level, 0) + 1
+        self.setpoints.send(stamp_ms, out.att_cmd_rad, out.thrust_norm, out.thrust_n, t_s)
+        if flight.runlog is not None:
+            flight.runlog.reference(t_act_s, tau_act, ref)  # the instant planned for: reference and estimate
+            flight.runlog.control(t_s, out, deadline_miss, late_s)
+            flight.runlog.estimate(t_act_s, est)
+        if self.progress is not None:
+            err_cm = 100.0 * float(np.linalg.norm(est.pos_enu_m - ref.pos_enu_m[0]))
+            self.progress.update(tau, f"{ref.phase[0]}  err {err_cm:4.1f} cm  solve {1e3 * out.solve_time_s:.2f} ms")
+
+    def _excite(self, t_s: float, tau_s: float, out: ControlOutput) -> ControlOutput:
+        """The identification mission's pulse added to the MPC's setpoint (nothing for any other mission): the
+        MPC holds the vehicle between pulses, the pulse itself is the known input ``identify`` fits against."""
+        flight = self.flight
+        assert flight.reference is not None
+        if not self._identifying:
+            return out
+        exc = excitation_at(flight.mission.trajectory_obj(), tau_s - flight.reference.track_start_s)
+        if exc.name is None:
+            return out
+        model = flight.model
+        thrust_norm = min(max(out.thrust_norm + exc.thrust_frac * model.hover_thrust, 0.0), 1.0)
+        if flight.runlog is not None:
+            flight.runlog.excitation(t_s, exc)
+        return dataclasses.replace(out, att_cmd_rad=np.asarray(out.att_cmd_rad, dtype=float) + exc.att_rad,
+                                   thrust_norm=thrust_norm, thrust_n=model.thrust_norm_to_n(thrust_norm))
