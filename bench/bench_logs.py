@@ -5,7 +5,7 @@
     python bench/bench_logs.py --no-flight     # skip the real lockstep flight
 
 The one-hour log is synthetic: written by the processes' own writers (PlantLog, CompanionLog, through
-tests/test_log_synth.py) at the real flight's rates (100 Hz truth and attitude loop, 40 Hz control, the
+tests/mpcflight/test_log_synth.py) at the real flight's rates (100 Hz truth and attitude loop, 40 Hz control, the
 autopilot's telemetry), because a one-hour lockstep flight takes over half an hour here. Numbers measured on
 a shared 2-core machine are pessimistic.
 """

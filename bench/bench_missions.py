@@ -3,7 +3,7 @@
 One row per mission from its merged log: the outcome (the companion's end: mission complete, or why not), the
 controllers that flew it, tracking RMSE / max, the EKF's position error, EKF divergence resets, fallback ticks,
 solve time mean / p99, and the flight's simulated and wall time. Not a test (all of them take ~6 CPU
-minutes); tests/test_missions_complete.py flies the agile ones in CI. Lockstep flights are deterministic per
+minutes); tests/flights/test_missions_complete.py flies the agile ones in CI. Lockstep flights are deterministic per
 seed, except that ``controller: auto`` measures solve times at start-up, so a loaded machine may pick the
 other controller.
 

@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def dump_fixture(path: Path, ticks: Ticks, model: VehicleModel, placement: dict, log: str, sel: list[int]) -> None:
     """The ticks ``sel`` as a small JSON fixture: x0, disturbance and mission time each (the reference window is
-    rebuilt from the mission file and ``placement``), for tests/test_lmpc_saturated_replay.py."""
+    rebuilt from the mission file and ``placement``), for tests/companion/test_lmpc_saturated_replay.py."""
     r = lambda a: np.round(np.asarray(a, dtype=float), 7).tolist()  # noqa: E731
     data = {
         "source": f"{log}, ticks {sel[0]}-{sel[-1]}; flown: {[ticks.status[k] for k in sel]}, "

@@ -28,7 +28,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 # -O3 halves the physics step against -O1; -ffp-contract=off (no fused multiply-add) and no -ffast-math keep the
-# arithmetic IEEE, so the C code computes bit for bit what the VM computes (tests/test_plant_codegen.py).
+# arithmetic IEEE, so the C code computes bit for bit what the VM computes (tests/plant/test_plant_codegen.py).
 DEFAULT_CFLAGS = ("-O3", "-ffp-contract=off")
 
 

@@ -315,7 +315,7 @@ class McapWriter(Writer):
     into the chunk; a flight logs ~17k messages per process and merges them again, so here the record is packed
     in one call into the library's own chunk buffer, with the library's own chunk index and statistics. It
     reaches into the Writer's private state (mcap 1.x); where that is not there, the library's path runs
-    (tests/test_runlog.py checks both give the same file, byte for byte).
+    (tests/mpcflight/test_runlog.py checks both give the same file, byte for byte).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:

@@ -1,6 +1,7 @@
-"""Hostile YAML for the file fuzzers (tests/test_fuzz_mission.py, tests/test_fuzz_vehicle_files.py): flow-style
-values that are anchor chains (bombs when long and wide), deep nesting (direct or through aliases), long lists,
-cycles and aliases or collections used as keys, placed anywhere in a real document."""
+"""Hostile YAML for the file fuzzers (tests/mpcflight/test_fuzz_mission.py,
+tests/mpcflight/test_fuzz_vehicle_files.py): flow-style values that are anchor chains (bombs when long and wide),
+deep nesting (direct or through aliases), long lists, cycles and aliases or collections used as keys, placed
+anywhere in a real document."""
 
 from __future__ import annotations
 

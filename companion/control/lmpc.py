@@ -186,7 +186,7 @@ class _Constraints:
         otherwise be active. Relaxed further, the bounds let each plan push on as the next tick's covered it:
         relaxed to the measured speed (as while the rows were hard), the solver's tolerance let the speed creep
         1 cm/s a tick; to a braking plan's speeds from 0.8 of the limit on, or to a weaker braking (1/sqrt(2) of
-        the tilt on both axes), it overshot a 2 m/s box to 2.3-2.6 m/s (tests/test_lmpc.py).
+        the tilt on both axes), it overshot a 2 m/s box to 2.3-2.6 m/s (tests/companion/test_lmpc.py).
         """
         v0 = xi0[MPC_STATE.vel]
         vmax = self.ux[0]

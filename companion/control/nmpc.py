@@ -149,7 +149,7 @@ class NonlinearMpc(PlanReplay):
         m a + D v - d, its vertical part kept above the minimum lift, the tilt that points body z along it in
         the frame of the yaw (these are the world Euler angles at that yaw: eq. 3 there and back is the
         identity), the thrust along body z, and ``attitude_command_for`` ((next - a now) / b).
-        tests/test_nmpc.py checks it against ``exact_trim``. The same call hands the measured state ``x0`` to
+        tests/companion/test_nmpc.py checks it against ``exact_trim``. The same call hands the measured state ``x0`` to
         the horizon's yaw (``reheading``) as the QP's first state ``xi0``. Inputs and outputs laid out as the
         C-order numpy arrays they are bound to (a column per point).
         """

@@ -47,7 +47,7 @@ N_INPUT_ROWS = 8 + 1  # 16-gon, thrust
 # OSQP's (initial) rho for this QP as scaled at set-up. Along bench_problem's Lissajous at 20 Hz, N = 30 (400
 # solves, every 5th iteration checked): the LMPC's 0.2 took 5 iterations at a median KKT residual of 1.4e-4 (max
 # 20), 0.1 5 at 4.0e-5 (max 10), 0.05 5 at 2.2e-5 but 5 % more RMSE, 0.4 10. Adaptive rho stays as configured:
-# it never acts within these 5 iterations, but the saturated QPs of tests/test_nmpc.py (~1000 iterations) need
+# it never acts within these 5 iterations, but the saturated QPs of tests/companion/test_nmpc.py (~1000 iterations) need
 # it (a fixed rho of 0.05-0.2 left them at max_iter).
 NMPC_RHO = 0.1
 

@@ -93,7 +93,7 @@ class QpSettings:
     Fewer passes were measured with OSQP's own scaling (checking every 5th iteration) and depend on the problem.
     With 3-4 passes the NMPC's QP on the default airframe converged at the first check (5 ADMM iterations
     instead of 10), but the LMPC along bench/bench_lmpc.py's Lissajous needed a median of 10 instead of 5
-    (4 passes) or a p99 of 61 instead of 15 (3 passes), and the saturated NMPC of tests/test_nmpc.py solved
+    (4 passes) or a p99 of 61 instead of 15 (3 passes), and the saturated NMPC of tests/companion/test_nmpc.py solved
     31 of 40 QPs instead of 39 (4 passes).
 
     Worst case (an infeasible LMPC QP ran 4000 iterations, ~200 ms): ``max_iter`` is the deterministic cap,
@@ -160,12 +160,12 @@ class MpcConfig:
     other reference at hover); ``"full"`` adds the reference velocity and the attitude/thrust feed-forward
     that produce the reference acceleration. Both compensate the disturbance estimate in the hover input,
     so both are offset-free in hover. ``"full"`` is the default: it tracks a moving reference without the
-    lag of the position-only form (see tests/test_lmpc.py and bench/bench_lmpc.py).
+    lag of the position-only form (see tests/companion/test_lmpc.py and bench/bench_lmpc.py).
 
     ``trim_correction`` (LMPC only): hold in eq. 8's r the EKF disturbance plus the hover linearisation's
     residual at each reference trim. The paper leaves that residual to the EKF, but an EKF built on eq. 1
     cannot see it: without it, holding against a 1.2 N side and 0.5 N vertical disturbance leaves a 2.5 mm
-    offset, and the Lissajous (2) RMSE is ~4 mm instead of ~0.1 mm (tests/test_lmpc.py, bench/bench_lmpc.py).
+    offset, and the Lissajous (2) RMSE is ~4 mm instead of ~0.1 mm (tests/companion/test_lmpc.py, bench/bench_lmpc.py).
 
     Limits left as ``None`` come from the vehicle model's ``limits``; values given here may only tighten them.
 

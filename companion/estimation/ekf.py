@@ -7,8 +7,8 @@ so whatever eq. 1 does not explain (wind, mass and drag mismatch, thrust-map err
 MPCs hold constant.
 Measurements: position (mocap), world-frame velocity (the link's), Euler angles (IMU). filterpy's
 ``ExtendedKalmanFilter`` holds x and P; its prediction (F P F^T + Q) and Joseph-form update run as compiled
-CasADi kernels with the same arithmetic (to rounding; tests/test_ekf.py compares them with filterpy's), because
-a flight does ~10k substeps and ~5k updates, where filterpy's numpy calls cost ~20x their arithmetic.
+CasADi kernels with the same arithmetic (to rounding; tests/companion/test_ekf.py compares them with filterpy's),
+because a flight does ~10k substeps and ~5k updates, where filterpy's numpy calls cost ~20x their arithmetic.
 
 Time handling, the choices a flight needs:
 
@@ -34,8 +34,10 @@ Time handling, the choices a flight needs:
 * Yaw: the state's yaw is continuous (it may pass ±pi and keep going); measured yaw (wrapped) is compared
   through the wrapped residual, and the commanded yaw is unwrapped against the state's yaw.
 * Non-finite inputs are rejected and counted; estimates are never NaN; P is kept symmetric positive definite.
-* On the ground ``d`` absorbs the ground's support of whatever thrust is commanded: call
-  ``reset_disturbance()`` at take-off. Before the first ``set_input`` the filter assumes a level hover.
+* On the ground ``d`` would absorb the ground's support of whatever thrust is commanded, so the flight loop
+  never feeds it a thrust the vehicle is not producing: until lift-off the input is the ground-held one (level,
+  the weight; ``companion.flight.inputs``). ``reset_disturbance()`` forgets ``d`` for a caller that fed one
+  anyway. Before the first ``set_input`` the filter assumes a level hover.
 """
 
 from __future__ import annotations

@@ -50,7 +50,7 @@ SOURCES: tuple[SourceName, ...] = ("mocap", "autopilot_estimate")
 MOCAP_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3)
 # On PX4 SIH the velocity is the less trustworthy half: it read +0.3..0.5 m/s for seconds while the position held
 # (bench/interop.py): trusted at 0.5 m/s (hover there: RMSE 4.9 cm, no reset). The position kinematics keep 40
-# mm/sqrt(s): at 5 the drift bursts of a fused position are gated as outliers (tests/test_ekf_sources.py).
+# mm/sqrt(s): at 5 the drift bursts of a fused position are gated as outliers (tests/companion/test_ekf_sources.py).
 ESTIMATE_EKF = EkfConfig(q_dist_n_per_sqrt_s=0.3, r_pos_m=0.004, r_vel_mps=0.5, q_pos_m_per_sqrt_s=0.04)
 
 DETECT_MIN_SAMPLES = 40  # positions on the ground before ``auto`` decides (0.8 s at 50 Hz)

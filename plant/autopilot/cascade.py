@@ -5,7 +5,7 @@ attitude setpoint through arrays. Here the same two CasADi functions are compose
 loop's attitude and thrust outputs become the attitude cascade's setpoint inputs) and compiled as one, bound to
 the two controllers' own buffers: each controller fills its inputs and finishes its step as it does alone
 (checks, counters, state), so results are those of the separate calls bit for bit
-(tests/test_plant_cascade.py), and either controller alone still works as before.
+(tests/plant/test_plant_cascade.py), and either controller alone still works as before.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ A plant streams a few hundred messages per simulated second, so framing is on th
 message has one builder (snapshot -> the pymavlink constructor's arguments); ``build`` makes pymavlink's own
 message from them (with a faster MAVLink 2 framing, ``_fast_pack``), ``frame`` / ``framers`` make the wire
 bytes straight from them with the class's own struct and CRC extra, no message object (the per-block path;
-both byte-identical to pymavlink's ``pack``, tests/test_plant_fastpath.py). Signed links, MAVLink 1 and a
+both byte-identical to pymavlink's ``pack``, tests/plant/test_plant_fastpath.py). Signed links, MAVLink 1 and a
 missing ``fastcrc`` use pymavlink's framing unchanged. Euler angles are computed once per attitude sample, not
 once per message.
 """

@@ -99,7 +99,7 @@ def test_a_state_far_beyond_the_limits_gives_a_solved_qp(name: str, formulation:
 
 
 def test_the_formerly_infeasible_wind_case_flies_against_the_wind() -> None:
-    """A wind stronger than the tilt limit can resist, at the speed limit (tests/test_fallback.py's infeasible
+    """A wind stronger than the tilt limit can resist, at the speed limit (tests/companion/test_fallback.py's infeasible
     QP): the plan now holds the full tilt against it, a solved QP, no fallback needed."""
     model = quad()
     cfg = MpcConfig(horizon_steps=12, max_speed_mps=0.5)

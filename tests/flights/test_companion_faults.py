@@ -296,7 +296,7 @@ def _fly_with_gap(tmp_path: Path, faults: dict, gap_s: tuple[float, float], **mi
             plant.stop()
     finally:
         relay.close()
-    assert relay.dropped > 0
+    assert relay.dropped > 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     events = [m.data["message"] for m in read_messages(tmp_path / "companion.mcap", {"/companion/events"})]
     truth = [m.data for m in read_messages(plant.log_path, {"/plant/truth"})]
     loop = [m.data for m in read_messages(plant.log_path, {"/plant/attitude_loop"})]

@@ -1,7 +1,7 @@
 """Process faults, end to end: the companion killed and restarted mid-flight, the plant restarted under it.
 
 * Companion killed (SIGKILL) mid-flight: the plant's offboard-loss failsafe holds (the Hold-then-Land timing
-  itself is tested in tests/test_plant_failsafe.py). A companion started then takes the vehicle over: it does
+  itself is tested in tests/plant/test_plant_failsafe.py). A companion started then takes the vehicle over: it does
   not arm or take off again, streams, switches to Offboard and flies its mission from where the vehicle is.
 * Plant restarted (SIGKILL, a new process on the same ports): the companion notices the reset clock, discards
   its state and never sends the new plant a setpoint (its lockstep clock never starts, it stays disarmed).

@@ -26,6 +26,10 @@ pytestmark = pytest.mark.slow
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 # Worst tracking error allowed over the track phase (m): the agile ones overshoot their 10 m/s² corners.
 CASES = {"polygon_agile": 0.15, "zigzag": 0.2, "screw_agile": 0.12, "waypoint_step_lag": None}
+# polygon_agile is `controller: auto`, and the recipe's budget rule times the LMPC on the wall clock: its p99
+# sits at the 15 ms budget (13.9-15.1 ms on the development machines), so a quiet machine flies the LMPC (AF_LMPC
+# 71 % >= 50 %; 19 cm at the corners) and a loaded one the NMPC (6.7 cm). Whichever flew is held to its bound.
+LMPC_CASES = {"polygon_agile": 0.2}
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -44,8 +48,10 @@ def test_agile_mission_flies_to_completion(tmp_path: Path, name: str) -> None:
     assert not [m for m in messages if m.startswith("fault") or "diverged" in m], messages
     assert "land: mission complete: landing" in messages
     assert s.estimate.rmse_m < 0.01 and s.estimate.max_m < 0.05  # the estimate was never the problem
-    if CASES[name] is not None:
-        assert s.track.max_m < CASES[name], f"max error {100 * s.track.max_m:.1f} cm"
+    flown = {m.data["controller"].split(":")[0] for m in read_messages(s.path, {"/companion/control"})}
+    bound = LMPC_CASES.get(name, CASES[name]) if "lmpc" in flown else CASES[name]
+    if bound is not None:
+        assert s.track.max_m < bound, f"max error {100 * s.track.max_m:.1f} cm ({', '.join(sorted(flown))})"
     truth = [m.data for m in read_messages(s.path, {"/plant/truth"})]
     assert truth[-1]["on_ground"] and max(t["pos_ned_m"][2] for t in truth) <= 1e-6
     assert np.isfinite([t["pos_ned_m"] for t in truth]).all()

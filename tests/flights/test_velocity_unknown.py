@@ -1,6 +1,6 @@
 """A flow dropout is "velocity unknown": the plant's messages say so (never a frozen value, never a crash on
 packing) and the companion's decoder keeps the position and skips the velocity. Real pymavlink framing and
-parsing, a real SensorSuite behind the fault filter; the lockstep flight is tests/test_delayed_link_flights.py.
+parsing, a real SensorSuite behind the fault filter; the lockstep flight is tests/flights/test_delayed_link_flights.py.
 """
 
 from __future__ import annotations
