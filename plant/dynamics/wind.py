@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 from pydantic import ConfigDict, Field, ValidationInfo, field_validator, model_validator
-from scipy import linalg, signal
 
 from flightcore.strict import StrictModel
 
@@ -200,6 +199,8 @@ def load_series_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def dryden_filters(cfg: DrydenConfig, sample_rate_hz: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """Discrete (b, a) per gust axis u, v, w, scaled to a stationary std of sigma for unit white input."""
+    from scipy import linalg, signal  # only gusty conditions pay for scipy.signal's import (~0.6 s)
+
     dt = 1.0 / sample_rate_hz
     v = cfg.airspeed_mps
     filters = []
@@ -248,6 +249,8 @@ class WindModel:
             self._next_block()
 
     def _next_block(self) -> None:
+        from scipy import signal  # imported already by dryden_filters, which built the filters
+
         noise = self._rng.standard_normal((3, _BLOCK_SAMPLES))
         uvw = np.empty((3, _BLOCK_SAMPLES))
         for i, (b, a) in enumerate(self._filters):
