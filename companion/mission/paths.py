@@ -137,6 +137,11 @@ class ArcLengthPath:
         d = np.asarray(self._dp(self.wrap(s_m)))
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
+    def derivatives(self, s_m: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """p'(s) (unit, to ``speed_error``) and p''(s) (the curvature vector: kappa times the normal)."""
+        s = self.wrap(s_m)
+        return np.asarray(self._dp(s)), np.asarray(self._ddp(s))
+
     def curvature_per_m(self, s_m: float | np.ndarray) -> np.ndarray:
         """|p' x p''| / |p'|^3: 1 / the radius of the osculating circle."""
         s = self.wrap(s_m)
@@ -178,3 +183,47 @@ class ArcLengthPath:
                 break
             s = min(max(s - g / h, lo), hi)
         return float(self.wrap(s)) if self.closed else s
+
+
+class PathTrajectory(Trajectory):
+    """A path flown in time: along p(s) at ``speed_mps``, speeding up and slowing down at ``acc_mps2`` (a
+    trapezoid in s), ``laps`` times round a closed path. The time-based controllers fly this to compare with
+    contouring on the same geometry: v = s' p'(s), a = s'' p'(s) + s'^2 p''(s)."""
+
+    def __init__(self, path: ArcLengthPath, speed_mps: float, acc_mps2: float, laps: int = 1,
+                 yaw_rad: float = 0.0) -> None:
+        if not (math.isfinite(speed_mps) and speed_mps > 0.0):
+            raise TrajectoryError(f"speed_mps must be > 0, got {speed_mps}", ("speed_mps",))
+        if not (math.isfinite(acc_mps2) and acc_mps2 > 0.0):
+            raise TrajectoryError(f"acc_mps2 must be > 0, got {acc_mps2}", ("acc_mps2",))
+        if not (isinstance(laps, int) and laps >= 1) or (laps > 1 and not path.closed):
+            raise TrajectoryError(f"laps must be 1 for an open path and >= 1 for a closed one, got {laps}", ("laps",))
+        self.path = path
+        self.distance_m = path.length_m * laps
+        # trapezoid (or triangle when the distance is too short to reach the speed)
+        self.cruise_mps = min(float(speed_mps), math.sqrt(acc_mps2 * self.distance_m))
+        self.acc_mps2 = float(acc_mps2)
+        self.ramp_s = self.cruise_mps / self.acc_mps2
+        cruise_m = self.distance_m - self.cruise_mps * self.ramp_s
+        self.duration_s = 2.0 * self.ramp_s + cruise_m / self.cruise_mps
+        self.yaw_const_rad = float(yaw_rad)
+
+    def progress(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """s(t), s'(t), s''(t) (m, m/s, m/s²): the distance flown along the path, unwrapped over laps."""
+        t = np.asarray(t_s, dtype=float)
+        a, v, ramp, end = self.acc_mps2, self.cruise_mps, self.ramp_s, self.duration_s
+        up, down = t < ramp, t > end - ramp
+        left = np.maximum(end - t, 0.0)
+        s = np.where(up, 0.5 * a * t**2, np.where(down, self.distance_m - 0.5 * a * left**2, 0.5 * a * ramp**2
+                                                  + v * (t - ramp)))
+        ds = np.where(up, a * t, np.where(down, a * left, v))
+        dds = np.where(up, a, np.where(down, -a, 0.0))
+        return s, ds, dds
+
+    def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s, ds, dds = self.progress(t_s)
+        d1, d2 = self.path.derivatives(s)
+        return self.path.position(s), ds[:, None] * d1, dds[:, None] * d1 + (ds * ds)[:, None] * d2
+
+    def breakpoints_s(self) -> np.ndarray:
+        return np.array([0.0, self.ramp_s, self.duration_s - self.ramp_s, self.duration_s])

@@ -723,7 +723,6 @@ def register_builder(kind: str, builder: Callable[[Any], Trajectory]) -> None:
     """A trajectory type defined in a module of its own (built on this one) joins ``from_config``."""
     _BUILDERS[kind] = builder
 
-TRAJECTORY_TYPES: tuple[str, ...] = tuple(sorted(_BUILDERS))
 
 
 class Concatenation(Trajectory):

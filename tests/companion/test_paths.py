@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.mission.paths import ArcLengthPath
+from companion.mission.paths import ArcLengthPath, PathTrajectory
 from companion.mission.trajectories import TrajectoryError, figure_eight, polygon
 
 
@@ -113,3 +113,36 @@ def test_a_closed_path_may_repeat_its_first_point_at_the_end() -> None:
     once = ArcLengthPath.from_waypoints(pts, closed=True)
     repeated = ArcLengthPath.from_waypoints(np.vstack([pts, pts[:1]]), closed=True)
     assert repeated.length_m == pytest.approx(once.length_m, rel=1e-12)
+
+
+def test_a_path_flown_in_time_cruises_at_its_speed_with_the_centripetal_acceleration() -> None:
+    path = ArcLengthPath.from_waypoints(_circle(1.5, 64), closed=True)
+    traj = PathTrajectory(path, speed_mps=1.2, acc_mps2=2.0, laps=2)
+    ramp = 1.2 / 2.0
+    assert traj.duration_s == pytest.approx(2 * ramp + (2 * path.length_m - 1.2 * ramp) / 1.2, rel=1e-12)
+    t = np.linspace(0.0, traj.duration_s, 4001)
+    smp = traj.sample(t)
+    on_path = [np.linalg.norm(path.position(path.nearest_s(p)) - p) for p in smp.pos_enu_m[::200]]
+    assert max(on_path) < 1e-6
+    cruise = (t > ramp + 0.01) & (t < traj.duration_s - ramp - 0.01)
+    assert np.allclose(np.linalg.norm(smp.vel_enu_mps[cruise], axis=1), 1.2, rtol=1e-5)
+    assert np.allclose(np.linalg.norm(smp.acc_enu_mps2[cruise], axis=1), 1.2**2 / 1.5, rtol=1e-3)
+    assert np.allclose(smp.vel_enu_mps[[0, -1]], 0.0, atol=1e-12)  # from rest, to rest
+    assert np.allclose(smp.pos_enu_m[-1], smp.pos_enu_m[0], atol=1e-6)  # two whole laps
+    # velocity and acceleration are the derivatives of position and velocity (no jump at the ramp edges)
+    dt = t[1] - t[0]
+    assert np.max(np.abs(np.gradient(smp.pos_enu_m, dt, axis=0) - smp.vel_enu_mps)[1:-1]) < 2e-3
+    inner = slice(2, -2)
+    assert np.max(np.abs(np.gradient(smp.vel_enu_mps, dt, axis=0) - smp.acc_enu_mps2)[inner][cruise[inner]]) < 5e-3
+
+
+def test_a_short_open_path_is_a_triangle_in_speed_and_its_laps_are_refused() -> None:
+    line = ArcLengthPath.from_waypoints([[0, 0, 1], [0.5, 0, 1]])
+    traj = PathTrajectory(line, speed_mps=3.0, acc_mps2=1.0)
+    assert traj.cruise_mps == pytest.approx(math.sqrt(0.5), rel=1e-12)  # never reaches 3 m/s in 0.5 m
+    assert traj.duration_s == pytest.approx(2 * math.sqrt(0.5), rel=1e-12)
+    assert np.allclose(traj.end_pos_enu_m, [0.5, 0, 1], atol=1e-9)
+    for bad, match in [(dict(laps=2), "laps must be 1 for an open path"), (dict(speed_mps=0.0), "speed_mps"),
+                       (dict(acc_mps2=math.inf), "acc_mps2")]:
+        with pytest.raises(TrajectoryError, match=match):
+            PathTrajectory(line, **{"speed_mps": 1.0, "acc_mps2": 1.0, **bad})
