@@ -6,7 +6,7 @@ import argparse
 import importlib
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from flightcore.cli_args import parse_args
 from mpcflight.commands import VERBS
@@ -17,13 +17,14 @@ def chosen_verb(argv: Sequence[str]) -> str | None:
     return next((word for word in argv if word in VERBS), None)
 
 
-def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
-    """The whole CLI; only ``verb``'s module is imported when one is named, the others show their help line."""
+def build_parser(loaded: Collection[str] = tuple(VERBS)) -> argparse.ArgumentParser:
+    """The whole CLI; the verbs in ``loaded`` get their full parser (their module is imported), the others only
+    their help line."""
     p = argparse.ArgumentParser(prog="mpcflight", description=__doc__)
     p.add_argument("-v", "--verbose", action="store_true")
     sub = p.add_subparsers(dest="command", required=True)
     for name, help_line in VERBS.items():
-        if verb is None or name == verb:
+        if name in loaded:
             importlib.import_module(f"mpcflight.commands.{name}").register(sub)
         else:
             sub.add_parser(name, help=help_line)
@@ -32,7 +33,8 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     words = sys.argv[1:] if argv is None else argv
-    args = parse_args(build_parser(chosen_verb(words) or "-"), words)
+    verb = chosen_verb(words)
+    args = parse_args(build_parser(() if verb is None else (verb,)), words)
     if isinstance(args, int):
         return args  # argparse printed why (a bad argument: 2)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,

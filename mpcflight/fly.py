@@ -27,7 +27,6 @@ import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import yaml
 
@@ -35,15 +34,12 @@ from companion.flight.companion import Companion, CompanionOptions, FlightOutcom
 from companion.mission.schema import Mission, plant_problems
 from flightcore import px4
 from flightcore.signing import SigningKeyError, load_signing_key
-from mpcflight.analysis.summary import print_summary
+from mpcflight.analysis.summary import FlightSummary, print_summary
 from mpcflight.logread import LogError, merge_logs
 from mpcflight.reporting import load_mission_or_report, report_outcome
 from plant.config import PlantConfigError, check_plant_block, load_plant_config
 from plant.preflight import build_airframe
 from plant.sim import PlantSim, SimOptions
-
-if TYPE_CHECKING:
-    from mpcflight.analysis.summary import FlightSummary
 
 PORT_ATTEMPTS = 3  # an in-process flight whose picked port was taken meanwhile flies again on new ones
 

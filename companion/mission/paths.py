@@ -177,7 +177,7 @@ class ArcLengthPath:
         s = float(grid[np.argmin(np.linalg.norm(self.position(grid) - p, axis=1))])
         for _ in range(8):  # Newton on d/ds |p(s) - pos|^2 / 2 = t . (p(s) - pos)
             e = self.position(s) - p
-            d, dd = np.asarray(self._dp(self.wrap(s))), np.asarray(self._ddp(self.wrap(s)))
+            d, dd = self.derivatives(s)
             g, h = float(e @ d), float(d @ d + e @ dd)
             if h <= 0.0:
                 break
