@@ -31,6 +31,7 @@ __all__ = [
     "log_line",
     "pose_in_frame",
     "quantize_m",
+    "sphere_entity",
     "timestamp",
 ]
 
@@ -110,8 +111,10 @@ def line_strip(
     *,
     thickness_px: float = 2.0,
     frame: str = WORLD_FRAME,
+    also: Sequence[fm.SceneEntity] = (),
 ) -> fm.SceneUpdate:
-    """A SceneUpdate replacing entity ``entity_id`` with one line strip (kept until the next update)."""
+    """A SceneUpdate replacing entity ``entity_id`` with one line strip (kept until the next update); ``also``:
+    other entities drawn with it in the same update (a controller's progress point beside its prediction)."""
     pts = quantize_m(np.asarray(points_enu_m, dtype=float).reshape(-1, 3))
     finite = pts[np.all(np.isfinite(pts), axis=1)]  # a NaN point would break the strip in the viewer
     r, g, b, a = (float(c) for c in rgba)
@@ -125,7 +128,31 @@ def line_strip(
     )
     entity = fm.SceneEntity(timestamp=timestamp(t_ns), frame_id=frame, id=entity_id, lines=[line],
                             lifetime=fm.Duration(sec=0, nsec=0), frame_locked=False)  # 0: until replaced
-    return fm.SceneUpdate(entities=[entity])
+    return fm.SceneUpdate(entities=[entity, *also])
+
+
+def sphere_entity(
+    t_ns: int,
+    entity_id: str,
+    centre_enu_m: Sequence[float],
+    diameter_m: float,
+    rgba: tuple[float, float, float, float],
+    *,
+    lifetime_s: float = 0.0,
+    frame: str = WORLD_FRAME,
+) -> fm.SceneEntity:
+    """A scene entity of one sphere (a point to see in the 3D panel); ``lifetime_s`` > 0: it disappears that long
+    after its last update (0: until replaced)."""
+    x, y, z = (float(c) for c in quantize_m(np.asarray(centre_enu_m, dtype=float).reshape(3)))
+    r, g, b, a = (float(c) for c in rgba)
+    sec, nsec = divmod(round(max(lifetime_s, 0.0) * 1e9), 1_000_000_000)
+    ball = fm.SpherePrimitive(
+        pose=fm.Pose(position=fm.Vector3(x=x, y=y, z=z), orientation=fm.Quaternion(x=0, y=0, z=0, w=1)),
+        size=fm.Vector3(x=float(diameter_m), y=float(diameter_m), z=float(diameter_m)),
+        color=fm.Color(r=r, g=g, b=b, a=a),
+    )
+    return fm.SceneEntity(timestamp=timestamp(t_ns), frame_id=frame, id=entity_id, spheres=[ball],
+                          lifetime=fm.Duration(sec=int(sec), nsec=int(nsec)), frame_locked=False)
 
 
 _LEVELS = {

@@ -10,8 +10,9 @@ import math
 
 import numpy as np
 
-from companion.control.types import ResolvedLimits
-from companion.control.yaw import world_from_hf
+from companion.control.types import ControlOutput, ResolvedLimits
+from companion.control.yaw import hf_from_world, world_from_hf
+from companion.model.state_layout import MPC_INPUT, MPC_STATE
 from companion.model.vehicle_model import VehicleModel
 
 
@@ -63,3 +64,41 @@ def within_limits(limits: ResolvedLimits, att_cmd_rad: np.ndarray, thrust_n: flo
     tilt_ok = np.hypot(att_cmd_rad[0], att_cmd_rad[1]) <= limits.max_tilt_rad * (1.0 + 1e-9)
     thrust_ok = limits.min_thrust_n - 1e-9 <= thrust_n <= limits.max_thrust_n + 1e-9
     return bool(tilt_ok and thrust_ok and 0.0 <= thrust_norm <= 1.0)
+
+
+def heading_free_plan(states: np.ndarray, inputs: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """A world-frame plan (states (N+1, >= 8) [p, v, roll, pitch, ...], inputs (N, >= 3) [roll_cmd, pitch_cmd,
+    thrust along body z, ...] at ``yaw_rad``) in the form every controller hands the fallback chain:
+    [roll_cmd_hf, pitch_cmd_hf, thrust_z_n] (eq. 3 inverse, eq. 9 inverse at the predicted attitude)."""
+    plan = np.empty((inputs.shape[0], MPC_INPUT.size))
+    plan[:, 0], plan[:, 1] = hf_from_world(inputs[:, 0], inputs[:, 1], yaw_rad)
+    thrust = MPC_INPUT.thrust
+    plan[:, thrust] = inputs[:, thrust] * np.cos(states[:-1, MPC_STATE.roll]) * np.cos(states[:-1, MPC_STATE.pitch])
+    return plan
+
+
+def world_output(model: VehicleModel, limits: ResolvedLimits, input0: np.ndarray, plan: np.ndarray,
+                 pos_enu_m: np.ndarray, yaw_rad: float, name: str) -> tuple[ControlOutput, bool]:
+    """A world-frame first input [roll_cmd, pitch_cmd, thrust along body z] at ``yaw_rad`` as the command on the
+    wire (tilt clipped into the disc, thrust into its range, the thrust map), with ``plan`` and ``pos_enu_m``
+    (N + 1, 3) kept as they are; status and timing are the caller's.
+
+    -> (output, whether its command is finite: ``ControlOutput.is_finite`` from the floats at hand)."""
+    roll_u0, pitch_u0, thrust = (float(v) for v in input0[:3])
+    roll_cmd, pitch_cmd = clip_tilt(roll_u0, pitch_u0, limits.max_tilt_rad)
+    if math.isfinite(thrust):
+        thrust = min(max(thrust, limits.min_thrust_n), limits.max_thrust_n)
+    thrust_norm = model.thrust_n_to_norm(thrust) if math.isfinite(thrust) else math.nan
+    finite = math.isfinite(roll_cmd) and math.isfinite(pitch_cmd) and math.isfinite(yaw_rad) and math.isfinite(thrust)
+    out = ControlOutput(
+        att_cmd_rad=np.array([roll_cmd, pitch_cmd, yaw_rad]),
+        thrust_n=thrust,
+        thrust_norm=thrust_norm,
+        predicted_pos_enu_m=pos_enu_m,
+        predicted_inputs=plan,
+        status="",
+        solver_iterations=0,
+        solve_time_s=0.0,
+        controller=name,
+    )
+    return out, finite

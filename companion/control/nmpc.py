@@ -39,7 +39,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from companion.control.commands import clip_tilt, compensate_thrust
+from companion.control.commands import compensate_thrust, heading_free_plan, world_output
 from companion.control.linear_model import HoverLinearModel, TrimWorkspace
 from companion.control.mpc_common import check_reference, check_vector, terminal_cost
 from companion.control.nmpc_model import NMPC_CFLAGS, NU, NX, PredictionModel
@@ -342,7 +342,7 @@ class NonlinearMpc(PlanReplay):
         if solved:  # the plan and positions leave with the output: out of the buffers the next solve overwrites
             plan, pos = self._sol_plan.copy(), self._sol_pos.copy()
         else:
-            plan, pos = self._plan_of(states, inputs, yaw), states[:, MPC_STATE.pos].copy()
+            plan, pos = heading_free_plan(states, inputs, yaw), states[:, MPC_STATE.pos].copy()
         if accepted:
             np.copyto(self._kept_states, states)  # kept for the next tick's shift (and ``solution``)
             np.copyto(self._kept_inputs, inputs)
@@ -496,41 +496,11 @@ class NonlinearMpc(PlanReplay):
         states[0] = xi0
         return _Guess(states, inputs, yaw, t0_s, self._qp.shift_duals(g.duals, shift)), "shifted"
 
-    @staticmethod
-    def _plan_of(states: np.ndarray, inputs: np.ndarray, yaw: float) -> np.ndarray:
-        """The plan in the heading-free, vertical-thrust form (what ``_solution_function`` computes natively)."""
-        plan = np.empty_like(inputs)
-        plan[:, 0], plan[:, 1] = hf_from_world(inputs[:, 0], inputs[:, 1], yaw)
-        thrust = MPC_INPUT.thrust
-        plan[:, thrust] = inputs[:, thrust] * np.cos(states[:-1, MPC_STATE.roll]) * np.cos(states[:-1, MPC_STATE.pitch])
-        return plan
-
     def _output(
         self, inputs: np.ndarray, plan: np.ndarray, pos_enu_m: np.ndarray, yaw: float
     ) -> tuple[ControlOutput, bool]:
-        """The first input as the command on the wire, with ``plan`` (``_plan_of``) as the predicted inputs and
-        ``pos_enu_m`` (N + 1, 3) as the predicted positions (both kept as they are).
-
-        -> (output, whether its command is finite: ``ControlOutput.is_finite`` from the floats at hand)."""
-        lim = self.limits
-        roll_u0, pitch_u0, thrust = inputs[0].tolist()  # [roll_cmd, pitch_cmd, thrust_n] as floats
-        roll_cmd, pitch_cmd = clip_tilt(roll_u0, pitch_u0, lim.max_tilt_rad)
-        if math.isfinite(thrust):
-            thrust = min(max(thrust, lim.min_thrust_n), lim.max_thrust_n)
-        thrust_norm = self.model.thrust_n_to_norm(thrust) if math.isfinite(thrust) else math.nan
-        finite = math.isfinite(roll_cmd) and math.isfinite(pitch_cmd) and math.isfinite(yaw) and math.isfinite(thrust)
-        out = ControlOutput(
-            att_cmd_rad=np.array([roll_cmd, pitch_cmd, yaw]),
-            thrust_n=thrust,
-            thrust_norm=thrust_norm,
-            predicted_pos_enu_m=pos_enu_m,
-            predicted_inputs=plan,
-            status="",
-            solver_iterations=0,
-            solve_time_s=0.0,
-            controller=self.name,
-        )
-        return out, finite
+        """``commands.world_output`` for this controller (status and timing filled in by ``solve``)."""
+        return world_output(self.model, self.limits, inputs[0], plan, pos_enu_m, yaw, self.name)
 
 
 register(ControllerKind(

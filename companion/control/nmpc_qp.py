@@ -101,7 +101,7 @@ def heading_rotation(yaw_rad: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-class _Pattern:
+class SparsePattern:
     """A sparse matrix assembled from entry groups; remembers where each entry lands in the CSC data."""
 
     def __init__(self, shape: tuple[int, int]) -> None:
@@ -314,7 +314,7 @@ class RtiQp:
 
     def _build_a(self, a_pat: tuple[np.ndarray, np.ndarray], b_pat: tuple[np.ndarray, np.ndarray]) -> None:
         n, nxs = self.n, self.nxs
-        pat = _Pattern((self.m, self.nz))
+        pat = SparsePattern((self.m, self.nz))
         k = np.arange(n)[:, None]
         pat.add(np.arange(nxs), np.arange(nxs), 1.0)  # dxi_k
         self._sl_a = pat.add(NX * (k + 1) + a_pat[0], NX * k + a_pat[1])  # -A_k on dxi_k (stage-major)
@@ -342,7 +342,7 @@ class RtiQp:
 
     def _build_p(self) -> None:
         n, nxs = self.n, self.nxs
-        pat = _Pattern((self.nz, self.nz))
+        pat = SparsePattern((self.nz, self.nz))
         base = NX * np.arange(n)[:, None]
         self._sl_q_diag = pat.add(base + np.arange(NX), base + np.arange(NX))
         self._sl_q_att = pat.add(base + 6, base + 7)

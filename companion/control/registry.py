@@ -21,7 +21,9 @@ from companion.model.vehicle_model import VehicleModel
 
 # The kinds a mission can name (companion/mission/schema.py, ``ControllerConfig.type``), in this order: the first
 # is the one ``controller: auto`` starts with, and ``kinds()`` lists them first whatever was imported before.
-BUILTIN_MODULES: dict[str, str] = {"lmpc": "companion.control.lmpc", "nmpc": "companion.control.nmpc"}
+BUILTIN_MODULES: dict[str, str] = {
+    "lmpc": "companion.control.lmpc", "nmpc": "companion.control.nmpc", "mpcc": "companion.control.mpcc",
+}
 
 Setpoint = Literal["attitude_thrust", "velocity"]
 FLOWN_SETPOINTS: tuple[Setpoint, ...] = ("attitude_thrust",)  # what the flight loop sends today (velocity: issue 18)
@@ -50,7 +52,9 @@ class ControllerKind:
     exactly the LMPC and the NMPC, ``recipe.budget.CONTROLLERS``). ``warm_start``: it has
     ``warm_start(states, inputs, dt_s=, yaw_cmd_rad=)`` and is seeded with the other controller's heading-free
     plan when ``auto`` switches to it. ``config(mission, *, lockstep, capped)``: its flight configuration from
-    the mission's controller block; ``None`` takes the shared one (``config.base_config``).
+    the mission's controller block; ``None`` takes the shared one (``config.base_config``). ``contouring``: it
+    follows a path, not the reference in time (``contouring.ContouringController``: ``follow`` and ``state``);
+    the flight hands it the mission's path and flies the rest of the mission with another kind.
     """
 
     name: str
@@ -60,6 +64,7 @@ class ControllerKind:
     recipe: bool = False
     warm_start: bool = False
     config: ConfigBuilder | None = None
+    contouring: bool = False
 
     def build(self, model: VehicleModel, cfg: MpcConfig) -> Controller:
         """``factory(model, cfg)``, checked to carry this kind's name (the log and the recipe's plan use it)."""

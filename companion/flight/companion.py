@@ -35,6 +35,7 @@ from companion.flight.faults import LINK_GIVE_UP_S, FaultSupervisor
 from companion.flight.inputs import EkfInputModel
 from companion.flight.intake import MeasurementIntake
 from companion.flight.log import CompanionLog
+from companion.flight.mission_clock import MissionClock
 from companion.flight.outcome import FlightEnd, FlightOutcome, Phase
 from companion.flight.prearm import Prearm
 from companion.flight.selection import ControllerSelection
@@ -71,6 +72,7 @@ class Companion:
         self.profile: Any = None
         self.reference: MissionReference | None = None
         self.t_fly0_s = 0.0
+        self.clock = MissionClock()  # the identity until the flight is planned (setup.prepare_flight)
         self.t_land_s = 0.0
         self.stop_requested = False
         self.tick_count = 0
@@ -225,7 +227,7 @@ class Companion:
             self.ticks.release(stamp_ms)
             return
         assert self.reference is not None
-        if t_s - self.t_fly0_s > self.reference.duration_s:
+        if self.clock.at(t_s - self.t_fly0_s) > self.reference.duration_s:
             if self.mission.land:
                 self.event("land", "mission complete: landing")
                 await self.command(self.profile.land_command())

@@ -1,6 +1,6 @@
 """What the loop's parts share: the options the companion was started with, and ``Flight``, the face of the
 orchestrator they see (the mission, the link, the autopilot's profile, the model and controllers, the phase and
-the mission clock, events, the end).
+the mission clock and its map to the reference's time, events, the end).
 
 A Protocol rather than ``Companion`` itself, so that the parts import nothing above them. Model, controllers
 and safe hover are read through it at each use: they are replaced once the autopilot's hover thrust is known.
@@ -16,6 +16,7 @@ from typing import Any, Protocol
 from companion.control.fallback import SafeHover
 from companion.control.types import MpcConfig
 from companion.flight.log import CompanionLog
+from companion.flight.mission_clock import MissionClock
 from companion.flight.outcome import FlightEnd, Phase
 from companion.flight.selection import ControllerSelection
 from companion.link.autopilot import READY_TIMEOUT_S, CommandSpec
@@ -52,6 +53,7 @@ class Flight(Protocol):
     phase: Phase
     reference: MissionReference | None
     t_fly0_s: float  # the autopilot's clock when the mission's clock was 0
+    clock: MissionClock  # flight time (since t_fly0_s) -> the reference's time
     t_land_s: float  # when the LAND phase began
     stop_requested: bool
 

@@ -35,6 +35,7 @@ REFERENCE_POSE = "/companion/reference_pose"
 REFERENCE_PATH = "/companion/reference_path"
 PREDICTION = "/companion/prediction"
 EXCITATION = "/companion/excitation"
+CONTOURING = "/companion/contouring"
 MAVLINK = "mavlink/"  # + message name: every message the companion decoded from the autopilot
 
 REFERENCE_PATH_PERIOD_S = 1.0  # republished so that a viewer that seeks anywhere finds it within a second
@@ -42,6 +43,9 @@ COVARIANCE_PERIOD_S = 1.0  # the full matrix is 144 numbers: once a second; its 
 REFERENCE_PATH_MAX_POINTS = 2000
 PATH_RGBA = (0.2, 0.6, 1.0, 0.8)
 PREDICTION_RGBA = (1.0, 0.45, 0.0, 1.0)
+PROGRESS_POINT_RGBA = (0.1, 0.9, 0.2, 1.0)
+PROGRESS_POINT_DIAMETER_M = 0.06
+PROGRESS_POINT_LIFETIME_S = 0.5  # gone from the scene this long after the contouring controller stopped
 
 _SCHEMAS = {
     REFERENCE: object_schema("mpcflight.companion.Reference", {
@@ -69,6 +73,15 @@ _SCHEMAS = {
         "t_s": "number", "name": "string", "att_rad": ("number", 3), "thrust_frac": "number",
     }, "The identification mission's pulse added to this tick's setpoint (ENU Euler offsets; thrust as a "
        "fraction of the hover thrust); logged only while a pulse is on."),
+    CONTOURING: object_schema("mpcflight.companion.Contouring", {
+        "t_s": "number", "progress_m": "number", "progress_rate_mps": "number", "contour_m": "number",
+        "lag_m": "number", "lap": "integer", "point_enu_m": ("number", 3), "end_m": "number", "length_m": "number",
+        "done": "boolean",
+    }, "A contouring controller (MPCC) after its solve: progress s along the path (unwrapped over laps), its "
+       "planned rate, the contour and lag errors of the estimate against p(s), laps completed, p(s) (ENU), where "
+       "the path ends, one lap's length, and whether the end is reached.",
+        units={"progress_m": "m along the path", "progress_rate_mps": "m/s along the path",
+               "lag_m": "m, + ahead of p(s)"}),
     CLOCK: object_schema("mpcflight.companion.Clock", {
         "t_s": "number", "synced": "boolean", "rate": "number", "rate_measured": "boolean", "offset_s": "number",
         "rtt_min_s": "number", "uplink_delay_s": "number", "samples": "integer", "answers": "integer",
@@ -162,16 +175,33 @@ class CompanionLog:
         if self._path_enu_m is not None and t_s - self._t_path_s >= REFERENCE_PATH_PERIOD_S:
             self._publish_path(t_s)
 
-    def control(self, t_s: float, out: ControlOutput, deadline_miss: bool, late_s: float) -> None:
+    def control(self, t_s: float, out: ControlOutput, deadline_miss: bool, late_s: float,
+                progress_point_enu_m: np.ndarray | None = None) -> None:
+        """One tick's controller record and its prediction; ``progress_point_enu_m`` (a contouring controller's
+        p(s)) is drawn with the prediction as a small sphere."""
         self._log(CONTROL, t_s, {
             "t_s": t_s, "controller": out.controller, "status": out.status, "solve_time_s": out.solve_time_s,
             "iterations": out.solver_iterations, "fallback_level": out.fallback_level,
             "fallback_reason": out.fallback_reason, "deadline_miss": deadline_miss, "late_s": late_s,
             "thrust_n": out.thrust_n, "thrust_norm": out.thrust_norm, "att_cmd_rad": out.att_cmd_rad,
         })
+        point = () if progress_point_enu_m is None else (fx.sphere_entity(
+            self._ns(t_s), "progress_point", progress_point_enu_m, PROGRESS_POINT_DIAMETER_M, PROGRESS_POINT_RGBA,
+            lifetime_s=PROGRESS_POINT_LIFETIME_S),)
         if out.predicted_pos_enu_m is not None:
             self._log(PREDICTION, t_s, fx.line_strip(self._ns(t_s), "prediction", out.predicted_pos_enu_m,
-                                                     PREDICTION_RGBA, thickness_px=3.0))
+                                                     PREDICTION_RGBA, thickness_px=3.0, also=point))
+        elif point:
+            self._log(PREDICTION, t_s, fx.fm.SceneUpdate(entities=list(point)))
+
+    def contouring(self, t_s: float, state: Any) -> None:
+        """A contouring controller's progress along its path (``control.contouring.ContouringState``)."""
+        self._log(CONTOURING, t_s, {
+            "t_s": t_s, "progress_m": float(state.progress_m), "progress_rate_mps": float(state.progress_rate_mps),
+            "contour_m": float(state.contour_m), "lag_m": float(state.lag_m), "lap": int(state.lap),
+            "point_enu_m": np.asarray(state.point_enu_m, dtype=float), "end_m": float(state.end_m),
+            "length_m": float(state.length_m), "done": bool(state.done),
+        })
 
     def excitation(self, t_s: float, exc: Any) -> None:
         self._log(EXCITATION, t_s, {"t_s": t_s, "name": exc.name, "att_rad": exc.att_rad,

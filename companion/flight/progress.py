@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -39,3 +40,14 @@ class MissionProgress:
         if self._bar is not None:
             self._bar.stop()
             self._bar = None
+
+
+def contouring_status(state: Any) -> str:
+    """Where a contouring controller is (``control.contouring.ContouringState``), as people read it: the lap it
+    flies of how many, the distance into that lap of its length, the contour error ("lap 2/3, 4.1 m of 8.8 m,
+    contour 3.2 cm")."""
+    length = float(state.length_m)
+    laps = max(1, round(float(state.end_m) / length)) if length > 0.0 else 1
+    lap = min(max(int(state.lap) + 1, 1), laps)  # progress just behind the start (s < 0) is still lap 1
+    into = float(state.progress_m) - (lap - 1) * length
+    return f"lap {lap}/{laps}, {into:.1f} m of {length:.1f} m, contour {100.0 * float(state.contour_m):.1f} cm"

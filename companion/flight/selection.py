@@ -5,6 +5,11 @@ Every controller is built by its registered kind (``registry``) inside a fallbac
 ``registry.recipe_kinds``: the LMPC and the NMPC) are built before the flight; a switch happens only at a segment
 boundary and seeds a kind that takes a warm start (the NMPC) with the other's plan so the command does not jump.
 An NMPC that overruns its budget in real time hands over to the LMPC for the rest of the flight.
+
+A contouring mission (`controller: {type: mpcc}`) flies two kinds: the approach kind (``mpcc.approach``: the
+NMPC or the LMPC) on the time-based reference before and after the track, the contouring kind along the track's
+path. The flight hands the path over at plan time (``plan_segments(path=...)``); each switch to the contouring
+kind restarts it on that path (``follow``).
 """
 
 from __future__ import annotations
@@ -12,9 +17,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from companion.control.config import controller_config
+from companion.control.contouring import ContouringState
 from companion.control.fallback import FallbackChain, build_chain
 from companion.control.registry import controller_kind, recipe_kinds
 from companion.control.types import MpcConfig
+from companion.mission.paths import ArcLengthPath
 from companion.mission.schema import Mission
 from companion.model.vehicle_model import VehicleModel
 from companion.recipe.recipe import segments
@@ -39,16 +46,27 @@ class ControllerSelection:
         self.model = model
         self.lockstep = lockstep
         kind = mission.controller.type
-        self.kinds = recipe_kinds() if kind == "auto" else (kind,)
+        if kind == "mpcc":  # the approach kind first: it flies the take-off
+            self.kinds: tuple[str, ...] = (mission.controller.mpcc.approach, kind)
+        else:
+            self.kinds = recipe_kinds() if kind == "auto" else (kind,)
         self.configs = {k: controller_config(mission, k, lockstep=lockstep) for k in self.kinds}
         self.chains = {k: build_chain(k, model, self.configs[k]) for k in self.kinds}
         self.plan: list[PlannedSegment] = []
         self.active = self.kinds[0]
         self.nmpc_disabled = ""
         self._overruns = 0
+        self._path: tuple[ArcLengthPath, float] | None = None
+        # the kind that follows a path (``ControllerKind.contouring``), if this flight has one
+        self.contouring_kind = next((k for k in self.kinds if controller_kind(k).contouring), None)
 
-    def plan_segments(self, track_start_s: float, duration_s: float) -> list[PlannedSegment]:
-        """The recipe per track segment (mission time); fixed controllers get one segment."""
+    def plan_segments(self, track_start_s: float, duration_s: float,
+                      path: tuple[ArcLengthPath, float] | None = None) -> list[PlannedSegment]:
+        """The recipe per track segment (mission time); fixed controllers get one segment; a contouring mission
+        three (approach, the contouring kind over the track, approach), ``path`` (the placed track's path and the
+        distance to its end, ``paths.contouring_path``) being what its contouring kind follows."""
+        if self.contouring_kind is not None:
+            return self._plan_contouring(track_start_s, duration_s, path)
         if self.mission.controller.type != "auto":
             reason = f"mission says {self.active}"
             self.plan = [PlannedSegment(0.0, duration_s, self.active, reason,
@@ -62,6 +80,35 @@ class ControllerSelection:
         ]
         self.active = self.plan[0].controller if self.plan else "lmpc"
         return self.plan
+
+    def _plan_contouring(self, track_start_s: float, duration_s: float,
+                         path: tuple[ArcLengthPath, float] | None) -> list[PlannedSegment]:
+        kind = self.contouring_kind
+        if path is None or kind is None:
+            raise ValueError(f"controller {kind}: a contouring kind needs the track's path to follow")
+        self._path = path
+        approach = self.kinds[0]
+        track_end_s = track_start_s + self.mission.trajectory_obj().duration_s
+        spans = ((0.0, track_start_s, approach, f"{kind} approach: take-off and start hold"),
+                 (track_start_s, track_end_s, kind, f"mission says {kind} ({path[1]:.2f} m of path)"),
+                 (track_end_s, duration_s, approach, f"{kind} approach: end hold"))
+        self.plan = [PlannedSegment(t0, t1, name, reason, {"t0_s": t0, "t1_s": t1, "controller": name,
+                                                           "reason": reason})
+                     for t0, t1, name, reason in spans if t1 > t0]
+        self.active = self.plan[0].controller
+        return self.plan
+
+    @property
+    def path(self) -> ArcLengthPath | None:
+        """The path the contouring kind follows (None before the plan, or without one)."""
+        return None if self._path is None else self._path[0]
+
+    @property
+    def contouring_state(self) -> ContouringState | None:
+        """The active controller's progress along its path after its last solve; None unless it follows one."""
+        if self.active != self.contouring_kind:
+            return None
+        return self.chains[self.active].primary.state  # type: ignore[attr-defined]  # ContouringController
 
     def wanted_at(self, mission_t_s: float) -> str:
         """The controller for this instant: before the track the first segment's, after it the last's."""
@@ -81,14 +128,24 @@ class ControllerSelection:
         return self.configs[self.active]
 
     def switch(self, kind: str, yaw_cmd_rad: float) -> None:
-        """Hand over at a boundary: the NMPC starts from the LMPC's plan; the LMPC restarts its own QP."""
+        """Hand over at a boundary: the NMPC starts from the LMPC's plan; the LMPC restarts its own QP; a
+        contouring kind restarts on its path, never from the approach's plan."""
         shifted = getattr(self.chains[self.active].primary, "shifted_plan", None)  # PlanReplay's, if it has one
         plan = shifted(1) if shifted is not None else None  # one tick on
         self.active = kind
         nxt = self.chains[kind]
         nxt.reset()
+        if kind == self.contouring_kind:  # no warm start from the approach: it starts on its path
+            self.follow_path()
+            return
         if plan is not None and controller_kind(kind).warm_start:
             nxt.primary.warm_start(None, plan, dt_s=self.configs[self._other(kind)].dt_s, yaw_cmd_rad=yaw_cmd_rad)
+
+    def follow_path(self) -> None:
+        """Hand the contouring controller the path (its progress restarts at the point nearest the vehicle)."""
+        if self._path is None:
+            raise ValueError(f"controller {self.active}: no path to follow (plan_segments was not given one)")
+        self.chains[self.active].primary.follow(*self._path)  # type: ignore[attr-defined]  # ContouringController
 
     def _other(self, kind: str) -> str:
         return next((k for k in self.kinds if k != kind), kind)

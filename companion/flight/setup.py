@@ -19,6 +19,7 @@ from companion.control.fallback import SafeHover
 from companion.flight.context import Flight
 from companion.flight.estimate import StateEstimate
 from companion.flight.intake import MeasurementIntake
+from companion.flight.mission_clock import MissionClock
 from companion.flight.selection import ControllerSelection
 from companion.flight.status import VehicleStatus
 from companion.flight.ticks import TickSource
@@ -32,7 +33,8 @@ from companion.link.autopilot import (
     select_profile,
 )
 from companion.link.connection import LinkEvent
-from companion.mission.reference import mission_reference
+from companion.mission.paths import ArcLengthPath, contouring_path
+from companion.mission.reference import MissionReference, mission_reference
 from flightcore.frames import ned_to_enu
 
 HOME_POSITION_WAIT_S = 1.5  # an airborne takeover asks where the vehicle took off; without an answer: the origin
@@ -116,11 +118,31 @@ class AutopilotSetup:
         yaw = mission.trajectory.yaw_rad
         flight.event("mission", f"mission placed relative to {frame}, yaw " + (
             f"{yaw:.3f} rad (mission)" if yaw is not None else f"{heading_rad:.3f} rad (heading held)"))
-        plan = await asyncio.to_thread(flight.selection.plan_segments, reference.track_start_s, reference.duration_s)
+        path = self._contouring(reference)
+        plan = await asyncio.to_thread(flight.selection.plan_segments, reference.track_start_s, reference.duration_s,
+                                       path)
         for seg in plan:
             flight.event("recipe", f"{seg.t0_s:6.1f}-{seg.t1_s:6.1f} s: {seg.controller} ({seg.reason})")
             if flight.runlog is not None:
                 flight.runlog.recipe(self.ticks.now_s(), seg.details)
+
+    def _contouring(self, reference: MissionReference) -> tuple[ArcLengthPath, float] | None:
+        """For a contouring controller: the placed track's path and the distance to its end, and the mission
+        clock that holds the reference in the track until the controller is done (else the identity clock)."""
+        flight = self.flight
+        flight.clock = MissionClock()
+        kind = flight.selection.contouring_kind
+        if kind is None:
+            return None
+        track = reference.pieces[reference.labels.index("track")]  # the trajectory as placed
+        path, end_m = contouring_path(track)
+        factor = flight.mission.controller.mpcc.time_limit_factor
+        flight.clock = MissionClock.contouring(reference.track_start_s, reference.track_end_s, factor)
+        flight.event("mission", f"{kind} follows the track's path: {end_m:.2f} m ({path.length_m:.2f} m a lap, "
+                                f"{'closed' if path.closed else 'open'}); the track ends when it is done, at the "
+                                f"latest {factor:g} x {reference.track_end_s - reference.track_start_s:.1f} s "
+                                "after it starts")
+        return path, end_m
 
     async def _takeoff_point_enu_m(self) -> np.ndarray:
         """The origin of the mission's positions (``frame: takeoff``; docs/missions.md, "Placement").

@@ -3,6 +3,11 @@
 The plan is for the instant the command acts on the vehicle (after the solve and, in real time, the uplink's
 delay), from the estimate carried to that instant, against the reference of that instant. The identification
 mission's pulses are added to the MPC's setpoint here.
+
+The reference's time is the mission clock's (``mission_clock``): the flight's own, except that a contouring
+controller (MPCC) holds it in the track until it is done. While it flies, its progress point p(s) is logged as
+the reference (``/companion/reference``, so the usual tracking error is the error to it) beside its own record
+(``/companion/contouring``), and its "done" (or the time limit) ends the track.
 """
 
 from __future__ import annotations
@@ -13,16 +18,19 @@ from collections import deque
 
 import numpy as np
 
+from companion.control.contouring import ContouringState
 from companion.control.types import ControlOutput, ReferenceWindow
 from companion.flight.context import Flight
 from companion.flight.estimate import StateEstimate
 from companion.flight.inputs import EkfInputModel
+from companion.flight.mission_clock import TrackEnd
 from companion.flight.outcome import Phase
-from companion.flight.progress import MissionProgress
+from companion.flight.progress import MissionProgress, contouring_status
 from companion.flight.setpoints import Setpoints
 from companion.flight.status import VehicleStatus
 from companion.flight.ticks import TickSource
 from companion.mission.identification import excitation_at, identification_of
+from companion.mission.reference import ReferenceSample
 from companion.model.state_layout import EKF_STATE
 
 SANE_DIST_FRACTION = 0.5  # a disturbance estimate above this fraction of the weight is not "sane"
@@ -42,6 +50,7 @@ class Tracker:
         self.deadline_misses = 0
         self.fallbacks: dict[int, int] = {}
         self.progress: MissionProgress | None = None
+        self._contour_m: list[float] = []  # a contouring track's contour errors, for the event at its end
 
     async def begin(self, t_s: float, stamp_ms: int) -> None:
         """Armed, in the offboard mode, motors running (or airborne): the mission's clock starts now."""
@@ -51,7 +60,7 @@ class Tracker:
         if flight.runlog is not None:
             flight.runlog.reference_path(t_s, flight.reference)
         flight.t_fly0_s = t_s
-        await self.switch_to(flight.selection.wanted_at(0.0), force=True)
+        await self.switch_to(flight.selection.wanted_at(flight.clock.at(0.0)), force=True)
         flight.phase = Phase.FLY
         self.progress = MissionProgress(flight.reference.duration_s, flight.mission.name, flight.opts.progress)
         flight.event("offboard", f"Offboard: flying '{flight.mission.name}' ({flight.reference.duration_s:.1f} s)")
@@ -61,7 +70,7 @@ class Tracker:
     async def step(self, t_s: float, stamp_ms: int, late_s: float) -> None:
         """One tick of the mission: the controller the recipe wants now, then its setpoint."""
         selection = self.flight.selection
-        wanted = selection.wanted_at(t_s - self.flight.t_fly0_s)
+        wanted = selection.wanted_at(self.flight.clock.at(t_s - self.flight.t_fly0_s))
         if wanted != selection.active:
             await self.switch_to(wanted)
         self.control_step(t_s, stamp_ms, late_s)
@@ -97,10 +106,15 @@ class Tracker:
         est = self.estimate.ekf.predicted(t_act_s)
         x0, dist = est.x[EKF_STATE.model], est.dist_enu_n
         t_window = tau_act + dt * np.arange(cfg.horizon_steps + 1)
-        ref = flight.reference.window(t_window)  # a goal change (way-point step) is not seen before it happens
+        # a goal change (way-point step) is not seen before it happens; the window's times stay the flight's (a
+        # contouring controller shifts its warm start by them while the reference's time is held)
+        ref = flight.reference.window(flight.clock.times(t_window))
         window = ReferenceWindow(t_s=t_window, pos_enu_m=ref.pos_enu_m, vel_enu_mps=ref.vel_enu_mps,
                                  acc_enu_mps2=ref.acc_enu_mps2, yaw_rad=ref.yaw_rad)
         out = selection.chain.solve(x0, dist, window)
+        contouring = selection.contouring_state  # None unless the active kind follows a path
+        if contouring is not None:
+            ref = self._progress_reference(contouring, ref)
         self.solve_times.append(out.solve_time_s)
         if self.status.airborne and self.estimate.innovations.verdict().ok:
             if float(np.linalg.norm(dist)) < SANE_DIST_FRACTION * flight.safe.weight_n:
@@ -108,7 +122,7 @@ class Tracker:
             flight.safe.note_trusted(t_s, out.att_cmd_rad, out.thrust_n)
         if selection.note_solve(selection.active, out.solve_time_s):
             flight.event("controller", f"{selection.nmpc_disabled}: the LMPC takes over", logging.WARNING)
-        out = self._excite(t_s, tau, out)
+        out = self._excite(t_s, flight.clock.at(tau), out)
         # Missed: the setpoint for this instant left after the next instant was due.
         deadline_miss = max(late_s, 0.0) + out.solve_time_s > dt
         if deadline_miss:
@@ -117,12 +131,58 @@ class Tracker:
             self.fallbacks[out.fallback_level] = self.fallbacks.get(out.fallback_level, 0) + 1
         self.setpoints.send(stamp_ms, out.att_cmd_rad, out.thrust_norm, out.thrust_n, t_s)
         if flight.runlog is not None:
-            flight.runlog.reference(t_act_s, tau_act, ref)  # the instant planned for: reference and estimate
-            flight.runlog.control(t_s, out, deadline_miss, late_s)
+            # the instant planned for: reference and estimate
+            flight.runlog.reference(t_act_s, flight.clock.at(tau_act), ref)
+            flight.runlog.control(t_s, out, deadline_miss, late_s,
+                                  None if contouring is None else contouring.point_enu_m)
+            if contouring is not None:
+                flight.runlog.contouring(t_act_s, contouring)
             flight.runlog.estimate(t_act_s, est)
+        if selection.active == selection.contouring_kind:
+            self._note_contouring(tau, contouring)
         if self.progress is not None:
-            err_cm = 100.0 * float(np.linalg.norm(est.pos_enu_m - ref.pos_enu_m[0]))
-            self.progress.update(tau, f"{ref.phase[0]}  err {err_cm:4.1f} cm  solve {1e3 * out.solve_time_s:.2f} ms")
+            solve = f"solve {1e3 * out.solve_time_s:.2f} ms"
+            if contouring is not None:
+                self.progress.update(flight.clock.at(tau), f"{contouring_status(contouring)}  {solve}")
+            else:
+                err_cm = 100.0 * float(np.linalg.norm(est.pos_enu_m - ref.pos_enu_m[0]))
+                self.progress.update(flight.clock.at(tau), f"{ref.phase[0]}  err {err_cm:4.1f} cm  {solve}")
+
+    def _progress_reference(self, state: ContouringState, ref: ReferenceSample) -> ReferenceSample:
+        """The progress point as this instant's reference: p(s), moving along the tangent at the planned
+        progress rate, no acceleration, the window's yaw, the track phase."""
+        path = self.flight.selection.path
+        tangent = path.tangent(state.progress_m) if path is not None else np.zeros(3)
+        vel = np.asarray(tangent, dtype=float).reshape(3) * float(state.progress_rate_mps)
+        return ReferenceSample(np.asarray(state.point_enu_m, dtype=float).reshape(1, 3), vel[None, :],
+                               np.zeros((1, 3)), np.asarray(ref.yaw_rad[:1], dtype=float), np.array(["track"]))
+
+    def _note_contouring(self, tau_s: float, state: ContouringState | None) -> None:
+        """A contouring tick: its contour error kept for the end's event; the track ends when it is done or the
+        time limit is past (the mission clock then runs the end hold)."""
+        flight = self.flight
+        if state is not None:
+            self._contour_m.append(float(state.contour_m))
+        end = flight.clock.note(tau_s, state is not None and bool(state.done))
+        if end is not None:
+            self._track_ended(end, state)
+
+    def _track_ended(self, end: TrackEnd, state: ContouringState | None) -> None:
+        flight = self.flight
+        clock = flight.clock
+        duration_s = clock.track_end_s - clock.track_start_s
+        where = contouring_status(state) if state is not None else "no progress reported"
+        errors = np.asarray(self._contour_m) if self._contour_m else np.zeros(1)
+        stats = f"contour mean {100.0 * errors.mean():.1f} cm, max {100.0 * errors.max():.1f} cm"
+        kind = flight.selection.contouring_kind
+        if end.reason == "done":
+            flight.event("contouring", f"{kind} done: {where} after {end.flown_s:.1f} s (the trajectory's "
+                                       f"{duration_s:.1f} s), {stats}: end hold")
+        else:
+            factor = (clock.time_limit_s - clock.track_start_s) / duration_s
+            flight.event("contouring", f"time limit: {kind} not done after {end.flown_s:.1f} s ({factor:g} x the "
+                                       f"trajectory's {duration_s:.1f} s), {where}, {stats}: end hold",
+                         logging.WARNING)
 
     def _excite(self, t_s: float, tau_s: float, out: ControlOutput) -> ControlOutput:
         """The identification mission's pulse added to the MPC's setpoint (nothing for any other mission): the

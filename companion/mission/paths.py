@@ -22,7 +22,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from companion.mission.trajectories import Trajectory, TrajectoryError
+from companion.mission.trajectories import (
+    Placed,
+    Repeated,
+    Trajectory,
+    TrajectoryError,
+    config_heading,
+    register_builder,
+)
 
 _GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(8)
 _SAMPLES_PER_M = 200  # re-sampling density of u(s): a 1 m figure-eight lobe gets 200 points
@@ -61,6 +68,12 @@ class ArcLengthPath:
         self._ddp = spline_s.derivative(2)
         self.length_m = float(length_m)
         self.closed = bool(closed)
+        knots = np.asarray(spline_s.x, dtype=float)
+        if not np.allclose(np.diff(knots), knots[1] - knots[0], rtol=1e-9, atol=1e-12 * max(1.0, self.length_m)):
+            raise ValueError("an arc-length path's spline has uniform knots in s")
+        self._knots, self._intervals = knots, knots.size - 1
+        self._inv_ds = self._intervals / (knots[-1] - knots[0])
+        self._coef = np.ascontiguousarray(np.transpose(spline_s.c, (1, 0, 2)))  # (intervals, 4, 3)
 
     # ---- construction -----------------------------------------------------------------------------------
     @classmethod
@@ -123,6 +136,15 @@ class ArcLengthPath:
         spline_s = CubicSpline(s_grid, points, bc_type="periodic" if closed else "not-a-knot")
         return cls(spline_s, length, closed)
 
+    def moved(self, offset_enu_m: Sequence[float] | np.ndarray) -> ArcLengthPath:
+        """The same path shifted by ``offset_enu_m`` (a mission placed at the take-off point)."""
+        offset = np.asarray(offset_enu_m, dtype=float).reshape(3)
+        if not np.any(offset):
+            return self
+        spline = CubicSpline(self._p.x, self._p(self._p.x) + offset, bc_type="periodic" if self.closed else
+                             "not-a-knot")
+        return ArcLengthPath(spline, self.length_m, self.closed)
+
     # ---- evaluation -------------------------------------------------------------------------------------
     def wrap(self, s_m: float | np.ndarray) -> np.ndarray:
         """s inside [0, length]: modulo a lap when closed, clipped at the ends when open."""
@@ -147,6 +169,24 @@ class ArcLengthPath:
         s = self.wrap(s_m)
         d, dd = np.asarray(self._dp(s)), np.asarray(self._ddp(s))
         return np.linalg.norm(np.cross(d, dd), axis=-1) / np.linalg.norm(d, axis=-1) ** 3
+
+    def local(self, s_m: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p, p', p'') at ``s_m`` by Horner on the spline's own coefficients: the same numbers as ``position`` and
+        ``derivatives`` (to rounding) at a fraction of their cost, for a controller that asks every tick. The
+        knots of an arc-length path are uniform in s, so the interval is a division, not a search."""
+        if isinstance(s_m, float):
+            s = s_m % self.length_m if self.closed else min(max(s_m, 0.0), self.length_m)
+            i = min(int(s * self._inv_ds), self._intervals - 1)
+            h = s - self._knots[i]
+            powers = np.array([[h * h * h, h * h, h, 1.0], [3.0 * h * h, 2.0 * h, 1.0, 0.0], [6.0 * h, 2.0, 0.0, 0.0]])
+            p, d, dd = powers @ self._coef[i]
+            return p, d, dd
+        s = self.wrap(s_m)
+        i = np.minimum((s * self._inv_ds).astype(np.intp), self._intervals - 1)
+        h = (s - self._knots[i])[..., None]
+        c = self._coef[i]  # (..., 4, 3), highest power first
+        c0, c1, c2 = c[..., 0, :], c[..., 1, :], c[..., 2, :]
+        return ((c0 * h + c1) * h + c2) * h + c[..., 3, :], (3.0 * c0 * h + 2.0 * c1) * h + c2, 6.0 * c0 * h + 2.0 * c1
 
     def speed_error(self, samples: int = 4001) -> float:
         """max | |p'(s)| - 1 | over the path: how well s is the arc length."""
@@ -227,3 +267,37 @@ class PathTrajectory(Trajectory):
 
     def breakpoints_s(self) -> np.ndarray:
         return np.array([0.0, self.ramp_s, self.duration_s - self.ramp_s, self.duration_s])
+
+
+def contouring_path(track: Trajectory) -> tuple[ArcLengthPath, float]:
+    """The path a contouring controller flies for a mission's track (placed or not, repeated or not) and the
+    distance along it to the end (every lap): a ``path`` trajectory's own spline, else the geometry of the
+    time-based trajectory's one lap (``ArcLengthPath.from_trajectory``)."""
+    offset = np.zeros(3)
+    base = track
+    if isinstance(base, Placed):
+        offset, base = base.offset_enu_m, base.base
+    laps = 1
+    if isinstance(base, Repeated):
+        laps, base = base.repeats, base.base
+    if isinstance(base, PathTrajectory):
+        path = base.path
+        laps *= round(base.distance_m / path.length_m)
+    else:
+        path = ArcLengthPath.from_trajectory(base)
+    if laps > 1 and not path.closed:
+        raise TrajectoryError("laps (repeats > 1) need a closed path", ("repeats",))
+    return path.moved(offset), laps * path.length_m
+
+
+def _path_trajectory(cfg: object) -> Trajectory:
+    """``trajectory: {type: path}``: the spline through the way-points, flown in time for the time-based
+    controllers (``repeats`` laps round a closed path, without stopping between them)."""
+    path = ArcLengthPath.from_waypoints(cfg.waypoints_enu_m, closed=cfg.closed)  # type: ignore[attr-defined]
+    laps = int(cfg.repeats)  # type: ignore[attr-defined]
+    traj = PathTrajectory(path, cfg.speed_mps, cfg.acc_mps2, laps, config_heading(cfg))  # type: ignore[attr-defined]
+    traj.repeats_itself = True
+    return traj
+
+
+register_builder("path", _path_trajectory)

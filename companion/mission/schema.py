@@ -37,6 +37,7 @@ from companion.mission.document import (
     read_document,
 )
 from companion.mission.identification import IdentificationTrajectory  # noqa: F401 -- registers `identify`
+from companion.mission.paths import PathTrajectory  # noqa: F401 -- registers `path`
 from companion.mission.trajectories import Repeated, Trajectory, TrajectoryError
 from companion.model.vehicle_model import PACKAGED_MODELS_DIR
 from flightcore.mavlink_streams import check_stream_rates
@@ -47,7 +48,8 @@ from flightcore.yaml_safe import locate, short_repr
 MAX_HORIZON_S = 5.0  # a prediction horizon longer than this is a typo, not a tuning
 MAX_TRACK_S = 3600.0  # no battery lasts longer
 MIN_ALTITUDE_M = 0.1  # references below this (ENU z above the take-off point) would fly into the ground
-PAPER_PAIRS: dict[str, tuple[float, int]] = {"lmpc": (40.0, 70), "nmpc": (20.0, 30)}  # {rate Hz, steps}
+# {rate Hz, steps}; the MPCC's is seed 000's (N = 50 at 0.05 s: a 2.5 s look-ahead)
+PAPER_PAIRS: dict[str, tuple[float, int]] = {"lmpc": (40.0, 70), "nmpc": (20.0, 30), "mpcc": (20.0, 50)}
 
 # Bounds keep every derived quantity finite (no NaN reaches a controller), far beyond any real flight.
 _BIG = 1.0e4
@@ -105,13 +107,38 @@ class Weights(StrictModel):
     r_thrust: Pos | None = None
 
 
+class MpccSettings(StrictModel):
+    """Contouring control (``controller: {type: mpcc}``, seed 000; docs/controllers.md, "MPCC").
+
+    The cost per stage is q_lag e_l^2 + q_contour |e_c|^2 - progress_reward v_s + the input-rate terms, the last
+    stage's contour error weighted by q_contour_terminal instead. Seed 000's values (q_c 1, q_l 1000, beta 0.5,
+    q_c,N 1000) are for a 60 m track in its units; the defaults here are tuned for a room-sized one on the
+    packaged quadrotor (bench/bench_mpcc.py, the beta sweep in docs/controllers.md).
+    """
+
+    q_contour: NonNeg | None = None  # per m^2 of contour error
+    q_lag: NonNeg | None = None  # per m^2 of lag error
+    q_contour_terminal: NonNeg | None = None  # the last stage's contour weight
+    progress_reward: NonNeg | None = None  # beta, per m/s of progress speed
+    r_rate_att: NonNegVec2 | None = None  # per rad^2 of a command change between steps [roll, pitch]
+    r_rate_thrust: NonNeg | None = None  # per N^2 of a thrust change between steps
+    r_rate_progress: NonNeg | None = None  # per (m/s)^2 of a progress-speed change between steps
+    max_progress_mps: Speed | None = None  # upper bound of the progress speed v_s
+    max_speed_mps: Speed | None = None  # the vehicle's speed box (tightens the vehicle model's)
+    # flies what is not the path (take-off, start and end holds) on the time-based reference
+    approach: Literal["nmpc", "lmpc"] = "nmpc"
+    # the track ends at the path's end, or after this multiple of the trajectory's own duration
+    time_limit_factor: Annotated[float, Strict(), Field(ge=1.0, le=100.0)] = 3.0
+
+
 class ControllerConfig(StrictModel):
-    type: Literal["lmpc", "nmpc", "auto"] = "auto"
+    type: Literal["lmpc", "nmpc", "mpcc", "auto"] = "auto"
     rate_hz: Annotated[float, Strict(), Field(gt=0.0, le=100.0)] | None = None
     horizon_steps: Annotated[int, Strict(), Field(ge=1, le=200)] | None = None
     weights: Weights = Field(default_factory=Weights)
     max_error_matters: Bool = False
     reference_mode: Literal["full", "position"] = "full"
+    mpcc: MpccSettings = Field(default_factory=MpccSettings)
     _given: dict[str, Any] = PrivateAttr(default_factory=dict)
 
     @model_validator(mode="after")
@@ -262,6 +289,26 @@ class WaypointsConfig(_TrajBase):
         return self
 
 
+class PathConfig(_TrajBase):
+    """Way-points joined by a cubic spline and re-parameterised by arc length (``companion.mission.paths``): what
+    MPCC flies along, and what the time-based controllers fly in time at ``speed_mps`` (trapezoid in s at
+    ``acc_mps2``). ``repeats`` laps round a closed path, flown without stopping between them."""
+
+    type: Literal["path"]
+    waypoints_enu_m: Points
+    closed: Bool = False
+    speed_mps: Speed = 1.0
+    acc_mps2: Acc = 1.0
+
+    @model_validator(mode="after")
+    def _laps(self) -> PathConfig:
+        if len(self.waypoints_enu_m) > MAX_WAYPOINTS:
+            raise _too_many("waypoints_enu_m", len(self.waypoints_enu_m), MAX_WAYPOINTS, "waypoints")
+        if self.repeats > 1 and not self.closed:
+            raise FieldProblems([(("repeats",), "laps (repeats > 1) need a closed path: set closed: true")])
+        return self
+
+
 class GateConfig(StrictModel):
     centre_enu_m: Vec3
     yaw_rad: Num = 0.0
@@ -354,6 +401,7 @@ TrajectoryConfig = Annotated[
         ZigZagConfig,
         WaypointsConfig,
         GatesConfig,
+        PathConfig,
         StepConfig,
         IdentifyConfig,
     ],

@@ -77,6 +77,7 @@ class Trajectory(ABC):
 
     duration_s: float
     yaw_const_rad: float = 0.0
+    repeats_itself: bool = False  # built with its config's repeats inside (``from_config`` does not repeat it)
 
     @abstractmethod
     def _evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -150,7 +151,7 @@ class Trajectory(ABC):
             raise TrajectoryError(f"unknown trajectory type {cfg.type!r}", ("type",))
         traj = builder(cfg)
         repeats = int(getattr(cfg, "repeats", 1))
-        if repeats > 1:
+        if repeats > 1 and not traj.repeats_itself:
             traj = Repeated(traj, repeats)
         return traj
 

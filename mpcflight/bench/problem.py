@@ -117,10 +117,11 @@ def run_closed_loop(
 
 
 def our_controllers() -> dict[str, ControllerFactory]:
-    """The companion's controllers a mission can name (``registry.BUILTIN_MODULES``), those that import here."""
+    """The companion's trajectory controllers a mission can name (``registry.BUILTIN_MODULES``), those that
+    import here; a contouring kind (MPCC) flies a path, not this benchmark's reference in time."""
     out: dict[str, ControllerFactory] = {}
     for name in BUILTIN_MODULES:
         kind, _ = available(name)
-        if kind is not None:
+        if kind is not None and not kind.contouring:
             out[name] = kind.build
     return out

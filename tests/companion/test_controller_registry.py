@@ -57,9 +57,9 @@ def scratch_kinds() -> Iterator[list[str]]:
 
 def test_the_builtin_kinds_are_the_missions_and_come_first() -> None:
     schema_kinds = set(typing.get_args(ControllerConfig.model_fields["type"].annotation)) - {"auto"}
-    assert tuple(registry.BUILTIN_MODULES) == ("lmpc", "nmpc")
+    assert tuple(registry.BUILTIN_MODULES) == ("lmpc", "nmpc", "mpcc")
     assert set(registry.BUILTIN_MODULES) == schema_kinds, "a kind a mission can name is a registered built-in"
-    assert registry.kinds()[:2] == ("lmpc", "nmpc")
+    assert registry.kinds()[:3] == ("lmpc", "nmpc", "mpcc")
     assert set(PAPER_PAIRS) >= schema_kinds, "every kind has its tuned (rate, horizon) pair"
     for name in registry.BUILTIN_MODULES:
         kind = controller_kind(name)
@@ -71,6 +71,9 @@ def test_what_each_builtin_kind_declares() -> None:
     assert (lmpc.factory, lmpc.recipe, lmpc.warm_start) == (LinearMpc, True, False)
     assert (nmpc.factory, nmpc.recipe, nmpc.warm_start) == (NonlinearMpc, True, True)
     assert lmpc.config is not None and nmpc.config is None  # the NMPC flies the shared configuration
+    mpcc = controller_kind("mpcc")
+    assert (mpcc.contouring, mpcc.recipe, mpcc.warm_start) == (True, False, False)
+    assert not lmpc.contouring and not nmpc.contouring
     assert registry.recipe_kinds() == RECIPE_CONTROLLERS == ("lmpc", "nmpc"), "the recipe's rules judge this pair"
 
 
@@ -86,15 +89,15 @@ def test_the_registry_imports_no_controller_until_asked() -> None:
 
 
 def test_an_unknown_kind_names_the_known_ones() -> None:
-    with pytest.raises(UnknownControllerKind, match=r"unknown kind 'mpcc'; known kinds: lmpc, nmpc") as err:
-        controller_kind("mpcc")
-    assert isinstance(err.value, ValueError) and err.value.known[:2] == ("lmpc", "nmpc")
-    with pytest.raises(ValueError, match="known kinds: lmpc, nmpc"):
+    with pytest.raises(UnknownControllerKind, match=r"unknown kind 'pid'; known kinds: lmpc, nmpc, mpcc") as err:
+        controller_kind("pid")
+    assert isinstance(err.value, ValueError) and err.value.known[:3] == ("lmpc", "nmpc", "mpcc")
+    with pytest.raises(ValueError, match="known kinds: lmpc, nmpc, mpcc"):
         build_controller("velocity_mpc", MODEL, CFG)
-    with pytest.raises(ValueError, match="known kinds: lmpc, nmpc"):
-        controller_config(load_mission(MISSIONS / "lissajous_2.yaml"), "mpcc")
+    with pytest.raises(ValueError, match="known kinds: lmpc, nmpc, mpcc"):
+        controller_config(load_mission(MISSIONS / "lissajous_2.yaml"), "pid")
     with pytest.raises(ValueError, match="known kinds"):
-        registry.available("mpcc")
+        registry.available("pid")
 
 
 def test_registration_refuses_a_second_kind_of_a_name_and_bad_entries(scratch_kinds: list[str]) -> None:

@@ -13,7 +13,7 @@ from scipy.optimize import lsq_linear
 
 from companion.control import closed_loop
 from companion.control.closed_loop import fly, lissajous, window
-from companion.control.commands import command_from_plan_input, within_limits
+from companion.control.commands import command_from_plan_input, heading_free_plan, within_limits
 from companion.control.fallback import FallbackChain
 from companion.control.lmpc import LinearMpc
 from companion.control.mpc_common import shift_stages
@@ -180,7 +180,7 @@ def test_native_solution_function_matches_numpy() -> None:
     np.testing.assert_allclose(nm._sol_duals, y, rtol=1e-12, atol=1e-12)
     assert nm._sol_step[0] == pytest.approx(np.abs(z - qp.dev).max(), abs=1e-12)
     yaw = float(out.att_cmd_rad[2])
-    np.testing.assert_allclose(nm._sol_plan, NonlinearMpc._plan_of(states, inputs, yaw), atol=1e-12)
+    np.testing.assert_allclose(nm._sol_plan, heading_free_plan(states, inputs, yaw), atol=1e-12)
     nm._sol_x[3] = math.nan  # a NaN anywhere shows in the check sum (the step alone would hide it: fmax)
     nm._solution.eval()
     assert not math.isfinite(nm._sol_check[0])
