@@ -53,6 +53,7 @@ S, VS = NX, NU  # where s sits in the state, v_s in the input
 N_INPUT_ROWS = len(DISC_NORMALS) + 2  # the command 16-gon, the thrust range, the progress speed
 N_STATE_ROWS = 3 + 1  # the speed box, the path's end
 PROJECTION_WINDOW_M = 0.5  # the measured progress is searched this far either side of the predicted one
+RESUME_WINDOW_M = 3.0  # ... and this far either side of the last one after a reset (a fault's hold, a resume)
 DONE_DISTANCE_M = 0.02  # this close to the end (and slow) the path is flown
 # The upper triangle of a stage's (p_x, p_y, p_z, s) cost block, row-major: where W's six entries, -q_l t and q_l sit
 _PS_PAIRS = np.triu_indices(4)
@@ -117,6 +118,7 @@ class ContouringMpc:
         self._end_m = 0.0
         self._state: ContouringState | None = None
         self._u_prev: np.ndarray | None = None
+        self._s_last: float | None = None  # the last measured progress (kept over a reset, not over follow)
         self._qp = QpSolver()
         self.prob = self._qp.prob
         self._setup_qp()
@@ -270,6 +272,7 @@ class ContouringMpc:
         if not path.closed and end_m > path.length_m + 1e-9:
             raise ValueError(f"end_m: {end_m:.3f} m is past the open path's end ({path.length_m:.3f} m)")
         self._path, self._end_m = path, float(end_m)
+        self._s_last = None  # progress restarts at the nearest point
         self.reset()
 
     @property
@@ -278,12 +281,13 @@ class ContouringMpc:
 
     # --- Controller protocol -----------------------------------------------------------------------------
     def reset(self) -> None:
+        """Forget the plan, its multipliers and the held yaw, not the progress: after a fault's hold the next
+        solve searches for the vehicle near where it was along the path (the laps flown stay flown)."""
         self._yaw.reset()
         self._qp.reset()
         self._guess: tuple[np.ndarray, np.ndarray, float] | None = None  # states, inputs, t0_s of the last plan
         self._duals = np.zeros(self.m)
         self._u_prev: np.ndarray | None = None
-        self._s_start: float | None = None
         self._state = None
 
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
@@ -332,6 +336,7 @@ class ContouringMpc:
             self._u_prev = inputs[0].copy()
         elif cold:
             self._guess = None
+        self._s_last = float(states[0, S])
         self._state = self._progress_state(xi0, states[0, S], float(inputs[0, VS]) if accepted else 0.0)
         out.status = status
         out.solver_iterations = iters
@@ -358,11 +363,16 @@ class ContouringMpc:
         """The measured state's s: the nearest path point, near the plan's prediction once there is one."""
         path = self._path
         assert path is not None
+        if s_pred is None and self._s_last is not None:  # a resume: near the progress before the reset
+            found = path.nearest_s(pos, self._s_last, RESUME_WINDOW_M)
+            if path.closed:  # nearest_s wraps: back to the unwrapped progress
+                half = 0.5 * path.length_m
+                found = self._s_last + (found - self._s_last + half) % path.length_m - half
+            return min(found, self._end_m)
         if s_pred is None:
             s = path.nearest_s(pos)
             if path.closed and s > 0.5 * path.length_m:
                 s -= path.length_m  # at the start of a closed path: just before s = 0, not a lap done
-            self._s_start = s
             return s
         s = s_pred
         lo, hi = s_pred - PROJECTION_WINDOW_M, min(s_pred + PROJECTION_WINDOW_M, self._end_m)

@@ -14,9 +14,13 @@ Definitions (each computed in exactly one place; docs/logs.md lists them):
 * disturbance: the EKF force against the part of the true aerodynamic force eq. 1 does not model (plant drag
   plus the model's own linear drag at the true velocity), over the track phase. Mass and thrust-map mismatch
   are not in that truth: they show as a z offset.
+* path metrics (a mission flown along a path or a closed shape): the same track samples projected onto the
+  mission's placed path: contour error, lap times, progress speed (mpcflight.analysis.path_metrics); and a
+  contouring controller's own contour and lag errors from ``/companion/contouring``.
 
 Memory is bounded by what is kept per sample: nothing, except the solver times (8 bytes each, for exact
-percentiles) and the samples of one open step window. Lost data: for a part that was cut short, how far the
+percentiles), the samples of one open step window and, for a path mission, 7 numbers per track tick (projected
+onto the path once its placement is known, at the end). Lost data: for a part that was cut short, how far the
 other process saw it live beyond its last logged message (the plant's received setpoints for the companion,
 the companion's received MAVLink for the plant).
 """
@@ -53,6 +57,7 @@ from mpcflight.analysis.metrics import (
     solve_time_stats,
     step_response,
 )
+from mpcflight.analysis.path_metrics import CONTOURING_TOPIC, ContouringStats, PathCollector, PathMetrics
 from mpcflight.logread import MERGE_METADATA, LogError, LogInfo, LogMessage, inspect, read_messages
 
 __all__ = [
@@ -184,6 +189,9 @@ class FlightSummary:
     parts: tuple[PartState, ...] = ()
     control_period_s: float | None = None
     model_drag_n_per_mps: tuple[float, ...] | None = None  # the companion model's linear drag (from the log)
+    path_metrics: PathMetrics | None = None  # against the mission's placed path (a path or a closed shape)
+    contouring: ContouringStats | None = None  # a contouring controller's own view (/companion/contouring)
+    path_note: str = ""  # why there are no path metrics, or a doubt about them
 
     @property
     def step_error_m(self) -> float | None:
@@ -334,7 +342,7 @@ class _Collector:
         self.fields = {
             t: _Fields(path, t)
             for t in (TRUTH_TOPIC, REFERENCE_TOPIC, CONTROL_TOPIC, ESTIMATE_TOPIC, ATTITUDE_LOOP_TOPIC,
-                      HEARTBEAT_TOPIC, RECIPE_TOPIC, *EVENT_TOPICS)
+                      HEARTBEAT_TOPIC, RECIPE_TOPIC, CONTOURING_TOPIC, *EVENT_TOPICS)
         }
         self.truth = _Truth(self._paired)
         self.track = ErrorAccumulator()
@@ -373,6 +381,7 @@ class _Collector:
         self._last_truth: tuple[float, bool] | None = None
         self.recipe: dict[str, Any] = {}
         self.observer: SummaryObserver | None = None
+        self.geometry = PathCollector(None, 0.0, "")  # summarize() gives it the log's mission
 
     # -- what to read
     def wants(self, topic: str) -> bool:
@@ -407,6 +416,8 @@ class _Collector:
                                   (autopilot, mav_type if isinstance(mav_type, int) else 2))
         elif topic == RECIPE_TOPIC:
             self.recipe = {k: v for k, v in data.items() if k in FEASIBILITY_KEYS and isinstance(v, int | float)}
+        elif topic == CONTOURING_TOPIC:
+            self.geometry.contouring(data)
         elif len(self.events) < MAX_EVENTS:
             self.events.append(_event(topic, data, t))
 
@@ -530,10 +541,12 @@ class _Collector:
         if tag == "track":
             p, v = payload
             self.track.add(x[_POS] - p)
+            self.geometry.track(t, x[_POS], p)
             if v is not None and np.all(np.isfinite(x[_VEL])):
                 self.velocity.add(x[_VEL] - v)
         elif tag == "hold":
             self.hold.add(x[_POS] - payload)
+            self.geometry.hold(t, x[_POS])
         elif tag == "estimate":
             self.estimate.add(x[_POS] - payload)
         elif tag == "disturbance" and np.all(np.isfinite(x[_AERO])):
@@ -695,6 +708,7 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
     info = inspect(path)
     c = _Collector(path, info)
     c.observer = observer
+    c.geometry = PathCollector.for_log(str(path), info)
     wants: Callable[[str], bool] = c.wants
     if observer is not None:
         wants = lambda topic: c.wants(topic) or observer.wants(topic)  # noqa: E731
@@ -739,6 +753,7 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
                                 c.model_drag is not None)
     period = c.periods.most_common(1)[0][0] if c.periods else None
     feasibility, feasibility_source = _feasibility(c)
+    path_result = c.geometry.metrics("plant" if c.has_truth else "estimate")
     return FlightSummary(
         path=path,
         log_complete=info.complete and not incomplete,
@@ -775,6 +790,9 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
         parts=parts,
         control_period_s=period,
         model_drag_n_per_mps=tuple(c.model_drag.tolist()) if c.model_drag is not None else None,
+        path_metrics=path_result,
+        contouring=c.geometry.contouring_stats(),
+        path_note=c.geometry.note,
     )
 
 
@@ -813,6 +831,25 @@ def describe_parts(summary: FlightSummary) -> list[str]:
     return lines or list(summary.incomplete_parts)
 
 
+def path_rows(summary: FlightSummary) -> list[tuple[str, str]]:
+    """The path metrics and a contouring controller's own view, as (label, text) rows."""
+    rows = []
+    if (p := summary.path_metrics) is not None:
+        laps = ", ".join(f"{x:.2f}" for x in p.lap_times_s[:8]) + (" ..." if p.laps > 8 else "")
+        lap_text = f"{p.laps} lap{'s' if p.laps != 1 else ''}" + (f": {laps} s" if p.laps else "")
+        rows.append(("path", f"contour {_cm(p.contour_mean_m)} ± {_cm(p.contour_std_m)}  max {_cm(p.contour_max_m)}"
+                             f"  {lap_text}  progress {p.progress_m:.2f} of {p.end_m:.2f} m, "
+                             f"{p.progress_mean_mps:.2f} m/s mean, {p.progress_max_mps:.2f} max (n={p.samples})"))
+    if (c := summary.contouring) is not None:
+        rows.append(("contouring", f"controller's own: contour {_cm(c.contour_mean_m)} ± {_cm(c.contour_std_m)}  "
+                                   f"max {_cm(c.contour_max_m)}  lag {_cm(c.lag_mean_m)} ± {_cm(c.lag_std_m)}  "
+                                   f"v_s {c.progress_rate_mean_mps:.2f} m/s mean, {c.progress_rate_max_mps:.2f} max  "
+                                   f"lap {c.laps}{'  done' if c.done else ''} (n={c.samples})"))
+    if summary.path_note and (summary.path_metrics is not None or summary.contouring is not None):
+        rows.append(("path note", summary.path_note))
+    return rows
+
+
 def format_summary(summary: FlightSummary) -> str:
     """A compact two-column table for the terminal (plain text, no colour codes)."""
     table = Table(title=f"Flight summary: {summary.path.name}", show_header=False, box=None, padding=(0, 1))
@@ -836,6 +873,8 @@ def format_summary(summary: FlightSummary) -> str:
         vel = f"{summary.velocity.mean_m:.3f} m/s" if summary.velocity is not None else "n/a"
         table.add_row("003 metrics", f"global error {summary.global_error_m:.3f} m  step error "
                       f"{summary.track.mean_m:.4f} m  velocity error {vel}  flight time {summary.flight_time_s:.1f} s")
+    for label, text in path_rows(summary):
+        table.add_row(label, text)
     if summary.steps:
         s = [x.metrics for x in summary.steps]
         rise = [m.rise_time_s for m in s if m.rise_time_s is not None]

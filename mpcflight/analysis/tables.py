@@ -2,7 +2,8 @@
 mean ± std over trials; written as Markdown, CSV or JSON.
 
 Columns are the paper's: position error (Fig. 6, 8), solver time and deadline misses (Table IV), step response
-(Table VI), 003's metrics, the disturbance estimate, fallbacks, mode changes and the mission's AF/PFM.
+(Table VI), 003's metrics, seed 000's path metrics (lap time, contour error; MPCC's own contour and lag), the
+disturbance estimate, fallbacks, mode changes and the mission's AF/PFM.
 """
 
 from __future__ import annotations
@@ -57,6 +58,16 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("step_error_m", "step error", "m"),
     ("velocity_error_mps", "velocity error", "m/s"),
     ("flight_time_s", "flight time", "s"),
+    ("laps", "laps", ""),
+    ("lap_time_s", "lap time", "s"),
+    ("contour_mean_cm", "contour mean", "cm"),
+    ("contour_std_cm", "contour std", "cm"),
+    ("contour_max_cm", "contour max", "cm"),
+    ("progress_mean_mps", "progress speed", "m/s"),
+    ("progress_max_mps", "progress max", "m/s"),
+    ("mpcc_contour_mean_cm", "MPCC contour mean", "cm"),
+    ("mpcc_lag_mean_cm", "MPCC lag mean", "cm"),
+    ("mpcc_lag_std_cm", "MPCC lag std", "cm"),
     ("dist_mean_n", "|d_est| mean", "N"),
     ("dist_std_n", "|d_est| std", "N"),
     ("dist_truth_n", "|d_true| mean", "N"),
@@ -79,7 +90,10 @@ def _mean(values: Sequence[float | None]) -> float | None:
 
 
 def flown_controller(summary: FlightSummary) -> str:
-    """The controller that flew most ticks, else the one the mission asked for."""
+    """The controller that flew most ticks, else the one the mission asked for. A contouring controller (MPCC)
+    that flew is the flight's even with fewer ticks: it flies the track, its approach kind the rest."""
+    if summary.contouring is not None and summary.controllers.get(summary.controller):
+        return summary.controller
     if summary.controllers:
         return max(summary.controllers.items(), key=lambda kv: kv[1])[0]
     return summary.controller
@@ -114,6 +128,13 @@ def run_row(summary: FlightSummary) -> dict[str, Any]:
     if summary.velocity is not None:
         row["velocity_error_mps"] = summary.velocity.mean_m
     row["flight_time_s"] = summary.flight_time_s or None
+    if (p := summary.path_metrics) is not None:
+        row |= {"laps": p.laps, "lap_time_s": p.lap_time_mean_s, "contour_mean_cm": 100 * p.contour_mean_m,
+                "contour_std_cm": 100 * p.contour_std_m, "contour_max_cm": 100 * p.contour_max_m,
+                "progress_mean_mps": p.progress_mean_mps, "progress_max_mps": p.progress_max_mps}
+    if (c := summary.contouring) is not None:
+        row |= {"mpcc_contour_mean_cm": 100 * c.contour_mean_m, "mpcc_lag_mean_cm": 100 * c.lag_mean_m,
+                "mpcc_lag_std_cm": 100 * c.lag_std_m}
     if (d := summary.disturbance) is not None:
         row |= {"dist_mean_n": d.estimate_mean_n, "dist_std_n": d.estimate_std_n, "dist_truth_n": d.truth_mean_n,
                 "dist_error_rms_n": d.error.rmse_m}

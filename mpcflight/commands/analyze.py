@@ -99,16 +99,18 @@ def _report_path(log: Path, report_dir: Path | None) -> Path:
 
 _COMPARED = (("rmse_cm", "RMSE cm"), ("max_cm", "max cm"), ("solve_mean_ms", "solve ms"),
              ("solve_p99_ms", "p99 ms"), ("deadline_misses", "misses"), ("overshoot_pct", "overshoot %"),
-             ("settling_s", "settling s"), ("velocity_error_mps", "vel err m/s"), ("af_lmpc_pct", "AF LMPC %"),
+             ("settling_s", "settling s"), ("velocity_error_mps", "vel err m/s"), ("lap_time_s", "lap s"),
+             ("contour_mean_cm", "contour cm"), ("contour_max_cm", "contour max cm"), ("af_lmpc_pct", "AF LMPC %"),
              ("pfm_lmpc_pct", "PFM LMPC %"))
 
 
 def _print_comparison(console, groups) -> None:
+    compared = [(k, h) for k, h in _COMPARED if any(g.get(k) is not None for g in groups)]  # no all-n/a column
     table = Table(title="Comparison: mean ± std over trials", box=None, padding=(0, 1))
-    for heading in ("mission", "controller", "trials", *(h for _, h in _COMPARED)):
+    for heading in ("mission", "controller", "trials", *(h for _, h in compared)):
         table.add_column(heading, no_wrap=True)
     for g in groups:
-        table.add_row(g["mission"], g["controller"], str(g["trials"]), *(fmt_value(g.get(k)) for k, _ in _COMPARED))
+        table.add_row(g["mission"], g["controller"], str(g["trials"]), *(fmt_value(g.get(k)) for k, _ in compared))
     console.print(table)
 
 

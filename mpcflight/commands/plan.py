@@ -2,7 +2,9 @@
 
 Prints the sets' limits, then one table (one row per mission): PFM and AF of each controller (eq. 15-17),
 each controller's measured solve time (median / p99) against its sample time and the budget share, and the
-choice with its reason; missions with more than one segment list them. ``--json`` prints the same as JSON,
+choice with its reason; missions with more than one segment list them; a contouring mission (``controller:
+mpcc``) adds its path against the MPCC's set (``companion.recipe.contouring``: v_max(s) = sqrt(a_lat / kappa),
+where ``max_progress_mps`` exceeds it, the lap time lower bound). ``--json`` prints the same as JSON,
 ``--figure`` writes a figure like the paper's Fig. 5, ``--compare-paper`` sets the values beside the paper's
 Tables III and V and checks Table III's pattern.
 """
@@ -20,6 +22,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from companion.model.vehicle_model import load_vehicle_model
+from companion.recipe.contouring import ContouringPlan, contouring_plan
 from companion.recipe.recipe import RecipeConfig, choose, measure_budget, segments
 from flightcore.cli_args import count, finite_float, writable_file
 from flightcore.strict import field_problems
@@ -64,7 +67,40 @@ def _plan_one(path: Path, config: Any) -> dict[str, Any] | None:
     timings = measure_budget(mission, model, config.solves, config.budget_percentile)
     decision = choose(mission, model, config, timings)
     segs = segments(mission, model, config, timings)
-    return {"path": path, "mission": mission, "model": model, "decision": decision, "segments": segs}
+    out = {"path": path, "mission": mission, "model": model, "decision": decision, "segments": segs}
+    if mission.controller.type == "mpcc":
+        try:
+            out["contouring"] = contouring_plan(mission, model)
+        except (ImportError, LookupError, ValueError) as exc:  # the MPCC's configuration or path: said, not fatal
+            out["contouring_note"] = f"{type(exc).__name__}: {exc}"
+    return out
+
+
+def _speed(x: float) -> str:
+    return f"{x:.2f} m/s" if math.isfinite(x) else "unbounded"
+
+
+def contouring_lines(name: str, c: ContouringPlan) -> list[str]:
+    """The MPCC's path against its set, as ``plan`` prints it."""
+    laps = f"{c.laps:g} laps, " if c.closed else ""
+    lines = [
+        f"{name}: MPCC path {c.length_m:.2f} m ({'closed' if c.closed else 'open'}, {laps}{c.end_m:.2f} m to the "
+        f"end); its set: |a_xy| <= {c.a_lat_mps2:.2f} m/s² in level flight (tilt {c.max_tilt_rad:.3f} rad, "
+        f"thrust {c.thrust_n[0]:.2f}..{c.thrust_n[1]:.2f} N), drag included",
+        f"    curvature max {c.kappa_max_per_m:.3f} 1/m at s = {c.kappa_max_at_m:.2f} m; v_max(s) (sqrt(a_lat / "
+        f"kappa), less the drag's share) lowest {_speed(c.v_max_min_mps)} at s = {c.v_max_min_at_m:.2f} m; "
+        f"max_progress_mps {_speed(c.max_progress_mps)}, speed box {c.max_speed_mps:.2f} m/s per axis",
+    ]
+    if c.slow:
+        spans = ", ".join(f"{s.s0_m:.2f}..{s.s1_m:.2f} m (v_max {s.min_v_max_mps:.2f})" for s in c.slow[:6])
+        more = f" and {len(c.slow) - 6} more" if len(c.slow) > 6 else ""
+        lines.append(f"    max_progress_mps exceeds v_max(s) on {100 * c.slow_fraction:.0f} % of the lap: s {spans}"
+                     f"{more}: the MPCC must slow down there or cut the path")
+    else:
+        lines.append("    max_progress_mps stays within v_max(s) everywhere")
+    lines.append(f"    lap time lower bound {c.lap_time_lower_bound_s:.2f} s (integral of ds / min(v_max, "
+                 f"max_progress_mps, speed box)); the whole track {c.track_time_lower_bound_s:.2f} s")
+    return lines
 
 
 def _ms(x: float | None) -> str:
@@ -140,6 +176,10 @@ def _print_text(plans: list[dict[str, Any]], compare: bool) -> None:
             elif t.not_solved:
                 print(f"    {kind.upper()}: {t.not_solved} of {t.solves} solves ended with a status not accepted "
                       f"(max {1e3 * t.max_s:.1f} ms)")
+        if "contouring" in p:
+            print("\n".join(contouring_lines(p["mission"].name, p["contouring"])))
+        elif "contouring_note" in p:
+            print(f"    MPCC: no path plan ({p['contouring_note']})")
     if compare:
         _print_comparison(plans)
 
@@ -209,6 +249,8 @@ def _as_json(plans: list[dict[str, Any]], compare: bool) -> dict[str, Any]:
                  "max_error_matters": p["mission"].controller.max_error_matters,
                  "mission_controller": p["mission"].controller.type, **d.as_dict(),
                  "segments": [s.as_dict() for s in p["segments"]]}
+        if "contouring" in p:
+            entry["contouring"] = p["contouring"].as_dict()
         if compare and p["mission"].name in PAPER_TABLES:
             entry["paper"] = PAPER_TABLES[p["mission"].name]
         out["missions"].append(entry)

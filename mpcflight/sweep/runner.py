@@ -89,8 +89,10 @@ def _detail(rec: dict[str, Any]) -> str:
     if rec.get("status") != "ok":
         return f"FAILED {rec.get('error', '')}"[:160]
     p99 = rec.get("solve_p99_s")
-    return (f"RMSE {100 * rec['rmse_m']:.1f} cm, solve p99 {1e3 * p99:.1f} ms" if p99 is not None
-            else f"RMSE {100 * rec['rmse_m']:.1f} cm") + f", {rec.get('wall_s', 0):.0f} s"
+    lap = rec.get("lap_time_s")
+    path = f", lap {lap:.2f} s, contour {100 * rec['contour_mean_m']:.1f} cm" if lap is not None else ""
+    return (f"RMSE {100 * rec['rmse_m']:.1f} cm{path}, solve p99 {1e3 * p99:.1f} ms" if p99 is not None
+            else f"RMSE {100 * rec['rmse_m']:.1f} cm{path}") + f", {rec.get('wall_s', 0):.0f} s"
 
 
 def run_sweep(
@@ -185,6 +187,9 @@ def report_sweep(sweep: Sweep, out_dir: Path, echo: Callable[[str], None] = prin
     if heat is not None:
         files["heatmap"] = heat
     parts = [format_table(cells, rows, cols, title, spec.paper, spec.budget)]
+    for metric in spec.table.also:  # further tables of the same cells (path metrics beside the error)
+        if metric != spec.table.metric:
+            parts.append(format_table(aggregate(records, spec.budget, metric), rows, cols, title, "none", spec.budget))
     structure = horizon_structure(cells)
     if structure is not None:
         parts.append(structure.describe())

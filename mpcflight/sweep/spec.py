@@ -55,8 +55,15 @@ ALIASES: dict[str, str] = {
     "wind": "plant.wind.mean_ned_mps",
     "mismatch": "plant.mismatch",
     "plant_seed": "plant.seed",
+    "beta": "controller.mpcc.progress_reward",  # seed 000's name for the progress reward
+    "progress_reward": "controller.mpcc.progress_reward",
+    "q_contour": "controller.mpcc.q_contour",
 }
 _WEIGHT_ALIAS = re.compile(r"^weights\.(\w+)$")
+_MPCC_ALIAS = re.compile(r"^mpcc\.(\w+)$")  # mpcc.q_lag -> controller.mpcc.q_lag
+# what a table cell can show: the tracking error (cm), or seed 000's path metrics (lap time s, contour error cm)
+TableMetric = Literal["rmse_cm", "mean_cm", "max_cm", "lap_time_s", "contour_mean_cm", "contour_std_cm",
+                      "contour_max_cm"]
 _RANGE = re.compile(r"^\s*(-?\d+(?:\.\d+)?):(-?\d+(?:\.\d+)?):(\d+(?:\.\d+)?)\s*$")
 _NAME_CHARS = re.compile(r"[^A-Za-z0-9_.+-]")
 MAX_ID_CHARS = 80
@@ -72,7 +79,10 @@ def canonical_key(key: str) -> str:
     if key in ALIASES:
         return ALIASES[key]
     m = _WEIGHT_ALIAS.match(key)
-    return f"controller.weights.{m.group(1)}" if m else key
+    if m:
+        return f"controller.weights.{m.group(1)}"
+    m = _MPCC_ALIAS.match(key)
+    return f"controller.mpcc.{m.group(1)}" if m else key
 
 
 class BudgetConfig(StrictModel):
@@ -83,11 +93,13 @@ class BudgetConfig(StrictModel):
 
 
 class TableConfig(StrictModel):
-    """Which grid axes make the rows and columns of the table and heat map (default: the first two)."""
+    """Which grid axes make the rows and columns of the table and heat map (default: the first two), the
+    metric of its cells, and the metrics of further tables printed after it (``also``)."""
 
     rows: str | None = None
     cols: str | None = None
-    metric: Literal["rmse_cm", "mean_cm", "max_cm"] = "rmse_cm"
+    metric: TableMetric = "rmse_cm"
+    also: list[TableMetric] = Field(default_factory=list)
 
 
 class SweepFile(StrictModel):

@@ -41,8 +41,13 @@ __all__ = [
     "write_table",
 ]
 
-_METRIC_FIELD = {"rmse_cm": "rmse_m", "mean_cm": "mean_m", "max_cm": "max_m"}
-_METRIC_LABEL = {"rmse_cm": "RMSE [cm]", "mean_cm": "mean error [cm]", "max_cm": "max error [cm]"}
+# a table metric: (the run record's field, the scale to the table's unit)
+_METRIC_FIELD = {"rmse_cm": ("rmse_m", 100.0), "mean_cm": ("mean_m", 100.0), "max_cm": ("max_m", 100.0),
+                 "lap_time_s": ("lap_time_s", 1.0), "contour_mean_cm": ("contour_mean_m", 100.0),
+                 "contour_std_cm": ("contour_std_m", 100.0), "contour_max_cm": ("contour_max_m", 100.0)}
+_METRIC_LABEL = {"rmse_cm": "RMSE [cm]", "mean_cm": "mean error [cm]", "max_cm": "max error [cm]",
+                 "lap_time_s": "lap time [s]", "contour_mean_cm": "mean contour error [cm]",
+                 "contour_std_cm": "contour error std [cm]", "contour_max_cm": "max contour error [cm]"}
 
 
 def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
@@ -69,11 +74,17 @@ class CellStats:
     trials_ok: int
     trials_failed: int
     metric: str
-    value_mean: float | None  # the table's metric (cm), mean over the successful trials
+    value_mean: float | None  # the table's metric (its unit: cm, s for lap_time_s), mean over the successful trials
     value_std: float | None  # sample standard deviation (0 for one trial)
     rmse_cm_mean: float | None
     rmse_cm_std: float | None
     max_cm_mean: float | None
+    lap_time_s_mean: float | None  # path metrics (a path or closed-shape mission): mean lap time of a run ...
+    lap_time_s_std: float | None  # ... over the trials
+    laps_mean: float | None
+    contour_mean_cm_mean: float | None
+    contour_std_cm_mean: float | None
+    contour_max_cm_mean: float | None
     solve_mean_ms: float | None
     solve_p99_ms: float | None  # worst p99 over the trials
     solve_max_ms: float | None
@@ -121,7 +132,8 @@ def aggregate(records: list[dict[str, Any]], budget: BudgetConfig, metric: str =
             return [float(r[key]) * scale for r in rs if isinstance(r.get(key), int | float)]
 
         rate = float(first.get("rate_hz") or 0.0)
-        value_mean, value_std = _mean_std(values(_METRIC_FIELD[metric], 100.0))
+        value_mean, value_std = _mean_std(values(*_METRIC_FIELD[metric]))
+        lap_mean, lap_std = _mean_std(values("lap_time_s"))
         rmse_mean, rmse_std = _mean_std(values("rmse_m", 100.0))
         stat = values(f"solve_{budget.statistic}_s", 1e3)
         budget_ms = budget.fraction * 1e3 / rate if rate > 0 else math.nan
@@ -140,6 +152,12 @@ def aggregate(records: list[dict[str, Any]], budget: BudgetConfig, metric: str =
             rmse_cm_mean=rmse_mean,
             rmse_cm_std=rmse_std,
             max_cm_mean=_mean_std(values("max_m", 100.0))[0],
+            lap_time_s_mean=lap_mean,
+            lap_time_s_std=lap_std,
+            laps_mean=_mean_std(values("laps"))[0],
+            contour_mean_cm_mean=_mean_std(values("contour_mean_m", 100.0))[0],
+            contour_std_cm_mean=_mean_std(values("contour_std_m", 100.0))[0],
+            contour_max_cm_mean=_mean_std(values("contour_max_m", 100.0))[0],
             solve_mean_ms=_mean_std(values("solve_mean_s", 1e3))[0],
             solve_p99_ms=max(values("solve_p99_s", 1e3), default=None),
             solve_max_ms=max(values("solve_max_s", 1e3), default=None),
@@ -263,12 +281,18 @@ def format_table(
     return out.getvalue()
 
 
+def _digits(metric: str) -> int:
+    """Decimals of a cell: mm for errors in cm, 10 ms for lap times (seconds apart between settings)."""
+    return 2 if metric == "lap_time_s" else 1
+
+
 def _cell_text(c: CellStats | None) -> str:
     if c is None:
         return ""
     if c.value_mean is None:
         return "failed" if c.trials_failed else "-"
-    text = f"{c.value_mean:.1f} ± {c.value_std:.1f}"
+    digits = _digits(c.metric)
+    text = f"{c.value_mean:.{digits}f} ± {c.value_std:.{digits}f}"
     if c.within_budget is False:
         text += "*"
     if c.trials_failed:
@@ -308,11 +332,14 @@ class Structure:
 
 
 def horizon_structure(cells: list[CellStats]) -> Structure | None:
-    """None when fewer than four cells have a value (nothing to rank)."""
+    """None when fewer than four cells have a value, or all have the same span (nothing to rank: a sweep
+    over other parameters, such as the MPCC's weights)."""
     have = [c for c in cells if c.value_mean is not None]
     if len(have) < 4:
         return None
     spans = np.array([c.horizon_s for c in have])
+    if np.unique(spans).size < 2:
+        return None
     vals = np.array([c.value_mean for c in have], dtype=float)
     rho, p = spearmanr(spans, vals)
     order = np.argsort(spans, kind="stable")
@@ -366,7 +393,8 @@ def write_heatmap(
                     continue
                 grid[i, j] = c.value_mean
                 over = c.within_budget is False
-                ax.text(j, i, f"{c.value_mean:.1f}\n± {c.value_std:.1f}" + ("\nover budget" if over else ""),
+                d = _digits(c.metric)
+                ax.text(j, i, f"{c.value_mean:.{d}f}\n± {c.value_std:.{d}f}" + ("\nover budget" if over else ""),
                         ha="center", va="center", fontsize=7, color=_ink(norm, c.value_mean))
                 if over:
                     ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///",

@@ -29,6 +29,7 @@ import psutil
 
 from companion.mission.schema import parse_mission
 from mpcflight.analysis.summary import CONTROL_TOPIC
+from mpcflight.analysis.tables import flown_controller
 from mpcflight.fly import FlyOptions, fly_in_process
 from mpcflight.logread import inspect
 
@@ -174,12 +175,18 @@ def _fly(job: dict[str, Any], out_dir: Path) -> dict[str, Any]:
         control_ticks=s.control_ticks,
         deadline_misses=s.deadline_misses,
         fallback_ticks=sum(s.fallbacks.values()),
-        controller_flown=max(s.controllers, key=s.controllers.get) if s.controllers else "",
+        controller_flown=flown_controller(s) if s.controllers else "",
         log_complete=s.log_complete,
     )
     if s.track is not None:
         out.update(rmse_m=s.track.rmse_m, mean_m=s.track.mean_m, std_m=s.track.std_m, max_m=s.track.max_m,
                    track_samples=s.track.count, track_duration_s=s.track_duration_s)
+    if (p := s.path_metrics) is not None:  # a path or closed-shape mission: seed 000's lap time and contour error
+        out.update(laps=p.laps, lap_time_s=p.lap_time_mean_s, lap_times_s=list(p.lap_times_s),
+                   contour_mean_m=p.contour_mean_m, contour_std_m=p.contour_std_m, contour_max_m=p.contour_max_m,
+                   progress_mean_mps=p.progress_mean_mps, progress_max_mps=p.progress_max_mps)
+    if (c := s.contouring) is not None:
+        out.update(mpcc_contour_mean_m=c.contour_mean_m, mpcc_lag_mean_m=c.lag_mean_m, mpcc_done=c.done)
     if s.solve is not None:
         out.update(solve_mean_s=s.solve.mean_s, solve_p50_s=s.solve.p50_s, solve_p99_s=s.solve.p99_s,
                    solve_max_s=s.solve.max_s, solve_count=s.solve.count)

@@ -62,6 +62,8 @@ class Flight:
     mavlink: bool = True  # the autopilot's telemetry on the companion's side, at PX4-like rates
     prediction_steps: int = 70
     mission: str = "synthetic"
+    mission_yaml: str = "name: synthetic\n"  # the attached mission.yaml (analysis reads its path, if any)
+    contouring: Callable[[float], Any] | None = None  # a ContouringState-like record per control tick, or None
 
 
 def _vehicle(tr: Truth) -> SimpleNamespace:
@@ -123,7 +125,7 @@ def write_flight(tmp: Path, flight: Flight, *, merge: bool = True) -> Path | tup
     plant = PlantLog(plant_path, {"plant": {"airframe": "default_quad", "seed": "1", "lockstep": "True"}})
     comp = CompanionLog(comp_path, {"run": {"mission": flight.mission, "controller": "lmpc", "seed": "0",
                                             "lockstep": "True", "url": "synthetic"}})
-    comp.attach("mission.yaml", b"name: synthetic\n", "application/yaml")
+    comp.attach("mission.yaml", flight.mission_yaml.encode(), "application/yaml")
     comp.reference_path(0.0, _Path(flight))
     if flight.recipe is not None:
         comp.recipe(0.0, {"chosen": "lmpc", "reason": "synthetic", **flight.recipe})
@@ -155,6 +157,9 @@ def write_flight(tmp: Path, flight: Flight, *, merge: bool = True) -> Path | tup
                                   dist_enu_n=flight.disturbance(t, tr), P=np.eye(12) * 1e-4,
                                   counters=SimpleNamespace(accepted=k, rejected=0), model=MODEL)
             comp.estimate(t, ekf)
+            state = flight.contouring(t) if flight.contouring is not None else None
+            if state is not None:
+                comp.contouring(t, state)
             q = quat_flu_enu_to_frd_ned(wxyz_from_euler_zyx(0.0, 0.0, 0.0))
             sp = mav.MAVLink_set_attitude_target_message(t_us // 1000, 1, 1, 7, list(q), 0.0, 0.0, 0.0, 0.6)
             plant.setpoint(t_us, sp)
