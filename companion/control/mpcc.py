@@ -53,6 +53,9 @@ S, VS = NX, NU  # where s sits in the state, v_s in the input
 N_INPUT_ROWS = len(DISC_NORMALS) + 2  # the command 16-gon, the thrust range, the progress speed
 N_STATE_ROWS = 3 + 1  # the speed box, the path's end
 PROJECTION_WINDOW_M = 0.5  # the measured progress is searched this far either side of the predicted one
+# the first progress is searched this close to the path's start: a figure-eight starting at its crossing passes the
+# start point twice, and the nearest point there may be either (the other one is half a lap on)
+START_WINDOW_M = 1.0
 RESUME_WINDOW_M = 3.0  # ... and this far either side of the last one after a reset (a fault's hold, a resume)
 DONE_DISTANCE_M = 0.02  # this close to the end (and slow) the path is flown
 # The upper triangle of a stage's (p_x, p_y, p_z, s) cost block, row-major: where W's six entries, -q_l t and q_l sit
@@ -369,8 +372,10 @@ class ContouringMpc:
                 half = 0.5 * path.length_m
                 found = self._s_last + (found - self._s_last + half) % path.length_m - half
             return min(found, self._end_m)
-        if s_pred is None:
-            s = path.nearest_s(pos)
+        if s_pred is None:  # the track's start: the path's start, unless the vehicle is elsewhere along it
+            s = path.nearest_s(pos, 0.0, START_WINDOW_M)
+            if float(np.linalg.norm(path.position(s) - pos)) > START_WINDOW_M:
+                s = path.nearest_s(pos)
             if path.closed and s > 0.5 * path.length_m:
                 s -= path.length_m  # at the start of a closed path: just before s = 0, not a lap done
             return s

@@ -125,6 +125,9 @@ class MpccSettings(StrictModel):
     r_rate_progress: NonNeg | None = None  # per (m/s)^2 of a progress-speed change between steps
     max_progress_mps: Speed | None = None  # upper bound of the progress speed v_s
     max_speed_mps: Speed | None = None  # the vehicle's speed box (tightens the vehicle model's)
+    # the plan keeps inside these fractions of the vehicle's tilt limit and of its thrust above the weight
+    tilt_margin: Annotated[float, Strict(), Field(gt=0.0, le=1.0)] | None = None
+    thrust_margin: Annotated[float, Strict(), Field(gt=0.0, le=1.0)] | None = None
     # flies what is not the path (take-off, start and end holds) on the time-based reference
     approach: Literal["nmpc", "lmpc"] = "nmpc"
     # the track ends at the path's end, or after this multiple of the trajectory's own duration
