@@ -11,7 +11,6 @@ controller:
   mpcc:
     approach: nmpc
     time_limit_factor: 3.0
-    max_progress_mps: 1.5  # the trajectory's own top speed is 1.42 m/s; the MPCC's default cap (5 m/s) left the room
 trajectory:
   type: lissajous
   centre_enu_m: [0.0, 0.0, 1.5]

@@ -71,14 +71,17 @@ class MpccConfig(MpcConfig):
     progress_reward: float = Field(default=5.0, ge=0.0)
     r_input_att: float = Field(default=1.0, ge=0.0)
     r_input_thrust: float = Field(default=0.02, ge=0.0)
-    r_rate_att: tuple[float, float] = (20.0, 20.0)
+    r_rate_att: tuple[float, float] = (200.0, 200.0)
     r_rate_thrust: float = Field(default=0.05, ge=0.0)
     r_rate_progress: float = Field(default=1.0, gt=0.0)
     q_vel: float = Field(default=0.1, ge=0.0)
-    max_progress_mps: float = Field(default=5.0, gt=0.0)
+    # (v_s - t . v)^2: the progress speed held to the vehicle's speed along the path, so that the progress point
+    # does not run ahead of the vehicle where the linearised errors stop describing it
+    q_progress_match: float = Field(default=20.0, ge=0.0)
+    max_progress_mps: float = Field(default=3.0, gt=0.0)
     done_speed_mps: float = Field(default=0.15, gt=0.0)
     # The progress reward keeps the plan on its limits all the time (where a tracking MPC only visits them), so it
     # plans inside the vehicle's: with the vehicle's own tilt and thrust, the plant's attitude and motor lags left
     # the QP infeasible at the limits within seconds and the fallback flew. ``max_tilt_rad`` (if set) wins.
-    tilt_margin: float = Field(default=0.8, gt=0.0, le=1.0)  # of the vehicle's tilt limit
+    tilt_margin: float = Field(default=0.9, gt=0.0, le=1.0)  # of the vehicle's tilt limit
     thrust_margin: float = Field(default=0.85, gt=0.0, le=1.0)  # of the thrust above the weight

@@ -64,6 +64,8 @@ _W_SLOTS = np.array([0, 1, 2, 4, 5, 7])
 _W_I, _W_J = _PS_PAIRS[0][_W_SLOTS], _PS_PAIRS[1][_W_SLOTS]
 _W_DIAG = (_W_I == _W_J).astype(float)
 _T_SLOTS = np.array([3, 6, 8])
+_V_PAIRS = np.triu_indices(3)  # a stage's velocity block, upper triangle, row-major
+_V_DIAG_SLOTS = np.array([0, 3, 5])
 
 
 def _add(pat: SparsePattern, rows: np.ndarray | int, cols: np.ndarray | int, vals: np.ndarray | float = 0.0) -> slice:
@@ -213,12 +215,15 @@ class ContouringMpc:
         k = np.arange(1, n + 1)[:, None]
         self._sl_ps = _add(pat, self._x(k, ps[_PS_PAIRS[0]]), self._x(k, ps[_PS_PAIRS[1]]))  # (N, 10), per solve
         vel = np.arange(MPC_STATE.vel.start, MPC_STATE.vel.stop)
-        _add(pat, self._x(k, vel), self._x(k, vel), 2.0 * cfg.q_vel)
+        k0 = np.arange(n + 1)[:, None]
+        self._sl_vel = _add(pat, self._x(k0, vel[_V_PAIRS[0]]), self._x(k0, vel[_V_PAIRS[1]]))  # (N + 1, 6)
+        ku = np.arange(n)[:, None]
+        self._sl_match = _add(pat, self._x(ku, vel), self._u(ku, VS))  # (N, 3): v_s against t . v
         rate = np.array([*cfg.r_rate_att, cfg.r_rate_thrust, cfg.r_rate_progress])
         size = np.array([cfg.r_input_att, cfg.r_input_att, cfg.r_input_thrust, 0.0])
         self._rate, self._size = rate, size
-        ku = np.arange(n)[:, None]
         diag = 2.0 * (size + rate * np.where(ku < n - 1, 2.0, 1.0))  # u_k is in the change to it and from it
+        diag[:, VS] += 2.0 * cfg.q_progress_match
         _add(pat, self._u(ku, np.arange(NUC)), self._u(ku, np.arange(NUC)), diag)
         kc = np.arange(n - 1)[:, None]
         _add(pat, self._u(kc, np.arange(NUC)), self._u(kc + 1, np.arange(NUC)), -2.0 * rate)
@@ -226,6 +231,9 @@ class ContouringMpc:
         self._p_idx = perm[self._sl_ps].reshape(n, 10)
         self._block = np.zeros((n, 10))
         self._block[:, 9] = cfg.q_lag  # the (s, s) entry
+        self._vel_idx = perm[self._sl_vel].reshape(n + 1, 6)
+        self._match_idx = perm[self._sl_match].reshape(n, 3)
+        self._vel_block = np.zeros((n + 1, 6))
         self.q = np.zeros(self.nz)
         # -beta v_s rewards progress whenever it is made: where the path ends the total is the same now or at the
         # horizon's end, and the plan defers it tick after tick (the vehicle stalls short of the end). Rewarding
@@ -433,9 +441,17 @@ class ContouringMpc:
         self._x_lo[:, :3], self._x_hi[:, :3] = -speed, speed
         self._x_hi[:, 3] = max(self._end_m, float(states[0, S]))
         # contour and lag about the guess's progress: e = p - t s - (p(s_k) - t s_k) at stages 1..N
-        s_k = states[1:, S]
-        point, d, _ = path.local(s_k)
-        tangent = d / np.linalg.norm(d, axis=1, keepdims=True)
+        point, d, _ = path.local(states[:, S])
+        tangents = d / np.linalg.norm(d, axis=1, keepdims=True)
+        s_k, point, tangent = states[1:, S], point[1:], tangents[1:]
+        # q_vel |v|^2 and the progress speed matched to the speed along the path, q_m (v_s - t . v)^2 (stages 0..N-1)
+        q_m, t_m = self.cfg.q_progress_match, tangents[:-1]
+        vel_block = self._vel_block
+        vel_block[:] = 0.0
+        vel_block[:, _V_DIAG_SLOTS] = self.cfg.q_vel
+        vel_block[:-1] += q_m * t_m[:, _V_PAIRS[0]] * t_m[:, _V_PAIRS[1]]
+        self.p_mat.data[self._vel_idx] = 2.0 * vel_block
+        self.p_mat.data[self._match_idx] = -2.0 * q_m * t_m
         q_c, q_l = self._q_stage_weights, self.cfg.q_lag
         c = point - tangent * s_k[:, None]
         # the (p, s) block's upper triangle in _PS_PAIRS' order: W = q_c I + (q_l - q_c) t t', -q_l t, q_l

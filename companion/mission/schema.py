@@ -123,6 +123,7 @@ class MpccSettings(StrictModel):
     r_rate_att: NonNegVec2 | None = None  # per rad^2 of a command change between steps [roll, pitch]
     r_rate_thrust: NonNeg | None = None  # per N^2 of a thrust change between steps
     r_rate_progress: NonNeg | None = None  # per (m/s)^2 of a progress-speed change between steps
+    q_progress_match: NonNeg | None = None  # per (m/s)^2 of progress speed off the vehicle's speed along the path
     max_progress_mps: Speed | None = None  # upper bound of the progress speed v_s
     max_speed_mps: Speed | None = None  # the vehicle's speed box (tightens the vehicle model's)
     # the plan keeps inside these fractions of the vehicle's tilt limit and of its thrust above the weight

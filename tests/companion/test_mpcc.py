@@ -51,7 +51,7 @@ def test_progress_is_monotone_lap_after_lap_and_the_figure_eight_is_flown_closel
     assert progress[-1] == pytest.approx(2.0 * path.length_m, abs=0.02)
     assert ctl.state is not None and ctl.state.done and ctl.state.lap == 2
     laps = _lap_times(res.t_s, progress, path.length_m, 2)
-    assert 2.5 < laps[1] - laps[0] < 4.5  # 7.7 m inside 80 % of the tilt limit, stopping at the end
+    assert 2.5 < laps[1] - laps[0] < 5.0  # 7.7 m inside 90 % of the tilt limit, stopping at the end
     contour = path.errors(res.pos_enu_m, progress).contour_m
     assert np.mean(contour) < 0.02 and np.max(contour) < 0.08
     tilt = np.arccos(np.cos(res.att_rad[:, 0]) * np.cos(res.att_rad[:, 1]))
