@@ -17,7 +17,7 @@ from mpcflight.sweep.table import aggregate, format_table, write_table
 
 ROOT = Path(__file__).resolve().parents[2]
 BETA = ROOT / "sweeps" / "mpcc_beta.yaml"
-BETAS, Q_CONTOURS = [5, 10, 20, 40, 80], [50, 200, 1000]
+BETAS, Q_CONTOURS = [1, 2, 5, 10, 20, 40], [500, 2000, 5000]
 
 
 def _mission(tmp_path: Path) -> Path:
@@ -42,11 +42,11 @@ def test_shipped_beta_sweep_expands_over_progress_reward_and_q_contour():
         mpcc = parse_mission(run.mission_yaml).controller.mpcc
         beta, q_c = run.params["controller.mpcc.progress_reward"], run.params["controller.mpcc.q_contour"]
         assert (mpcc.progress_reward, mpcc.q_contour) == (beta, q_c)
-        assert mpcc.max_progress_mps == 3.0 and mpcc.approach == "nmpc"  # the file's fixed overrides
+        assert mpcc.max_progress_mps is None and mpcc.approach == "nmpc"  # the controller's cap, the mission's approach
         assert (run.controller, run.rate_hz, run.horizon_steps) == ("mpcc", 20.0, 50)
         seen.add((beta, q_c))
     assert seen == {(b, q) for b in BETAS for q in Q_CONTOURS}
-    assert runs[0].run_id == "progress_reward-5__q_contour-50__t0"
+    assert runs[0].run_id == "progress_reward-1__q_contour-500__t0"
 
 
 def test_dotted_paths_and_short_names_reach_into_a_missing_mpcc_block(tmp_path):
@@ -99,11 +99,11 @@ def test_table_shows_lap_time_and_contour_error_per_cell(tmp_path):
     recs = _beta_records()
     laps = aggregate(recs, BudgetConfig(), "lap_time_s")
     cell = next(c for c in laps if c.params == {"controller.mpcc.progress_reward": 40,
-                                                 "controller.mpcc.q_contour": 200})
+                                                 "controller.mpcc.q_contour": 2000})
     expect = [12.0 / 3 + 0.01 * t for t in range(2)]
     assert cell.value_mean == pytest.approx(sum(expect) / 2) and cell.lap_time_s_mean == cell.value_mean
     assert cell.lap_time_s_std == pytest.approx(0.01 / 2**0.5) and cell.laps_mean == 3
-    assert cell.contour_mean_cm_mean == pytest.approx(100 * 0.002 * 40 * 1.05)
+    assert cell.contour_mean_cm_mean == pytest.approx(100 * 0.002 * 40 / 10**0.5 * 1.05)
     assert cell.contour_max_cm_mean == pytest.approx(3 * cell.contour_mean_cm_mean)
     rows, cols = "controller.mpcc.progress_reward", "controller.mpcc.q_contour"
     text = format_table(laps, rows, cols, "sweep mpcc_beta")
