@@ -58,6 +58,7 @@ PROJECTION_WINDOW_M = 0.5  # the measured progress is searched this far either s
 START_WINDOW_M = 1.0
 RESUME_WINDOW_M = 3.0  # ... and this far either side of the last one after a reset (a fault's hold, a resume)
 DONE_DISTANCE_M = 0.02  # this close to the end (and slow) the path is flown
+ARRIVED_M, DONE_RATE_MPS = 0.5, 0.05  # ... or this close, slow, with the plan at the end and its progress stopped
 # The upper triangle of a stage's (p_x, p_y, p_z, s) cost block, row-major: where W's six entries, -q_l t and q_l sit
 _PS_PAIRS = np.triu_indices(4)
 _W_SLOTS = np.array([0, 1, 2, 4, 5, 7])
@@ -348,7 +349,8 @@ class ContouringMpc:
         elif cold:
             self._guess = None
         self._s_last = float(states[0, S])
-        self._state = self._progress_state(xi0, states[0, S], float(inputs[0, VS]) if accepted else 0.0)
+        self._state = self._progress_state(xi0, states[0, S], float(inputs[0, VS]) if accepted else math.nan,
+                                           float(states[-1, S]) if accepted else -math.inf)
         out.status = status
         out.solver_iterations = iters
         out.solve_time_s = time.perf_counter() - t_start
@@ -491,7 +493,10 @@ class ContouringMpc:
             return "solved_capped"
         return status
 
-    def _progress_state(self, xi0: np.ndarray, s0: float, rate_mps: float) -> ContouringState:
+    def _progress_state(self, xi0: np.ndarray, s0: float, rate_mps: float, planned_m: float) -> ContouringState:
+        """Where the vehicle is along the path; done once it is slow at the end, or slow, near the end (within
+        ``ARRIVED_M``) with a plan that has arrived and stopped progressing: a steady offset along the path (PX4
+        SIH held one of ~20 cm at the end) would otherwise keep the track going until its time limit."""
         path = self._path
         assert path is not None
         pos = xi0[MPC_STATE.pos]
@@ -500,7 +505,10 @@ class ContouringMpc:
         e = pos - point
         lag = float(e @ t)
         speed = float(np.linalg.norm(xi0[MPC_STATE.vel]))
-        done = s0 >= self._end_m - DONE_DISTANCE_M and speed <= self.cfg.done_speed_mps
+        end, slow = self._end_m - DONE_DISTANCE_M, speed <= self.cfg.done_speed_mps
+        arrived = planned_m >= end and abs(rate_mps) <= DONE_RATE_MPS and s0 >= self._end_m - ARRIVED_M
+        done = slow and (s0 >= end or arrived)
+        rate_mps = 0.0 if math.isnan(rate_mps) else rate_mps
         return ContouringState(progress_m=float(s0), progress_rate_mps=rate_mps,
                                contour_m=float(np.linalg.norm(e - lag * t)), lag_m=lag, point_enu_m=point.copy(),
                                end_m=self._end_m, length_m=path.length_m, done=bool(done))

@@ -159,3 +159,20 @@ def test_the_schema_names_the_field_at_fault(change: tuple[str, str], field: str
     with pytest.raises(MissionError) as err:
         parse_mission(text)
     assert field in str(err.value) and message in str(err.value)
+
+
+def test_a_steady_offset_at_the_end_still_ends_the_path() -> None:
+    """A force the controller is not told of (a wrong disturbance estimate, PX4 SIH's end) leaves the vehicle
+    short of the end: slow there, with the plan arrived and its progress stopped, the path is done all the same."""
+    path = ArcLengthPath.from_waypoints([[0.0, 0.0, 1.5], [2.0, 0.0, 1.5]])
+    ctl = ContouringMpc(MODEL, MpccConfig(rate_hz=20.0, horizon_steps=50))
+    ctl.follow(path, path.length_m)
+    x, push = START.copy(), np.array([-1.2, 0.0, 0.0])  # against the direction of flight, unknown to the MPCC
+    for k in range(200):
+        window = closed_loop.window(_anywhere, k * ctl.dt_s, ctl.dt_s, ctl.horizon_steps)
+        out = ctl.solve(x, np.zeros(3), window)
+        for _ in range(50):
+            x = closed_loop.rk4_step(MODEL, x, out.att_cmd_rad, out.thrust_n, push, ctl.dt_s / 50)
+    state = ctl.state
+    assert state is not None and state.done
+    assert 0.02 < path.length_m - state.progress_m < 0.5  # short of the end: not the 2 cm rule
