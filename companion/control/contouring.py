@@ -16,8 +16,9 @@ import numpy as np
 from pydantic import Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from companion.control.types import Controller, MpcConfig
+from companion.control.types import Controller, MpcConfig, ResolvedLimits
 from companion.mission.paths import ArcLengthPath
+from companion.model.vehicle_model import GRAVITY_MPS2, VehicleModel
 from flightcore.strict import STRICT_CONFIG
 
 
@@ -85,3 +86,12 @@ class MpccConfig(MpcConfig):
     # the QP infeasible at the limits within seconds and the fallback flew. ``max_tilt_rad`` (if set) wins.
     tilt_margin: float = Field(default=0.9, gt=0.0, le=1.0)  # of the vehicle's tilt limit
     thrust_margin: float = Field(default=0.85, gt=0.0, le=1.0)  # of the thrust above the weight
+
+    def planning_limits(self, model: VehicleModel) -> ResolvedLimits:
+        """The limits the plan keeps to (and the recipe judges it by): ``limits``, inside the vehicle's by the
+        margins; a ``max_tilt_rad`` given wins over the tilt margin."""
+        lim = self.limits(model)
+        tilt = lim.max_tilt_rad if self.max_tilt_rad is not None else self.tilt_margin * lim.max_tilt_rad
+        weight_n = model.mass_kg * GRAVITY_MPS2
+        thrust = min(lim.max_thrust_n, weight_n + self.thrust_margin * (lim.max_thrust_n - weight_n))
+        return ResolvedLimits(tilt, lim.min_thrust_n, thrust, lim.max_speed_mps)

@@ -39,7 +39,7 @@ from companion.control.nmpc import reheading
 from companion.control.nmpc_model import NMPC_CFLAGS, NU, NX, PredictionModel
 from companion.control.nmpc_qp import DISC_INSCRIBED, DISC_NORMALS, SparsePattern, ruiz_equilibration
 from companion.control.registry import ControllerKind, register
-from companion.control.types import ControlOutput, MpcConfig, ReferenceWindow, ResolvedLimits
+from companion.control.types import ControlOutput, MpcConfig, ReferenceWindow
 from companion.control.yaw import YawCommander
 from companion.mission.paths import ArcLengthPath
 from companion.mission.schema import Mission
@@ -107,7 +107,7 @@ class ContouringMpc:
         self.cold_iterations = int(cold_iterations)
         self.dt_s = self.cfg.dt_s
         self.horizon_steps = n = self.cfg.horizon_steps
-        self.limits = self._planning_limits(model)
+        self.limits = self.cfg.planning_limits(model)  # inside the vehicle's: the plan rides them
         self.prediction = PredictionModel(model, self.dt_s, n, 1, compiled)
         self._linearise, (a_r, a_c), (b_r, b_c) = self._linearisation(compiled)
         self._a_pattern, self._b_pattern = (a_r, a_c), (b_r, b_c)
@@ -129,14 +129,6 @@ class ContouringMpc:
         self.prob = self._qp.prob
         self._setup_qp()
         self.reset()
-
-    def _planning_limits(self, model: VehicleModel) -> ResolvedLimits:
-        """The limits the plan keeps to: the configuration's, inside the vehicle's by the margins (``MpccConfig``)."""
-        cfg, lim = self.cfg, self.cfg.limits(model)
-        tilt = lim.max_tilt_rad if cfg.max_tilt_rad is not None else cfg.tilt_margin * lim.max_tilt_rad
-        weight_n = model.mass_kg * GRAVITY_MPS2
-        thrust = min(lim.max_thrust_n, weight_n + cfg.thrust_margin * (lim.max_thrust_n - weight_n))
-        return ResolvedLimits(tilt, lim.min_thrust_n, thrust, lim.max_speed_mps)
 
     # --- the QP's structure, fixed at set-up ----------------------------------------------------------
     def _x(self, k: np.ndarray | int, i: np.ndarray | int) -> np.ndarray:

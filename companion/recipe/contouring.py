@@ -141,7 +141,7 @@ def _slow_spans(s: np.ndarray, v_max: np.ndarray, cap: float) -> tuple[SlowSpan,
 def contouring_plan(mission: Mission, model: VehicleModel) -> ContouringPlan:
     """The MPCC's path (the mission's track geometry, ``contouring_path``) against its achievable set and caps."""
     cfg = controller_config(mission, "mpcc", capped=False)
-    lim = cfg.limits(model)
+    lim = cfg.planning_limits(model)  # the MPCC plans inside the vehicle's limits (MpccConfig's margins)
     m, g = model.mass_kg, GRAVITY_MPS2
     shell = TiltedThrustShell(np.array([0.0, 0.0, -g]), lim.min_thrust_n / m, lim.max_thrust_n / m,
                               lim.max_tilt_rad)
