@@ -17,7 +17,7 @@ from mpcflight.logread import read_messages
 pytestmark = pytest.mark.slow
 
 # One lap of a 1 m square (its corners rounded by the periodic spline: 4.4 m). The progress speed is capped
-# below the MPCC's default (5 m/s, which cuts these corners by ~5 cm on average): a contour error of a few cm.
+# below the MPCC's default (3 m/s; 5 m/s cut these corners by ~5 cm on average): a contour error of a few cm.
 SQUARE = """\
 name: square_mpcc
 vehicle_model: default_quad
