@@ -234,7 +234,8 @@ def path_metrics(
     reached = int(max(laps_planned, math.floor((float(np.max(s_all)) + LAP_TOLERANCE_M) / length)))
     targets = [k * length - LAP_TOLERANCE_M for k in range(1, reached + 1)]
     times = _crossings(np.concatenate([t, t_after]), s_all, targets)
-    laps = tuple(float(b - a) for a, b in zip([float(t[0]), *times[:-1]], times, strict=True))
+    starts = [float(t[0]), *times][: len(times)]  # no lap crossed (a flight cut short): no lap time
+    laps = tuple(float(b - a) for a, b in zip(starts, times, strict=True))
     span = float(t[-1] - t[0])
     return PathMetrics(
         source=source, samples=len(t), length_m=length, end_m=float(end_m), closed=placed.closed,

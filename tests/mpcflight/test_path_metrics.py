@@ -4,6 +4,7 @@ at a take-off point the analysis has to find), and on a short real lockstep flig
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -95,6 +96,15 @@ def test_circle_flown_outside_gives_its_contour_error_lap_times_and_placement(tm
     assert row["laps"] == LAPS and row["lap_time_s"] == pytest.approx(np.mean(p.lap_times_s))
     assert row["contour_mean_cm"] == pytest.approx(100 * OUTSIDE, abs=1e-3)
     assert "path" in format_summary(s) and "2 laps" in format_summary(s)
+
+
+def test_a_flight_cut_short_before_its_first_lap_has_no_lap_time(tmp_path: Path) -> None:
+    """A killed process ends a log mid-lap (tests/flights/test_log_crash.py): contour error, but no lap."""
+    short = dataclasses.replace(_circle_flight(), duration_s=HOLD + 0.4 * PERIOD)
+    p = summarize(write_flight(tmp_path, short)).path_metrics
+    assert p is not None and p.laps == 0 and p.lap_times_s == ()
+    assert p.contour_mean_m == pytest.approx(OUTSIDE, abs=1e-5)
+    assert run_row(summarize(write_flight(tmp_path / "again", short)))["laps"] == 0
 
 
 def test_contouring_topic_is_summarised_beside_the_path_metrics(tmp_path: Path) -> None:
