@@ -214,6 +214,8 @@ class Companion:
             await self.hold_and_land(t_s, "stop requested")
             return
         verdict = self.faults.state_verdict(t_s)
+        if verdict.ok:
+            verdict = self.tracker.controller_verdict(t_s)
         if not verdict.ok:
             self.faults.enter(t_s, verdict.reason)
             await self.faults.step(t_s, stamp_ms)

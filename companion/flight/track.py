@@ -19,7 +19,9 @@ from collections import deque
 import numpy as np
 
 from companion.control.contouring import ContouringState
+from companion.control.fallback import LEVEL_NAMES
 from companion.control.types import ControlOutput, ReferenceWindow
+from companion.estimation.health import HealthVerdict
 from companion.flight.context import Flight
 from companion.flight.estimate import StateEstimate
 from companion.flight.inputs import EkfInputModel
@@ -34,6 +36,11 @@ from companion.mission.reference import ReferenceSample
 from companion.model.state_layout import EKF_STATE
 
 SANE_DIST_FRACTION = 0.5  # a disturbance estimate above this fraction of the weight is not "sane"
+# The controller has had no plan (the fallback chain flies its LQR or level hover) this long: a fault. Its plan
+# replay covers a few failed solves; beyond that a controller that cannot solve is not flying the mission, and an
+# LQR hover on a diverging estimate flew an MPCC test 320 m away (issue 17): the autopilot's Hold takes over.
+NO_PLAN_LIMIT_S = 2.0
+NO_PLAN_LEVEL = next(level for level, name in LEVEL_NAMES.items() if name == "lqr_hover")
 
 
 class Tracker:
@@ -50,6 +57,7 @@ class Tracker:
         self.deadline_misses = 0
         self.fallbacks: dict[int, int] = {}
         self.progress: MissionProgress | None = None
+        self._no_plan_since_s: float | None = None  # since when the fallback chain flies without a plan
         self._contour_m: list[float] = []  # a contouring track's contour errors, for the event at its end
 
     async def begin(self, t_s: float, stamp_ms: int) -> None:
@@ -129,6 +137,11 @@ class Tracker:
             self.deadline_misses += 1
         if out.fallback_level:
             self.fallbacks[out.fallback_level] = self.fallbacks.get(out.fallback_level, 0) + 1
+        if out.fallback_level >= NO_PLAN_LEVEL:
+            if self._no_plan_since_s is None:
+                self._no_plan_since_s = t_s
+        else:
+            self._no_plan_since_s = None
         self.setpoints.send(stamp_ms, out.att_cmd_rad, out.thrust_norm, out.thrust_n, t_s)
         if flight.runlog is not None:
             # the instant planned for: reference and estimate
@@ -147,6 +160,16 @@ class Tracker:
             else:
                 err_cm = 100.0 * float(np.linalg.norm(est.pos_enu_m - ref.pos_enu_m[0]))
                 self.progress.update(flight.clock.at(tau), f"{ref.phase[0]}  err {err_cm:4.1f} cm  {solve}")
+
+    def controller_verdict(self, t_s: float) -> HealthVerdict:
+        """Is the controller flying the mission? Not when its fallback chain has had no plan for
+        ``NO_PLAN_LIMIT_S`` (it then starts over: a resumed mission gets the full time again)."""
+        since = self._no_plan_since_s
+        if since is None or t_s - since < NO_PLAN_LIMIT_S:
+            return HealthVerdict(True)
+        self._no_plan_since_s = None
+        return HealthVerdict(False, f"{self.flight.selection.active} has had no plan for {t_s - since:.1f} s "
+                                    "(the fallback chain's hover)")
 
     def _progress_reference(self, state: ContouringState, ref: ReferenceSample) -> ReferenceSample:
         """The progress point as this instant's reference: p(s), moving along the tangent at the planned

@@ -190,3 +190,34 @@ def test_a_fault_that_keeps_coming_back_is_not_resumed_forever(tmp_path):
     on_ground = np.array([x["on_ground"] for x in f.truth])
     touchdowns = np.flatnonzero(on_ground[1:] & ~on_ground[:-1]) + 1
     assert touchdowns.size and (vz[touchdowns - 1] < GENTLE_TOUCHDOWN_MPS).all(), vz[touchdowns - 1]
+
+
+def test_a_controller_that_cannot_solve_hands_the_vehicle_to_the_autopilot(tmp_path, monkeypatch):
+    """The LMPC breaks mid-hover (every solve raises from mission time 3.5 s on): the fallback chain replays the
+    last plan, then hovers on its LQR; after NO_PLAN_LIMIT_S of that the companion holds and lands, rather than
+    fly a mission on a hover law."""
+    from companion.control.lmpc import LinearMpc
+    from companion.flight.track import NO_PLAN_LIMIT_S
+
+    solve = LinearMpc.solve
+
+    def broken(self, x0, dist_enu_n, ref):
+        if float(ref.t_s[0]) > FAULT_START_S:
+            raise RuntimeError("solver broken by the test")
+        return solve(self, x0, dist_enu_n, ref)
+
+    monkeypatch.setattr(LinearMpc, "solve", broken)
+    f = _fly_with(tmp_path, mission_path=_mission(tmp_path, hover_s=20.0))
+    messages = [(ts, msg) for ts, msg in f.companion_events]
+    fault = [ts for ts, msg in messages if msg.startswith("fault:") and "has had no plan" in msg]
+    assert len(fault) == 1, [msg for _, msg in messages]
+    assert not any("mission complete" in msg for _, msg in messages)
+    assert f.companion_rc != 0
+    assert f.truth[-1]["on_ground"] and not f.loop[-1]["armed"]
+    offboard_s = next(ts for ts, msg in messages if msg.startswith("Offboard: flying"))  # mission time 0
+    # the broken solve, the last plan replayed (70 steps at 40 Hz: 1.75 s), then NO_PLAN_LIMIT_S of LQR hover
+    assert FAULT_START_S + NO_PLAN_LIMIT_S <= fault[0] - offboard_s <= FAULT_START_S + NO_PLAN_LIMIT_S + 2.0
+    t = np.array([x["t_s"] for x in f.truth])
+    pos = np.array([x["pos_ned_m"] for x in f.truth])
+    airborne = (t > offboard_s + FAULT_START_S) & (pos[:, 2] < -0.3)
+    assert np.max(np.linalg.norm(pos[airborne, :2] - HOVER_NED_M[:2], axis=1)) < 0.3  # held, then landed in place
