@@ -270,13 +270,94 @@ class SafeHover:
         return np.array([0.0, 0.0, self.yaw_rad]), thrust_n, self.model.thrust_n_to_norm(thrust_n)
 
 
-def build_chain(kind: str, model: VehicleModel, cfg: MpcConfig) -> FallbackChain:
-    """What flies: the registered ``kind`` (``registry.build_controller``) inside its fallback chain.
+class VelocityChain:
+    """The fallback chain of a kind that sends velocities (``sends="velocity"``, issue 18): its solve, else the
+    rest of its last accepted plan (``predicted_inputs``: one velocity a step), else a stop (zero velocity: the
+    autopilot's velocity loop brakes and holds). The levels are the attitude chain's numbers (1 the plan, 2 the
+    stop), so the flight's no-plan rule (``track.NO_PLAN_LIMIT_S``) treats both alike."""
 
-    The chain replays attitude-and-thrust plans and the flight loop sends attitude targets, so a kind that
-    sends anything else is refused here, before the flight, not on the first tick.
+    STOP_LEVEL = 2
+
+    def __init__(self, primary: Controller, model: VehicleModel, cfg: MpcConfig) -> None:
+        self.primary = primary
+        self.model = model
+        self.cfg = cfg
+        self.name = f"{primary.name}+fallback"
+        self.dt_s = primary.dt_s
+        self.horizon_steps = primary.horizon_steps
+        self.limits = cfg.limits(model)
+        self.budget_s = cfg.solve_budget_s
+        self.counts = dict.fromkeys(LEVEL_NAMES, 0)
+        self._tick = 0
+        self._plan: np.ndarray | None = None
+        self._plan_tick = 0
+
+    def reset(self) -> None:
+        self.primary.reset()
+        self._plan = None
+
+    def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
+        self._tick += 1
+        t0 = time.perf_counter()
+        reason = ""
+        out: ControlOutput | None = None
+        try:
+            out = self.primary.solve(x0, dist_enu_n, ref)
+        except Exception as exc:  # the solver must never take the vehicle down with it
+            reason = f"exception in {self.primary.name}: {type(exc).__name__}: {exc}"
+        if out is not None:
+            vel = out.vel_cmd_enu_mps
+            solve_time = out.solve_time_s if math.isfinite(out.solve_time_s) else time.perf_counter() - t0
+            if out.status not in self.cfg.accepted_statuses:
+                reason = f"status {out.status}"
+            elif vel is None or np.shape(vel) != (3,) or not np.all(np.isfinite(vel)):
+                reason = "no finite velocity command"
+            elif float(np.max(np.abs(vel))) > self.limits.max_speed_mps * (1.0 + 1e-9):
+                reason = "velocity outside the speed limit"
+            elif solve_time > self.budget_s:
+                reason = f"solve time {solve_time * 1e3:.3f} ms over budget {self.budget_s * 1e3:.3f} ms"
+        yaw = float(out.att_cmd_rad[2]) if out is not None and np.isfinite(out.att_cmd_rad[2]) else \
+            float(_as_floats(x0, 9)[MODEL_STATE.yaw])
+        if out is not None and not reason:
+            plan = np.asarray(out.predicted_inputs, dtype=float)
+            ok = plan.ndim == 2 and plan.shape[1] == 3 and np.all(np.isfinite(plan))
+            self._plan, self._plan_tick = (plan.copy(), self._tick) if ok else (None, self._tick)
+            return self._finish(out, np.asarray(out.vel_cmd_enu_mps, dtype=float), yaw, 0, "")
+        base = out if out is not None else self._empty_output()
+        k = self._tick - self._plan_tick
+        if self._plan is not None and 0 < k < self._plan.shape[0]:
+            return self._finish(base, self._plan[k], yaw, 1, f"{reason}; plan step {k}/{self._plan.shape[0]}")
+        return self._finish(base, np.zeros(3), yaw, self.STOP_LEVEL, f"{reason}; stop")
+
+    def _empty_output(self) -> ControlOutput:
+        return ControlOutput(att_cmd_rad=np.zeros(3), thrust_n=0.0, thrust_norm=0.0,
+                             predicted_pos_enu_m=np.empty((0, 3)), predicted_inputs=np.empty((0, 3)),
+                             status="error", solver_iterations=0, solve_time_s=float("nan"),
+                             controller=self.primary.name)
+
+    def _finish(self, out: ControlOutput, vel_enu_mps: np.ndarray, yaw_rad: float, level: int,
+                reason: str) -> ControlOutput:
+        """The velocity that goes out, and level-hover attitude fields (never garbage: see ControlOutput)."""
+        weight_n = self.model.mass_kg * GRAVITY_MPS2
+        thrust_n = float(np.clip(weight_n, self.limits.min_thrust_n, self.limits.max_thrust_n))
+        out.vel_cmd_enu_mps = np.clip(vel_enu_mps, -self.limits.max_speed_mps, self.limits.max_speed_mps)
+        out.att_cmd_rad = np.array([0.0, 0.0, yaw_rad if math.isfinite(yaw_rad) else 0.0])
+        out.thrust_n, out.thrust_norm = thrust_n, self.model.thrust_n_to_norm(thrust_n)
+        out.fallback_level, out.fallback_reason = level, reason
+        if level:
+            out.controller = f"{self.primary.name}:{'shifted_plan' if level == 1 else 'stop'}"
+        self.counts[level] += 1
+        return out
+
+
+def build_chain(kind: str, model: VehicleModel, cfg: MpcConfig) -> FallbackChain | VelocityChain:
+    """What flies: the registered ``kind`` (``registry.build_controller``) inside its fallback chain: the
+    attitude chain for attitude-and-thrust kinds, ``VelocityChain`` for velocity kinds. A kind that sends
+    anything else is refused here, before the flight, not on the first tick.
     """
     entry = controller_kind(kind)
     if entry.sends not in FLOWN_SETPOINTS:
         raise ValueError(f"controller {kind!r} sends {entry.sends} setpoints; the flight loop sends {FLOWN_SETPOINTS}")
+    if entry.sends == "velocity":
+        return VelocityChain(entry.build(model, cfg), model, cfg)
     return FallbackChain(entry.build(model, cfg), model, cfg)

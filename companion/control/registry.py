@@ -23,10 +23,11 @@ from companion.model.vehicle_model import VehicleModel
 # is the one ``controller: auto`` starts with, and ``kinds()`` lists them first whatever was imported before.
 BUILTIN_MODULES: dict[str, str] = {
     "lmpc": "companion.control.lmpc", "nmpc": "companion.control.nmpc", "mpcc": "companion.control.mpcc",
+    "velocity_mpc": "companion.control.velocity_mpc", "feedforward": "companion.control.velocity_mpc",
 }
 
 Setpoint = Literal["attitude_thrust", "velocity"]
-FLOWN_SETPOINTS: tuple[Setpoint, ...] = ("attitude_thrust",)  # what the flight loop sends today (velocity: issue 18)
+FLOWN_SETPOINTS: tuple[Setpoint, ...] = ("attitude_thrust", "velocity")  # what the flight loop sends
 ControllerFactory = Callable[[VehicleModel, MpcConfig], Controller]
 ConfigBuilder = Callable[..., MpcConfig]  # (mission, *, lockstep: bool, capped: bool) -> MpcConfig
 _NAME = re.compile(r"[a-z][a-z0-9_]*\Z")

@@ -326,7 +326,9 @@ class ControlOutput:
     pre-compensation form [roll_cmd_hf, pitch_cmd_hf, thrust_z_n] that every controller fills the same way,
     so the fallback chain can replay it whatever produced it. ``solve_time_s`` is wall time around the
     solver including its data update. ``info`` holds controller-specific diagnostics (the NMPC's SQP
-    iteration count and final KKT residual), empty when a controller has none.
+    iteration count and final KKT residual), empty when a controller has none. ``vel_cmd_enu_mps`` (3,) is
+    the velocity command (ENU, m/s) of a kind registered with ``sends="velocity"`` (issue 18), None otherwise;
+    such a kind still fills the attitude fields with a level hover, so they are never garbage.
     """
 
     att_cmd_rad: np.ndarray
@@ -341,6 +343,7 @@ class ControlOutput:
     fallback_reason: str = ""
     controller: str = ""
     info: dict[str, float | int | str | bool] = field(default_factory=dict)
+    vel_cmd_enu_mps: np.ndarray | None = None
 
     @property
     def is_finite(self) -> bool:

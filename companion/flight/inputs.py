@@ -62,9 +62,7 @@ class EkfInputModel:
             # The autopilot flies (Hold, Land, before a takeover): our setpoint is ignored, so eq. 1 is driven by
             # what the vehicle does, its measured attitude with the thrust that holds its height, so the
             # disturbance estimate does not absorb the difference.
-            att = latest_att.att_rad
-            tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), 0.5)
-            ekf.set_input(t_s, att / model.gain, model.mass_kg * GRAVITY_MPS2 / tilt_cos)
+            self._feed_measured(t_s)
         elif status.airborne or (self.produced_thrust_n(self.effect_time_s(t_s), thrust_n)
                                  > model.mass_kg * GRAVITY_MPS2 and status.lifting_off()):
             # eq. 1 gets the command when the vehicle does: a delayed uplink delays it (queued in the EKF)
@@ -77,3 +75,26 @@ class EkfInputModel:
             # -9.9 N and reset the EKF) or not yet lifting the vehicle (measured climb, land detector).
             t_att_s, t_thrust_s = self.effect_times_s(t_s)
             ekf.set_input(t_att_s, np.array([0.0, 0.0, att_cmd_rad[2]]), model.mass_kg * GRAVITY_MPS2, t_thrust_s)
+
+    def feed_autopilot_flown(self, t_s: float) -> None:
+        """A velocity setpoint went out: the autopilot's own loops choose the attitude and the thrust, so eq. 1 is
+        driven by what the vehicle does (as while the autopilot flies on its own), on the ground a hover input."""
+        ekf = self.estimate.ekf
+        if not ekf.initialized:
+            return
+        if self.status.airborne and self.estimate.latest_att is not None:
+            self._feed_measured(t_s)
+        else:
+            t_att_s, t_thrust_s = self.effect_times_s(t_s)
+            model = self.flight.model
+            ekf.set_input(t_att_s, np.array([0.0, 0.0, float(ekf.att_rad[2])]), model.mass_kg * GRAVITY_MPS2,
+                          t_thrust_s)
+
+    def _feed_measured(self, t_s: float) -> None:
+        """The measured attitude as the command (the first-order response then stays on it) and the thrust that
+        holds the height at that tilt."""
+        model, latest_att = self.flight.model, self.estimate.latest_att
+        assert latest_att is not None
+        att = latest_att.att_rad
+        tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), 0.5)
+        self.estimate.ekf.set_input(t_s, att / model.gain, model.mass_kg * GRAVITY_MPS2 / tilt_cos)

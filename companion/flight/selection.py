@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 from companion.control.config import controller_config
 from companion.control.contouring import ContouringState
-from companion.control.fallback import FallbackChain, build_chain
+from companion.control.fallback import FallbackChain, VelocityChain, build_chain
 from companion.control.registry import controller_kind, recipe_kinds
 from companion.control.types import MpcConfig
 from companion.mission.paths import ArcLengthPath
@@ -120,7 +120,7 @@ class ControllerSelection:
         return self.plan[-1].controller
 
     @property
-    def chain(self) -> FallbackChain:
+    def chain(self) -> FallbackChain | VelocityChain:
         return self.chains[self.active]
 
     @property

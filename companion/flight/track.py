@@ -142,7 +142,10 @@ class Tracker:
                 self._no_plan_since_s = t_s
         else:
             self._no_plan_since_s = None
-        self.setpoints.send(stamp_ms, out.att_cmd_rad, out.thrust_norm, out.thrust_n, t_s)
+        if out.vel_cmd_enu_mps is not None:  # a velocity kind: the autopilot's velocity loop flies it
+            self.setpoints.send_velocity(stamp_ms, out.vel_cmd_enu_mps, float(out.att_cmd_rad[2]), t_s)
+        else:
+            self.setpoints.send(stamp_ms, out.att_cmd_rad, out.thrust_norm, out.thrust_n, t_s)
         if flight.runlog is not None:
             # the instant planned for: reference and estimate
             flight.runlog.reference(t_act_s, flight.clock.at(tau_act), ref)

@@ -48,6 +48,14 @@ IGNORE_BODY_RATES = (
     | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
     | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
 )
+# SET_POSITION_TARGET_LOCAL_NED: velocity and yaw only (position, acceleration and yaw rate ignored), as PX4's
+# offboard velocity control and ArduCopter's GUIDED velocity targets take them.
+VELOCITY_YAW_ONLY = (
+    mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
 _TIME_BACKSTEP_S = 1.0  # time_boot_ms going back by more than this is a new boot, not a reordered packet
 _REBOOT_GAP_S = 1.5  # heartbeat silence after which any step back in time_boot_ms means a new boot
 _MAX_MSGS_PER_WAKEUP = 256  # then yield to the loop, so a flood cannot starve the controller
@@ -781,6 +789,25 @@ class MavlinkLink:
             0.0,
             0.0,
             thrust,
+        )
+
+    def send_velocity_target(self, time_boot_ms: int, vel_ned_mps: np.ndarray, yaw_ned_rad: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with velocity (m/s, NED) and yaw (rad, NED) only.
+
+        Refuses (ValueError) a velocity that is not 3 finite numbers or a yaw that is not finite."""
+        info = self._require_target()
+        vel = np.asarray(vel_ned_mps, dtype=float)
+        if vel.shape != (3,) or not np.all(np.isfinite(vel)):
+            raise ValueError(f"vel_ned_mps must be 3 finite numbers, got {vel_ned_mps!r}")
+        yaw = float(yaw_ned_rad)
+        if not math.isfinite(yaw):
+            raise ValueError(f"yaw_ned_rad must be finite, got {yaw_ned_rad!r}")
+        stamp = int(time_boot_ms)
+        if not 0 <= stamp < 2**32:
+            raise ValueError(f"time_boot_ms must fit uint32, got {time_boot_ms!r}")
+        self._require_open().mav.set_position_target_local_ned_send(
+            stamp, info.system_id, info.component_id, mavlink2.MAV_FRAME_LOCAL_NED, VELOCITY_YAW_ONLY,
+            0.0, 0.0, 0.0, float(vel[0]), float(vel[1]), float(vel[2]), 0.0, 0.0, 0.0, yaw, 0.0,
         )
 
     async def command_long(

@@ -16,11 +16,13 @@ from typing import Any
 import numpy as np
 
 from flightcore.frames import (
+    enu_to_ned,
     euler_zyx_from_wxyz,
     frd_to_flu,
     ned_to_enu,
     quat_flu_enu_to_frd_ned,
     quat_frd_ned_to_flu_enu,
+    wrap_pi,
     wxyz_from_euler_zyx,
 )
 
@@ -133,6 +135,17 @@ def attitude_target_from_enu(att_cmd_rad: Sequence[float], thrust_norm: float) -
         raise ValueError(f"thrust_norm must be finite and in [0, 1], got {thrust_norm!r}")
     q_flu_enu = wxyz_from_euler_zyx(*att)
     return quat_flu_enu_to_frd_ned(q_flu_enu), thrust
+
+
+def velocity_target_from_enu(vel_enu_mps: Sequence[float], yaw_enu_rad: float) -> tuple[np.ndarray, float]:
+    """A velocity command (ENU, m/s) and heading (ENU yaw: 0 east, counter-clockwise) as
+    SET_POSITION_TARGET_LOCAL_NED's velocity (NED) and yaw (NED: 0 north, clockwise), in [-pi, pi).
+    ValueError on non-finite input."""
+    vel = np.asarray(vel_enu_mps, dtype=float)
+    if vel.shape != (3,) or not np.all(np.isfinite(vel)) or not math.isfinite(float(yaw_enu_rad)):
+        raise ValueError(f"a velocity target needs 3 finite velocities and a finite yaw, got {vel_enu_mps!r}, "
+                         f"{yaw_enu_rad!r}")
+    return enu_to_ned(vel), float(wrap_pi(0.5 * math.pi - float(yaw_enu_rad)))
 
 
 _DECODERS: dict[str, Callable[[Any], Any]] = {

@@ -49,7 +49,10 @@ MAX_HORIZON_S = 5.0  # a prediction horizon longer than this is a typo, not a tu
 MAX_TRACK_S = 3600.0  # no battery lasts longer
 MIN_ALTITUDE_M = 0.1  # references below this (ENU z above the take-off point) would fly into the ground
 # {rate Hz, steps}; the MPCC's is seed 000's (N = 50 at 0.05 s: a 2.5 s look-ahead)
-PAPER_PAIRS: dict[str, tuple[float, int]] = {"lmpc": (40.0, 70), "nmpc": (20.0, 30), "mpcc": (20.0, 50)}
+# the velocity MPC's is seed 003's best look-ahead (50 steps) at 20 Hz; the feedforward reads one sample of its window
+PAPER_PAIRS: dict[str, tuple[float, int]] = {
+    "lmpc": (40.0, 70), "nmpc": (20.0, 30), "mpcc": (20.0, 50), "velocity_mpc": (20.0, 50), "feedforward": (20.0, 50),
+}
 
 # Bounds keep every derived quantity finite (no NaN reaches a controller), far beyond any real flight.
 _BIG = 1.0e4
@@ -135,14 +138,28 @@ class MpccSettings(StrictModel):
     time_limit_factor: Annotated[float, Strict(), Field(ge=1.0, le=100.0)] = 3.0
 
 
+class VelocityMpcSettings(StrictModel):
+    """Seed 003's velocity-command MPC (``controller: {type: velocity_mpc}``; docs/velocity_mpc.md): the kinematic
+    model p+ = p + dt u, w_pos |p - p_ref|^2 + w_smooth |du|^2, a per-axis velocity box. The autopilot's own
+    velocity loop flies the commands (SET_POSITION_TARGET_LOCAL_NED). Unset: the paper's best (0.75, 0.25, 2 m/s)."""
+
+    w_pos: Pos | None = None
+    w_smooth: NonNeg | None = None
+    smooth: Literal["change", "size"] | None = None  # |u_k - u_{k-1}|^2 (default) or the printed eq. 1's |u_k|^2
+    v_max_mps: Speed | None = None  # per axis
+    a_max_mps2: Acc | None = None  # per axis, on the change between steps; unset: none
+    qp_solver: Literal["osqp", "ipopt"] | None = None  # the same QP: OSQP (default, fast) or the paper's IPOPT
+
+
 class ControllerConfig(StrictModel):
-    type: Literal["lmpc", "nmpc", "mpcc", "auto"] = "auto"
+    type: Literal["lmpc", "nmpc", "mpcc", "velocity_mpc", "feedforward", "auto"] = "auto"
     rate_hz: Annotated[float, Strict(), Field(gt=0.0, le=100.0)] | None = None
     horizon_steps: Annotated[int, Strict(), Field(ge=1, le=200)] | None = None
     weights: Weights = Field(default_factory=Weights)
     max_error_matters: Bool = False
     reference_mode: Literal["full", "position"] = "full"
     mpcc: MpccSettings = Field(default_factory=MpccSettings)
+    velocity_mpc: VelocityMpcSettings = Field(default_factory=VelocityMpcSettings)
     _given: dict[str, Any] = PrivateAttr(default_factory=dict)
 
     @model_validator(mode="after")

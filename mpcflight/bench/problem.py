@@ -118,10 +118,11 @@ def run_closed_loop(
 
 def our_controllers() -> dict[str, ControllerFactory]:
     """The companion's trajectory controllers a mission can name (``registry.BUILTIN_MODULES``), those that
-    import here; a contouring kind (MPCC) flies a path, not this benchmark's reference in time."""
+    import here; a contouring kind (MPCC) flies a path, not this benchmark's reference in time, and a velocity
+    kind commands the autopilot's velocity loop, not this benchmark's attitude OCP."""
     out: dict[str, ControllerFactory] = {}
     for name in BUILTIN_MODULES:
         kind, _ = available(name)
-        if kind is not None and not kind.contouring:
+        if kind is not None and not kind.contouring and kind.sends == "attitude_thrust":
             out[name] = kind.build
     return out

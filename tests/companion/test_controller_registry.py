@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from companion.control import registry
-from companion.control.closed_loop import fly, lissajous
+from companion.control.closed_loop import fly, lissajous, window
 from companion.control.config import LMPC_REALTIME_MAX_ITER, controller_config
-from companion.control.fallback import FallbackChain, build_chain
+from companion.control.fallback import FallbackChain, VelocityChain, build_chain
 from companion.control.lmpc import LinearMpc
 from companion.control.nmpc import NonlinearMpc
 from companion.control.registry import ControllerKind, UnknownControllerKind, build_controller, controller_kind
@@ -57,13 +57,14 @@ def scratch_kinds() -> Iterator[list[str]]:
 
 def test_the_builtin_kinds_are_the_missions_and_come_first() -> None:
     schema_kinds = set(typing.get_args(ControllerConfig.model_fields["type"].annotation)) - {"auto"}
-    assert tuple(registry.BUILTIN_MODULES) == ("lmpc", "nmpc", "mpcc")
+    assert tuple(registry.BUILTIN_MODULES) == ("lmpc", "nmpc", "mpcc", "velocity_mpc", "feedforward")
     assert set(registry.BUILTIN_MODULES) == schema_kinds, "a kind a mission can name is a registered built-in"
     assert registry.kinds()[:3] == ("lmpc", "nmpc", "mpcc")
     assert set(PAPER_PAIRS) >= schema_kinds, "every kind has its tuned (rate, horizon) pair"
     for name in registry.BUILTIN_MODULES:
         kind = controller_kind(name)
-        assert kind.name == name and kind.sends == "attitude_thrust" and kind.summary
+        sends = "velocity" if name in ("velocity_mpc", "feedforward") else "attitude_thrust"
+        assert kind.name == name and kind.sends == sends and kind.summary
 
 
 def test_what_each_builtin_kind_declares() -> None:
@@ -89,11 +90,12 @@ def test_the_registry_imports_no_controller_until_asked() -> None:
 
 
 def test_an_unknown_kind_names_the_known_ones() -> None:
-    with pytest.raises(UnknownControllerKind, match=r"unknown kind 'pid'; known kinds: lmpc, nmpc, mpcc") as err:
+    known = r"known kinds: lmpc, nmpc, mpcc, velocity_mpc, feedforward"
+    with pytest.raises(UnknownControllerKind, match=r"unknown kind 'pid'; " + known) as err:
         controller_kind("pid")
     assert isinstance(err.value, ValueError) and err.value.known[:3] == ("lmpc", "nmpc", "mpcc")
     with pytest.raises(ValueError, match="known kinds: lmpc, nmpc, mpcc"):
-        build_controller("velocity_mpc", MODEL, CFG)
+        build_controller("pid_velocity", MODEL, CFG)
     with pytest.raises(ValueError, match="known kinds: lmpc, nmpc, mpcc"):
         controller_config(load_mission(MISSIONS / "lissajous_2.yaml"), "pid")
     with pytest.raises(ValueError, match="known kinds"):
@@ -221,8 +223,16 @@ def test_a_registered_controller_flies_in_its_fallback_chain(scratch_kinds: list
     assert res.rmse_m(after_s=3.0) < 0.03, "the replayed plan (its heading-free form) flies on between solves"
 
 
-def test_a_kind_that_sends_velocity_is_not_flown_yet(scratch_kinds: list[str]) -> None:
+def test_a_kind_that_sends_velocity_flies_in_the_velocity_chain(scratch_kinds: list[str]) -> None:
+    """A velocity kind gets the velocity chain; one that hands out no velocity command falls back to a stop."""
+    class _NoVelocity(TemplateController):  # an attitude controller registered as a velocity kind
+        name = "velocity_test"
+
     scratch_kinds.append("velocity_test")
-    registry.register(ControllerKind(name="velocity_test", factory=TemplateController, summary="x", sends="velocity"))
-    with pytest.raises(ValueError, match="sends velocity setpoints"):
-        build_chain("velocity_test", MODEL, CFG)
+    registry.register(ControllerKind(name="velocity_test", factory=_NoVelocity, summary="x", sends="velocity"))
+    chain = build_chain("velocity_test", MODEL, CFG)
+    assert isinstance(chain, VelocityChain)
+    out = chain.solve(_start(), np.zeros(3), window(LISSAJOUS, 0.0, CFG.dt_s, CFG.horizon_steps))
+    assert out.fallback_level == VelocityChain.STOP_LEVEL and "no finite velocity command" in out.fallback_reason
+    assert np.array_equal(out.vel_cmd_enu_mps, np.zeros(3)) and out.controller == "velocity_test:stop"
+    assert out.att_cmd_rad[:2].tolist() == [0.0, 0.0] and out.thrust_n == pytest.approx(MODEL.mass_kg * 9.80665)
