@@ -440,7 +440,8 @@ def velocity_mpc_config(mission: Mission, *, lockstep: bool = False, capped: boo
     ``velocity_mpc`` block (unset fields: the paper's best)."""
     del capped  # no real-time iteration cap of their own: the budget's time limit stops OSQP
     kind = mission.controller.type if mission.controller.type in ("velocity_mpc", "feedforward") else "velocity_mpc"
-    given = {k: v for k, v in mission.controller.velocity_mpc.model_dump().items() if v is not None}
+    fields = {f.name for f in dataclasses.fields(VelocityMpcConfig)}
+    given = {k: v for k, v in mission.controller.velocity_mpc.model_dump().items() if v is not None and k in fields}
     return dataclasses.replace(velocity_config(base_config(mission, kind, lockstep=lockstep)), **given)
 
 

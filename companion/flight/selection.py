@@ -40,14 +40,27 @@ class PlannedSegment:
     details: dict = field(default_factory=dict)  # the recipe's metrics (af_/pfm_<controller>, rule), for the log
 
 
+def approach_kind(mission: Mission) -> str | None:
+    """The kind that flies the take-off and the holds of a mission whose own kind flies only the track: MPCC's
+    (it needs a path to be on) and the velocity kinds' (ArduCopter's GUIDED takes off on its own command only);
+    None when the mission's kind flies all of it."""
+    ctrl = mission.controller
+    if ctrl.type == "mpcc":
+        return ctrl.mpcc.approach
+    if ctrl.type in ("velocity_mpc", "feedforward") and ctrl.velocity_mpc.approach != "none":
+        return ctrl.velocity_mpc.approach
+    return None
+
+
 class ControllerSelection:
     def __init__(self, mission: Mission, model: VehicleModel, lockstep: bool) -> None:
         self.mission = mission
         self.model = model
         self.lockstep = lockstep
         kind = mission.controller.type
-        if kind == "mpcc":  # the approach kind first: it flies the take-off
-            self.kinds: tuple[str, ...] = (mission.controller.mpcc.approach, kind)
+        self.approach = approach_kind(mission)  # flies the take-off and the holds, if the track's kind does not
+        if self.approach is not None:  # the approach kind first: it flies the take-off
+            self.kinds: tuple[str, ...] = (self.approach, kind)
         else:
             self.kinds = recipe_kinds() if kind == "auto" else (kind,)
         self.configs = {k: controller_config(mission, k, lockstep=lockstep) for k in self.kinds}
@@ -65,8 +78,8 @@ class ControllerSelection:
         """The recipe per track segment (mission time); fixed controllers get one segment; a contouring mission
         three (approach, the contouring kind over the track, approach), ``path`` (the placed track's path and the
         distance to its end, ``paths.contouring_path``) being what its contouring kind follows."""
-        if self.contouring_kind is not None:
-            return self._plan_contouring(track_start_s, duration_s, path)
+        if self.approach is not None:
+            return self._plan_approach(track_start_s, duration_s, path)
         if self.mission.controller.type != "auto":
             reason = f"mission says {self.active}"
             self.plan = [PlannedSegment(0.0, duration_s, self.active, reason,
@@ -81,16 +94,19 @@ class ControllerSelection:
         self.active = self.plan[0].controller if self.plan else "lmpc"
         return self.plan
 
-    def _plan_contouring(self, track_start_s: float, duration_s: float,
-                         path: tuple[ArcLengthPath, float] | None) -> list[PlannedSegment]:
-        kind = self.contouring_kind
-        if path is None or kind is None:
-            raise ValueError(f"controller {kind}: a contouring kind needs the track's path to follow")
-        self._path = path
-        approach = self.kinds[0]
+    def _plan_approach(self, track_start_s: float, duration_s: float,
+                       path: tuple[ArcLengthPath, float] | None) -> list[PlannedSegment]:
+        """The approach kind, the mission's kind over the track, the approach kind again."""
+        kind, approach = self.kinds[1], self.kinds[0]
+        what = ""
+        if kind == self.contouring_kind:
+            if path is None:
+                raise ValueError(f"controller {kind}: a contouring kind needs the track's path to follow")
+            self._path = path
+            what = f" ({path[1]:.2f} m of path)"
         track_end_s = track_start_s + self.mission.trajectory_obj().duration_s
         spans = ((0.0, track_start_s, approach, f"{kind} approach: take-off and start hold"),
-                 (track_start_s, track_end_s, kind, f"mission says {kind} ({path[1]:.2f} m of path)"),
+                 (track_start_s, track_end_s, kind, f"mission says {kind}{what}"),
                  (track_end_s, duration_s, approach, f"{kind} approach: end hold"))
         self.plan = [PlannedSegment(t0, t1, name, reason, {"t0_s": t0, "t1_s": t1, "controller": name,
                                                            "reason": reason})

@@ -149,6 +149,9 @@ class VelocityMpcSettings(StrictModel):
     v_max_mps: Speed | None = None  # per axis
     a_max_mps2: Acc | None = None  # per axis, on the change between steps; unset: none
     qp_solver: Literal["osqp", "ipopt"] | None = None  # the same QP: OSQP (default, fast) or the paper's IPOPT
+    # flies the take-off and the start and end holds on attitude targets ("none": the velocity kind flies them
+    # too). ArduCopter's GUIDED does not leave the ground on velocity targets (it wants its own take-off command).
+    approach: Literal["nmpc", "lmpc", "none"] = "nmpc"
 
 
 class ControllerConfig(StrictModel):

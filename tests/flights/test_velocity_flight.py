@@ -41,6 +41,9 @@ def test_the_gates_fly_on_velocity_setpoints_and_the_mpc_beats_the_feedforward(t
         assert any("landed and disarmed" in msg for msg in events), events
         targets = [m.data for m in read_messages(log, {"/plant/mavlink_rx/SET_POSITION_TARGET_LOCAL_NED"})]
         assert len(targets) > 200, "the track went out as velocity targets"
+        # the take-off and the holds on attitude targets (the default approach, the NMPC), the track on velocity
+        controllers = {m.data["controller"] for m in read_messages(log, {"/companion/control"})}
+        assert controllers == {"nmpc", kind}, controllers
         assert {int(t["type_mask"]) for t in targets} == {VELOCITY_YAW_ONLY}
         speeds = np.linalg.norm([[t["vx"], t["vy"], t["vz"]] for t in targets], axis=1)
         assert np.all(np.isfinite(speeds)) and speeds.max() < 3.0
