@@ -26,6 +26,7 @@ from companion.control.velocity_mpc import (
     fly_kinematic,
     velocity_config,
 )
+from companion.flight.selection import ControllerSelection, approach_kind
 from companion.mission.schema import load_mission, parse_mission
 from companion.mission.trajectories import Gate, Trajectory, gates
 from companion.model.vehicle_model import GRAVITY_MPS2, load_vehicle_model
@@ -274,3 +275,23 @@ trajectory: {{type: hover, position_enu_m: [0, 0, 1], duration_s: 2}}
     assert isinstance(cfg, VelocityMpcConfig)
     assert (cfg.w_pos, cfg.w_smooth, cfg.v_max_mps, cfg.qp_solver) == (0.5, 0.5, 1.5, "ipopt")
     assert (cfg.rate_hz, cfg.horizon_steps, cfg.smooth) == (20.0, 50, "change")
+
+
+APPROACHES = [("{}", "nmpc"), ("{approach: lmpc}", "lmpc"), ("{approach: none}", None)]
+
+
+@pytest.mark.parametrize(("block", "approach"), APPROACHES)
+def test_the_velocity_kinds_take_off_on_an_approach_controller_unless_told_not_to(block: str,
+                                                                                   approach: str | None) -> None:
+    """ArduCopter's GUIDED does not leave the ground on velocity targets: by default the NMPC flies the take-off
+    and the holds, the velocity kind the track; ``approach: none`` flies everything on velocity targets."""
+    mission = parse_mission(f"""
+name: v
+controller: {{type: velocity_mpc, velocity_mpc: {block}}}
+trajectory: {{type: hover, position_enu_m: [0, 0, 1], duration_s: 2}}
+""")
+    assert approach_kind(mission) == approach
+    selection = ControllerSelection(mission, MODEL, lockstep=True)
+    assert selection.kinds == ((approach, "velocity_mpc") if approach else ("velocity_mpc",))
+    plan = selection.plan_segments(3.0, 9.0)
+    assert [seg.controller for seg in plan] == ([approach, "velocity_mpc", approach] if approach else ["velocity_mpc"])
