@@ -42,8 +42,8 @@ def _as_floats(value: object, size: int) -> np.ndarray:
     return arr if arr.shape == (size,) else np.full(size, np.nan)
 
 
-class FallbackChain:
-    """Wraps a primary Controller; itself satisfies the Controller protocol so the app calls only this."""
+class _Chain:
+    """What both fallback chains hold: the primary, its configuration, limits and budget, the level counts."""
 
     def __init__(self, primary: Controller, model: VehicleModel, cfg: MpcConfig) -> None:
         self.primary = primary
@@ -54,10 +54,17 @@ class FallbackChain:
         self.horizon_steps = primary.horizon_steps
         self.limits = cfg.limits(model)
         self.budget_s = cfg.solve_budget_s
+        self.counts = dict.fromkeys(LEVEL_NAMES, 0)
+
+
+class FallbackChain(_Chain):
+    """Wraps a primary Controller; itself satisfies the Controller protocol so the app calls only this."""
+
+    def __init__(self, primary: Controller, model: VehicleModel, cfg: MpcConfig) -> None:
+        super().__init__(primary, model, cfg)
         self.lin = HoverLinearModel.build(model, primary.dt_s)
         w = cfg.weights
         self.k_lqr = lqr_gain(self.lin.a, self.lin.b, w.q_diag, w.r_diag)
-        self.counts = dict.fromkeys(LEVEL_NAMES, 0)
         self._tick = 0
         self._plan: np.ndarray | None = None
         self._plan_tick = 0
@@ -270,7 +277,7 @@ class SafeHover:
         return np.array([0.0, 0.0, self.yaw_rad]), thrust_n, self.model.thrust_n_to_norm(thrust_n)
 
 
-class VelocityChain:
+class VelocityChain(_Chain):
     """The fallback chain of a kind that sends velocities (``sends="velocity"``, issue 18): its solve, else the
     rest of its last accepted plan (``predicted_inputs``: one velocity a step), else a stop (zero velocity: the
     autopilot's velocity loop brakes and holds). The levels are the attitude chain's numbers (1 the plan, 2 the
@@ -279,15 +286,7 @@ class VelocityChain:
     STOP_LEVEL = 2
 
     def __init__(self, primary: Controller, model: VehicleModel, cfg: MpcConfig) -> None:
-        self.primary = primary
-        self.model = model
-        self.cfg = cfg
-        self.name = f"{primary.name}+fallback"
-        self.dt_s = primary.dt_s
-        self.horizon_steps = primary.horizon_steps
-        self.limits = cfg.limits(model)
-        self.budget_s = cfg.solve_budget_s
-        self.counts = dict.fromkeys(LEVEL_NAMES, 0)
+        super().__init__(primary, model, cfg)
         self._tick = 0
         self._plan: np.ndarray | None = None
         self._plan_tick = 0

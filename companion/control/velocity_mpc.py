@@ -114,6 +114,16 @@ def _checked_v_max(cfg: VelocityMpcConfig, model: VehicleModel) -> float:
     return float(cfg.v_max_mps)
 
 
+def _checked(ctrl: VelocityMpc | FeedforwardVelocity, x0: np.ndarray, dist_enu_n: np.ndarray,
+             ref: ReferenceWindow) -> np.ndarray:
+    """The controllers' input contract (``mpc_common``): x0 as a float vector, a finite force (unused: eq. 2 has
+    none), the reference on the controller's grid."""
+    x0 = check_vector("x0", x0, MODEL_STATE.size)
+    check_vector("dist_enu_n", dist_enu_n, 3)
+    check_reference(ref, ctrl.horizon_steps, ctrl.dt_s, ctrl._grid_s)
+    return x0
+
+
 class _Hover:
     """The attitude fields of a velocity kind's output: level, the commanded yaw, the weight in thrust."""
 
@@ -314,9 +324,7 @@ class VelocityMpc:
         self._u_prev = np.minimum(np.maximum(check_vector("vel_cmd_enu_mps", vel_cmd_enu_mps, 3), -v), v)
 
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
-        x0 = check_vector("x0", x0, MODEL_STATE.size)
-        check_vector("dist_enu_n", dist_enu_n, 3)
-        check_reference(ref, self.horizon_steps, self.dt_s, self._grid_s)
+        x0 = _checked(self, x0, dist_enu_n, ref)
         t_start = time.perf_counter()
         n, v = self.horizon_steps, self.v_max
         p0 = x0[MODEL_STATE.pos].copy()
@@ -369,9 +377,7 @@ class FeedforwardVelocity:
         self._hover.yaw.reset()
 
     def solve(self, x0: np.ndarray, dist_enu_n: np.ndarray, ref: ReferenceWindow) -> ControlOutput:
-        x0 = check_vector("x0", x0, MODEL_STATE.size)
-        check_vector("dist_enu_n", dist_enu_n, 3)
-        check_reference(ref, self.horizon_steps, self.dt_s, self._grid_s)
+        x0 = _checked(self, x0, dist_enu_n, ref)
         t_start = time.perf_counter()
         n, v = self.horizon_steps, self.v_max
         u = np.clip(ref.vel_enu_mps[:n], -v, v)
