@@ -336,6 +336,8 @@ class PathConfig(_TrajBase):
 class GateConfig(StrictModel):
     centre_enu_m: Vec3
     yaw_rad: Num = 0.0
+    # the side of the square opening (m), centred on centre_enu_m across the normal: what `analyze` judges
+    opening_m: Annotated[float, Strict(), Field(gt=0.0, le=10.0)] = 0.6
 
 
 class GatesConfig(_TrajBase):

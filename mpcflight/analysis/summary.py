@@ -17,6 +17,8 @@ Definitions (each computed in exactly one place; docs/logs.md lists them):
 * path metrics (a mission flown along a path or a closed shape): the same track samples projected onto the
   mission's placed path: contour error, lap times, progress speed (mpcflight.analysis.path_metrics); and a
   contouring controller's own contour and lag errors from ``/companion/contouring``.
+* gate passes (a ``gates`` mission): each gate's opening crossed forwards, in order, by the position at the
+  track and hold instants (mpcflight.analysis.gate_passes).
 
 Memory is bounded by what is kept per sample: nothing, except the solver times (8 bytes each, for exact
 percentiles), the samples of one open step window and, for a path mission, 7 numbers per track tick (projected
@@ -49,6 +51,7 @@ from rich.table import Table
 from flightcore.frames import ned_to_enu
 from flightcore.px4 import mode_name as px4_mode_name
 from mpcflight.analysis.feasibility import FEASIBILITY_KEYS
+from mpcflight.analysis.gate_passes import GateCollector, GatePasses
 from mpcflight.analysis.metrics import (
     ErrorAccumulator,
     ErrorStats,
@@ -192,6 +195,8 @@ class FlightSummary:
     path_metrics: PathMetrics | None = None  # against the mission's placed path (a path or a closed shape)
     contouring: ContouringStats | None = None  # a contouring controller's own view (/companion/contouring)
     path_note: str = ""  # why there are no path metrics, or a doubt about them
+    gate_passes: GatePasses | None = None  # a gates mission: each gate's opening crossed forwards, in order
+    gate_note: str = ""  # why there are no gate passes
 
     @property
     def step_error_m(self) -> float | None:
@@ -382,6 +387,7 @@ class _Collector:
         self.recipe: dict[str, Any] = {}
         self.observer: SummaryObserver | None = None
         self.geometry = PathCollector(None, 0.0, "")  # summarize() gives it the log's mission
+        self.gates = GateCollector([], None)  # ... and this one too
 
     # -- what to read
     def wants(self, topic: str) -> bool:
@@ -542,11 +548,13 @@ class _Collector:
             p, v = payload
             self.track.add(x[_POS] - p)
             self.geometry.track(t, x[_POS], p)
+            self.gates.sample(t, x[_POS], p)
             if v is not None and np.all(np.isfinite(x[_VEL])):
                 self.velocity.add(x[_VEL] - v)
         elif tag == "hold":
             self.hold.add(x[_POS] - payload)
             self.geometry.hold(t, x[_POS])
+            self.gates.sample(t, x[_POS])
         elif tag == "estimate":
             self.estimate.add(x[_POS] - payload)
         elif tag == "disturbance" and np.all(np.isfinite(x[_AERO])):
@@ -709,6 +717,7 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
     c = _Collector(path, info)
     c.observer = observer
     c.geometry = PathCollector.for_log(str(path), info)
+    c.gates = GateCollector.for_log(str(path), info)
     wants: Callable[[str], bool] = c.wants
     if observer is not None:
         wants = lambda topic: c.wants(topic) or observer.wants(topic)  # noqa: E731
@@ -793,6 +802,8 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
         path_metrics=path_result,
         contouring=c.geometry.contouring_stats(),
         path_note=c.geometry.note,
+        gate_passes=c.gates.result("plant" if c.has_truth else "estimate"),
+        gate_note=c.gates.note,
     )
 
 
@@ -845,6 +856,12 @@ def path_rows(summary: FlightSummary) -> list[tuple[str, str]]:
                                    f"max {_cm(c.contour_max_m)}  lag {_cm(c.lag_mean_m)} ± {_cm(c.lag_std_m)}  "
                                    f"v_s {c.progress_rate_mean_mps:.2f} m/s mean, {c.progress_rate_max_mps:.2f} max  "
                                    f"lap {c.laps}{'  done' if c.done else ''} (n={c.samples})"))
+    if (g := summary.gate_passes) is not None:
+        margin = g.min_margin_m
+        missed = ", ".join(str(x.index) for x in g.gates if not x.passed)
+        rows.append(("gates", f"{g.passed}/{g.total} passed{' in order' if g.in_order else ', not in order'}"
+                              + (f", min margin {_cm(margin)}" if margin is not None else "")
+                              + (f"  (missed: gate {missed})" if missed else "")))
     if summary.path_note and (summary.path_metrics is not None or summary.contouring is not None):
         rows.append(("path note", summary.path_note))
     return rows
