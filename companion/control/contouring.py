@@ -31,6 +31,7 @@ class ContouringState:
     contour_m: float  # |e_c| of the measured position against p(s)
     lag_m: float  # e_l, signed (+: the vehicle ahead of p(s))
     point_enu_m: np.ndarray  # p(s), the progress point (3,)
+    tangent_enu: np.ndarray  # t(s), the path's unit tangent there (3,)
     end_m: float  # where the path ends (laps x the length of a closed path)
     length_m: float  # one lap
     done: bool  # reached the end and slowed down: the track is over

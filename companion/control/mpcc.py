@@ -503,6 +503,7 @@ class ContouringMpc:
         rate_mps = 0.0 if math.isnan(rate_mps) else rate_mps
         return ContouringState(progress_m=float(s0), progress_rate_mps=rate_mps,
                                contour_m=float(np.linalg.norm(e - lag * t)), lag_m=lag, point_enu_m=point.copy(),
+                               tangent_enu=t,
                                end_m=self._end_m, length_m=path.length_m, done=bool(done))
 
 

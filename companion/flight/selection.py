@@ -115,11 +115,6 @@ class ControllerSelection:
         return self.plan
 
     @property
-    def path(self) -> ArcLengthPath | None:
-        """The path the contouring kind follows (None before the plan, or without one)."""
-        return None if self._path is None else self._path[0]
-
-    @property
     def contouring_state(self) -> ContouringState | None:
         """The active controller's progress along its path after its last solve; None unless it follows one."""
         if self.active != self.contouring_kind:

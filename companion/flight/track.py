@@ -177,9 +177,7 @@ class Tracker:
     def _progress_reference(self, state: ContouringState, ref: ReferenceSample) -> ReferenceSample:
         """The progress point as this instant's reference: p(s), moving along the tangent at the planned
         progress rate, no acceleration, the window's yaw, the track phase."""
-        path = self.flight.selection.path
-        tangent = path.tangent(state.progress_m) if path is not None else np.zeros(3)
-        vel = np.asarray(tangent, dtype=float).reshape(3) * float(state.progress_rate_mps)
+        vel = np.asarray(state.tangent_enu, dtype=float).reshape(3) * float(state.progress_rate_mps)
         return ReferenceSample(np.asarray(state.point_enu_m, dtype=float).reshape(1, 3), vel[None, :],
                                np.zeros((1, 3)), np.asarray(ref.yaw_rad[:1], dtype=float), np.array(["track"]))
 

@@ -28,10 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.mission.paths import ArcLengthPath, contouring_path
-from companion.mission.schema import Mission, MissionError, parse_mission
+from companion.mission.schema import Mission
 from companion.mission.trajectories import TrajectoryError
-from mpcflight.analysis.path_metrics import FIT_MAX_POINTS, FIT_SPACING_S, MISSION_ATTACHMENT, fit_offset
-from mpcflight.logread import LogError, LogInfo, read_attachments
+from mpcflight.analysis.path_metrics import FIT_MAX_POINTS, FIT_SPACING_S, fit_offset
 
 __all__ = ["GateCollector", "GatePass", "GatePasses", "GateSpec", "gate_passes", "gate_specs"]
 
@@ -136,18 +135,6 @@ def gate_passes(gates: list[GateSpec], t_s: np.ndarray, pos_enu_m: np.ndarray, o
                       (float(offset[0]), float(offset[1]), float(offset[2])), len(t))
 
 
-def attached_mission(log_path: str, info: LogInfo) -> tuple[Mission | None, str]:
-    """The log's attached mission, or why there is none."""
-    if MISSION_ATTACHMENT not in info.attachments:
-        return None, "the log has no mission.yaml attachment"
-    try:
-        text = read_attachments(log_path, {MISSION_ATTACHMENT}).get(MISSION_ATTACHMENT, b"")
-        return parse_mission(text.decode("utf-8", "replace"), f"{log_path}:{MISSION_ATTACHMENT}",
-                             check_vehicle_model=False), ""
-    except (LogError, MissionError, ValueError) as exc:
-        return None, f"the attached mission could not be read ({str(exc).splitlines()[0]})"
-
-
 class GateCollector:
     """What the summary's pass hands over (positions at the track and hold reference instants, the track's
     reference), turned into ``GatePasses`` at the end. Keeps 4 numbers per hold tick and 7 per track tick,
@@ -159,8 +146,8 @@ class GateCollector:
         self._ref = array("d")  # t, ref (3): track phase
 
     @classmethod
-    def for_log(cls, log_path: str, info: LogInfo) -> GateCollector:
-        mission, why = attached_mission(log_path, info)
+    def for_mission(cls, mission: Mission | None, why: str = "") -> GateCollector:
+        """From the log's attached mission (``path_metrics.attached_mission``): its gates, or why there are none."""
         if mission is None:
             return cls([], None, why)
         gates, why = gate_specs(mission)

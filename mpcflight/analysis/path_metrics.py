@@ -253,6 +253,18 @@ def _number(value: Any) -> float | None:
     return float(value)
 
 
+def attached_mission(log_path: str, info: LogInfo) -> tuple[Mission | None, str]:
+    """The log's attached mission (parsed once for every analysis of it), or why there is none."""
+    if MISSION_ATTACHMENT not in info.attachments:
+        return None, "the log has no mission.yaml attachment"
+    try:
+        text = read_attachments(log_path, {MISSION_ATTACHMENT}).get(MISSION_ATTACHMENT, b"")
+        return parse_mission(text.decode("utf-8", "replace"), f"{log_path}:{MISSION_ATTACHMENT}",
+                             check_vehicle_model=False), ""
+    except (LogError, MissionError, ValueError) as exc:
+        return None, f"the attached mission could not be read ({str(exc).splitlines()[0]})"
+
+
 class PathCollector:
     """What the summary's pass hands over (track samples paired with the truth, the contouring topic), turned
     into ``PathMetrics`` and ``ContouringStats`` at the end. Keeps 7 numbers per track tick (56 bytes)."""
@@ -266,16 +278,10 @@ class PathCollector:
         self._done = False
 
     @classmethod
-    def for_log(cls, log_path: str, info: LogInfo) -> PathCollector:
-        """From the log's attached mission: a path to judge against, or why there is none."""
-        if MISSION_ATTACHMENT not in info.attachments:
-            return cls(None, 0.0, "the log has no mission.yaml attachment")
-        try:
-            text = read_attachments(log_path, {MISSION_ATTACHMENT}).get(MISSION_ATTACHMENT, b"")
-            mission = parse_mission(text.decode("utf-8", "replace"), f"{log_path}:{MISSION_ATTACHMENT}",
-                                    check_vehicle_model=False)
-        except (LogError, MissionError, ValueError) as exc:
-            return cls(None, 0.0, f"the attached mission could not be read ({str(exc).splitlines()[0]})")
+    def for_mission(cls, mission: Mission | None, why: str = "") -> PathCollector:
+        """From the log's attached mission (``attached_mission``): a path to judge against, or why there is none."""
+        if mission is None:
+            return cls(None, 0.0, why)
         path, end_m, why = mission_geometry(mission)
         return cls(path, end_m, why)
 

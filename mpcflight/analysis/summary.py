@@ -60,7 +60,13 @@ from mpcflight.analysis.metrics import (
     solve_time_stats,
     step_response,
 )
-from mpcflight.analysis.path_metrics import CONTOURING_TOPIC, ContouringStats, PathCollector, PathMetrics
+from mpcflight.analysis.path_metrics import (
+    CONTOURING_TOPIC,
+    ContouringStats,
+    PathCollector,
+    PathMetrics,
+    attached_mission,
+)
 from mpcflight.logread import MERGE_METADATA, LogError, LogInfo, LogMessage, inspect, read_messages
 
 __all__ = [
@@ -716,8 +722,9 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
     info = inspect(path)
     c = _Collector(path, info)
     c.observer = observer
-    c.geometry = PathCollector.for_log(str(path), info)
-    c.gates = GateCollector.for_log(str(path), info)
+    mission, why = attached_mission(str(path), info)
+    c.geometry = PathCollector.for_mission(mission, why)
+    c.gates = GateCollector.for_mission(mission, why)
     wants: Callable[[str], bool] = c.wants
     if observer is not None:
         wants = lambda topic: c.wants(topic) or observer.wants(topic)  # noqa: E731
