@@ -220,7 +220,7 @@ class _Fields:
 
     def __init__(self, path: Path, topic: str) -> None:
         self.path, self.topic = path, topic
-        self.skipped = 0  # samples with a null (logged NaN) where a number was needed
+        self.skipped = 0  # samples with a null or a non-finite value where a number was needed
 
     def error(self, t_s: float, what: str) -> LogError:
         return LogError(f"{self.path}: {self.topic} message at t={t_s:.3f} s: {what}")
@@ -238,7 +238,8 @@ class _Fields:
             return None
         if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
             raise self.error(t_s, f"field '{name}' must hold numbers, got {value!r}")
-        return np.asarray(value, dtype=float)
+        out = np.asarray(value, dtype=float)
+        return out if np.all(np.isfinite(out)) else None  # JSON's NaN / Infinity: skipped like a null
 
     def number(self, data: dict[str, Any], t_s: float, name: str) -> float | None:
         value = self.get(data, t_s, name)
@@ -246,7 +247,7 @@ class _Fields:
             return None
         if not isinstance(value, int | float) or isinstance(value, bool):
             raise self.error(t_s, f"field '{name}' must be a number, got {value!r}")
-        return float(value)
+        return float(value) if math.isfinite(value) else None
 
 
 def _t_s(data: dict[str, Any], log_time_ns: int) -> float:
@@ -508,7 +509,7 @@ class _Collector:
             self.deadline_misses += 1
         self.controllers[str(data.get("controller", "?"))] += 1
         level = data.get("fallback_level")
-        if isinstance(level, int | float) and not isinstance(level, bool) and level > 0:
+        if isinstance(level, int | float) and not isinstance(level, bool) and math.isfinite(level) and level > 0:
             self.fallbacks[int(level)] += 1
             self.reasons[str(data.get("fallback_reason") or "?")] += 1
         period = round(t - self.last_control_t, 6) if self.last_control_t is not None else 0.0
@@ -738,7 +739,7 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
     warnings: list[str] = []
     for f in c.fields.values():
         if f.skipped:
-            warnings.append(f"{f.topic}: {f.skipped} samples with null (NaN) values skipped")
+            warnings.append(f"{f.topic}: {f.skipped} samples with null or non-finite values skipped")
     if not c.has_truth:
         if c.estimate.count == 0 and c.truth.t:
             warnings.append(f"no {TRUTH_TOPIC}: tracking errors are against the EKF estimate")

@@ -188,3 +188,26 @@ def test_arbitrary_messages_in_a_wellformed_log(messages, encoding, scratch):
     summary = _contract("summarize", lambda: summarize(path), str(path))
     if summary is not None:
         assert math.isfinite(summary.duration_s)
+
+
+@pytest.mark.parametrize("bad", ["NaN", "Infinity", "-Infinity"])
+def test_non_finite_json_numbers_are_skipped_and_counted(bad, scratch):
+    """JSON (as Python writes it) allows NaN and Infinity: such a sample is skipped and counted, not a crash
+    (found by the fuzz test above in CI)."""
+    path = scratch / "non_finite.mcap"
+    with open(path, "wb") as fh:
+        writer = Writer(fh, compression=CompressionType.NONE)
+        writer.start(profile="", library="fuzz")
+        schema = writer.register_schema("fuzz", "jsonschema", b"{}")
+        truth = writer.register_channel(TRUTH_TOPIC, "json", schema)
+        ref = writer.register_channel(REFERENCE_TOPIC, "json", schema)
+        for k in range(4):
+            t_ns = k * 50_000_000
+            x = bad if k == 1 else "0.0"
+            writer.add_message(truth, t_ns, f'{{"t_s": {k * 0.05}, "pos_ned_m": [0.0, 0.0, -1.0]}}'.encode(), t_ns)
+            writer.add_message(ref, t_ns, (f'{{"t_s": {k * 0.05}, "pos_enu_m": [{x}, 0.0, 1.0], '
+                                           f'"vel_enu_mps": [0.0, 0.0, 0.0], "phase": "track"}}').encode(), t_ns)
+        writer.finish()
+    summary = summarize(path)
+    assert summary.track is not None and summary.track.count == 3
+    assert any("1 samples with null or non-finite values skipped" in w for w in summary.warnings)
