@@ -16,14 +16,15 @@ negative: outside by that much).
 
 A gate is passed when a forward crossing lies within its opening. The gates are passed in order when each has
 such a crossing after the previous gate's (gate k's first valid pass after gate k-1's). Per gate the crossing
-reported is that one (else its first valid pass, else the forward crossing with the largest margin).
+reported is that one (else its first valid pass, else the forward crossing with the largest margin). A flight that
+passed them in order completes when it then reaches the track's last reference point (seed 003's flight time).
 """
 
 from __future__ import annotations
 
 import math
 from array import array
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from companion.mission.paths import ArcLengthPath, contouring_path
 from companion.mission.schema import Mission
 from companion.mission.trajectories import TrajectoryError
 from mpcflight.analysis.path_metrics import FIT_MAX_POINTS, FIT_SPACING_S, fit_offset
+from mpcflight.analysis.seed003 import completion_time_s
 
 __all__ = ["GateCollector", "GatePass", "GatePasses", "GateSpec", "gate_passes", "gate_specs"]
 
@@ -65,6 +67,7 @@ class GatePasses:
     in_order: bool  # every gate passed, each after the previous one
     offset_enu_m: tuple[float, float, float]  # the placement found
     samples: int
+    completion_time_s: float | None = None  # track start to the end point after the last gate (seed003.py)
 
     @property
     def passed(self) -> int:
@@ -184,4 +187,9 @@ class GateCollector:
                 keep.append(i)
         points = ref[keep, 1:4]
         offset, _ = fit_offset(self.path, points, points[0] - self.path.position(0.0))
-        return gate_passes(self.gates, pos[:, 0], pos[:, 1:4], offset, source)
+        result = gate_passes(self.gates, pos[:, 0], pos[:, 1:4], offset, source)
+        last = result.gates[-1].t_s if result.gates else None
+        if not result.in_order or last is None:
+            return result
+        done = completion_time_s(pos[:, 0], pos[:, 1:4], ref[-1, 1:4], last)
+        return replace(result, completion_time_s=None if done is None else done - float(ref[0, 0]))

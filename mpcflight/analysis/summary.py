@@ -5,9 +5,9 @@ Definitions (each computed in exactly one place; docs/logs.md lists them):
 * tracking error: p_true - p_ref at the reference (control) instants of the ``track`` phase, the truth
   interpolated linearly from the plant's 100 Hz ground truth, in ENU (truth is logged in NED and converted
   with flightcore.frames). RMSE = sqrt(mean |e|^2); mean / std / max of |e| and per axis (Fig. 6, 8).
-* 003's metrics over the same samples: global trajectory error = sum |e| (m), step error = mean |e| (m),
-  mean velocity error = mean |v_true - v_ref| (m/s), total flight time = first to last reference sample (the
-  mission flown under the companion: take-off, holds, track, end hold).
+* 003's metrics over the same samples decimated to a fixed 20 Hz grid (mpcflight.analysis.seed003): global
+  trajectory error = sum |e| (m), step error = mean |e| (m), velocity error = mean |v_true - v_ref| (m/s) and its
+  sum; flight time = a gates mission's completion (every gate in order, then the end point), else the track's span.
 * step response (Table VI): a reference jump of more than STEP_MIN_M with zero reference velocity starts a
   step; the true position projected on the jump's direction, until the next step or the end of the track
   phase, gives rise time (10-90 %), overshoot and settling time (2 % band) (metrics.step_response).
@@ -67,6 +67,7 @@ from mpcflight.analysis.path_metrics import (
     PathMetrics,
     attached_mission,
 )
+from mpcflight.analysis.seed003 import Seed003Collector, Seed003Metrics
 from mpcflight.logread import MERGE_METADATA, LogError, LogInfo, LogMessage, inspect, read_messages
 
 __all__ = [
@@ -186,8 +187,9 @@ class FlightSummary:
     version: str = ""
     truth_source: str = "plant"  # "plant", or "estimate" for a log without ground truth
     velocity: ErrorStats | None = None  # v_true - v_ref over the track phase
-    global_error_m: float | None = None  # 003: sum of |e| over the track phase
-    flight_time_s: float = 0.0  # 003: first to last reference sample
+    global_error_m: float | None = None  # 003: sum of |e| over the track phase's 20 Hz grid (seed003.py)
+    flight_time_s: float = 0.0  # first to last reference sample (the mission under the companion)
+    seed003: Seed003Metrics | None = None  # seed 003's metrics on their fixed grid
     airborne_s: float = 0.0
     steps: tuple[StepResult, ...] = ()
     disturbance: DisturbanceStats | None = None
@@ -206,8 +208,16 @@ class FlightSummary:
 
     @property
     def step_error_m(self) -> float | None:
-        """003's step trajectory error: the mean error norm per control step over the track phase."""
-        return None if self.track is None else self.track.mean_m
+        """003's step trajectory error: the mean error norm per sample of its 20 Hz grid over the track phase."""
+        return None if self.seed003 is None else self.seed003.step_error_m
+
+    @property
+    def completion_time_s(self) -> float | None:
+        """003's flight time: a gates mission's track start to its completion (None: not completed), else the
+        track's span."""
+        if self.gate_passes is not None:
+            return self.gate_passes.completion_time_s
+        return self.track_duration_s if self.track is not None else None
 
     @property
     def lost_s(self) -> float | None:
@@ -360,6 +370,7 @@ class _Collector:
         self.track = ErrorAccumulator()
         self.hold = ErrorAccumulator()
         self.velocity = ErrorAccumulator()
+        self.seed003 = Seed003Collector()
         self.estimate = ErrorAccumulator()
         self.dist_error = ErrorAccumulator()
         self.dist_est_norm = ErrorAccumulator(1)
@@ -556,6 +567,7 @@ class _Collector:
             self.track.add(x[_POS] - p)
             self.geometry.track(t, x[_POS], p)
             self.gates.sample(t, x[_POS], p)
+            self.seed003.track(t, x[_POS], p, x[_VEL], v)
             if v is not None and np.all(np.isfinite(x[_VEL])):
                 self.velocity.add(x[_VEL] - v)
         elif tag == "hold":
@@ -761,6 +773,7 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
     incomplete = tuple(f"{p.path}: {p.why}" for p in parts if not p.complete) or _incomplete_parts(info)
     run = info.metadata.get("run", {})
     track = c.track.stats()
+    seed003 = c.seed003.result() if track is not None else None
     dist = None
     if c.dist_error.count:
         est_norm, true_norm = c.dist_est_norm.stats(), c.dist_true_norm.stats()
@@ -795,7 +808,8 @@ def summarize(path: Path | str, observer: SummaryObserver | None = None) -> Flig
         version=run.get("version", ""),
         truth_source="plant" if c.has_truth else "estimate",
         velocity=c.velocity.stats(),
-        global_error_m=c.track.sum_norm_m if track is not None else None,
+        global_error_m=seed003.global_error_m if seed003 is not None else None,
+        seed003=seed003,
         flight_time_s=max(0.0, c.ref_t[1] - c.ref_t[0]) if c.ref_t[0] < math.inf else 0.0,
         airborne_s=c.airborne_s,
         steps=tuple(c.steps),
@@ -894,10 +908,14 @@ def format_summary(summary: FlightSummary) -> str:
         table.add_row("hover", _error_row(summary.hover))
     if summary.track is None and summary.hover is None:
         table.add_row("tracking", "n/a")
-    if summary.track is not None and summary.global_error_m is not None:
-        vel = f"{summary.velocity.mean_m:.3f} m/s" if summary.velocity is not None else "n/a"
-        table.add_row("003 metrics", f"global error {summary.global_error_m:.3f} m  step error "
-                      f"{summary.track.mean_m:.4f} m  velocity error {vel}  flight time {summary.flight_time_s:.1f} s")
+    if (m := summary.seed003) is not None:
+        vel = (f"{m.velocity_error_mps:.3f} m/s (sum {m.velocity_error_sum_mps:.2f})"
+               if m.velocity_error_mps is not None and m.velocity_error_sum_mps is not None else "n/a")
+        done = summary.completion_time_s
+        when = (f"{done:.2f} s" if done is not None else "not completed") if summary.gate_passes is not None \
+            else f"{done:.2f} s (track)" if done is not None else "n/a"
+        table.add_row("003 metrics", f"global error {m.global_error_m:.3f} m  step error {m.step_error_m:.4f} m  "
+                      f"velocity error {vel}  flight time {when}  (20 Hz, n={m.samples})")
     for label, text in path_rows(summary):
         table.add_row(label, text)
     if summary.steps:

@@ -125,9 +125,9 @@ def run_row(summary: FlightSummary) -> dict[str, Any]:
                 "settling_s": _mean([x.settling_time_s for x in m])}
     if summary.track is not None:
         row |= {"global_error_m": summary.global_error_m, "step_error_m": summary.step_error_m}
-    if summary.velocity is not None:
-        row["velocity_error_mps"] = summary.velocity.mean_m
-    row["flight_time_s"] = summary.flight_time_s or None
+    if (m := summary.seed003) is not None:
+        row["velocity_error_mps"] = m.velocity_error_mps
+    row["flight_time_s"] = summary.completion_time_s
     if (p := summary.path_metrics) is not None:
         row |= {"laps": p.laps, "lap_time_s": p.lap_time_mean_s, "contour_mean_cm": 100 * p.contour_mean_m,
                 "contour_std_cm": 100 * p.contour_std_m, "contour_max_cm": 100 * p.contour_max_m,

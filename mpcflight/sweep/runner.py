@@ -189,7 +189,8 @@ def report_sweep(sweep: Sweep, out_dir: Path, echo: Callable[[str], None] = prin
     parts = [format_table(cells, rows, cols, title, spec.paper, spec.budget)]
     for metric in spec.table.also:  # further tables of the same cells (path metrics beside the error)
         if metric != spec.table.metric:
-            parts.append(format_table(aggregate(records, spec.budget, metric), rows, cols, title, "none", spec.budget))
+            parts.append(format_table(aggregate(records, spec.budget, metric), rows, cols, title, spec.paper,
+                                      spec.budget))
     structure = horizon_structure(cells)
     if structure is not None:
         parts.append(structure.describe())

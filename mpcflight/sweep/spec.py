@@ -3,9 +3,11 @@
 A sweep file (YAML) names a base mission and changes it by dotted paths into the mission document
 (``controller.rate_hz``, ``plant.wind.mean_ned_mps``, ``trajectory``); every combination of the grid's values is
 a cell, flown ``trials`` times with the seeds in ``trial_seeds`` advanced by the trial number. The special axis
-``mission`` takes mission files instead (a sweep over trajectories). Every variant is validated as a mission,
-and each distinct ``plant:`` block as the plant validates its conditions (schema, airframe, mismatch), before
-anything flies, so a typo fails at once with the sweep file, the run and the field named.
+``mission`` takes mission files instead (a sweep over trajectories), and ``variant`` named sets of overrides
+(``{name: "No MPC", set: {controller.type: feedforward}}``: rows that differ in more than one field). Every
+variant is validated as a mission, and each distinct ``plant:`` block as the plant validates its conditions
+(schema, airframe, mismatch), before anything flies, so a typo fails at once with the sweep file, the run and
+the field named.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ __all__ = [
 ]
 
 MISSION_AXIS = "mission"
+VARIANT_AXIS = "variant"  # values {name, set}: several overrides under one name (a row of seed 003's Table I)
 # Short names for the parameters a sweep varies most (command line and sweep files alike).
 ALIASES: dict[str, str] = {
     "frequency": "controller.rate_hz",
@@ -62,8 +65,10 @@ ALIASES: dict[str, str] = {
 _WEIGHT_ALIAS = re.compile(r"^weights\.(\w+)$")
 _MPCC_ALIAS = re.compile(r"^mpcc\.(\w+)$")  # mpcc.q_lag -> controller.mpcc.q_lag
 # what a table cell can show: the tracking error (cm), or seed 000's path metrics (lap time s, contour error cm)
+# and seed 003's (global / step error m, velocity error m/s and its sum, flight time s, gates passed)
 TableMetric = Literal["rmse_cm", "mean_cm", "max_cm", "lap_time_s", "contour_mean_cm", "contour_std_cm",
-                      "contour_max_cm"]
+                      "contour_max_cm", "global_error_m", "step_error_m", "velocity_error_mps",
+                      "velocity_error_sum_mps", "flight_time_s", "gates_passed"]
 _RANGE = re.compile(r"^\s*(-?\d+(?:\.\d+)?):(-?\d+(?:\.\d+)?):(\d+(?:\.\d+)?)\s*$")
 _NAME_CHARS = re.compile(r"[^A-Za-z0-9_.+-]")
 MAX_ID_CHARS = 80
@@ -112,7 +117,7 @@ class SweepFile(StrictModel):
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
     budget: BudgetConfig = Field(default_factory=BudgetConfig)
     table: TableConfig = Field(default_factory=TableConfig)
-    paper: Literal["table1", "table2", "none"] = "none"
+    paper: Literal["table1", "table2", "003_table1", "003_table2", "003_table3", "none"] = "none"
 
     @field_validator("set", "grid")
     @classmethod
@@ -126,6 +131,23 @@ class SweepFile(StrictModel):
                 raise ValueError(f"'{key}' given twice (as '{canon}')")
             out[canon] = v
         return out
+
+    @field_validator("grid")
+    @classmethod
+    def _variants(cls, value: dict[str, Any]) -> dict[str, Any]:
+        names: set[str] = set()
+        for i, v in enumerate(value.get(VARIANT_AXIS, [])):
+            if not (isinstance(v, dict) and set(v) == {"name", "set"} and isinstance(v["name"], str) and v["name"]
+                    and isinstance(v["set"], dict)):
+                raise ValueError(f"variant {i}: expected {{name: <text>, set: {{<dotted path>: <value>, ...}}}}, "
+                                 f"got {v!r}")
+            if v["name"] in names:
+                raise ValueError(f"variant {i}: the name {v['name']!r} is given twice")
+            names.add(v["name"])
+            for key in v["set"]:
+                if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", canonical_key(str(key))):
+                    raise ValueError(f"variant {v['name']!r}: '{key}' is not a dotted mission path")
+        return value
 
 
 @dataclass(frozen=True)
@@ -221,7 +243,10 @@ class Sweep:
     ) -> RunSpec:
         spec = self.spec
         for key, value in {**spec.set, **params}.items():
-            if key != MISSION_AXIS:
+            if key == VARIANT_AXIS:
+                for vkey, vvalue in value["set"].items():
+                    _set_path(data, canonical_key(str(vkey)), copy.deepcopy(vvalue), self.source)
+            elif key != MISSION_AXIS:
                 _set_path(data, key, copy.deepcopy(value), self.source)
         for key in spec.trial_seeds:
             base = _get_path(data, canonical_key(key))
@@ -308,7 +333,8 @@ def _cell_ids(axes: list[str], cells: list[tuple[Any, ...]]) -> list[str]:
     for index, values in enumerate(cells):
         parts = []
         for axis, value in zip(axes, values, strict=True):
-            shown = Path(str(value)).stem if axis == MISSION_AXIS else _short_value(value)
+            shown = (Path(str(value)).stem if axis == MISSION_AXIS else value["name"] if axis == VARIANT_AXIS
+                     else _short_value(value))
             parts.append(f"{axis.split('.')[-1]}-{_NAME_CHARS.sub('', shown)}")
         text = "__".join(parts) or "all"
         if len(text) > MAX_ID_CHARS:

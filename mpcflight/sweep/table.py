@@ -27,7 +27,7 @@ from rich.table import Table
 from scipy.stats import spearmanr
 
 from mpcflight.analysis.plots import subplots
-from mpcflight.sweep.paper import PAPER_TABLES
+from mpcflight.sweep.paper import PAPER_ROWS, PAPER_TABLES
 from mpcflight.sweep.spec import BudgetConfig
 
 __all__ = [
@@ -44,10 +44,21 @@ __all__ = [
 # a table metric: (the run record's field, the scale to the table's unit)
 _METRIC_FIELD = {"rmse_cm": ("rmse_m", 100.0), "mean_cm": ("mean_m", 100.0), "max_cm": ("max_m", 100.0),
                  "lap_time_s": ("lap_time_s", 1.0), "contour_mean_cm": ("contour_mean_m", 100.0),
-                 "contour_std_cm": ("contour_std_m", 100.0), "contour_max_cm": ("contour_max_m", 100.0)}
+                 "contour_std_cm": ("contour_std_m", 100.0), "contour_max_cm": ("contour_max_m", 100.0),
+                 "global_error_m": ("global_error_m", 1.0), "step_error_m": ("step_error_m", 1.0),
+                 "velocity_error_mps": ("velocity_error_mps", 1.0),
+                 "velocity_error_sum_mps": ("velocity_error_sum_mps", 1.0),
+                 "flight_time_s": ("completion_time_s", 1.0), "gates_passed": ("gates_passed", 1.0)}
 _METRIC_LABEL = {"rmse_cm": "RMSE [cm]", "mean_cm": "mean error [cm]", "max_cm": "max error [cm]",
                  "lap_time_s": "lap time [s]", "contour_mean_cm": "mean contour error [cm]",
-                 "contour_std_cm": "contour error std [cm]", "contour_max_cm": "max contour error [cm]"}
+                 "contour_std_cm": "contour error std [cm]", "contour_max_cm": "max contour error [cm]",
+                 "global_error_m": "003 global error [m]", "step_error_m": "003 step error [m]",
+                 "velocity_error_mps": "003 velocity error, mean [m/s]",
+                 "velocity_error_sum_mps": "003 velocity error, sum [m/s]",
+                 "flight_time_s": "003 flight time, to completion [s]", "gates_passed": "gates passed"}
+# decimals of a cell: mm for errors in cm, 10 ms for times (seconds apart between settings), 003's as printed
+_METRIC_DIGITS = {"lap_time_s": 2, "flight_time_s": 2, "global_error_m": 3, "step_error_m": 4,
+                  "velocity_error_mps": 3, "velocity_error_sum_mps": 2, "gates_passed": 1}
 
 
 def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
@@ -230,6 +241,8 @@ def _groups(cells: list[CellStats], rows: str | None, cols: str | None) -> dict[
 def _show(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:g}"
+    if isinstance(value, dict) and isinstance(value.get("name"), str) and isinstance(value.get("set"), dict):
+        return value["name"]  # a variant
     if isinstance(value, list | dict):
         return json.dumps(value)
     return str(value)
@@ -254,10 +267,17 @@ def format_table(
     out = io.StringIO()
     console = Console(file=out, width=200, color_system=None, force_terminal=False, highlight=False)
     paper_title, paper_table = PAPER_TABLES.get(paper, ("", {}))
-    unit = _METRIC_LABEL[cells[0].metric] if cells else ""
+    metric = cells[0].metric if cells else ""
+    if metric != "rmse_cm":  # seed 004's tables are RMSE only
+        paper_title, paper_table = "", {}
+    rows_title, paper_rows = PAPER_ROWS.get(paper, ("", {}))
+    if not any(metric in v for v in paper_rows.values()):
+        rows_title, paper_rows = "", {}
+    paper_title = paper_title or rows_title
+    unit = _METRIC_LABEL[metric] if cells else ""
     for label, group in _groups(cells, rows, cols).items():
         heading = (f"{title}{': ' + label if label else ''}  ({unit}, mean ± std over trials"
-                   f"{'; ours | ' + paper_title if paper_table else ''})")
+                   f"{'; ours | ' + paper_title if paper_table or paper_rows else ''})")
         t = Table(title=escape(heading), title_justify="left")
         t.add_column(f"{(rows or '').split('.')[-1]} \\ {(cols or '').split('.')[-1]}", justify="right")
         col_values = _axis_values(group, cols)
@@ -271,6 +291,9 @@ def format_table(
                 if paper_table and c is not None:
                     ref = paper_table.get(_paper_key(c))
                     text += f" | {ref[0]:.1f} ± {ref[1]:.1f}" if ref else " | -"
+                elif paper_rows and c is not None:
+                    value = paper_rows.get(_show(rv), {}).get(metric)
+                    text += f" | {value:.{_digits(metric)}f}" if value is not None else " | -"
                 cells_text.append(text)
             t.add_row(escape(_show(rv)) if rows else "", *(escape(c) for c in cells_text))
         console.print(t)
@@ -282,8 +305,7 @@ def format_table(
 
 
 def _digits(metric: str) -> int:
-    """Decimals of a cell: mm for errors in cm, 10 ms for lap times (seconds apart between settings)."""
-    return 2 if metric == "lap_time_s" else 1
+    return _METRIC_DIGITS.get(metric, 1)
 
 
 def _cell_text(c: CellStats | None) -> str:

@@ -185,6 +185,13 @@ def _fly(job: dict[str, Any], out_dir: Path) -> dict[str, Any]:
         out.update(laps=p.laps, lap_time_s=p.lap_time_mean_s, lap_times_s=list(p.lap_times_s),
                    contour_mean_m=p.contour_mean_m, contour_std_m=p.contour_std_m, contour_max_m=p.contour_max_m,
                    progress_mean_mps=p.progress_mean_mps, progress_max_mps=p.progress_max_mps)
+    if (m := s.seed003) is not None:  # seed 003's metrics (its Tables I-III)
+        out.update(global_error_m=m.global_error_m, step_error_m=m.step_error_m,
+                   velocity_error_mps=m.velocity_error_mps, velocity_error_sum_mps=m.velocity_error_sum_mps,
+                   completion_time_s=s.completion_time_s)
+    if (g := s.gate_passes) is not None:
+        out.update(gates_passed=g.passed, gates_total=g.total, gates_in_order=g.in_order,
+                   gates_min_margin_m=g.min_margin_m)
     if (c := s.contouring) is not None:
         out.update(mpcc_contour_mean_m=c.contour_mean_m, mpcc_lag_mean_m=c.lag_mean_m, mpcc_done=c.done)
     if s.solve is not None:

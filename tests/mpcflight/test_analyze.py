@@ -54,10 +54,15 @@ def test_known_offset_gives_known_errors_and_003_metrics(tmp_path: Path) -> None
     assert s.track.axis_mean_m == pytest.approx(tuple(offset), abs=1e-9)
     assert s.track.axis_std_m == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
     assert s.track.max_m == pytest.approx(0.05, abs=1e-9)
-    assert s.global_error_m == pytest.approx(0.05 * n_track, rel=1e-9)  # 003: sum of |e|
+    n_003 = (n_track + 1) // 2  # the 40 Hz ticks on 003's 20 Hz grid: every other one
+    assert s.seed003 is not None and s.seed003.samples == n_003
+    assert s.global_error_m == pytest.approx(0.05 * n_003, rel=1e-9)  # 003: sum of |e|
     assert s.step_error_m == pytest.approx(0.05, abs=1e-9)  # 003: mean |e| per step
+    assert s.seed003.velocity_error_mps == pytest.approx(0.1, abs=1e-9)
+    assert s.seed003.velocity_error_sum_mps == pytest.approx(0.1 * n_003, rel=1e-9)
     assert s.velocity is not None and s.velocity.mean_m == pytest.approx(0.1, abs=1e-9)
     assert s.flight_time_s == pytest.approx(duration)  # first to last reference sample
+    assert s.completion_time_s == pytest.approx(s.track_duration_s)  # not a gates mission: the track's span
     assert s.track_duration_s == pytest.approx(max(x for x in t if _phase(x, duration) == "track") - 1.0)
     assert s.estimate is not None and s.estimate.rmse_m == pytest.approx(0.0, abs=1e-12)
     assert s.mission == "synthetic" and s.controller == "lmpc" and s.version

@@ -100,6 +100,22 @@ def test_a_gate_missed_by_more_than_its_opening_is_not_passed(tmp_path: Path) ->
     missed = g.gates[2]
     assert missed.vertical_m == pytest.approx(0.5, abs=0.01) and missed.margin_m == pytest.approx(-0.2, abs=0.01)
     assert "3/4 passed, not in order" in format_summary(s) and "(missed: gate 2)" in format_summary(s)
+    assert g.completion_time_s is None and s.completion_time_s is None  # a missed gate: not completed
+    assert "flight time not completed" in " ".join(format_summary(s).split())
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 1.5])
+def test_the_flight_time_runs_until_the_end_point_after_the_last_gate(tmp_path: Path, lag_s: float) -> None:
+    """Seed 003's flight time: a vehicle that lags its reference by lag_s completes lag_s later."""
+    flight, knots = _flight(_gates_yaml(), lambda t, ref: ref(t - lag_s))
+    s = summarize(write_flight(tmp_path, flight))
+    g = s.gate_passes
+    assert g is not None and g.in_order and g.completion_time_s is not None
+    track_s = parse_mission(_gates_yaml(), check_vehicle_model=False).trajectory_obj().duration_s
+    # it enters the arrival ball shortly before the reference's end (the last 0.2 m of a slowing path)
+    assert track_s + lag_s - 1.5 < g.completion_time_s < track_s + lag_s
+    assert g.completion_time_s > knots[-1] - HOLD + lag_s  # after the last gate
+    assert s.completion_time_s == g.completion_time_s
 
 
 def test_a_crossing_against_the_gate_normal_does_not_count(tmp_path: Path) -> None:
