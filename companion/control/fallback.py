@@ -56,6 +56,13 @@ class _Chain:
         self.budget_s = cfg.solve_budget_s
         self.counts = dict.fromkeys(LEVEL_NAMES, 0)
 
+    def _empty_output(self) -> ControlOutput:
+        """The output a failed solve leaves: the fallback fills in the command."""
+        return ControlOutput(att_cmd_rad=np.zeros(3), thrust_n=0.0, thrust_norm=0.0,
+                             predicted_pos_enu_m=np.empty((0, 3)), predicted_inputs=np.empty((0, 3)),
+                             status="error", solver_iterations=0, solve_time_s=float("nan"),
+                             controller=self.primary.name)
+
 
 class FallbackChain(_Chain):
     """Wraps a primary Controller; itself satisfies the Controller protocol so the app calls only this."""
@@ -160,19 +167,6 @@ class FallbackChain(_Chain):
         return att_cmd, thrust_n, self.model.thrust_n_to_norm(thrust_n), ""
 
     # --- bookkeeping -----------------------------------------------------------------------------------
-
-    def _empty_output(self) -> ControlOutput:
-        return ControlOutput(
-            att_cmd_rad=np.zeros(3),
-            thrust_n=0.0,
-            thrust_norm=0.0,
-            predicted_pos_enu_m=np.empty((0, 3)),
-            predicted_inputs=np.empty((0, 3)),
-            status="error",
-            solver_iterations=0,
-            solve_time_s=float("nan"),
-            controller=self.primary.name,
-        )
 
     def _finish(self, out: ControlOutput, level: int, reason: str) -> ControlOutput:
         if not within_limits(self.limits, out.att_cmd_rad, out.thrust_n, out.thrust_norm):
@@ -327,12 +321,6 @@ class VelocityChain(_Chain):
         if self._plan is not None and 0 < k < self._plan.shape[0]:
             return self._finish(base, self._plan[k], yaw, 1, f"{reason}; plan step {k}/{self._plan.shape[0]}")
         return self._finish(base, np.zeros(3), yaw, self.STOP_LEVEL, f"{reason}; stop")
-
-    def _empty_output(self) -> ControlOutput:
-        return ControlOutput(att_cmd_rad=np.zeros(3), thrust_n=0.0, thrust_norm=0.0,
-                             predicted_pos_enu_m=np.empty((0, 3)), predicted_inputs=np.empty((0, 3)),
-                             status="error", solver_iterations=0, solve_time_s=float("nan"),
-                             controller=self.primary.name)
 
     def _finish(self, out: ControlOutput, vel_enu_mps: np.ndarray, yaw_rad: float, level: int,
                 reason: str) -> ControlOutput:
