@@ -13,7 +13,12 @@ from companion.estimation.ekf import DisturbanceEKF
 from companion.estimation.health import Freshness
 from companion.estimation.sources import Detection, measurement_model
 from companion.flight.context import Flight
-from companion.link.measurements import AttitudeMeasurement, PositionMeasurement, VelocityMeasurement
+from companion.link.measurements import (
+    AttitudeMeasurement,
+    AttitudeTargetMeasurement,
+    PositionMeasurement,
+    VelocityMeasurement,
+)
 
 
 class StateEstimate:
@@ -30,6 +35,8 @@ class StateEstimate:
         self.latest_pos: PositionMeasurement | None = None
         self.latest_att: AttitudeMeasurement | None = None
         self.latest_vel: VelocityMeasurement | None = None
+        # the autopilot's own attitude and thrust setpoint (ATTITUDE_TARGET): eq. 1's input on velocity targets
+        self.latest_att_target: AttitudeTargetMeasurement | None = None
         self.sane_dist_enu_n = np.zeros(3)  # the disturbance last estimated while the filter was healthy
         self.ekf_resets = 0  # divergence resets and restarts after a fault
 
@@ -70,3 +77,4 @@ class StateEstimate:
         self.freshness.reset()
         self.innovations.clear()
         self.latest_pos = self.latest_att = self.latest_vel = None
+        self.latest_att_target = None

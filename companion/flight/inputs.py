@@ -8,6 +8,8 @@ instead, or the disturbance estimate would swallow the difference.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -15,7 +17,36 @@ from companion.flight.context import Flight
 from companion.flight.estimate import StateEstimate
 from companion.flight.status import VehicleStatus
 from companion.flight.ticks import TickSource
+from companion.link.measurements import AttitudeTargetMeasurement
 from companion.model.vehicle_model import GRAVITY_MPS2
+
+# An ATTITUDE_TARGET older than this is not what the autopilot commands now (streamed at 10 Hz or more: a few
+# missed in a row), so eq. 1 falls back on the velocity-loop model below.
+ATTITUDE_TARGET_MAX_AGE_S = 0.3
+# Without ATTITUDE_TARGET (ArduCopter need not stream it) the autopilot's vertical velocity loop is modelled as
+# PX4's: a P gain from climb-rate error to acceleration (MPC_Z_VEL_P_ACC, default 4.0 1/s), the acceleration
+# bounded both ways by PX4's MPC_ACC_UP_MAX default (4 m/s^2). The integrator (the learnt hover thrust) is left
+# to the EKF's disturbance, which models exactly that thrust-map error.
+VELOCITY_LOOP_Z_GAIN_PER_S = 4.0
+VELOCITY_LOOP_Z_ACC_LIMIT_MPS2 = 4.0
+_MIN_TILT_COS = 0.5  # a tilt beyond 60 deg is no hover: the thrust that would hold the height is not asked for
+
+AttitudeSource = Literal["attitude_target", "measured", "hover"]
+ThrustSource = Literal["attitude_target", "velocity_loop", "hover"]
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotFlownInput:
+    """eq. 1's input while the autopilot flies our velocity targets, and where each part came from (for the
+    tests and the log: a thrust that is the autopilot's own is not one modelled)."""
+
+    t_att_s: float
+    att_cmd_rad: np.ndarray
+    t_thrust_s: float
+    thrust_n: float
+    att_source: AttitudeSource
+    thrust_source: ThrustSource
+    target: AttitudeTargetMeasurement | None = None  # the ATTITUDE_TARGET used, if one was
 
 
 class EkfInputModel:
@@ -24,6 +55,10 @@ class EkfInputModel:
         self.status = status
         self.estimate = estimate
         self.ticks = ticks
+        # feed_autopilot_flown: the ATTITUDE_TARGET already in the EKF (each goes in once, at its own stamp) and
+        # the stamp of the last input it fed (so that inputs go in in order)
+        self._target_fed: AttitudeTargetMeasurement | None = None
+        self._t_flown_fed_s = -math.inf
 
     def effect_time_s(self, t_s: float) -> float:
         """When a setpoint sent now for instant ``t_s`` acts on the vehicle: in real time after the uplink's
@@ -76,19 +111,71 @@ class EkfInputModel:
             t_att_s, t_thrust_s = self.effect_times_s(t_s)
             ekf.set_input(t_att_s, np.array([0.0, 0.0, att_cmd_rad[2]]), model.mass_kg * GRAVITY_MPS2, t_thrust_s)
 
-    def feed_autopilot_flown(self, t_s: float) -> None:
-        """A velocity setpoint went out: the autopilot's own loops choose the attitude and the thrust, so eq. 1 is
-        driven by what the vehicle does (as while the autopilot flies on its own), on the ground a hover input."""
-        ekf = self.estimate.ekf
-        if not ekf.initialized:
+    def feed_autopilot_flown(self, t_s: float, vel_cmd_enu_mps: np.ndarray) -> None:
+        """A velocity setpoint (``vel_cmd_enu_mps``, as sent) went out for instant ``t_s``: the autopilot's own loops
+        choose the attitude and the thrust, so eq. 1 gets theirs (``autopilot_flown_input``). An ATTITUDE_TARGET
+        goes in once, at its own stamp (a later one re-filters from there: the EKF takes late inputs)."""
+        chosen = self.autopilot_flown_input(t_s, vel_cmd_enu_mps)
+        if chosen is None:
             return
-        if self.status.airborne and self.estimate.latest_att is not None:
-            self._feed_measured(t_s)
-        else:
+        if chosen.target is not None:
+            if chosen.target is self._target_fed:
+                return  # in the EKF already, held until the next one
+            self._target_fed = chosen.target
+        self._t_flown_fed_s = chosen.t_att_s
+        self.estimate.ekf.set_input(chosen.t_att_s, chosen.att_cmd_rad, chosen.thrust_n, chosen.t_thrust_s)
+
+    def autopilot_flown_input(self, t_s: float, vel_cmd_enu_mps: np.ndarray) -> AutopilotFlownInput | None:
+        """eq. 1's input for a velocity setpoint sent for ``t_s``; None before the EKF has started.
+
+        Airborne: the autopilot's own setpoint, its last ATTITUDE_TARGET if within ``ATTITUDE_TARGET_MAX_AGE_S``
+        (attitude over the model gain, as a command; thrust through the thrust map), stamped when it was the
+        setpoint. Without one (or for a part its type_mask ignores) the measured attitude and a model of the
+        vertical velocity loop: thrust = m (g + a_z) / cos(tilt), a_z = clip(K_z (v_cmd_z - v_z), +-a_lim). The
+        thrust that merely holds the height would be wrong whenever the loop accelerates (the take-off climb:
+        it rang the EKF's divergence gate). On the ground a hover input: the ground carries the weight."""
+        ekf, model = self.estimate.ekf, self.flight.model
+        if not ekf.initialized:
+            return None
+        latest_att = self.estimate.latest_att
+        if not (self.status.airborne and latest_att is not None):
             t_att_s, t_thrust_s = self.effect_times_s(t_s)
-            model = self.flight.model
-            ekf.set_input(t_att_s, np.array([0.0, 0.0, float(ekf.att_rad[2])]), model.mass_kg * GRAVITY_MPS2,
-                          t_thrust_s)
+            return AutopilotFlownInput(t_att_s, np.array([0.0, 0.0, float(ekf.att_rad[2])]), t_thrust_s,
+                                       model.mass_kg * GRAVITY_MPS2, "hover", "hover")
+        target = self.estimate.latest_att_target
+        if target is not None and abs(t_s - target.t_s) > ATTITUDE_TARGET_MAX_AGE_S:
+            target = None
+        att = latest_att.att_rad if target is None or target.att_rad is None else target.att_rad
+        att_source: AttitudeSource = "measured" if target is None or target.att_rad is None else "attitude_target"
+        if target is not None and target.thrust_norm is not None:
+            thrust_n, thrust_source = model.thrust_norm_to_n(target.thrust_norm), "attitude_target"
+        else:
+            thrust_n, thrust_source = self._velocity_loop_thrust_n(latest_att.att_rad, vel_cmd_enu_mps), "velocity_loop"
+        if target is None:
+            t_att_s = t_thrust_s = t_s
+        else:
+            # the autopilot's setpoint is past its own dead time (the model's attitude_delay_s) when it is
+            # reported; the thrust's longer one (thrust_delay_s), if identified, is still to come
+            # not before the last input this fed (a modelled one at a tick after the stamp would override it),
+            # nor past this tick (a clock that went back: the autopilot restarted)
+            t_att_s = max(target.t_s, min(self._t_flown_fed_s, t_s))
+            extra_s = 0.0 if model.thrust_delay_s is None else max(model.thrust_delay_s - model.attitude_delay_s, 0.0)
+            t_thrust_s = t_att_s + extra_s
+        # the autopilot's setpoint is what our attitude command would be (the vehicle answers it with the model's
+        # gain); a measured attitude is the response, so over the gain it is the command that holds it
+        att_cmd = np.asarray(att, dtype=float) / (1.0 if att_source == "attitude_target" else model.gain)
+        return AutopilotFlownInput(t_att_s, att_cmd, t_thrust_s, thrust_n, att_source, thrust_source, target)
+
+    def _velocity_loop_thrust_n(self, att_rad: np.ndarray, vel_cmd_enu_mps: np.ndarray) -> float:
+        """The thrust a P velocity loop on the vertical axis asks for: the climb-rate error to the command just
+        sent as an acceleration (bounded), over the measured tilt."""
+        model = self.flight.model
+        vz_cmd = float(np.asarray(vel_cmd_enu_mps, dtype=float).reshape(-1)[2])
+        vz_err = vz_cmd - float(self.estimate.ekf.vel_enu_mps[2])
+        acc_z = VELOCITY_LOOP_Z_GAIN_PER_S * vz_err if math.isfinite(vz_err) else 0.0
+        acc_z = min(max(acc_z, -VELOCITY_LOOP_Z_ACC_LIMIT_MPS2), VELOCITY_LOOP_Z_ACC_LIMIT_MPS2)
+        tilt_cos = max(math.cos(att_rad[0]) * math.cos(att_rad[1]), _MIN_TILT_COS)
+        return model.mass_kg * (GRAVITY_MPS2 + acc_z) / tilt_cos
 
     def _feed_measured(self, t_s: float) -> None:
         """The measured attitude as the command (the first-order response then stays on it) and the thrust that
@@ -96,5 +183,5 @@ class EkfInputModel:
         model, latest_att = self.flight.model, self.estimate.latest_att
         assert latest_att is not None
         att = latest_att.att_rad
-        tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), 0.5)
+        tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), _MIN_TILT_COS)
         self.estimate.ekf.set_input(t_s, att / model.gain, model.mass_kg * GRAVITY_MPS2 / tilt_cos)

@@ -1,6 +1,7 @@
 """Measurements into the EKF as they arrive (eq. 2: position, velocity, attitude), with what is decided on the
 way: the position source (``estimation.source: auto``), the companion's own injected faults
-(``run --inject-fault``), the filter's start and its divergence tests.
+(``run --inject-fault``), the filter's start and its divergence tests. The autopilot's own setpoint
+(ATTITUDE_TARGET) is kept beside them: eq. 1's input while it flies our velocity targets (``inputs``).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from companion.flight.status import VehicleStatus
 from companion.flight.ticks import TickSource
 from companion.link.measurements import (
     AttitudeMeasurement,
+    AttitudeTargetMeasurement,
     MeasurementDecoder,
     PositionMeasurement,
     VelocityMeasurement,
@@ -51,8 +53,8 @@ class MeasurementIntake:
         self.decoder.reset()
 
     def on_message(self, kind: str, msg: Any) -> None:
-        if kind not in ("LOCAL_POSITION_NED", "ATTITUDE"):
-            return  # the EKF's measurements (eq. 2): position, velocity, attitude
+        if kind not in ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_TARGET"):
+            return  # the EKF's measurements (eq. 2: position, velocity, attitude) and the autopilot's setpoint
         offset_up_m = 0.0
         if self.self_faults:  # an injected fault (``--inject-fault``); the clock is read only when there is one
             mission_t_s = self._mission_time_s()
@@ -108,6 +110,10 @@ class MeasurementIntake:
             est.freshness.note_attitude(m.t_s)
             if est.ekf.initialized:
                 est.ekf.update_attitude(m.t_s, m.att_rad)
+        elif isinstance(m, AttitudeTargetMeasurement):
+            # not a measurement of eq. 2: the autopilot's own setpoint, eq. 1's input while it flies our
+            # velocity targets (``EkfInputModel.feed_autopilot_flown``)
+            est.latest_att_target = m
 
     def _detect_source(self, m: PositionMeasurement) -> None:
         """``estimation.source: auto``: positions on the ground until the detector can decide; airborne, armed

@@ -61,7 +61,8 @@ class Setpoints:
     def send_velocity(self, stamp_ms: int, vel_enu_mps: np.ndarray, yaw_enu_rad: float, t_s: float) -> None:
         """A velocity (and heading) for the autopilot's own velocity loop to fly (SET_POSITION_TARGET_LOCAL_NED):
         a non-finite one goes out as a stop at the held yaw, a faster one than the vehicle's limit is scaled back.
-        The EKF is then driven by what the vehicle does (``EkfInputModel.feed_autopilot_flown``)."""
+        The EKF is then driven by what the autopilot commands (its ATTITUDE_TARGET, else a model of its vertical
+        velocity loop on the velocity sent: ``EkfInputModel.feed_autopilot_flown``)."""
         flight = self.flight
         if self.status.autopilot_restarted or flight.link.autopilot is None:
             return
@@ -87,7 +88,7 @@ class Setpoints:
         flight.link.send_velocity_target(stamp_ms, vel_ned, yaw_ned)
         self.ticks.answered = True
         self.last_velocity = (vel, float(yaw_enu_rad))
-        self.inputs.feed_autopilot_flown(t_s)
+        self.inputs.feed_autopilot_flown(t_s, vel)
 
     def send_idle(self, stamp_ms: int) -> None:
         ekf = self.estimate.ekf

@@ -154,6 +154,9 @@ def _rates(defaults: Mapping[str, float], overrides: Mapping[str, float] | None)
     return tuple(StreamRequest(stream_message_id(name), name, float(rate_hz)) for name, rate_hz in merged.items())
 
 
+# The autopilot's own attitude and thrust setpoint: eq. 1's input while its loops fly our velocity targets
+# (companion.flight.inputs, ``feed_autopilot_flown``), at the plant's default rate (PX4's on an onboard link).
+ATTITUDE_TARGET_RATE_HZ = 10.0
 # Streams the EKF and the mission logic read, at the rates a mocap + flow + IMU vehicle delivers them, and the
 # streams PX4 sends an onboard link by default that nothing here reads (0 Hz: stopped): the EKF takes position
 # and velocity from LOCAL_POSITION_NED and attitude from ATTITUDE (eq. 2), no IMU samples, no GPS. Every message
@@ -171,7 +174,7 @@ DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
     "GPS_RAW_INT": 0.0,
     "ALTITUDE": 0.0,
     "VFR_HUD": 0.0,
-    "ATTITUDE_TARGET": 0.0,
+    "ATTITUDE_TARGET": ATTITUDE_TARGET_RATE_HZ,
 }
 # ArduCopter sends nothing but HEARTBEAT until streams are asked for, and answers a SET_MESSAGE_INTERVAL for a
 # message it has no ap_message for with "No ap_message for mavlink id (N)" (ALTITUDE, 141): only what it can
@@ -187,7 +190,7 @@ ARDUPILOT_STREAM_RATES_HZ: Mapping[str, float] = {
     "GLOBAL_POSITION_INT": 0.0,
     "GPS_RAW_INT": 0.0,
     "VFR_HUD": 0.0,
-    "ATTITUDE_TARGET": 0.0,
+    "ATTITUDE_TARGET": ATTITUDE_TARGET_RATE_HZ,
 }
 ARDUPILOT_STREAMABLE = frozenset(
     {

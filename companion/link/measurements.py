@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from flightcore.frames import (
     enu_to_ned,
@@ -64,7 +65,18 @@ class ImuMeasurement:
     gyro_flu_radps: np.ndarray
 
 
-Measurement = PositionMeasurement | VelocityMeasurement | AttitudeMeasurement | ImuMeasurement
+@dataclass(frozen=True, slots=True)
+class AttitudeTargetMeasurement:
+    """The autopilot's own attitude and thrust setpoint (ATTITUDE_TARGET): what its loops command while they fly
+    our velocity targets, the input eq. 1 needs. A part its type_mask marks ignored is None."""
+
+    t_s: float
+    att_rad: np.ndarray | None  # [roll, pitch, yaw] of FLU -> ENU, intrinsic Z-Y-X
+    thrust_norm: float | None  # normalised collective thrust, 0..1
+
+
+Measurement = (PositionMeasurement | VelocityMeasurement | AttitudeMeasurement | ImuMeasurement
+               | AttitudeTargetMeasurement)
 
 
 def _vec(msg: Any, fields: Sequence[str]) -> np.ndarray:
@@ -124,6 +136,30 @@ def from_highres_imu(msg: Any) -> ImuMeasurement:
     return ImuMeasurement(_stamp_s(msg), frd_to_flu(acc_frd_mps2), frd_to_flu(gyro_frd_radps))
 
 
+def from_attitude_target(msg: Any) -> AttitudeTargetMeasurement:
+    """ATTITUDE_TARGET (q of FRD -> NED, thrust 0..1) -> FLU -> ENU attitude setpoint and normalised thrust.
+
+    The parts the type_mask marks ignored are None (and may be NaN on the wire); a used part that is not finite,
+    a q that is not a unit quaternion or a thrust outside [0, 1] is refused."""
+    mask = int(msg.type_mask)
+    att = thrust = None
+    if not mask & mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+        q_frd_ned = np.array([float(c) for c in msg.q])
+        if q_frd_ned.shape != (4,) or not np.all(np.isfinite(q_frd_ned)):
+            raise NonFiniteFieldError("ATTITUDE_TARGET.q not finite")
+        norm = float(np.linalg.norm(q_frd_ned))
+        if abs(norm - 1.0) > _Q_UNIT_TOL:
+            raise MeasurementError(f"ATTITUDE_TARGET.q not a unit quaternion (|q| = {norm:.4f})")
+        att = euler_zyx_from_wxyz(quat_frd_ned_to_flu_enu(q_frd_ned / norm))
+    if not mask & mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+        thrust = float(msg.thrust)
+        if not math.isfinite(thrust):
+            raise NonFiniteFieldError("ATTITUDE_TARGET.thrust not finite")
+        if not 0.0 <= thrust <= 1.0:
+            raise MeasurementError(f"ATTITUDE_TARGET.thrust {thrust:g} outside [0, 1]")
+    return AttitudeTargetMeasurement(_stamp_s(msg), att, thrust)
+
+
 def attitude_target_from_enu(att_cmd_rad: Sequence[float], thrust_norm: float) -> tuple[np.ndarray, float]:
     """The MPC's command (roll, pitch, yaw of FLU -> ENU; normalised thrust) as SET_ATTITUDE_TARGET's
     q (FRD -> NED, [w, x, y, z]) and thrust. ValueError on non-finite input or thrust outside [0, 1]."""
@@ -153,6 +189,7 @@ _DECODERS: dict[str, Callable[[Any], Any]] = {
     "ATTITUDE": lambda m: (from_attitude(m),),
     "ATTITUDE_QUATERNION": lambda m: (from_attitude_quaternion(m),),
     "HIGHRES_IMU": lambda m: (from_highres_imu(m),),
+    "ATTITUDE_TARGET": lambda m: (from_attitude_target(m),),
 }
 MESSAGE_TYPES = tuple(_DECODERS)
 
