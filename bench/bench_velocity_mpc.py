@@ -45,7 +45,7 @@ SHIPPED = MISSION.trajectory_obj()
 # the same gates timed for 2 m/s, the paper's best v_max (up to 1.9 m/s along x and y)
 FAST = gates(MISSION.trajectory.start_enu_m,
              [Gate(np.array(g.centre_enu_m), g.yaw_rad) for g in MISSION.trajectory.gates],
-             max_speed_mps=2.0, max_acc_mps2=3.0)
+             max_speed_mps=2.0, max_acc_mps2=2.0)  # the Tables sweeps' scenario (sweeps/gates_table*.yaml)
 
 
 def lockstep(traj: Trajectory, duration_s: float, **settings: object) -> dict[str, float]:
@@ -104,6 +104,8 @@ CASES: list[tuple[str, Trajectory, dict[str, object]]] = [
     ("gates, v_max 0.3, a_max 2", SHIPPED, {"v_max_mps": 0.3, "a_max_mps2": 2.0}),
     ("gates, v_max 2, smooth size", SHIPPED, {"v_max_mps": 2.0, "smooth": "size"}),
     ("fast gates, v_max 1.5", FAST, {"v_max_mps": 1.5}),
+    ("fast gates, v_max 2 (tables)", FAST, {"v_max_mps": 2.0}),
+    ("fast gates, v_max 2, size", FAST, {"v_max_mps": 2.0, "smooth": "size"}),
 ]
 
 
