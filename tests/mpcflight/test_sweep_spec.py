@@ -174,3 +174,11 @@ def test_shipped_sweep_files_expand():
     for name, count in counts.items():
         sweep = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
         assert len(sweep.runs()) == count, name
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_sweep_file_loads_and_expands_into_valid_missions(path: Path) -> None:
+    sweep = load_sweep(path)
+    runs = sweep.runs()
+    assert runs and len({r.run_id for r in runs}) == len(runs)
+    sweep.table_axes()
