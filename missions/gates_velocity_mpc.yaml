@@ -6,6 +6,11 @@ description: "The four gates flown by seed 003's velocity MPC on the autopilot's
 vehicle_model: default_quad
 controller:
   type: velocity_mpc
+  # The autopilots' velocity loops answer a velocity setpoint ~0.4-0.65 s late horizontally and ~0.25-0.3 s
+  # vertically (fitted on PX4 SIH, ArduCopter SITL and the plant: docs/velocity_mpc.md). Eq. 2 alone (the vehicle's
+  # velocity is the command) rang against PX4's loop and missed gate 1; the first-order response in the
+  # prediction (v+ = v + dt/tau (u - v)) is off by default, set here.
+  velocity_mpc: {vel_tau_s: 0.5, vel_tau_z_s: 0.25}
 trajectory:
   type: gates
   start_enu_m: [-1.1, -1.1, 1.2]

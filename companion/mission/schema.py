@@ -149,6 +149,10 @@ class VelocityMpcSettings(StrictModel):
     v_max_mps: Speed | None = None  # per axis
     a_max_mps2: Acc | None = None  # per axis, on the change between steps; unset: none
     qp_solver: Literal["osqp", "ipopt"] | None = None  # the same QP: OSQP (default, fast) or the paper's IPOPT
+    # the autopilot's velocity loop as a first-order lag in the prediction (s, >= one step); unset: eq. 2
+    vel_tau_s: Pos | None = None
+    vel_tau_z_s: Pos | None = None  # the vertical axis' when it differs (s); unset: vel_tau_s
+    vel_initial: Literal["estimate", "model"] | None = None  # the lag's v_0: the estimate's (default) or the model's
     # flies the take-off and the start and end holds on attitude targets ("none": the velocity kind flies them
     # too). ArduCopter's GUIDED does not leave the ground on velocity targets (it wants its own take-off command).
     approach: Literal["nmpc", "lmpc", "none"] = "nmpc"

@@ -26,6 +26,14 @@ params:
   # tau 0.182 s with the scaled thrust (python -m mpcflight.identify.step_response's fit).
   MC_ROLL_P: 5.4
   MC_PITCH_P: 5.4
+  # PX4's horizontal velocity loop (mc_pos_control's defaults, read from SIH's ULog; the plant's own defaults,
+  # tuned for default_quad, are 3.0 / 1.2 / 0.2 and MPC_XY_P 1.0): a velocity setpoint is answered ~0.6 s late
+  # (first order + dead time fitted on gates_velocity_mpc: PX4 SIH 0.56-0.66 s, the plant with these 0.66 s,
+  # without them 0.42 s). A velocity-command MPC that ignores the lag rings against it (docs/velocity_mpc.md).
+  MPC_XY_P: 0.95
+  MPC_XY_VEL_P_ACC: 1.8
+  MPC_XY_VEL_I_ACC: 0.4
+  MPC_XY_VEL_D_ACC: 0.2
   # ~90 ms of dead time between a setpoint and its effect. The plant applies it in lockstep only
   # (SIM_LKS_DELAY_US); in real time the link's own delay is all there is.
   SIM_LKS_DELAY_US: 90000
