@@ -14,6 +14,8 @@ set:
   trajectory.max_speed_mps: 2.0
   trajectory.max_acc_mps2: 2.0
   end_hold_s: 10.0
+  # light Dryden turbulence, drawn per trial seed: five runs differ, as the paper's five Gazebo runs did
+  plant.wind.gusts: {sigma_uvw_mps: [0.3, 0.3, 0.15], length_uvw_m: [10.0, 10.0, 5.0]}
   land: false
 grid:
   controller.velocity_mpc.smooth: [size, change]   # eq. 1 as printed (|u|^2), and its text's |u_k - u_k-1|^2

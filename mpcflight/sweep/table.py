@@ -354,10 +354,10 @@ class Structure:
 
 
 def horizon_structure(cells: list[CellStats]) -> Structure | None:
-    """None when fewer than four cells have a value, or all have the same span (nothing to rank: a sweep
-    over other parameters, such as the MPCC's weights)."""
+    """None when fewer than four cells have a value, or the sweep is not over frequency and horizon both (nothing
+    to rank: a sweep over other parameters, such as the MPCC's weights, or the horizon alone beside another axis)."""
     have = [c for c in cells if c.value_mean is not None]
-    if len(have) < 4:
+    if len(have) < 4 or len({c.rate_hz for c in have}) < 2 or len({c.horizon_steps for c in have}) < 2:
         return None
     spans = np.array([c.horizon_s for c in have])
     if np.unique(spans).size < 2:

@@ -89,3 +89,18 @@ def test_the_paper_rows_are_printed_beside_each_metric_by_the_row_label() -> Non
     gates = format_table(aggregate(recs, BudgetConfig(), "gates_passed"), "variant", "mission", "t", "003_table1")
     assert "paper" not in gates and "4.0 ± 0.0" in gates
     assert TABLE_III_003["2"] == TABLE_I_003["(0.75, 0.25)"]  # the paper's best setting is one row of each table
+
+
+def test_no_span_structure_for_a_horizon_sweep_at_one_rate() -> None:
+    """Table II of seed 003 varies the horizon at 20 Hz beside the scenario: the LMPC paper's reading of span
+    against error (both rate and horizon varied) is not printed for it."""
+    from mpcflight.sweep.table import horizon_structure
+
+    recs = []
+    for n in (20, 40, 60, 80, 100):
+        for m in ("easy", "hard"):
+            rec = _record({"name": "x", "set": {}}, m, 0, float(n))
+            rec.update(cell_id=f"{n}-{m}", run_id=f"{n}-{m}-0", horizon_steps=n,
+                       params={"controller.horizon_steps": n, "mission": m})
+            recs.append(rec)
+    assert horizon_structure(aggregate(recs, BudgetConfig(), "global_error_m")) is None
