@@ -345,12 +345,25 @@ class _QpBase:
         self._y_tilt = float(tilt.max())
         self._riding = float(np.count_nonzero(tilt > self._active_dual)) / self.n
 
+    def use_backend(self, name: str, **settings: object) -> None:
+        """Solve with another ``qp_backends`` solver from now on (one solve per tick: the rho from the duals is
+        OSQP's). Set up on the set-up QP; the next tick pushes its bounds (and q) as every tick does."""
+        from companion.control.qp_backends import BackendSolver, make_backend
+
+        p, q, a_mat = self._setup_qp
+        if name == "osqp":  # as configured, ``settings`` on top, without the chunks
+            settings = {**self.settings, **settings}
+            settings.pop("time_limit", None)
+        solver = BackendSolver(make_backend(name, **settings))
+        solver.setup(p, q, a_mat, -np.ones(a_mat.shape[0]), np.ones(a_mat.shape[0]))
+        self.solver = solver
+        self.prob = solver.prob
+        self._rho_from_duals = False
+
     def reset(self) -> None:
-        self.solver.reset()
+        self.solver.reset()  # zero warm start and the set-up rho (qp.rho), whichever rule moved it
         self._y_tilt = self._riding = 0.0
-        if self._rho_from_duals and self._rho != self._rho0:
-            self.solver.update_rho(self._rho0)
-            self._rho = self._rho0
+        self._rho = self._rho0
 
 
 class _SparseQp(_QpBase):
@@ -384,6 +397,7 @@ class _SparseQp(_QpBase):
         self.m_x = n * nrx
         self.m_u0 = self.m_eq + self.m_x
         m = a_mat.shape[0]
+        self._setup_qp = (p, q, a_mat)
         self.solver.setup(p, q, a_mat, -np.ones(m), np.ones(m), self.settings)
         # bounds, updated in place through views of the row blocks
         self._l = np.zeros(m)
@@ -459,6 +473,7 @@ class _CondensedQp(_QpBase):
         m = a_mat.shape[0]
         p_upper = sp.triu(sp.block_diag([sp.csc_matrix(hess), cons.slack_quad * sp.eye(n * g)]), format="csc")
         self._q = np.concatenate([np.zeros(NU * n), np.ones(n * g)])  # the slacks' L1 term, then Gamma' Qbar w
+        self._setup_qp = (p_upper, self._q.copy(), a_mat)
         self.solver.setup(p_upper, self._q, a_mat, -np.ones(m), np.ones(m), self.settings)
         self._l = np.zeros(m)
         self._u = np.zeros(m)
@@ -595,6 +610,11 @@ class LinearMpc(PlanReplay):
         cons = self._cons
         worst = float((self._qp.slack / (cons.soft_l1 * cons.group_limit)).max())
         return worst if worst > _SLACK_TOL else 0.0
+
+    def use_qp_backend(self, name: str, **settings: object) -> None:
+        """This LMPC's QP on another solver (``qp_backends``: "piqp", "daqp" on the condensed form, ...); OSQP,
+        as configured, stays the default. For the benchmark and the backends' comparison."""
+        self._qp.use_backend(name, **settings)
 
     def update_qp_settings(self, **osqp_settings: float | int | bool) -> None:
         """Change OSQP settings in place (e.g. ``max_iter``, ``time_limit``) without rebuilding the QP; the

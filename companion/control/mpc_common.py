@@ -113,6 +113,7 @@ class QpSolver:
         self.prob = osqp.OSQP()
         self._solver: object | None = None
         self._pending_time_limit: float | None = None
+        self._rho0 = 0.1  # OSQP's default, until ``setup``
         self.prim_res = math.inf  # the last solve's primal residual (unscaled; inf before the first)
 
     def setup(
@@ -123,6 +124,7 @@ class QpSolver:
         settings = dict(settings)
         self._pending_time_limit = settings.pop("time_limit", None)
         self.prob.setup(p, q, a, lo, hi, **settings)
+        self._rho0 = float(self.prob.settings.rho)  # what ``reset`` returns to (adaptive rho moves it)
         solver = getattr(self.prob, "_solver", None)
         needed = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
         self._solver = solver if all(hasattr(solver, name) for name in needed) else None
@@ -198,5 +200,8 @@ class QpSolver:
             self.prob.update_settings(**settings)
 
     def reset(self) -> None:
-        """Forget the warm start (zero primal and dual)."""
+        """Forget every state one solve hands the next: the warm start (zero primal and dual) and rho, back to
+        its set-up value (one refactorisation). OSQP's adaptive rho carries its last value into the next solve,
+        so without it two flights from a reset ran different iteration counts (issue 19, item 4)."""
         self.warm_start(np.zeros(self.n), np.zeros(self.m))
+        self.update_rho(self._rho0)

@@ -303,12 +303,29 @@ class RtiQp:
         p_s = sp.csc_matrix((self._s_p, self.p_mat.indices, self.p_mat.indptr), shape=self.p_mat.shape)
         a_s = sp.csc_matrix((self.a_mat.data * fa, self.a_mat.indices, self.a_mat.indptr), shape=self.a_mat.shape)
         settings["scaling"] = 0
+        self._osqp_settings = settings
         if rho is not None:
             if not (math.isfinite(rho) and rho > 0.0):
                 raise ValueError(f"rho: must be finite and > 0, got {rho!r}")
             settings["rho"] = float(rho)
         self.solver.setup(p_s, self._s_q, a_s, self._lo_s, self._hi_s, settings)
+        self._setup_qp = (p_s, self._s_q.copy(), a_s, self._lo_s.copy(), self._hi_s.copy())
         self._p_dirty = self._q_dirty = False
+
+    def use_backend(self, name: str, **settings: object) -> None:
+        """Solve this QP with another solver from now on (``qp_backends``: "piqp", "daqp", ...), set up on the
+        set-up QP: the scaled problem OSQP got, so warm starts and solutions keep their meaning. "osqp" goes back
+        to OSQP as configured (``settings`` on top). For the benchmark and the backends' comparison; OSQP stays
+        the default."""
+        from companion.control.qp_backends import BackendSolver, make_backend
+
+        if name == "osqp":
+            settings = {**self._osqp_settings, **settings}  # the QP is scaled for OSQP with its scaling off
+        solver = BackendSolver(make_backend(name, **settings))
+        solver.setup(*self._setup_qp)
+        self.solver = solver
+        self.prob = solver.prob
+        self._p_dirty = self._q_dirty = True  # the next solve pushes P and q as they are now
 
     # --- pattern ----------------------------------------------------------------------------------------
 

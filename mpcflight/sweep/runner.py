@@ -191,7 +191,10 @@ def report_sweep(sweep: Sweep, out_dir: Path, echo: Callable[[str], None] = prin
         if metric != spec.table.metric:
             parts.append(format_table(aggregate(records, spec.budget, metric), rows, cols, title, spec.paper,
                                       spec.budget))
-    structure = horizon_structure(cells)
+    # the LMPC paper's reading of span against error: for a sweep over frequency and horizon (not one where they
+    # differ only because the controllers do, as the LMPC's 40 Hz beside a velocity MPC's 20)
+    swept = {"controller.rate_hz", "controller.horizon_steps"} <= set(sweep.axes)
+    structure = horizon_structure(cells) if swept else None
     if structure is not None:
         parts.append(structure.describe())
     ok = [r for r in records if r.get("status") == "ok"]

@@ -1,0 +1,629 @@
+"""QP solvers behind one small interface, so a controller's per-tick QP can be handed to any of them.
+
+Every controller here solves min 1/2 z'Pz + q'z s.t. l <= Az <= u (OSQP's form: P as its upper triangle, bounds
+beyond +-``OSQP_INFTY`` absent) with the sparsity pattern fixed at start-up and new values every tick. ADMM
+(OSQP) needs hundreds to thousands of iterations once bounds are active (issue 19), interior-point (PIQP,
+Clarabel), proximal (ProxQP) and active-set (DAQP) methods far fewer, so the choice is measured
+(bench/bench_qp_backends.py, docs/qp_backends.md), and this module lets the bench and the controllers switch.
+
+A backend is set up once (``setup``: pattern and first values), gets new values per tick (``update_vectors``,
+``update_matrices``: values in the set-up patterns), an optional warm start, and ``solve`` returns
+``QpResult(x, y, status, iterations)`` with y in OSQP's sign convention (P z + q + A'y = 0; y > 0 where the
+upper bound is active), so callers need not know which solver ran. The solver itself is built at the first
+solve (our controllers set OSQP up with placeholder bounds): rows with l == u then are equalities, a side then
+absent (beyond +-1e20) stays absent, and both must stay so. Status names are OSQP's short ones
+(``mpc_common.osqp_status``): "solved", "max_iter", ...
+
+Only OSQP is a hard dependency; ``make_backend`` names the pip package to install when another is missing.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from companion.control.mpc_common import OSQP_INFTY, QpSolver
+
+__all__ = [
+    "BACKENDS",
+    "BackendSolver",
+    "BackendUnavailable",
+    "QpBackend",
+    "QpResult",
+    "available_backends",
+    "make_backend",
+    "require",
+]
+
+_BIG = 1e20  # a bound at or beyond this is absent (OSQP's 1e30 included)
+
+
+class BackendUnavailable(ImportError):
+    """A QP backend's package is not installed; the message names the pip package."""
+
+
+def require(module: str, pip_name: str, backend: str) -> ModuleType:
+    """Import ``module`` or raise :class:`BackendUnavailable` saying what to ``pip install``."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise BackendUnavailable(
+            f"QP backend {backend!r} needs the Python package {pip_name!r}, which is not installed: "
+            f"pip install {pip_name}"
+        ) from exc
+
+
+@dataclass
+class QpResult:
+    """One solve: primal x, multipliers y (OSQP's convention), status name, the solver's iteration count."""
+
+    x: np.ndarray
+    y: np.ndarray
+    status: str
+    iterations: int
+
+
+def _index_matrix(m: sp.csc_matrix) -> sp.csc_matrix:
+    """``m``'s pattern with data 1..nnz: after any reordering, ``data - 1`` are the positions in ``m.data``."""
+    m = sp.csc_matrix(m)
+    m.sort_indices()
+    return sp.csc_matrix((np.arange(1.0, m.nnz + 1.0), m.indices, m.indptr), shape=m.shape)
+
+
+def _gather(indexed: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
+    """(positions into the source data, signs) of a matrix built from ``_index_matrix`` pieces."""
+    idx = indexed.data
+    return (np.abs(idx) - 1).astype(np.int64), np.sign(idx)
+
+
+def _full_from_upper(p_upper: sp.csc_matrix) -> tuple[sp.csc_matrix, np.ndarray]:
+    """The symmetric P from its upper triangle, and where each of its entries sits in the upper data."""
+    up = _index_matrix(sp.triu(p_upper, format="csc"))
+    full = (up + sp.triu(up, 1).T).tocsc()
+    full.sort_indices()
+    pos, _ = _gather(full)
+    return full, pos
+
+
+class QpBackend:
+    """The per-tick QP path of one solver; subclasses translate to its own form."""
+
+    name = "?"
+    warm_starts = False  # whether ``warm_start`` is used at all (interior-point methods ignore it)
+
+    def __init__(self, **settings: Any) -> None:
+        self.settings = settings
+        self.n = self.m = 0
+
+    def setup(self, p: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Pattern and first values; P as its upper triangle (OSQP's form), every row l <= a z <= u."""
+        p = sp.triu(sp.csc_matrix(p), format="csc")
+        a = sp.csc_matrix(a)
+        p.sort_indices()
+        a.sort_indices()
+        self.p_upper, self.a = p.copy(), a.copy()
+        self.q = np.array(q, dtype=float)
+        self.lo, self.hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+        self.n, self.m = a.shape[1], a.shape[0]
+        self.eq = self.lo == self.hi
+        self.built = False
+        self.reset()
+
+    def _setup(self) -> None:
+        raise NotImplementedError
+
+    def update_vectors(self, q: np.ndarray | None = None, lo: np.ndarray | None = None,
+                       hi: np.ndarray | None = None) -> None:
+        """New q and/or bounds (equality rows must stay equalities)."""
+        if q is not None:
+            self.q[:] = q
+        if lo is not None:
+            self.lo[:] = lo
+        if hi is not None:
+            self.hi[:] = hi
+        if self.built:
+            self._vectors_changed(q is not None, lo is not None or hi is not None)
+
+    def update_matrices(self, px: np.ndarray | None = None, ax: np.ndarray | None = None,
+                        ax_idx: np.ndarray | None = None) -> None:
+        """New values of P (upper data) and A in their set-up patterns; with ``ax_idx`` only those of A."""
+        if px is not None:
+            self.p_upper.data[:] = px
+        if ax is not None:
+            if ax_idx is None:
+                self.a.data[:] = ax
+            else:
+                self.a.data[ax_idx] = ax
+        if self.built:
+            self._matrices_changed(px is not None, ax is not None)
+
+    def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
+        """A primal/dual guess for the next solve, where the method can use one."""
+
+    def reset(self) -> None:
+        """Forget every state carried from one solve to the next (warm starts, adapted parameters)."""
+
+    def _vectors_changed(self, q: bool, bounds: bool) -> None:
+        raise NotImplementedError
+
+    def _matrices_changed(self, p: bool, a: bool) -> None:
+        raise NotImplementedError
+
+    def solve(self) -> QpResult:
+        """Solve the current QP (building the solver on the first call)."""
+        if not self.built:
+            self.eq = self.lo == self.hi
+            self._setup()
+            self.built = True
+        return self._solve()
+
+    def _solve(self) -> QpResult:
+        raise NotImplementedError
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(l, u) with absent bounds as +-inf."""
+        lo = np.where(self.lo <= -_BIG, -math.inf, self.lo)
+        hi = np.where(self.hi >= _BIG, math.inf, self.hi)
+        return lo, hi
+
+
+class OsqpBackend(QpBackend):
+    """OSQP through ``mpc_common.QpSolver`` (the controllers' own path); settings as ``osqp.OSQP.setup``."""
+
+    name = "osqp"
+    warm_starts = True
+
+    def setup(self, p: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, lo: np.ndarray, hi: np.ndarray) -> None:
+        """As the controllers do: OSQP set up at once (it has no row types to infer)."""
+        super().setup(p, q, a, lo, hi)
+        self._setup()
+        self.built = True
+
+    def _setup(self) -> None:
+        self.solver = QpSolver()
+        lo, hi = np.maximum(self.lo, -OSQP_INFTY), np.minimum(self.hi, OSQP_INFTY)
+        settings = {"verbose": False, **self.settings}
+        self.solver.setup(self.p_upper, self.q, self.a, lo, hi, settings)
+
+    def _vectors_changed(self, q: bool, bounds: bool) -> None:
+        self.solver.update_vectors(self.q if q else None, self.lo if bounds else None, self.hi if bounds else None)
+
+    def _matrices_changed(self, p: bool, a: bool) -> None:
+        self.solver.update_matrices(self.p_upper.data if p else None, self.a.data if a else None)
+
+    def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
+        self.solver.warm_start(x, y)
+
+    def reset(self) -> None:
+        """Zero warm start and the set-up rho back (``QpSolver.reset``: adaptive rho otherwise carries over)."""
+        if self.built:
+            self.solver.reset()
+
+    def _solve(self) -> QpResult:
+        x, y, status, iters = self.solver.solve()
+        return QpResult(x, y, status, iters)
+
+
+_PIQP_STATUS = {"PIQP_SOLVED": "solved", "PIQP_MAX_ITER_REACHED": "max_iter", "PIQP_PRIMAL_INFEASIBLE": "infeasible",
+                "PIQP_DUAL_INFEASIBLE": "infeasible", "PIQP_NUMERICS": "error", "PIQP_UNSOLVED": "error",
+                "PIQP_INVALID_SETTINGS": "error"}
+
+
+class PiqpBackend(QpBackend):
+    """PIQP's sparse interior-point solver (proximal IPM): equality rows as A z = b, the rest as h_l <= G z <= h_u.
+
+    Settings are ``piqp.Settings`` attributes; ``kkt_solver`` by name ("sparse_ldlt", "sparse_multistage", ...).
+    PIQP has no warm start: every solve starts from its own initial point.
+    """
+
+    name = "piqp"
+
+    def _setup(self) -> None:
+        piqp = require("piqp", "piqp", self.name)
+        self._piqp = piqp
+        eq, ineq = np.flatnonzero(self.eq), np.flatnonzero(~self.eq)
+        self._eq_rows, self._in_rows = eq, ineq
+        p_full, self._p_pos = _full_from_upper(self.p_upper)
+        self._p = sp.csc_matrix((self.p_upper.data[self._p_pos], p_full.indices, p_full.indptr), shape=p_full.shape)
+        idx = _index_matrix(self.a)
+        a_eq, g = idx[eq].tocsc(), idx[ineq].tocsc()
+        a_eq.sort_indices()
+        g.sort_indices()
+        self._aeq_pos, _ = _gather(a_eq)
+        self._g_pos, _ = _gather(g)
+        self._aeq = sp.csc_matrix((self.a.data[self._aeq_pos], a_eq.indices, a_eq.indptr), shape=a_eq.shape)
+        self._g = sp.csc_matrix((self.a.data[self._g_pos], g.indices, g.indptr), shape=g.shape)
+        self.solver = piqp.SparseSolver()
+        s = self.solver.settings
+        s.verbose = False
+        for key, value in self.settings.items():
+            setattr(s, key, getattr(piqp, value) if key == "kkt_solver" else value)
+        lo, hi = self._bounds()
+        self.solver.setup(self._p, self.q, self._aeq, self.lo[eq], self._g, lo[ineq], hi[ineq])
+        self._status = {int(getattr(piqp, k)): v for k, v in _PIQP_STATUS.items()}
+        self._dirty: dict[str, Any] = {}
+
+    def _vectors_changed(self, q: bool, bounds: bool) -> None:
+        if q:
+            self._dirty["c"] = self.q
+        if bounds:
+            lo, hi = self._bounds()
+            self._dirty.update(b=self.lo[self._eq_rows], h_l=lo[self._in_rows], h_u=hi[self._in_rows])
+
+    def _matrices_changed(self, p: bool, a: bool) -> None:
+        if p:
+            self._p.data[:] = self.p_upper.data[self._p_pos]
+            self._dirty["P"] = self._p
+        if a:
+            self._aeq.data[:] = self.a.data[self._aeq_pos]
+            self._g.data[:] = self.a.data[self._g_pos]
+            self._dirty.update(A=self._aeq, G=self._g)
+
+    def _solve(self) -> QpResult:
+        if self._dirty:
+            self.solver.update(**self._dirty)
+            self._dirty = {}
+        status = self.solver.solve()
+        res = self.solver.result
+        y = np.empty(self.m)
+        y[self._eq_rows] = res.y
+        y[self._in_rows] = res.z_u - res.z_l
+        return QpResult(np.array(res.x), y, self._status.get(int(status), "error"), int(res.info.iter))
+
+
+class ClarabelBackend(QpBackend):
+    """Clarabel's interior-point solver: equality rows in the zero cone, each finite side of the others as a row
+    of the nonnegative cone (a side absent at set-up stays absent). Settings are ``DefaultSettings`` attributes;
+    presolve is off so the data can be updated in place. No warm start."""
+
+    name = "clarabel"
+
+    def _setup(self) -> None:
+        cl = require("clarabel", "clarabel", self.name)
+        self._cl = cl
+        eq = np.flatnonzero(self.eq)
+        up = np.flatnonzero(~self.eq & (self.hi < _BIG))
+        low = np.flatnonzero(~self.eq & (self.lo > -_BIG))
+        self._rows = (eq, up, low)
+        idx = _index_matrix(self.a)
+        stacked = sp.vstack([idx[eq], idx[up], -idx[low]], format="csc")
+        stacked.sort_indices()
+        self._a_pos, self._a_sign = _gather(stacked)
+        self._a_pat = stacked
+        self._a_cl = sp.csc_matrix((self.a.data[self._a_pos] * self._a_sign, stacked.indices, stacked.indptr),
+                                   shape=stacked.shape)
+        cones = [cl.ZeroConeT(eq.size), cl.NonnegativeConeT(up.size + low.size)]
+        settings = cl.DefaultSettings()
+        settings.verbose = False
+        settings.presolve_enable = False
+        for key, value in self.settings.items():
+            setattr(settings, key, value)
+        self.solver = cl.DefaultSolver(self.p_upper, self.q, self._a_cl, self._b(), cones, settings)
+        self._status = {"Solved": "solved", "AlmostSolved": "solved_inaccurate", "MaxIterations": "max_iter",
+                        "MaxTime": "time_limit", "PrimalInfeasible": "infeasible", "DualInfeasible": "infeasible",
+                        "AlmostPrimalInfeasible": "infeasible", "AlmostDualInfeasible": "infeasible"}
+        self._dirty: dict[str, Any] = {}
+
+    def _b(self) -> np.ndarray:
+        eq, up, low = self._rows
+        return np.concatenate([self.lo[eq], np.minimum(self.hi[up], _BIG), -np.maximum(self.lo[low], -_BIG)])
+
+    def _vectors_changed(self, q: bool, bounds: bool) -> None:
+        if q:
+            self._dirty["q"] = self.q
+        if bounds:
+            self._dirty["b"] = self._b()
+
+    def _matrices_changed(self, p: bool, a: bool) -> None:
+        if p:
+            self._dirty["P"] = self.p_upper.data.copy()
+        if a:
+            self._dirty["A"] = self.a.data[self._a_pos] * self._a_sign
+
+    def _solve(self) -> QpResult:
+        if self._dirty:
+            self.solver.update(**self._dirty)
+            self._dirty = {}
+        sol = self.solver.solve()
+        eq, up, low = self._rows
+        z = np.asarray(sol.z)
+        y = np.zeros(self.m)
+        y[eq] = z[: eq.size]
+        y[up] += z[eq.size : eq.size + up.size]
+        y[low] -= z[eq.size + up.size :]
+        status = self._status.get(str(sol.status), "error")
+        return QpResult(np.array(sol.x), y, status, int(sol.iterations))
+
+
+class ProxqpBackend(QpBackend):
+    """ProxSuite's ProxQP (proximal augmented Lagrangian), sparse or (``dense=True``) dense, warm-started from
+    the given guess. Settings are ``proxqp.Settings`` attributes (``eps_abs``, ``max_iter``, ...)."""
+
+    name = "proxqp"
+    warm_starts = True
+
+    def __init__(self, dense: bool = False, **settings: Any) -> None:
+        super().__init__(**settings)
+        self.dense = dense
+        self._wx, self._wy = np.zeros(0), np.zeros(0)
+        if dense:
+            self.name = "proxqp_dense"
+
+    def _setup(self) -> None:
+        proxsuite = require("proxsuite", "proxsuite", self.name)
+        pq = proxsuite.proxqp
+        self._pq = pq
+        eq, ineq = np.flatnonzero(self.eq), np.flatnonzero(~self.eq)
+        self._eq_rows, self._in_rows = eq, ineq
+        p_full, self._p_pos = _full_from_upper(self.p_upper)
+        self._p = sp.csc_matrix((self.p_upper.data[self._p_pos], p_full.indices, p_full.indptr), shape=p_full.shape)
+        idx = _index_matrix(self.a)
+        a_eq, c = idx[eq].tocsc(), idx[ineq].tocsc()
+        a_eq.sort_indices()
+        c.sort_indices()
+        self._aeq_pos, _ = _gather(a_eq)
+        self._c_pos, _ = _gather(c)
+        self._aeq = sp.csc_matrix((self.a.data[self._aeq_pos], a_eq.indices, a_eq.indptr), shape=a_eq.shape)
+        self._c = sp.csc_matrix((self.a.data[self._c_pos], c.indices, c.indptr), shape=c.shape)
+        module = pq.dense if self.dense else pq.sparse
+        self.solver = module.QP(self.n, eq.size, ineq.size)
+        s = self.solver.settings
+        s.verbose = False
+        s.initial_guess = pq.InitialGuess.WARM_START
+        for key, value in self.settings.items():
+            setattr(s, key, value)
+        lo, hi = self._bounds()
+        h, a_eq_m, c_m = self._mats()
+        self.solver.init(h, self.q, a_eq_m, self.lo[eq].copy(), c_m, lo[ineq].copy(), hi[ineq].copy())
+        self._status = {pq.PROXQP_SOLVED: "solved", pq.PROXQP_MAX_ITER_REACHED: "max_iter",
+                        pq.PROXQP_PRIMAL_INFEASIBLE: "infeasible", pq.PROXQP_DUAL_INFEASIBLE: "infeasible",
+                        pq.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: "solved_inaccurate"}
+        self._dirty: dict[str, Any] = {}
+
+    def _mats(self) -> tuple[Any, Any, Any]:
+        if self.dense:
+            return self._p.toarray(), self._aeq.toarray(), self._c.toarray()
+        return self._p, self._aeq, self._c
+
+    def _vectors_changed(self, q: bool, bounds: bool) -> None:
+        if q:
+            self._dirty["g"] = self.q
+        if bounds:
+            lo, hi = self._bounds()
+            self._dirty.update(b=self.lo[self._eq_rows].copy(), l=lo[self._in_rows].copy(), u=hi[self._in_rows].copy())
+
+    def _matrices_changed(self, p: bool, a: bool) -> None:
+        if p:
+            self._p.data[:] = self.p_upper.data[self._p_pos]
+        if a:
+            self._aeq.data[:] = self.a.data[self._aeq_pos]
+            self._c.data[:] = self.a.data[self._c_pos]
+        if p or a:
+            h, a_eq, c = self._mats()
+            self._dirty.update(H=h, A=a_eq, C=c)
+            if not self.dense:  # proxsuite 0.8's sparse update on the old preconditioner diverged (40000 its)
+                self._dirty["update_preconditioner"] = True
+
+    def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
+        if x is not None:
+            self._wx = np.array(x, dtype=float)
+        if y is not None:
+            self._wy = np.array(y, dtype=float)
+
+    def reset(self) -> None:
+        self._wx, self._wy = np.zeros(self.n), np.zeros(self.m)
+
+    def _solve(self) -> QpResult:
+        if self._dirty:
+            self.solver.update(**self._dirty)
+            self._dirty = {}
+        wy = self._wy
+        self.solver.solve(self._wx, wy[self._eq_rows], wy[self._in_rows])
+        res = self.solver.results
+        y = np.empty(self.m)
+        y[self._eq_rows] = res.y
+        y[self._in_rows] = res.z
+        x = np.array(res.x)
+        self._wx, self._wy = x, y.copy()  # the solution is the next guess unless the caller warm-starts otherwise
+        return QpResult(x, y, self._status.get(res.info.status, "error"), int(res.info.iter))
+
+
+class DaqpBackend(QpBackend):
+    """DAQP (dual active set, dense) on the QP with its equality rows eliminated.
+
+    The equality rows (l == u at set-up) must determine the first ``len(eq rows)`` variables (the stage-major
+    states of our sparse MPC forms: dynamics rows over the states): z = z_p + Z w with w the remaining variables
+    (inputs, slacks), Z = [-A_xx^-1 A_xw; I]; DAQP then solves the dense QP in w (H = Z'PZ positive definite
+    through R). The elimination is redone only when P or A change (every NMPC tick, never for the LMPC). With no
+    equality rows (the condensed LMPC) the QP goes to DAQP as it is. DAQP warm-starts from its own last active set.
+    Settings are DAQP's (``primal_tol``, ``iter_limit``, ...).
+    """
+
+    name = "daqp"
+    warm_starts = True
+
+    def _setup(self) -> None:
+        daqp = require("daqp", "daqp", self.name)
+        eq, ineq = np.flatnonzero(self.eq), np.flatnonzero(~self.eq)
+        self._eq_rows, self._in_rows = eq, ineq
+        self._ne = ne = eq.size
+        self._nw = self.n - ne
+        self._model = daqp.Model()
+        self._condense()
+        self._model.setup(self._h, self._f, self._g, *self._dense_bounds(), None)
+        if self.settings:
+            self._model.settings = dict(self.settings)
+        self._pending: dict[str, Any] = {}
+
+    def _condense(self) -> None:
+        """Z, H = Z'PZ and G = A_in Z for the current matrices (the part that does not depend on q, l, u)."""
+        ne, p_full = self._ne, self.p_upper + sp.triu(self.p_upper, 1).T
+        a = self.a.tocsr()
+        a_in = a[self._in_rows]
+        if ne == 0:
+            self._h, self._g = p_full.toarray(), a_in.toarray()
+            self._lu = None
+            self._p_full, self._a_in = p_full.tocsr(), a_in
+            self._f = self.q.copy()
+            return
+        a_eq = a[self._eq_rows]
+        a_xx, a_xw = a_eq[:, :ne].tocsc(), a_eq[:, ne:].toarray()
+        self._lu = spla.splu(a_xx)
+        z = np.vstack([-self._lu.solve(a_xw), np.eye(self._nw)])
+        self._z = z
+        self._p_full, self._a_in = p_full.tocsr(), a_in
+        pz = self._p_full @ z
+        h = z.T @ pz
+        self._h = 0.5 * (h + h.T)
+        self._g = np.ascontiguousarray(a_in @ z)
+        self._f = self._linear()
+
+    def _particular(self) -> np.ndarray:
+        """z_p: the equality rows met with w = 0."""
+        zp = np.zeros(self.n)
+        if self._ne:
+            zp[: self._ne] = self._lu.solve(self.lo[self._eq_rows])
+        return zp
+
+    def _linear(self) -> np.ndarray:
+        if self._ne == 0:
+            return self.q.copy()
+        self._zp = zp = self._particular()
+        return self._z.T @ (self._p_full @ zp + self.q)
+
+    def _dense_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self._bounds()
+        lo, hi = lo[self._in_rows], hi[self._in_rows]
+        if self._ne:
+            shift = self._a_in @ self._zp
+            lo, hi = lo - shift, hi - shift
+        return np.minimum(hi, _BIG), np.maximum(lo, -_BIG)
+
+    def _vectors_changed(self, q: bool, bounds: bool) -> None:
+        self._pending["vectors"] = True
+
+    def _matrices_changed(self, p: bool, a: bool) -> None:
+        if p or a:
+            self._pending["matrices"] = True
+
+    def reset(self) -> None:
+        """A fresh workspace: no active set carried over."""
+        if self.built:
+            self._setup()
+
+    def _solve(self) -> QpResult:
+        pend, self._pending = self._pending, {}
+        if pend.get("matrices"):
+            self._condense()
+            hi, lo = self._dense_bounds()
+            self._model.update(H=self._h, f=self._f, A=self._g, bupper=hi, blower=lo)
+        elif pend.get("vectors"):
+            self._f = self._linear()
+            hi, lo = self._dense_bounds()
+            self._model.update(f=self._f, bupper=hi, blower=lo)
+        w, _, flag, info = self._model.solve()
+        w = np.asarray(w)
+        lam = np.asarray(info["lam"])
+        x = self._zp + self._z @ w if self._ne else w.copy()
+        y = np.zeros(self.m)
+        y[self._in_rows] = lam
+        if self._ne:  # stationarity over the eliminated variables gives the equality rows' multipliers
+            grad = self._p_full @ x + self.q + self._a_in.T @ lam
+            y[self._eq_rows] = -self._lu.solve(grad[: self._ne], trans="T")
+        status = "solved" if flag >= 1 else ("max_iter" if flag == -4 else "error")
+        return QpResult(x, y, status, int(info["iterations"]))
+
+
+BACKENDS: dict[str, Callable[..., QpBackend]] = {
+    "osqp": OsqpBackend,
+    "piqp": PiqpBackend,
+    "clarabel": ClarabelBackend,
+    "proxqp": ProxqpBackend,
+    "proxqp_dense": lambda **kw: ProxqpBackend(dense=True, **kw),
+    "daqp": DaqpBackend,
+}
+_MODULES = {"osqp": ("osqp", "osqp"), "piqp": ("piqp", "piqp"), "clarabel": ("clarabel", "clarabel"),
+            "proxqp": ("proxsuite", "proxsuite"), "proxqp_dense": ("proxsuite", "proxsuite"),
+            "daqp": ("daqp", "daqp")}
+
+
+def make_backend(name: str, **settings: Any) -> QpBackend:
+    """A backend by name (``BACKENDS``); raises :class:`BackendUnavailable` naming the package if missing."""
+    if name not in BACKENDS:
+        raise ValueError(f"QP backend {name!r}: expected one of {sorted(BACKENDS)}")
+    require(*_MODULES[name], name)
+    return BACKENDS[name](**settings)
+
+
+def available_backends() -> list[str]:
+    """The backends whose packages import here."""
+    out = []
+    for name, (module, pip_name) in _MODULES.items():
+        try:
+            require(module, pip_name, name)
+        except BackendUnavailable:
+            continue
+        out.append(name)
+    return out
+
+
+
+class BackendSolver:
+    """A :class:`QpBackend` behind ``mpc_common.QpSolver``'s interface, the one the controllers call, so that a
+    controller's QP can go to another solver without touching its per-tick code (``RtiQp.use_backend``,
+    ``LinearMpc.use_qp_backend``). OSQP-only calls (rho, settings) are accepted and ignored: an interior-point
+    or active-set method has no rho, and no time limit is applied (its iteration count is its bound)."""
+
+    time_limit_pending = False
+
+    def __init__(self, backend: QpBackend) -> None:
+        self.backend = backend
+        self.prob = self  # ``PlanReplay.update_qp_settings`` goes through ``prob``: OSQP's settings, ignored
+        self.prim_res = math.inf  # 0 after a solve the backend calls solved, inf otherwise
+
+    @property
+    def n(self) -> int:
+        return self.backend.n
+
+    @property
+    def m(self) -> int:
+        return self.backend.m
+
+    def setup(self, p: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, lo: np.ndarray, hi: np.ndarray,
+              settings: dict | None = None) -> None:
+        """As ``QpSolver.setup``; OSQP's ``settings`` do not apply (the backend has its own)."""
+        self.backend.setup(p, q, a, lo, hi)
+
+    def update_vectors(self, q: np.ndarray | None = None, lo: np.ndarray | None = None,
+                       hi: np.ndarray | None = None) -> None:
+        self.backend.update_vectors(q, lo, hi)
+
+    def update_matrices(self, px: np.ndarray | None = None, ax: np.ndarray | None = None,
+                        ax_idx: np.ndarray | None = None) -> None:
+        self.backend.update_matrices(px, ax, ax_idx)
+
+    def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
+        if self.backend.warm_starts:
+            self.backend.warm_start(x, y)
+
+    def update_rho(self, rho: float) -> None:
+        """OSQP's step size: nothing to do here."""
+
+    def update_settings(self, **settings: float | int | bool) -> None:
+        """OSQP's settings: nothing to do here."""
+
+    def reset(self) -> None:
+        self.backend.reset()
+
+    def solve(self) -> tuple[np.ndarray, np.ndarray, str, int]:
+        res = self.backend.solve()
+        self.prim_res = 0.0 if res.status == "solved" else math.inf
+        return res.x, res.y, res.status, res.iterations
