@@ -252,15 +252,19 @@ def build_controller(case: Case) -> Controller:
     return LinearMpc(model, MpcConfig(max_tilt_rad=case.max_tilt_rad), case.formulation)  # type: ignore[arg-type]
 
 
+def case_start(case: Case) -> tuple[ReferenceFn, np.ndarray]:
+    """A case's reference and the state it starts from: on the circle's first point at rest, else the mission's."""
+    if case.reference == "circle":
+        ref_fn = circle_reference(1.6)
+        return ref_fn, np.array([*ref_fn(np.array(0.0))[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    ref_fn, _ = mission_reference(case.reference)
+    return ref_fn, start_state(ref_fn)
+
+
 def capture(name: str, seconds: float, physics_dt_s: float = 0.002) -> Capture:
     """Fly case ``name`` for ``seconds`` in process and return its QP sequence."""
     case = CASES[name]
-    if case.reference == "circle":
-        ref_fn = circle_reference(1.6)
-        x0 = np.array([*ref_fn(np.array(0.0))[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    else:
-        ref_fn, _ = mission_reference(case.reference)
-        x0 = start_state(ref_fn)
+    ref_fn, x0 = case_start(case)
     model, truth = models()
     with recording() as recs:
         ctrl = build_controller(case)
@@ -411,12 +415,7 @@ def fly_interleaved(name: str, backends: list[str], seconds: float, physics_dt_s
     from companion.model.vehicle_model import GRAVITY_MPS2
 
     case = CASES[name]
-    if case.reference == "circle":
-        ref_fn = circle_reference(1.6)
-        x0 = np.array([*ref_fn(np.array(0.0))[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    else:
-        ref_fn, _ = mission_reference(case.reference)
-        x0 = start_state(ref_fn)
+    ref_fn, x0 = case_start(case)
     model, truth = models()
     flights = []
     for b in backends:

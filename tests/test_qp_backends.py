@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from bench.bench_nmpc import WIND_N, mission_reference, models, start_state
-from bench.bench_qp_backends import CASES, Capture, build_controller, capture, circle_reference, reference_solutions
+from bench.bench_nmpc import WIND_N, models
+from bench.bench_qp_backends import CASES, Capture, build_controller, capture, case_start, reference_solutions
 from companion.control.closed_loop import fly
 from companion.control.mpc_common import QpSolver
 from companion.control.qp_backends import (
@@ -179,12 +179,7 @@ def test_two_rounds_from_reset_fly_identically(case: str) -> None:
     spec = CASES[case]
     model, truth = models()
     ctrl = build_controller(spec)
-    if spec.reference == "circle":
-        ref_fn = circle_reference(1.6)
-        x0 = np.array([*ref_fn(np.array(0.0))[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    else:
-        ref_fn, _ = mission_reference(spec.reference)
-        x0 = start_state(ref_fn)
+    ref_fn, x0 = case_start(spec)
     rounds = []
     for _ in range(2):
         res = fly(ctrl, model, truth, ref_fn, x0, 2.0, ext_force_enu_n=WIND_N, physics_dt_s=0.002)
