@@ -102,11 +102,18 @@ def _stationarity(p_upper: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, x: np
     return float(np.abs(sum(terms)).max()) / scale
 
 
-@pytest.mark.parametrize("backend", sorted(BACKENDS))
+# what the project installs (OSQP, and the `qp` extra that `make` installs): these must be there, so CI runs every
+# one of them; ProxQP (proxsuite) is not installed (it failed on the saturated QPs, docs/qp_backends.md)
+INSTALLED = ("osqp", "piqp", "clarabel", "daqp")
+
+
+def test_the_installed_backends_are_available() -> None:
+    assert set(INSTALLED) <= set(available_backends()), "pip install -e '.[qp]' (make does)"
+
+
+@pytest.mark.parametrize("backend", INSTALLED)
 @pytest.mark.parametrize("case", sorted(SEQUENCES))
 def test_every_backend_reaches_the_same_answer(captures, backend: str, case: str) -> None:
-    if backend not in available_backends():
-        pytest.skip(f"{backend} not installed")
     cap, picked, refs = captures[case]
     b: QpBackend = make_backend(backend, **{**(cap.settings if backend == "osqp" else {}), **TIGHT[backend]})
     if backend == "osqp":
