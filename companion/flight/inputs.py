@@ -31,6 +31,11 @@ VELOCITY_LOOP_Z_GAIN_PER_S = 4.0
 VELOCITY_LOOP_Z_ACC_LIMIT_MPS2 = 4.0
 _MIN_TILT_COS = 0.5  # a tilt beyond 60 deg is no hover: the thrust that would hold the height is not asked for
 
+
+def _tilt_cos(att_rad: np.ndarray) -> float:
+    """cos(roll) cos(pitch): the share of the thrust that holds the weight, bounded below at 60 deg of tilt."""
+    return max(math.cos(att_rad[0]) * math.cos(att_rad[1]), _MIN_TILT_COS)
+
 AttitudeSource = Literal["attitude_target", "measured", "hover"]
 ThrustSource = Literal["attitude_target", "velocity_loop", "hover"]
 
@@ -154,10 +159,9 @@ class EkfInputModel:
         if target is None:
             t_att_s = t_thrust_s = t_s
         else:
-            # the autopilot's setpoint is past its own dead time (the model's attitude_delay_s) when it is
-            # reported; the thrust's longer one (thrust_delay_s), if identified, is still to come
-            # not before the last input this fed (a modelled one at a tick after the stamp would override it),
-            # nor past this tick (a clock that went back: the autopilot restarted)
+            # at the setpoint's own stamp, but not before the last input this fed (a modelled one at a later tick
+            # would override it) nor past this tick (a clock that went back: the autopilot restarted); the
+            # thrust's longer dead time (thrust_delay_s), if identified, is still to come
             t_att_s = max(target.t_s, min(self._t_flown_fed_s, t_s))
             extra_s = 0.0 if model.thrust_delay_s is None else max(model.thrust_delay_s - model.attitude_delay_s, 0.0)
             t_thrust_s = t_att_s + extra_s
@@ -174,8 +178,7 @@ class EkfInputModel:
         vz_err = vz_cmd - float(self.estimate.ekf.vel_enu_mps[2])
         acc_z = VELOCITY_LOOP_Z_GAIN_PER_S * vz_err if math.isfinite(vz_err) else 0.0
         acc_z = min(max(acc_z, -VELOCITY_LOOP_Z_ACC_LIMIT_MPS2), VELOCITY_LOOP_Z_ACC_LIMIT_MPS2)
-        tilt_cos = max(math.cos(att_rad[0]) * math.cos(att_rad[1]), _MIN_TILT_COS)
-        return model.mass_kg * (GRAVITY_MPS2 + acc_z) / tilt_cos
+        return model.mass_kg * (GRAVITY_MPS2 + acc_z) / _tilt_cos(att_rad)
 
     def _feed_measured(self, t_s: float) -> None:
         """The measured attitude as the command (the first-order response then stays on it) and the thrust that
@@ -183,5 +186,4 @@ class EkfInputModel:
         model, latest_att = self.flight.model, self.estimate.latest_att
         assert latest_att is not None
         att = latest_att.att_rad
-        tilt_cos = max(math.cos(att[0]) * math.cos(att[1]), _MIN_TILT_COS)
-        self.estimate.ekf.set_input(t_s, att / model.gain, model.mass_kg * GRAVITY_MPS2 / tilt_cos)
+        self.estimate.ekf.set_input(t_s, att / model.gain, model.mass_kg * GRAVITY_MPS2 / _tilt_cos(att))

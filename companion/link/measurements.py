@@ -119,14 +119,19 @@ def from_attitude(msg: Any) -> AttitudeMeasurement:
     return _attitude(_stamp_s(msg), wxyz_from_euler_zyx(roll, pitch, yaw), rates_frd_radps)
 
 
+def _unit(q_wxyz: np.ndarray, field: str) -> np.ndarray:
+    """A received quaternion, normalised; MeasurementError naming ``field`` when it is not a unit one."""
+    norm = float(np.linalg.norm(q_wxyz))
+    if abs(norm - 1.0) > _Q_UNIT_TOL:
+        raise MeasurementError(f"{field} not a unit quaternion (|q| = {norm:.4f})")
+    return q_wxyz / norm
+
+
 def from_attitude_quaternion(msg: Any) -> AttitudeMeasurement:
     """ATTITUDE_QUATERNION (q1..q4 = w, x, y, z of FRD -> NED) -> FLU -> ENU attitude."""
-    q_frd_ned = _vec(msg, ("q1", "q2", "q3", "q4"))
-    norm = float(np.linalg.norm(q_frd_ned))
-    if abs(norm - 1.0) > _Q_UNIT_TOL:
-        raise MeasurementError(f"ATTITUDE_QUATERNION.q1..q4 not a unit quaternion (|q| = {norm:.4f})")
+    q_frd_ned = _unit(_vec(msg, ("q1", "q2", "q3", "q4")), "ATTITUDE_QUATERNION.q1..q4")
     rates_frd_radps = _vec(msg, ("rollspeed", "pitchspeed", "yawspeed"))
-    return _attitude(_stamp_s(msg), q_frd_ned / norm, rates_frd_radps)
+    return _attitude(_stamp_s(msg), q_frd_ned, rates_frd_radps)
 
 
 def from_highres_imu(msg: Any) -> ImuMeasurement:
@@ -147,10 +152,7 @@ def from_attitude_target(msg: Any) -> AttitudeTargetMeasurement:
         q_frd_ned = np.array([float(c) for c in msg.q])
         if q_frd_ned.shape != (4,) or not np.all(np.isfinite(q_frd_ned)):
             raise NonFiniteFieldError("ATTITUDE_TARGET.q not finite")
-        norm = float(np.linalg.norm(q_frd_ned))
-        if abs(norm - 1.0) > _Q_UNIT_TOL:
-            raise MeasurementError(f"ATTITUDE_TARGET.q not a unit quaternion (|q| = {norm:.4f})")
-        att = euler_zyx_from_wxyz(quat_frd_ned_to_flu_enu(q_frd_ned / norm))
+        att = euler_zyx_from_wxyz(quat_frd_ned_to_flu_enu(_unit(q_frd_ned, "ATTITUDE_TARGET.q")))
     if not mask & mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
         thrust = float(msg.thrust)
         if not math.isfinite(thrust):

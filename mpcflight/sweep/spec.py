@@ -71,6 +71,7 @@ TableMetric = Literal["rmse_cm", "mean_cm", "max_cm", "lap_time_s", "contour_mea
                       "velocity_error_sum_mps", "flight_time_s", "gates_passed"]
 _RANGE = re.compile(r"^\s*(-?\d+(?:\.\d+)?):(-?\d+(?:\.\d+)?):(\d+(?:\.\d+)?)\s*$")
 _NAME_CHARS = re.compile(r"[^A-Za-z0-9_.+-]")
+_DOTTED_PATH = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")  # controller.rate_hz
 MAX_ID_CHARS = 80
 
 
@@ -125,7 +126,7 @@ class SweepFile(StrictModel):
         out: dict[str, Any] = {}
         for key, v in value.items():
             canon = canonical_key(str(key))
-            if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", canon):
+            if not _DOTTED_PATH.fullmatch(canon):
                 raise ValueError(f"'{key}' is not a dotted mission path (like controller.rate_hz)")
             if canon in out:
                 raise ValueError(f"'{key}' given twice (as '{canon}')")
@@ -145,7 +146,7 @@ class SweepFile(StrictModel):
                 raise ValueError(f"variant {i}: the name {v['name']!r} is given twice")
             names.add(v["name"])
             for key in v["set"]:
-                if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", canonical_key(str(key))):
+                if not _DOTTED_PATH.fullmatch(canonical_key(str(key))):
                     raise ValueError(f"variant {v['name']!r}: '{key}' is not a dotted mission path")
         return value
 
