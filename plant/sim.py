@@ -358,7 +358,8 @@ class PlantSim:
                 self._event("lockstep", "no setpoint from the companion: plant runs on the wall clock")
                 return
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._setpoint_event.wait(), timeout=remaining)
+                async with asyncio.timeout(remaining):  # a timeout scope: no task per wait, as wait_for makes
+                    await self._setpoint_event.wait()
 
     async def _pace(self, wall0: float, sim_at_wall0: int) -> None:
         if math.isinf(self.opts.speed_factor):  # free-running (benchmarks): as fast as the CPU allows

@@ -158,9 +158,12 @@ class LockstepTicks(TickSource):
         (LOCKSTEP_DEAD_AFTER_S) when the link is lost too: no heartbeat either, the plant and its clock are gone.
         (A link fault drops heartbeats but not markers: those keep coming.)"""
         waited_s = 0.0
+        queue = self._queue
         while True:
             try:
-                return await asyncio.wait_for(self._queue.get(), LOCKSTEP_TICK_POLL_S)
+                # a timeout scope, not wait_for: no task wrapped around the get, once per tick
+                async with asyncio.timeout(LOCKSTEP_TICK_POLL_S):
+                    return await queue.get()
             except TimeoutError:
                 waited_s += LOCKSTEP_TICK_POLL_S
                 if waited_s >= LOCKSTEP_TICK_TIMEOUT_S or (self.status.link_lost

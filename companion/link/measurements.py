@@ -80,11 +80,13 @@ Measurement = (PositionMeasurement | VelocityMeasurement | AttitudeMeasurement |
 
 
 def _vec(msg: Any, fields: Sequence[str]) -> np.ndarray:
-    values = np.array([float(getattr(msg, f)) for f in fields])
-    bad = [f for f, v in zip(fields, values, strict=True) if not math.isfinite(v)]
-    if bad:
+    """The fields as an array; NonFiniteFieldError naming those that are not finite (checked on the Python
+    floats: the same values, without a numpy scalar per element)."""
+    values = [float(getattr(msg, f)) for f in fields]
+    if not all(map(math.isfinite, values)):
+        bad = [f for f, v in zip(fields, values, strict=True) if not math.isfinite(v)]
         raise NonFiniteFieldError(f"{msg.get_type()}.{', '.join(bad)} not finite")
-    return values
+    return np.array(values)
 
 
 def _stamp_s(msg: Any) -> float:

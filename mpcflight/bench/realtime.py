@@ -8,15 +8,14 @@ over loopback UDP), so these are the numbers a sweep sees, the log merge and sum
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.mission.schema import PAPER_PAIRS
-from mpcflight.sweep.runner import job_for
-from mpcflight.sweep.spec import load_sweep
+from mpcflight.bench.tick_costs import TickCosts, flight_job, measure_tick_costs, tick_cost_table
 from mpcflight.sweep.worker import fly_run
 
-__all__ = ["TABLE1_MISSION", "RealtimeResult", "lockstep_realtime"]
+__all__ = ["TABLE1_MISSION", "RealtimeResult", "lockstep_realtime", "tick_cost_table", "with_tick_costs"]
 
 TABLE1_MISSION = Path(__file__).resolve().parent.parent.parent / "sweeps" / "missions" / "lissajous_table1.yaml"
 
@@ -35,19 +34,15 @@ class RealtimeResult:
     rtf_per_core: float  # sim s per CPU s
     rmse_cm: float | None
     error: str = ""
+    tick_costs: TickCosts | None = None  # the same flight flown again, instrumented (``with_tick_costs``)
 
 
 def lockstep_realtime(
     controller: str, out_dir: Path, mission: Path = TABLE1_MISSION, track_s: float | None = None
 ) -> RealtimeResult:
     """One lockstep flight of ``mission`` with ``controller`` at the paper's tuned pair; ``track_s`` shortens it."""
-    rate, steps = PAPER_PAIRS[controller]
-    sets = [f"controller.type={controller}", f"controller.rate_hz={rate:g}", f"controller.horizon_steps={steps}"]
-    if track_s is not None:
-        sets.append(f"trajectory.duration_s={track_s:g}")
-    sweep = load_sweep(mission=mission, name=f"rtf-{controller}", sets=sets)
-    (run,) = sweep.runs()
-    rec = fly_run(job_for(run, out_dir))
+    run, job = flight_job(controller, out_dir, mission, track_s)
+    rec = fly_run(job)
     sim, wall, cpu = rec.get("sim_duration_s") or 0.0, rec.get("wall_s") or 0.0, rec.get("cpu_s") or 0.0
     return RealtimeResult(
         controller=controller,
@@ -63,3 +58,11 @@ def lockstep_realtime(
         rmse_cm=100.0 * rec["rmse_m"] if isinstance(rec.get("rmse_m"), float) else None,
         error=str(rec.get("error", "")),
     )
+
+
+def with_tick_costs(result: RealtimeResult, out_dir: Path, mission: Path = TABLE1_MISSION,
+                    track_s: float | None = None) -> RealtimeResult:
+    """``result`` with the per-tick cost table of the same flight, flown again instrumented in ``out_dir`` (its
+    own flight and folder: the timers must not weigh on the factor measured uninstrumented)."""
+    costs = measure_tick_costs(result.controller, out_dir, mission, track_s)
+    return dataclasses.replace(result, tick_costs=costs)

@@ -32,7 +32,7 @@ from rich.table import Table
 from companion.mission.schema import PAPER_PAIRS
 from mpcflight.bench.peers import PEERS, available_peers
 from mpcflight.bench.problem import DEFAULT_MISSION, bench_problem, our_controllers
-from mpcflight.bench.realtime import TABLE1_MISSION, RealtimeResult, lockstep_realtime
+from mpcflight.bench.realtime import TABLE1_MISSION, RealtimeResult, lockstep_realtime, tick_cost_table, with_tick_costs
 from mpcflight.bench.solvers import SolverResult, ratios, run_solver
 
 __all__ = ["BenchOptions", "BenchReport", "run_bench"]
@@ -102,6 +102,9 @@ def run_bench(opts: BenchOptions, echo: Callable[[str], None] = print) -> BenchR
         for name in ours:
             report.realtime.append(lockstep_realtime(name, out / name, opts.flight_mission, track))  # own folder
         echo(_realtime_table(report.realtime))
+        report.realtime = [with_tick_costs(r, out / f"{r.controller}-tick-costs", opts.flight_mission, track)
+                           for r in report.realtime]  # where each tick's time goes: an instrumented flight each
+        echo(tick_cost_table([r.tick_costs for r in report.realtime if r.tick_costs is not None]))
         failed = [r for r in report.realtime if r.error]
         for r in failed:  # in full: the table cuts it short
             echo(f"{r.controller} flight FAILED: {r.error}")
