@@ -11,10 +11,14 @@ and the tracking RMSE after 2 s. The NMPC runs as compiled C and in CasADi's VM.
 call, the guess shift, the one native call that linearises and assembles, OSQP's vector and matrix updates (a
 refactorisation, no re-scaling: the QP is scaled once at set-up) and solve, the native call after it that
 unscales and forms the plan, the output); ``--scenario aggressive`` flies Lissajous (5) with the
-NMPC and with the LMPC limited to a small-angle tilt of 0.15 rad at several QP iteration caps.
+NMPC and with the LMPC limited to a small-angle tilt of 0.15 rad at several QP iteration caps (no NMPC bound is
+active there: its largest command is 93 % of the tilt bound); ``--scenario saturated`` flies the cases where the
+bounds are active (``mpcflight.bench.saturated``: the NMPC at tilt 0.35 and 0.15, the LMPC at its tilt bound,
+acados beside them), as ``mpcflight bench`` does.
 
     .venv/bin/python bench/bench_nmpc.py [--solves 600] [--horizons 20 30 50] [--breakdown]
     .venv/bin/python bench/bench_nmpc.py --scenario aggressive
+    .venv/bin/python bench/bench_nmpc.py --scenario saturated [--seconds 10]
 
 Timings depend on the machine and on what else runs on it (load average printed first).
 """
@@ -42,6 +46,8 @@ from companion.control.types import Controller, MpcConfig, QpSettings  # noqa: E
 from companion.mission.schema import load_mission  # noqa: E402
 from companion.model.vehicle_model import VehicleModel, load_vehicle_model  # noqa: E402
 from mpcflight.bench.problem import trajectory_reference  # noqa: E402
+from mpcflight.bench.report import saturated_table  # noqa: E402
+from mpcflight.bench.saturated import run_saturated  # noqa: E402
 
 WIND_N = np.array([0.6, -0.4, 0.2])
 
@@ -138,9 +144,10 @@ def breakdown(args: argparse.Namespace) -> None:
         nm._prepare_guess = _timed(samples, "shift the guess", nm._prepare_guess)
         qp.set_parameters = _timed(samples, "QP parameters (ref, bounds)", qp.set_parameters)
         qp.assemble = _timed(samples, "linearise + assemble (per call)", qp.assemble)
-        qp.solver.update_vectors = _timed(samples, "OSQP update q,l,u", qp.solver.update_vectors)
-        qp.solver.update_matrices = _timed(samples, "OSQP update P,A (refactor)", qp.solver.update_matrices)
-        qp.solver.solve = _timed(samples, "OSQP solve", qp.solver.solve)
+        what = nm.qp_solver.upper()
+        qp.solver.update_vectors = _timed(samples, f"{what} update q,l,u", qp.solver.update_vectors)
+        qp.solver.update_matrices = _timed(samples, f"{what} update P,A", qp.solver.update_matrices)
+        qp.solver.solve = _timed(samples, f"{what} solve", qp.solver.solve)
         nm._solution.eval = _timed(samples, "solution (unscale, plan)", nm._solution.eval)
         if nm.report_kkt or nm.max_sqp_iterations > 1:
             qp.kkt_residual = _timed(samples, "KKT residual", qp.kkt_residual)
@@ -178,6 +185,15 @@ def aggressive(args: argparse.Namespace) -> None:
         print(f"#   max error {res.position_error_m().max() * 1e3:.1f} mm")
 
 
+def saturated(args: argparse.Namespace) -> None:
+    """The NMPC with its tilt bound active (0.35 and 0.15 rad on Lissajous (5)) and the LMPC at its tilt bound,
+    ours (the NMPC on HPIPM and on OSQP) and acados side by side: ``mpcflight.bench.saturated``."""
+    rows, notes = run_saturated(seconds=args.seconds)
+    print(saturated_table(f"at the limits (side by side, {args.seconds:g} s each, wall time per solve)", rows))
+    for note in notes:
+        print(f"# skipped: {note}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--solves", type=int, default=600, help="solves per row (>= 500 for a p99)")
@@ -186,12 +202,16 @@ def main() -> None:
     ap.add_argument("--physics-dt", type=float, default=0.002, help="plant RK4 step (s)")
     ap.add_argument("--kkt", action="store_true", help="also report the final KKT residual (one linearisation more)")
     ap.add_argument("--breakdown", action="store_true", help="also time the pieces of one N = 30 step")
-    ap.add_argument("--scenario", choices=["timing", "aggressive"], default="timing")
+    ap.add_argument("--scenario", choices=["timing", "aggressive", "saturated"], default="timing")
+    ap.add_argument("--seconds", type=float, default=10.0, help="flight time of each saturated case (s)")
     args = ap.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"load avg {os.getloadavg()[0]:.2f}")
     if args.scenario == "aggressive":
         aggressive(args)
+        return
+    if args.scenario == "saturated":
+        saturated(args)
         return
     timing(args)
     if args.breakdown:

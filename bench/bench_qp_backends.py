@@ -57,10 +57,7 @@ from companion.control.mpc_common import QpSolver  # noqa: E402
 from companion.control.nmpc import NonlinearMpc  # noqa: E402
 from companion.control.qp_backends import BackendUnavailable, QpBackend, make_backend  # noqa: E402
 from companion.control.types import Controller, MpcConfig  # noqa: E402
-
-CIRCLE_RADIUS_M = 1.0
-CIRCLE_CENTRE_M = np.array([0.0, 0.0, 1.5])
-
+from mpcflight.bench.saturated import circle_reference, fly_side_by_side  # noqa: E402
 
 # --- capture ---------------------------------------------------------------------------------------------
 
@@ -208,22 +205,6 @@ def recording() -> Iterator[list[_Recording]]:
             setattr(QpSolver, name, fn)
 
 
-def circle_reference(a_mps2: float, radius_m: float = CIRCLE_RADIUS_M) -> ReferenceFn:
-    """A circle at centripetal acceleration ``a`` (speed sqrt(a r)), from rest on its rim's speed."""
-    w = math.sqrt(a_mps2 / radius_m)
-
-    def ref(t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        ph = np.asarray(t_s, dtype=float)[..., None] * w
-        c, s = np.cos(ph), np.sin(ph)
-        zero = np.zeros_like(c)
-        pos = CIRCLE_CENTRE_M + radius_m * np.concatenate([c, s, zero], axis=-1)
-        vel = radius_m * w * np.concatenate([-s, c, zero], axis=-1)
-        acc = -radius_m * w * w * np.concatenate([c, s, zero], axis=-1)
-        return pos, vel, acc
-
-    return ref
-
-
 @dataclass(frozen=True)
 class Case:
     controller: str  # "nmpc" | "lmpc"
@@ -244,12 +225,15 @@ CASES: dict[str, Case] = {
 }
 
 
-def build_controller(case: Case) -> Controller:
-    """The case's controller at its default configuration, but for the tilt bound."""
+def build_controller(case: Case, qp_solver: str = "osqp") -> Controller:
+    """The case's controller at its default configuration, but for the tilt bound, on OSQP unless told
+    (what the captures record: the QPs handed to OSQP)."""
     model, _ = models()
     if case.controller == "nmpc":
-        return NonlinearMpc(model, MpcConfig(rate_hz=20.0, horizon_steps=30, max_tilt_rad=case.max_tilt_rad))
-    return LinearMpc(model, MpcConfig(max_tilt_rad=case.max_tilt_rad), case.formulation)  # type: ignore[arg-type]
+        return NonlinearMpc(model, MpcConfig(rate_hz=20.0, horizon_steps=30, max_tilt_rad=case.max_tilt_rad,
+                                             qp_solver=qp_solver))  # type: ignore[arg-type]
+    cfg = MpcConfig(max_tilt_rad=case.max_tilt_rad, qp_solver=qp_solver)  # type: ignore[arg-type]
+    return LinearMpc(model, cfg, case.formulation)  # type: ignore[arg-type]
 
 
 def case_start(case: Case) -> tuple[ReferenceFn, np.ndarray]:
@@ -409,56 +393,36 @@ def print_table(cap: Capture, rows: list[Row]) -> None:
 
 def fly_interleaved(name: str, backends: list[str], seconds: float, physics_dt_s: float = 0.002) -> None:
     """Case ``name`` flown once per backend in the controller's loop (``use_backend``), the flights stepped
-    tick by tick in turn (so the machine's load falls on all alike); per flight: the controller's whole solve
-    time (median / p99 / max), QP iterations, ticks at OSQP's cap or not solved, RMSE after 2 s."""
-    from companion.control.closed_loop import equivalent_disturbance, rk4_step, window
-    from companion.model.vehicle_model import GRAVITY_MPS2
-
+    tick by tick in turn (``mpcflight.bench.saturated.fly_side_by_side``: the machine's load falls on all
+    alike); per flight: the solve call's wall time (median / p99 / max), QP iterations, ticks at OSQP's cap or
+    not solved, RMSE after 2 s."""
     case = CASES[name]
     ref_fn, x0 = case_start(case)
     model, truth = models()
-    flights = []
+    controllers: dict[str, Controller] = {}
     for b in backends:
-        ctrl = build_controller(case)
-        if b != "osqp (controller)":
+        ctrl = build_controller(case, "hpipm" if b == "hpipm (controller)" else "osqp")
+        if b not in ("osqp (controller)", "hpipm (controller)"):
             backend, settings = LOOP_BACKENDS[b]
             if isinstance(ctrl, NonlinearMpc):
                 ctrl._qp.use_backend(backend, **settings)
             else:
                 ctrl.use_qp_backend(backend, **settings)
-        flights.append({"label": b, "ctrl": ctrl, "x": x0.copy(), "thrust": model.mass_kg * GRAVITY_MPS2,
-                        "times": [], "iters": [], "status": [], "err": []})
-    dt = flights[0]["ctrl"].dt_s
-    substeps = max(1, round(dt / physics_dt_s))
-    rng = np.random.default_rng(1)
-    for k in range(round(seconds / dt)):
-        t = k * dt
-        for i in rng.permutation(len(flights)):
-            f = flights[i]
-            ctrl = f["ctrl"]
-            ref = window(ref_fn, t, dt, ctrl.horizon_steps)
-            d = equivalent_disturbance(model, truth, f["x"], f["thrust"], WIND_N)
-            out = ctrl.solve(f["x"], d, ref)
-            f["times"].append(out.solve_time_s)
-            f["iters"].append(out.solver_iterations)
-            f["status"].append(out.info.get("osqp_status", out.status))
-            if t >= 2.0:
-                f["err"].append(float(np.linalg.norm(f["x"][:3] - ref.pos_enu_m[0])))
-            f["thrust"] = out.thrust_n
-            for _ in range(substeps):
-                f["x"] = rk4_step(truth, f["x"], out.att_cmd_rad, f["thrust"], WIND_N, dt / substeps)
-    print(f"## in the loop: {name}, {len(flights[0]['times'])} ticks per flight (the first, cold, excluded)")
+        controllers[b] = ctrl
+    flown = fly_side_by_side(controllers, model, truth, ref_fn, x0, seconds, WIND_N, physics_dt_s)
+    print(f"## in the loop: {name}, {len(next(iter(flown.values()))[0])} ticks per flight (the first, cold, "
+          "excluded)")
     print(f"| {'QP solver':<20} | {'med ms':>7} | {'p99 ms':>7} | {'max ms':>7} | {'it med':>6} | {'it max':>6} | "
           f"{'capped':>6} | {'!solved':>7} | {'RMSE mm':>7} |")
     print(f"|{'-' * 22}|{'-' * 9}|{'-' * 9}|{'-' * 9}|{'-' * 8}|{'-' * 8}|{'-' * 8}|{'-' * 9}|{'-' * 9}|")
-    for f in flights:
-        t_ms = np.array(f["times"][1:]) * 1e3
-        it = np.array(f["iters"][1:])
-        st = f["status"][1:]
+    for label, (outs, errs, times) in flown.items():
+        t_ms = np.array(times[1:]) * 1e3
+        it = np.array([o.solver_iterations for o in outs[1:]])
+        st = [o.info.get("osqp_status", o.status) for o in outs[1:]]
         capped = sum(s in ("max_iter", "time_limit") for s in st)
         bad = sum(s not in ("solved", "solved_capped") for s in st)
-        rmse = math.sqrt(float(np.mean(np.square(f["err"])))) * 1e3
-        print(f"| {f['label']:<20} | {np.median(t_ms):>7.3f} | {np.percentile(t_ms, 99):>7.3f} | {t_ms.max():>7.3f} "
+        rmse = math.sqrt(float(np.mean(np.square(errs)))) * 1e3
+        print(f"| {label:<20} | {np.median(t_ms):>7.3f} | {np.percentile(t_ms, 99):>7.3f} | {t_ms.max():>7.3f} "
               f"| {np.median(it):>6.0f} | {it.max():>6d} | {capped:>6d} | {bad:>7d} | {rmse:>7.1f} |")
 
 
@@ -478,7 +442,8 @@ def main() -> None:
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--seconds", type=float, default=20.0, help="flight time captured per case")
     ap.add_argument("--backends", nargs="+", default=DEFAULT_BACKENDS, choices=ALL_BACKENDS)
-    ap.add_argument("--loop", nargs="*", default=None, choices=["osqp (controller)", *LOOP_BACKENDS],
+    loop_choices = ["osqp (controller)", "hpipm (controller)", *LOOP_BACKENDS]
+    ap.add_argument("--loop", nargs="*", default=None, choices=loop_choices,
                     help="fly the cases with these QP solvers in the loop instead of replaying captures")
     args = ap.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, load avg {os.getloadavg()[0]:.2f}")

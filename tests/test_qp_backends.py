@@ -27,16 +27,22 @@ import scipy.sparse as sp
 
 from bench.bench_nmpc import WIND_N, models
 from bench.bench_qp_backends import CASES, Capture, build_controller, capture, case_start, reference_solutions
+from companion.control import hpipm_ocp
 from companion.control.closed_loop import fly
+from companion.control.lmpc import LinearMpc
 from companion.control.mpc_common import QpSolver
+from companion.control.nmpc import NonlinearMpc
 from companion.control.qp_backends import (
     BACKENDS,
     BackendUnavailable,
     QpBackend,
     available_backends,
+    hpipm_settings,
     make_backend,
     require,
+    resolve_qp_solver,
 )
+from companion.control.types import MpcConfig
 
 X_TOL = 1e-3
 OBJ_TOL = 1e-6
@@ -51,6 +57,7 @@ TIGHT = {
     "proxqp_dense": {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000, "max_iter_in": 500,
                      "eps_primal_inf": 1e-14},
     "daqp": {"primal_tol": 1e-9, "dual_tol": 1e-9},
+    "hpipm": hpipm_settings(1e-6, iter_max=60),  # its floor (speed_abs, the mode the NMPC flies)
 }
 # (case, seconds flown, how many QPs of the sequence to check: the last ones and the hardest for OSQP)
 SEQUENCES = {
@@ -104,18 +111,30 @@ def _stationarity(p_upper: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, x: np
 
 # what the project installs (OSQP, and the `qp` extra that `make` installs): these must be there, so CI runs every
 # one of them; ProxQP (proxsuite) is not installed (it failed on the saturated QPs, docs/qp_backends.md)
-INSTALLED = ("osqp", "piqp", "clarabel", "daqp")
+# HPIPM comes with CasADi (the shim needs a C compiler and patchelf, both there wherever the project installs)
+INSTALLED = ("osqp", "piqp", "clarabel", "daqp", "hpipm")
+STAGED = ("hpipm",)  # backends that need the QP's stage layout (RtiQp.ocp_stages, the sparse LMPC's ocp_stages)
 
 
 def test_the_installed_backends_are_available() -> None:
     assert set(INSTALLED) <= set(available_backends()), "pip install -e '.[qp]' (make does)"
+    assert resolve_qp_solver("auto", "hpipm") == "hpipm"
+
+
+def _make(backend: str, cap: Capture, case: str) -> QpBackend:
+    settings = {**(cap.settings if backend == "osqp" else {}), **TIGHT[backend]}
+    if backend in STAGED:
+        settings["stages"] = build_controller(CASES[case])._qp.ocp_stages()  # type: ignore[union-attr]
+    return make_backend(backend, **settings)
 
 
 @pytest.mark.parametrize("backend", INSTALLED)
 @pytest.mark.parametrize("case", sorted(SEQUENCES))
 def test_every_backend_reaches_the_same_answer(captures, backend: str, case: str) -> None:
+    if backend in STAGED and case.endswith("condensed"):
+        pytest.skip(f"{backend} needs a stage-wise QP: the condensed LMPC has no stages")
     cap, picked, refs = captures[case]
-    b: QpBackend = make_backend(backend, **{**(cap.settings if backend == "osqp" else {}), **TIGHT[backend]})
+    b = _make(backend, cap, case)
     if backend == "osqp":
         b.settings.pop("time_limit", None)
     b.setup(cap.p, cap.q, cap.a, cap.lo, cap.hi)
@@ -140,7 +159,7 @@ def test_every_backend_reaches_the_same_answer(captures, backend: str, case: str
         assert min(lo_gap.min(), hi_gap.min()) >= -1e-5, (case, i)  # within the bounds
 
 
-@pytest.mark.parametrize("backend", sorted(set(BACKENDS) - {"osqp"}))
+@pytest.mark.parametrize("backend", sorted(set(BACKENDS) - {"osqp", "hpipm"}))
 def test_a_missing_package_names_what_to_install(monkeypatch, backend: str) -> None:
     module = {"proxqp": "proxsuite", "proxqp_dense": "proxsuite"}.get(backend, backend)
     monkeypatch.setitem(sys.modules, module, None)  # what Python does when the package is absent: ImportError
@@ -196,3 +215,98 @@ def test_two_rounds_from_reset_fly_identically(case: str) -> None:
     assert rounds[1][0] == rounds[0][0]
     assert rounds[1][1] == rounds[0][1]
     np.testing.assert_array_equal(rounds[1][2], rounds[0][2])
+
+
+def test_hpipm_without_patchelf_or_a_compiler_says_what_to_install(monkeypatch, tmp_path, caplog) -> None:
+    """On a machine where the shim cannot be built (a fresh cache, no patchelf or no C compiler): an asked-for
+    HPIPM is refused naming what is missing; ``auto`` flies OSQP and says why."""
+    monkeypatch.setenv("MPCFLIGHT_CACHE_DIR", str(tmp_path))  # nothing built yet
+    real_which = hpipm_ocp.shutil.which
+    for missing, message in (("patchelf", "pip install patchelf"), ("gcc", "no C compiler")):
+        monkeypatch.setattr(hpipm_ocp.shutil, "which",
+                            lambda name, *a, missing=missing, **k: None if name in (missing, "cc") and
+                            (missing != "patchelf" or name == "patchelf") else real_which(name, *a, **k))
+        with pytest.raises(BackendUnavailable, match=message):
+            resolve_qp_solver("hpipm", "hpipm")
+        assert resolve_qp_solver("auto", "hpipm") == "osqp"
+        assert "using OSQP" in caplog.text
+    monkeypatch.setattr(hpipm_ocp.shutil, "which", real_which)
+    assert resolve_qp_solver("hpipm", "hpipm") == "hpipm"  # and with both, it builds in the fresh cache
+    assert list(tmp_path.glob("hpipm_ocp_*/hpipm_ocp.so"))
+
+
+def test_hpipm_refuses_a_qp_without_its_stage_layout() -> None:
+    cap_p = sp.triu(sp.csc_matrix(np.eye(2)), format="csc")
+    b = make_backend("hpipm")
+    b.setup(cap_p, np.zeros(2), sp.csc_matrix(np.eye(2)), -np.ones(2), np.ones(2))
+    with pytest.raises(ValueError, match="stages=OcpStages"):
+        b.solve()
+
+
+def _fly_nmpc(case: str, qp_solver: str, seconds: float):
+    spec = CASES[case]
+    model, truth = models()
+    ref_fn, x0 = case_start(spec)
+    ctrl = build_controller(spec, qp_solver)
+    return ctrl, fly(ctrl, model, truth, ref_fn, x0, seconds, ext_force_enu_n=WIND_N, physics_dt_s=0.002)
+
+
+def test_the_nmpc_flies_osqp_handing_over_to_hpipm_by_default() -> None:
+    model, _ = models()
+    assert NonlinearMpc(model).qp_solver == "osqp+hpipm"
+
+
+@pytest.mark.parametrize("case", ["nmpc_liss2", "nmpc_liss5_t015"])
+def test_the_switching_solver_keeps_osqp_nominally_and_hands_over_when_bounds_bind(case: str) -> None:
+    """Nominal: OSQP solves every tick (as before, the same commands). Saturated: every tick solved, by HPIPM
+    from the first tick OSQP cannot finish within its handover cap, back to OSQP when no bound is active."""
+    ctrl, res = _fly_nmpc(case, "osqp+hpipm", 4.0)
+    used = [o.info["qp_solver"] for o in res.outputs[1:]]
+    assert all(o.status == "solved" for o in res.outputs)
+    if case == "nmpc_liss2":
+        assert set(used) == {"osqp"} and ctrl._qp.solver.handovers == 0  # type: ignore[union-attr]
+        _, osqp = _fly_nmpc(case, "osqp", 4.0)
+        for a, b in zip(res.outputs, osqp.outputs, strict=True):
+            np.testing.assert_array_equal(a.att_cmd_rad, b.att_cmd_rad)
+    else:
+        assert used.count("hpipm") > len(used) // 2 and ctrl._qp.solver.handovers > 0  # type: ignore[union-attr]
+        _, hp = _fly_nmpc(case, "hpipm", 4.0)
+        assert res.rmse_m(2.0) <= 1.01 * hp.rmse_m(2.0)
+
+
+@pytest.mark.parametrize("case", ["nmpc_liss2", "nmpc_liss5_t035", "nmpc_liss5_t015"])
+def test_the_nmpc_on_hpipm_solves_every_tick_and_tracks_as_on_osqp(case: str) -> None:
+    """Nominal and with the tilt bound active: every HPIPM tick solved within its 30 iterations (OSQP ran into
+    its 1000-iteration cap on most saturated ticks), and the flight tracks as OSQP's does where OSQP solves
+    (nominal: the same commands to 1e-3 rad and 1e-2 N) and no worse where it does not (saturated)."""
+    seconds = 2.5 if case == "nmpc_liss2" else 8.0  # over the first 2.5 s HPIPM's RMSE was 2.6 % above OSQP's
+    _, hp = _fly_nmpc(case, "hpipm", seconds)
+    assert all(o.status == "solved" and o.info["qp_solver"] == "hpipm" for o in hp.outputs)
+    assert all(o.solver_iterations < 30 * o.info["sqp_iterations"] for o in hp.outputs)  # below HPIPM's cap per QP
+    _, osqp = _fly_nmpc(case, "osqp", seconds)
+    if case == "nmpc_liss2":
+        assert all(o.status == "solved" for o in osqp.outputs)
+        for a, b in zip(hp.outputs, osqp.outputs, strict=True):
+            np.testing.assert_allclose(a.att_cmd_rad, b.att_cmd_rad, atol=1e-3)
+            assert abs(a.thrust_n - b.thrust_n) < 1e-2
+    else:
+        assert sum(o.status != "solved" for o in osqp.outputs) > 0  # the case is saturated for OSQP
+        assert hp.rmse_m(2.0) <= osqp.rmse_m(2.0)
+
+
+def test_the_sparse_lmpc_flies_osqp_handing_over_to_hpipm_by_default() -> None:
+    """The sparse LMPC: OSQP nominally (every tick), HPIPM on the circle past its feasible set; the condensed
+    form keeps OSQP (no stages)."""
+    model, truth = models()
+    assert LinearMpc(model).qp_solver == "osqp+hpipm"
+    assert LinearMpc(model, formulation="condensed").qp_solver == "osqp"
+    with pytest.raises(ValueError, match="needs the sparse LMPC"):
+        LinearMpc(model, MpcConfig(qp_solver="hpipm"), "condensed")
+    for case, expect in (("lmpc_liss2", {"osqp"}), ("lmpc_circle_t015", {"hpipm"})):
+        spec = CASES[case]
+        ref_fn, x0 = case_start(spec)
+        ctrl = build_controller(spec, "auto")
+        res = fly(ctrl, model, truth, ref_fn, x0, 3.0, ext_force_enu_n=WIND_N, physics_dt_s=0.002)
+        assert all(o.status == "solved" for o in res.outputs)
+        used = [o.info["qp_solver"] for o in res.outputs[1:]]
+        assert set(used) == expect, case  # the circle: handed over on the first tick, held there

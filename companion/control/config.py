@@ -48,7 +48,7 @@ def base_config(mission: Mission, kind: str, *, lockstep: bool = False, **extra:
     weights = MpcWeights(**{k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
     shared: dict = {"solve_budget_fraction": math.inf} if lockstep else {"qp": QpSettings(time_limit_s="budget")}
     return MpcConfig(rate_hz=float(rate), horizon_steps=int(steps), weights=weights,
-                     reference_mode=ctrl.reference_mode, **(shared | extra))
+                     reference_mode=ctrl.reference_mode, qp_solver=ctrl.qp_solver, **(shared | extra))
 
 
 def lmpc_config(mission: Mission, *, lockstep: bool = False, capped: bool = True) -> MpcConfig:

@@ -32,6 +32,14 @@ from companion.control.mpc_common import (
     osqp_status,
     terminal_cost,
 )
+from companion.control.qp_backends import (
+    BackendSolver,
+    OcpStages,
+    SwitchingSolver,
+    hpipm_settings,
+    make_backend,
+    resolve_qp_solver,
+)
 from companion.control.registry import ControllerKind, register
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow, ResolvedLimits
 from companion.control.yaw import YawCommander, hf_from_world
@@ -53,6 +61,8 @@ RHO_MAX = 100.0
 ACTIVE_DUAL = 1e-4
 RHO_STEP = 1.5
 RHO_CHUNK = 50  # ADMM iterations between two rho updates within a solve
+# osqp+hpipm: OSQP hands a solve on to HPIPM after this many iterations (nominally 5-10, up to 65 along Lissajous (2))
+LMPC_HANDOVER_ITERATIONS = 80
 _CHUNK_GOES_ON = frozenset({"max_iter", "solved_inaccurate"})  # a chunk's end, not the solve's
 ENVELOPE_FROM = 0.8  # the speed envelope is checked from this fraction of the limit on
 ENVELOPE_BRAKE = 1.0  # the envelope's braking tilt, a fraction of the commands' bound
@@ -348,12 +358,23 @@ class _QpBase:
     def use_backend(self, name: str, **settings: object) -> None:
         """Solve with another ``qp_backends`` solver from now on (one solve per tick: the rho from the duals is
         OSQP's). Set up on the set-up QP; the next tick pushes its bounds (and q) as every tick does."""
-        from companion.control.qp_backends import BackendSolver, make_backend
-
         p, q, a_mat = self._setup_qp
+        if name == "osqp+hpipm":  # OSQP (its adaptive rho, no chunks) while it converges quickly, HPIPM else
+            osqp_settings = {**self.settings, "adaptive_rho": True}
+            switching = SwitchingSolver(QpSolver(), make_backend("hpipm", stages=self.ocp_stages(), **settings),
+                                        handover_iterations=LMPC_HANDOVER_ITERATIONS)
+            switching.setup(p, q, a_mat, -np.ones(a_mat.shape[0]), np.ones(a_mat.shape[0]), osqp_settings)
+            self.solver = self.prob = switching
+            self._rho_from_duals = False
+            return
         if name == "osqp":  # as configured, ``settings`` on top, without the chunks
             settings = {**self.settings, **settings}
             settings.pop("time_limit", None)
+        elif name == "hpipm":
+            stages = getattr(self, "ocp_stages", None)
+            if stages is None:
+                raise ValueError("QP backend 'hpipm': the condensed LMPC has no stages (use the sparse form)")
+            settings = {"stages": stages(), **settings}
         solver = BackendSolver(make_backend(name, **settings))
         solver.setup(p, q, a_mat, -np.ones(a_mat.shape[0]), np.ones(a_mat.shape[0]))
         self.solver = solver
@@ -425,6 +446,30 @@ class _SparseQp(_QpBase):
         du = z[self.nxs : self.nus].reshape(self.n, NU)
         self.slack = z[self.nus :].reshape(self.n, self.cons.groups)
         return du, dxi, status, iters
+
+
+    def ocp_stages(self) -> OcpStages:
+        """This QP as a stage-wise OCP (HPIPM's layout): stage k's inputs are du_k and the slacks of x_k's state
+        rows (x_0 has none, x_N's are the last stage's only inputs); con_0 the first state's rows and u_0's,
+        con_k x_k's state rows and u_k's, gap_k the dynamics rows that define x_{k+1}."""
+        n, g, nxs, nus = self.n, self.cons.groups, self.nxs, self.nus
+        nrx, nru = self.cons.rows_x, self.cons.cu.shape[0]
+        var: list[np.ndarray] = []
+        rows: list[np.ndarray] = []
+        nu, ng = [], []
+        for k in range(n + 1):
+            du = np.arange(nxs + NU * k, nxs + NU * (k + 1)) if k < n else np.zeros(0, int)
+            slack = np.arange(nus + g * (k - 1), nus + g * k) if k >= 1 else np.zeros(0, int)
+            var += [np.arange(NX * k, NX * (k + 1)), du, slack]
+            nu.append(du.size + slack.size)
+            if k < n:
+                rows.append(NX * (k + 1) + np.arange(NX))
+            con = [np.arange(NX)] if k == 0 else [self.m_eq + nrx * (k - 1) + np.arange(nrx)]
+            if k < n:
+                con.append(self.m_u0 + nru * k + np.arange(nru))
+            rows.append(np.concatenate(con))
+            ng.append(rows[-1].size)
+        return OcpStages(np.concatenate(var), np.concatenate(rows), (NX,) * (n + 1), tuple(nu), tuple(ng))
 
 
 class _CondensedQp(_QpBase):
@@ -528,6 +573,13 @@ class LinearMpc(PlanReplay):
         self._cons = _Constraints(self.limits, n, self.lin, self.cfg.soft_l1, self.cfg.soft_l2)
         qp_cls = _SparseQp if formulation == "sparse" else _CondensedQp
         self._qp = qp_cls(self.lin, self.cfg, self._cons, self.p_term)
+        # auto: OSQP while it converges quickly (nominal: as before), HPIPM once the tilt bound holds the plan,
+        # where OSQP needed 130-250 iterations a tick (p99 8.7 ms against 3.0; docs/qp_backends.md)
+        self.qp_solver = resolve_qp_solver(self.cfg.qp_solver, "osqp+hpipm" if formulation == "sparse" else "osqp")
+        if self.qp_solver != "osqp":
+            if formulation != "sparse":
+                raise ValueError(f"qp_solver {self.qp_solver!r}: needs the sparse LMPC (its stages)")
+            self._qp.use_backend(self.qp_solver, **hpipm_settings(self.cfg.qp.eps_abs))
         self._yaw = YawCommander(self.cfg.yaw_rate_max_radps, self.dt_s)
         self._grid_s = self.dt_s * np.arange(n + 1)
         # eq. 8's r_k = [A B Bd] [xi_ref_k; u_ref_k; d_k] + Bd m g - xi_ref_{k+1}, as one product per tick
@@ -575,7 +627,8 @@ class LinearMpc(PlanReplay):
             np.subtract(xi0, xi_ref[0], out=self._dxi0), xi_ref, u_ref, xi0, self._d_eff[0]
         )
         solve_time = time.perf_counter() - t_start
-        info: dict[str, float | int | str | bool] = {}
+        info: dict[str, float | int | str | bool] = {"qp_solver": getattr(self._qp.solver, "last_used",
+                                                                           self.qp_solver)}
         if status in _CAPPED_STATUSES and self._capped_ok(iters):
             info["osqp_status"] = status
             status = "solved_capped"

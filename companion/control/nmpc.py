@@ -44,6 +44,7 @@ from companion.control.linear_model import HoverLinearModel, TrimWorkspace
 from companion.control.mpc_common import check_reference, check_vector, terminal_cost
 from companion.control.nmpc_model import NMPC_CFLAGS, NU, NX, PredictionModel
 from companion.control.nmpc_qp import NMPC_RHO, RtiQp
+from companion.control.qp_backends import hpipm_settings, resolve_qp_solver
 from companion.control.registry import ControllerKind, register
 from companion.control.types import ControlOutput, MpcConfig, PlanReplay, ReferenceWindow
 from companion.control.yaw import YawCommander, hf_from_world, world_from_hf
@@ -124,6 +125,11 @@ class NonlinearMpc(PlanReplay):
                          pm.horizon_function, compiled)
         self._bind_reference(compiled)
         self._setup_qp()
+        # auto: OSQP while it converges in a few iterations (0.3 ms nominal), HPIPM once the bounds are active,
+        # where OSQP ran into its 1000-iteration cap on most ticks (13 ms against 1.5; docs/qp_backends.md)
+        self.qp_solver = resolve_qp_solver(self.cfg.qp_solver, "osqp+hpipm")
+        if self.qp_solver != "osqp":
+            self._qp.use_backend(self.qp_solver, **hpipm_settings(self.cfg.qp.eps_abs))
         self._bind_solution(compiled)
         # the last accepted solution, kept here (the solution function's buffers are rewritten by every solve)
         self._kept_states = np.zeros((n + 1, NX))
@@ -364,6 +370,7 @@ class NonlinearMpc(PlanReplay):
             "guess": source,
             "step_inf_norm": step,
             "compiled": self._compiled,
+            "qp_solver": getattr(qp.solver, "last_used", self.qp_solver),
         }
         if accepted and finite:
             self._plan = plan

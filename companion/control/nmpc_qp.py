@@ -33,6 +33,7 @@ import scipy.sparse as sp
 
 from companion.control.mpc_common import OSQP_INFTY, QpSolver, shift_stages
 from companion.control.nmpc_model import NU, NX
+from companion.control.qp_backends import BackendSolver, OcpStages, SwitchingSolver, make_backend
 from companion.control.types import ResolvedLimits
 from companion.model.state_layout import MPC_INPUT, MPC_STATE
 from flightcore import codegen
@@ -312,15 +313,38 @@ class RtiQp:
         self._setup_qp = (p_s, self._s_q.copy(), a_s, self._lo_s.copy(), self._hi_s.copy())
         self._p_dirty = self._q_dirty = False
 
+    def ocp_stages(self) -> OcpStages:
+        """This QP as a stage-wise OCP (HPIPM's layout): the first state's rows and stage k's input rows are
+        con_k with x_k's state rows (x_k for k >= 1), and dynamics row block k + 1 is gap_k."""
+        n, nxs, m_eq, m_x = self.n, self.nxs, self.m_eq, self.m_x
+        var = [np.r_[NX * k : NX * (k + 1), nxs + NU * k : nxs + NU * (k + 1)] for k in range(n)]
+        rows, ng = [], []
+        for k in range(n + 1):
+            con = [np.arange(NX)] if k == 0 else [m_eq + N_STATE_ROWS * (k - 1) + np.arange(N_STATE_ROWS)]
+            if k < n:
+                rows.append(NX * (k + 1) + np.arange(NX))  # gap_k: the rows that define x_{k+1}
+                con.append(m_eq + m_x + N_INPUT_ROWS * k + np.arange(N_INPUT_ROWS))
+            block = np.concatenate(con)
+            rows.append(block)
+            ng.append(block.size)
+        return OcpStages(np.concatenate([*var, np.arange(NX * n, nxs)]), np.concatenate(rows),
+                         (NX,) * (n + 1), (NU,) * n + (0,), tuple(ng))
+
     def use_backend(self, name: str, **settings: object) -> None:
         """Solve this QP with another solver from now on (``qp_backends``: "piqp", "daqp", ...), set up on the
         set-up QP: the scaled problem OSQP got, so warm starts and solutions keep their meaning. "osqp" goes back
         to OSQP as configured (``settings`` on top). For the benchmark and the backends' comparison; OSQP stays
         the default."""
-        from companion.control.qp_backends import BackendSolver, make_backend
-
+        if name == "osqp+hpipm":  # OSQP (as configured) while it converges quickly, HPIPM (``settings``) else
+            switching = SwitchingSolver(QpSolver(), make_backend("hpipm", stages=self.ocp_stages(), **settings))
+            switching.setup(*self._setup_qp, self._osqp_settings)
+            self.solver = self.prob = switching
+            self._p_dirty = self._q_dirty = True
+            return
         if name == "osqp":
             settings = {**self._osqp_settings, **settings}  # the QP is scaled for OSQP with its scaling off
+        elif name == "hpipm":
+            settings = {"stages": self.ocp_stages(), **settings}
         solver = BackendSolver(make_backend(name, **settings))
         solver.setup(*self._setup_qp)
         self.solver = solver

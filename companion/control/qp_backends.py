@@ -20,6 +20,7 @@ Only OSQP is a hard dependency; ``make_backend`` names the pip package to instal
 from __future__ import annotations
 
 import importlib
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,20 +31,27 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from companion.control.hpipm_ocp import HpipmOcp, HpipmUnavailable, shim_library
 from companion.control.mpc_common import OSQP_INFTY, QpSolver
 
 __all__ = [
     "BACKENDS",
     "BackendSolver",
     "BackendUnavailable",
+    "HpipmBackend",
+    "OcpStages",
     "QpBackend",
     "QpResult",
+    "SwitchingSolver",
     "available_backends",
+    "hpipm_settings",
     "make_backend",
     "require",
+    "resolve_qp_solver",
 ]
 
 _BIG = 1e20  # a bound at or beyond this is absent (OSQP's 1e30 included)
+log = logging.getLogger(__name__)
 
 
 class BackendUnavailable(ImportError):
@@ -542,6 +550,120 @@ class DaqpBackend(QpBackend):
         return QpResult(x, y, status, int(info["iterations"]))
 
 
+@dataclass(frozen=True)
+class OcpStages:
+    """Where a sparse MPC QP's variables and rows sit in a stage-wise optimal control problem (HPIPM's layout).
+
+    ``var_order[i]`` is the QP variable at position i of [x_0 u_0 x_1 u_1 ... x_N]; ``row_order[i]`` the QP row
+    at position i of [gap_0 con_0 gap_1 con_1 ... gap_{N-1} con_{N-1} con_N], a gap block being the dynamics
+    rows that define x_{k+1} (a diagonal on x_{k+1}, anything on x_k and u_k) and con_k the other rows on x_k and
+    u_k only; ``nx``, ``nu`` and ``ng`` have N + 1 entries each (the last stage may have inputs: the LMPC's
+    slacks).
+    """
+
+    var_order: np.ndarray
+    row_order: np.ndarray
+    nx: tuple[int, ...]
+    nu: tuple[int, ...]
+    ng: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.nx) - 1
+        if n < 1 or len(self.nu) != n + 1 or len(self.ng) != n + 1:
+            raise ValueError(f"OcpStages: nx, nu, ng need N + 1 entries each, got {self.nu}, {self.ng}")
+        if self.var_order.size != sum(self.nx) + sum(self.nu):
+            raise ValueError("OcpStages: var_order does not cover the stages' states and inputs")
+        if self.row_order.size != sum(self.nx[1:]) + sum(self.ng):
+            raise ValueError("OcpStages: row_order does not cover the stages' gaps and constraints")
+
+
+_HPIPM_STATUS = {0: "solved", 1: "max_iter", 2: "error", 3: "error"}  # success, max iter, min step, NaN
+
+
+def hpipm_settings(eps_abs: float, iter_max: int = 30) -> dict[str, Any]:
+    """HPIPM's settings for a controller whose OSQP tolerance is ``eps_abs``: speed_abs (acados' fastest), its
+    exit on the residuals too (``comp_res_exit``: on complementarity alone the multipliers of the NMPC's
+    saturated QPs were up to 5 off stationarity, with it 1e-2), stationarity and complementarity at eps / 10,
+    the rows at eps / 100 (at eps 1e-4: 7-10 iterations on the saturated NMPC, 2 nominal), eps at least 1e-6."""
+    # speed_abs' floor: asked for 1e-9 it stopped "solved" with multipliers 1e-2 off stationarity (at 1e-6: 2e-5)
+    tol = max(eps_abs, 1e-6)
+    return {"mode": "speed_abs", "iter_max": iter_max, "comp_res_exit": 1, "tol_stat": tol / 10.0,
+            "tol_comp": tol / 10.0, "tol_eq": tol / 100.0, "tol_ineq": tol / 100.0}
+
+
+class HpipmBackend(QpBackend):
+    """HPIPM (interior point on the OCP structure: a Riccati recursion per iteration, what acados runs) through
+    ``hpipm_ocp``'s shim over the HPIPM that CasADi's wheels ship: no package beyond CasADi itself.
+
+    ``stages`` (an :class:`OcpStages`) says how the QP is a stage-wise OCP; the other settings go to
+    ``hpipm_ocp.HpipmOcp`` (mode "speed_abs" as acados' fastest, iter_max, mu0, tolerances). HPIPM starts
+    every solve from its own point: no warm start.
+    """
+
+    name = "hpipm"
+
+    def _setup(self) -> None:
+        settings = dict(self.settings)
+        stages = settings.pop("stages", None)
+        if not isinstance(stages, OcpStages):
+            raise ValueError("QP backend 'hpipm' needs stages=OcpStages(...): the QP's stage-wise layout")
+        try:
+            self._ocp = HpipmOcp(self.p_upper, self.a, stages, **settings)
+        except HpipmUnavailable as exc:
+            raise BackendUnavailable(f"QP backend 'hpipm': {exc}") from exc
+        self._ocp.bind(self.p_upper.data, self.a.data, self.q, self.lo, self.hi)
+        # an equality held as a box (the first state's rows): HPIPM's two bound multipliers converge slowly to their
+        # difference (on a tight NMPC QP 4e-4 relative, 0.03 off stationarity), so its multiplier is taken from
+        # the stationarity of its variable instead, which every other row's multiplier fixes
+        eq_box = [(r, j) for r, j in self._ocp.box_rows if self.eq[r]]
+        self._eq_rows_box = np.array([r for r, _ in eq_box], dtype=np.int64)
+        full, pos = _full_from_upper(self.p_upper)
+        cols = [j for _, j in eq_box]
+        # per such variable j: P's column j (positions in the upper data, rows) and A's column j but the box row
+        p_pos = [pos[full.indptr[j] : full.indptr[j + 1]] for j in cols]
+        p_row = [full.indices[full.indptr[j] : full.indptr[j + 1]] for j in cols]
+        a_all = [np.arange(self.a.indptr[j], self.a.indptr[j + 1]) for j in cols]
+        a_pos = [k[self.a.indices[k] != r] for k, (r, _) in zip(a_all, eq_box, strict=True)]
+        self._eq_vars_box = np.array(cols, dtype=np.int64)
+        self._eq_coef_pos = np.array([k[self.a.indices[k] == r][0] for k, (r, _) in zip(a_all, eq_box, strict=True)],
+                                     dtype=np.int64)
+        self._eq_p = (np.concatenate(p_pos) if cols else np.zeros(0, np.int64),
+                      np.concatenate(p_row) if cols else np.zeros(0, np.int64),
+                      np.repeat(np.arange(len(cols)), [len(v) for v in p_pos]))
+        self._eq_a = (np.concatenate(a_pos) if cols else np.zeros(0, np.int64),
+                      self.a.indices[np.concatenate(a_pos)] if cols else np.zeros(0, np.int64),
+                      np.repeat(np.arange(len(cols)), [len(v) for v in a_pos]))
+
+    def _vectors_changed(self, q: bool, bounds: bool) -> None:
+        """Nothing to push: ``_solve`` reads the current data."""
+
+    def _matrices_changed(self, p: bool, a: bool) -> None:
+        """Nothing to push: ``_solve`` reads the current data."""
+
+    def set_iteration_limit(self, iterations: int) -> None:
+        """At most this many iterations per solve (up to the ``iter_max`` it was set up with)."""
+        if not self.built:
+            self.eq = self.lo == self.hi
+            self._setup()
+            self.built = True
+        self._ocp.set_iter_max(min(int(iterations), self._ocp.iter_max_created))
+
+    def _solve(self) -> QpResult:
+        code, iters = self._ocp.solve()
+        x, y = self._ocp.x.copy(), self._ocp.y.copy()
+        if self._eq_rows_box.size:  # y_r = -(P x + q + the other rows' A'y)_j / a_rj
+            (pp, pr, pseg), (ap, ar, aseg) = self._eq_p, self._eq_a
+            k = self._eq_vars_box.size
+            grad = self.q[self._eq_vars_box].copy()
+            grad += np.bincount(pseg, self.p_upper.data[pp] * x[pr], minlength=k)
+            grad += np.bincount(aseg, self.a.data[ap] * y[ar], minlength=k)
+            y[self._eq_rows_box] = -grad / self.a.data[self._eq_coef_pos]
+        status = _HPIPM_STATUS.get(code, "error")
+        if status == "solved" and not (np.isfinite(x).all() and np.isfinite(y).all()):
+            status = "error"
+        return QpResult(x, y, status, iters)
+
+
 BACKENDS: dict[str, Callable[..., QpBackend]] = {
     "osqp": OsqpBackend,
     "piqp": PiqpBackend,
@@ -549,10 +671,11 @@ BACKENDS: dict[str, Callable[..., QpBackend]] = {
     "proxqp": ProxqpBackend,
     "proxqp_dense": lambda **kw: ProxqpBackend(dense=True, **kw),
     "daqp": DaqpBackend,
+    "hpipm": HpipmBackend,
 }
 _MODULES = {"osqp": ("osqp", "osqp"), "piqp": ("piqp", "piqp"), "clarabel": ("clarabel", "clarabel"),
             "proxqp": ("proxsuite", "proxsuite"), "proxqp_dense": ("proxsuite", "proxsuite"),
-            "daqp": ("daqp", "daqp")}
+            "daqp": ("daqp", "daqp"), "hpipm": ("casadi", "casadi")}  # HPIPM ships with CasADi
 
 
 def make_backend(name: str, **settings: Any) -> QpBackend:
@@ -561,6 +684,26 @@ def make_backend(name: str, **settings: Any) -> QpBackend:
         raise ValueError(f"QP backend {name!r}: expected one of {sorted(BACKENDS)}")
     require(*_MODULES[name], name)
     return BACKENDS[name](**settings)
+
+
+def resolve_qp_solver(asked: str, default: str) -> str:
+    """The QP method a controller flies: ``asked`` ("osqp", "hpipm", ...), or for "auto" ``default`` when it
+    can run here, else OSQP with a warning naming why. An asked-for method that cannot run raises
+    :class:`BackendUnavailable` with the reason."""
+    choice = default if asked == "auto" else asked
+    if choice == "osqp":
+        return choice
+    try:
+        if choice in ("hpipm", "osqp+hpipm"):
+            shim_library()
+        else:
+            require(*_MODULES[choice], choice)
+    except (BackendUnavailable, HpipmUnavailable) as exc:
+        if asked != "auto":
+            raise BackendUnavailable(f"qp_solver {choice!r} cannot run here: {exc}") from exc
+        log.warning("qp_solver auto: %s cannot run here (%s); using OSQP", choice, exc)
+        return "osqp"
+    return choice
 
 
 def available_backends() -> list[str]:
@@ -618,7 +761,10 @@ class BackendSolver:
         """OSQP's step size: nothing to do here."""
 
     def update_settings(self, **settings: float | int | bool) -> None:
-        """OSQP's settings: nothing to do here."""
+        """OSQP's settings: only ``max_iter`` applies, where the backend has an iteration limit to set."""
+        limit = getattr(self.backend, "set_iteration_limit", None)
+        if "max_iter" in settings and limit is not None:
+            limit(int(settings["max_iter"]))
 
     def reset(self) -> None:
         self.backend.reset()
@@ -627,3 +773,125 @@ class BackendSolver:
         res = self.backend.solve()
         self.prim_res = 0.0 if res.status == "solved" else math.inf
         return res.x, res.y, res.status, res.iterations
+
+
+class SwitchingSolver:
+    """OSQP while it converges quickly, HPIPM when it does not: ``mpc_common.QpSolver``'s interface over both.
+
+    Nominally a warm-started OSQP converges in 5-10 iterations (0.3 ms on the NMPC against HPIPM's 0.5: two
+    interior-point iterations cost more than five ADMM ones); with bounds active it runs into its cap (1000
+    iterations, 13 ms) where HPIPM needs 7-13 (docs/qp_backends.md). So each solve goes to OSQP capped at
+    ``handover_iterations``; if it stops unsolved, HPIPM solves the same QP. While the bounds stay active (a
+    row within ``active_tol`` of a bound in HPIPM's solution) the next solves go straight to HPIPM; the first
+    solve with none active goes back to OSQP. OSQP gets the data it missed when it next runs. ``last_used``
+    names the solver of the last solve, ``handovers`` counts the solves OSQP handed on.
+    """
+
+    def __init__(self, osqp_solver: QpSolver, backend: QpBackend, handover_iterations: int = 25,
+                 active_tol: float = 1e-6) -> None:
+        self.osqp = osqp_solver
+        self.other = BackendSolver(backend)
+        self.prob = self  # ``PlanReplay.update_qp_settings`` goes through ``prob``
+        self.handover_iterations = int(handover_iterations)
+        self.active_tol = float(active_tol)
+        self.prim_res = math.inf
+        self.last_used = "osqp"
+        self.handovers = 0
+        self._sticky = False
+        self._max_iter = 1000
+        self._pending: dict[str, Any] = {}
+        self._warm: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+
+    @property
+    def n(self) -> int:
+        return self.osqp.n
+
+    @property
+    def m(self) -> int:
+        return self.osqp.m
+
+    @property
+    def time_limit_pending(self) -> bool:
+        return self.osqp.time_limit_pending
+
+    def setup(self, p: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, lo: np.ndarray, hi: np.ndarray,
+              settings: dict) -> None:
+        """Both set up on the same QP; OSQP's ``max_iter`` is kept for ``update_settings`` and capped here."""
+        settings = dict(settings)
+        self._max_iter = int(settings.get("max_iter", self._max_iter))
+        settings["max_iter"] = min(self._max_iter, self.handover_iterations)
+        self.osqp.setup(p, q, a, lo, hi, settings)
+        self.other.setup(p, q, a, lo, hi)
+        self._a = sp.csc_matrix(a).copy()
+        self._a.sort_indices()
+        self._ineq = np.asarray(lo) != np.asarray(hi)
+
+    def update_vectors(self, q: np.ndarray | None = None, lo: np.ndarray | None = None,
+                       hi: np.ndarray | None = None) -> None:
+        self.other.update_vectors(q, lo, hi)
+        for key, value in (("q", q), ("lo", lo), ("hi", hi)):
+            if value is not None:
+                self._pending[key] = value
+
+    def update_matrices(self, px: np.ndarray | None = None, ax: np.ndarray | None = None,
+                        ax_idx: np.ndarray | None = None) -> None:
+        self.other.update_matrices(px, ax, ax_idx)
+        if px is not None:
+            self._pending["px"] = px
+        if ax is not None:
+            if ax_idx is None:
+                self._a.data[:] = ax
+            else:
+                self._a.data[ax_idx] = ax
+            self._pending["ax"] = True
+
+    def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
+        self._warm = (x, y)
+
+    def update_rho(self, rho: float) -> None:
+        self.osqp.update_rho(rho)
+
+    def update_settings(self, **settings: float | int | bool) -> None:
+        """OSQP's settings; ``max_iter`` caps HPIPM too, and OSQP at the handover when that is lower."""
+        if "max_iter" in settings:
+            self._max_iter = int(settings["max_iter"])
+            settings["max_iter"] = min(self._max_iter, self.handover_iterations)
+            self.other.update_settings(max_iter=self._max_iter)
+        self.osqp.update_settings(**settings)
+
+    def reset(self) -> None:
+        self.osqp.reset()
+        self.other.reset()
+        self._sticky = False
+        self.last_used = "osqp"
+
+    def _push_to_osqp(self) -> None:
+        pend, self._pending = self._pending, {}
+        if "q" in pend or "lo" in pend or "hi" in pend:
+            lo = pend.get("lo", self.other.backend.lo if "hi" in pend else None)
+            hi = pend.get("hi", self.other.backend.hi if "lo" in pend else None)
+            self.osqp.update_vectors(pend.get("q"), lo, hi)
+        if "px" in pend or "ax" in pend:
+            self.osqp.update_matrices(pend.get("px"), self._a.data if "ax" in pend else None)
+        x, y = self._warm
+        if x is not None or y is not None:
+            self.osqp.warm_start(x, y)
+
+    def solve(self) -> tuple[np.ndarray, np.ndarray, str, int]:
+        iterations = 0
+        if not self._sticky:
+            self._push_to_osqp()
+            x, y, status, iterations = self.osqp.solve()
+            if status == "solved":
+                self.prim_res = self.osqp.prim_res
+                self.last_used = "osqp"
+                return x, y, status, iterations
+            self.handovers += 1
+        x, y, status, its = self.other.solve()
+        self.prim_res = self.other.prim_res
+        self.last_used = "hpipm"
+        rows = self._a @ x
+        b = self.other.backend
+        slack = np.minimum(b.hi - rows, rows - b.lo)[self._ineq]
+        self._sticky = status == "solved" and bool(slack.size) and float(slack.min()) <= self.active_tol
+        return x, y, status, iterations + its

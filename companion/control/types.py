@@ -220,6 +220,12 @@ class MpcConfig:
     soft_l2: float = Field(
         default=1e6, ge=0.0, description="LMPC: quadratic penalty per stage on the same violation, (m/s, rad)^2"
     )
+    qp_solver: Literal["auto", "osqp", "hpipm", "osqp+hpipm"] = Field(
+        default="auto",
+        description="QP method: OSQP (ADMM), HPIPM (interior point on the stages), OSQP handing over to HPIPM when"
+        " it does not converge quickly, or auto (the NMPC: osqp+hpipm when HPIPM builds here; the LMPC: OSQP):"
+        " docs/qp_backends.md",
+    )
     lmpc_rho: Literal["auto", "duals", "osqp"] = Field(
         default="auto",
         description="LMPC: rho set per solve from the tilt multipliers, OSQP's adaptive rho, or auto (duals for the"

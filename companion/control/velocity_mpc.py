@@ -125,7 +125,8 @@ def velocity_config(cfg: MpcConfig | None) -> VelocityMpcConfig:
         return VelocityMpcConfig()
     if not isinstance(cfg, MpcConfig):
         raise TypeError(f"cfg: expected an MpcConfig, got {type(cfg).__name__}")
-    return VelocityMpcConfig(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
+    # qp_solver is this kind's own (OSQP or IPOPT on its QP): the LMPC's and NMPC's choice does not carry over
+    return VelocityMpcConfig(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "qp_solver"})
 
 
 def _checked_v_max(cfg: VelocityMpcConfig, model: VehicleModel) -> float:

@@ -165,6 +165,9 @@ class ControllerConfig(StrictModel):
     weights: Weights = Field(default_factory=Weights)
     max_error_matters: Bool = False
     reference_mode: Literal["full", "position"] = "full"
+    # the LMPC's and the NMPC's QP method (docs/qp_backends.md); auto: the NMPC on OSQP handing over to HPIPM
+    # when its bounds are active (osqp+hpipm), the LMPC on OSQP
+    qp_solver: Literal["auto", "osqp", "hpipm", "osqp+hpipm"] = "auto"
     mpcc: MpccSettings = Field(default_factory=MpccSettings)
     velocity_mpc: VelocityMpcSettings = Field(default_factory=VelocityMpcSettings)
     _given: dict[str, Any] = PrivateAttr(default_factory=dict)

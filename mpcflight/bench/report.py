@@ -1,13 +1,16 @@
 """`mpcflight bench`: solver timing per controller and horizon, lockstep real-time factor, peers side by side.
 
-Three parts, each printing its numbers (and all of them to ``--json``):
+Four parts, each printing its numbers (and all of them to ``--json``):
 
 1. solver timing: each of our controllers over a list of horizons at its paper rate, median / p99 / max over
    ``solves`` warm-started solves along the closed loop;
 2. lockstep real-time factor: one lockstep flight per controller through the sweep's worker (plant and
    companion over loopback UDP in one process, as a sweep flies them);
 3. peers: our controllers and do-mpc / CasADi Opti on the same OCP in the same closed loop, with the ratios
-   peer / ours of the median solve time and of the RMSE.
+   peer / ours of the median solve time and of the RMSE;
+4. saturated: the NMPC with its tilt bound active and the LMPC at its tilt bound (``mpcflight.bench.saturated``),
+   ours and acados flown side by side, with iterations, cap hits, unsolved ticks, cold restarts and the ratios to
+   acados at the median and p99.
 
 Timings depend on the machine's load (other processes steal the cores): run on a quiet machine to quote them.
 """
@@ -33,15 +36,17 @@ from companion.mission.schema import PAPER_PAIRS
 from mpcflight.bench.peers import PEERS, available_peers
 from mpcflight.bench.problem import DEFAULT_MISSION, bench_problem, our_controllers
 from mpcflight.bench.realtime import TABLE1_MISSION, RealtimeResult, lockstep_realtime, tick_cost_table, with_tick_costs
+from mpcflight.bench.saturated import CASES as SATURATED_CASES
+from mpcflight.bench.saturated import SaturatedRow, ratio_to, run_saturated
 from mpcflight.bench.solvers import SolverResult, ratios, run_solver
 
-__all__ = ["BenchOptions", "BenchReport", "run_bench"]
+__all__ = ["BenchOptions", "BenchReport", "run_bench", "saturated_table"]
 
 
 @dataclass
 class BenchOptions:
     short: bool = False
-    parts: tuple[str, ...] = ("solvers", "realtime", "peers")
+    parts: tuple[str, ...] = ("solvers", "realtime", "peers", "saturated")
     horizons: tuple[int, ...] = (20, 30, 50, 70)
     solves: int | None = None  # per (controller, horizon); default 1000, short 150
     peer_rate_hz: float = 20.0  # the NMPC's paper pair: the OCP the peers solve
@@ -51,6 +56,7 @@ class BenchOptions:
     flight_mission: Path = TABLE1_MISSION
     flight_track_s: float | None = None  # default: the mission's; short 2 s
     out_dir: Path | None = None  # the lockstep flights' logs (default: a temporary folder)
+    saturated_s: float | None = None  # each saturated case's flight; default 10 s, short 3 s
 
 
 @dataclass
@@ -60,6 +66,7 @@ class BenchReport:
     realtime: list[RealtimeResult] = field(default_factory=list)
     peers: list[SolverResult] = field(default_factory=list)
     peer_ratios: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # peer -> ours -> ratios
+    saturated: list[SaturatedRow] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
 
     def to_json(self) -> str:
@@ -114,6 +121,13 @@ def run_bench(opts: BenchOptions, echo: Callable[[str], None] = print) -> BenchR
             echo(f"the flights' output, missions and logs are kept in {out}")
     if "peers" in opts.parts and problem is not None:
         _peers(opts, problem, ours, report, echo)
+    if "saturated" in opts.parts:
+        seconds = opts.saturated_s or (3.0 if opts.short else 10.0)
+        with _quiet_peers():
+            report.saturated, notes = run_saturated(seconds=seconds)
+        report.skipped += notes
+        echo(saturated_table(f"at the limits (side by side, {seconds:g} s each, wall time per solve)",
+                              report.saturated))
     for line in _stand_in_estimates(report):
         echo(line)
     for note in report.skipped:
@@ -169,7 +183,7 @@ def _stand_in_estimates(report: BenchReport) -> list[str]:
 # ------------------------------------------------------------------------------------------------ printing
 def _render(table: Table) -> str:
     out = io.StringIO()
-    Console(file=out, width=160, color_system=None, force_terminal=False, highlight=False).print(table)
+    Console(file=out, width=200, color_system=None, force_terminal=False, highlight=False).print(table)
     return out.getvalue().rstrip("\n")
 
 
@@ -212,4 +226,21 @@ def _ratio_table(ratio: dict[str, dict[str, dict[str, float]]]) -> str:
             r = per.get(name)
             cells += [f"{r['solve_time']:.1f}x", f"{r['rmse']:.2f}"] if r else ["", ""]
         t.add_row(peer, *cells)
+    return _render(t)
+
+
+def saturated_table(title: str, rows: list[SaturatedRow]) -> str:
+    t = Table(title=title, title_justify="left")
+    for col in ("case", "controller", "median ms", "p90 ms", "p99 ms", "max ms", "own median / p99 ms",
+                "iters med / max", "capped", "unsolved", "cold restarts", "RMSE cm", "ours / acados median, p99",
+                "ours / acados' own"):
+        t.add_column(col, justify="left" if col in ("case", "controller") else "right")
+    ratio = {(r[0], r[1]): r[2:] for r in ratio_to(rows)}
+    for r in rows:
+        q = ratio.get((r.case, r.controller))
+        t.add_row(SATURATED_CASES[r.case].label, r.controller, f"{r.median_ms:.3f}", f"{r.p90_ms:.3f}",
+                  f"{r.p99_ms:.3f}", f"{r.max_ms:.2f}", f"{r.own_median_ms:.3f} / {r.own_p99_ms:.3f}",
+                  f"{r.iterations_median:g} / {r.iterations_max}", str(r.cap_hits), str(r.unsolved),
+                  str(r.cold_restarts), f"{r.rmse_cm:.2f}", f"{q[0]:.2f}x, {q[1]:.2f}x" if q else "",
+                  f"{q[2]:.2f}x, {q[3]:.2f}x" if q else "")
     return _render(t)

@@ -8,14 +8,14 @@ from flightcore.cli_args import existing_file, positive_float, positive_int, wri
 from mpcflight.bench.report import BenchOptions, run_bench
 from mpcflight.commands import VERBS
 
-PARTS = ("solvers", "realtime", "peers")
+PARTS = ("solvers", "realtime", "peers", "saturated")
 
 
 def run(args: argparse.Namespace) -> int:
     parts = tuple(p for p in PARTS if p not in set(args.skip)) if args.only is None else tuple(args.only)
     opts = BenchOptions(short=args.short, parts=parts, solves=args.solves, peer_rate_hz=args.peer_rate_hz,
                         peer_horizon_steps=args.peer_horizon, peer_solves=args.peer_solves,
-                        flight_track_s=args.track_s, out_dir=args.out)
+                        flight_track_s=args.track_s, out_dir=args.out, saturated_s=args.saturated_s)
     if args.horizons:
         opts.horizons = tuple(args.horizons)
     if args.mission:
@@ -46,6 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--flight-mission", type=existing_file,
                    help="mission of the lockstep flights (default the Table I one)")
     b.add_argument("--track-s", type=positive_float, help="shorten the lockstep flights' track to this many seconds")
+    b.add_argument("--saturated-s", type=positive_float,
+                   help="flight time of each saturated case (default 10 s; short 3 s)")
     b.add_argument("--out", type=writable_dir, help="keep the lockstep flights' logs here")
     b.add_argument("--json", type=writable_file, help="also write every number to this JSON file")
     b.set_defaults(func=run)

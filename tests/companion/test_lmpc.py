@@ -101,8 +101,9 @@ def test_dare_terminal_cost_is_the_riccati_fixed_point() -> None:
 
 @pytest.mark.parametrize("offset", [np.array([0.3, -0.2, 0.1]), np.array([6.0, -4.0, 2.0])])
 def test_condensed_and_sparse_give_the_same_solution(offset: np.ndarray) -> None:
-    """Same QP, two forms; the far offset makes the tilt and thrust constraints active."""
-    cfg = MpcConfig(horizon_steps=30, qp=TIGHT, max_speed_mps=3.0)
+    """Same QP, two forms (both on OSQP, tight: the forms are compared, not the solvers; tests/test_qp_backends.py
+    holds HPIPM to the same answer); the far offset makes the tilt and thrust constraints active."""
+    cfg = MpcConfig(horizon_steps=30, qp=TIGHT, max_speed_mps=3.0, qp_solver="osqp")
     x0 = np.array([*(np.array([0.0, 0.0, 1.5]) + offset), 0.4, -0.3, 0.1, 0.05, -0.02, 0.6])
     dist = np.array([0.5, -0.3, 0.4])
     ref = window(LISSAJOUS, 1.0, cfg.dt_s, cfg.horizon_steps)
@@ -362,7 +363,8 @@ def test_time_limit_follows_the_budget_and_spares_the_first_solve() -> None:
     assert "time_limit" not in MpcConfig(qp=budget, solve_budget_fraction=math.inf).osqp_kwargs()
     with pytest.raises(ValueError, match="time_limit_s"):
         QpSettings(time_limit_s=-1.0)
-    cfg = MpcConfig(horizon_steps=20, solve_budget_fraction=1e-6 * 40.0, qp=QpSettings(time_limit_s="budget"))
+    cfg = MpcConfig(horizon_steps=20, solve_budget_fraction=1e-6 * 40.0, qp=QpSettings(time_limit_s="budget"),
+                    qp_solver="osqp")  # OSQP's time limit and its chunks
     mpc = LinearMpc(MODEL, cfg)  # a 1 us budget: no ADMM iteration fits
     ref = window(LISSAJOUS, 0.0, cfg.dt_s, 20)
     assert mpc.solve(hover_state(), np.zeros(3), ref).status == "solved"

@@ -167,7 +167,7 @@ def test_the_slack_is_zero_when_the_limits_can_be_met(formulation: str) -> None:
 def test_sparse_and_condensed_agree_past_the_tilt_bound(model: VehicleModel) -> None:
     """Same soft QP, two forms, with the tilt saturated and the measured tilt beyond the bound; the asymmetric
     attitude keeps its (soft) state tilt rows, the symmetric one needs none."""
-    cfg = MpcConfig(horizon_steps=30, qp=TIGHT, max_tilt_rad=0.2)
+    cfg = MpcConfig(horizon_steps=30, qp=TIGHT, max_tilt_rad=0.2, qp_solver="osqp")  # the forms, on one solver
     x0 = np.array([1.0, 0.0, 1.5, 0.0, 1.5, 0.0, 0.35, -0.3, 0.4])
     ref = circle_window(0.0, cfg, 4.4)
     outs = [LinearMpc(model, cfg, form).solve(x0, np.zeros(3), ref) for form in ("condensed", "sparse")]
@@ -183,7 +183,7 @@ def test_the_state_tilt_rows_left_out_are_met_by_the_plan() -> None:
     tilt-saturated plan's attitude still stays inside the gain-scaled octagon; unlike axes keep them."""
     assert len(LinearMpc(quad(), MpcConfig(horizon_steps=10))._cons.kept) == 3
     assert len(LinearMpc(quad(roll_tau_s=0.10, pitch_tau_s=0.16), MpcConfig(horizon_steps=10))._cons.kept) == 7
-    cfg = MpcConfig(max_tilt_rad=SMALL_ANGLE)
+    cfg = MpcConfig(max_tilt_rad=SMALL_ANGLE, qp_solver="osqp")  # OSQP's rho rule (osqp+hpipm hands over instead)
     mpc = LinearMpc(MODEL, cfg)
     x0 = np.array([1.0, 0.0, 1.5, 0.0, 2.1, 0.0, 0.0, 0.0, 0.0])
     for k in range(20):
@@ -198,7 +198,7 @@ def test_the_state_tilt_rows_left_out_are_met_by_the_plan() -> None:
 
 def test_rho_follows_the_tilt_multipliers() -> None:
     """Saturated, rho rises to its plateau (ADMM's best there, ~10); back in hover, to the set-up rho."""
-    cfg = MpcConfig(max_tilt_rad=SMALL_ANGLE)
+    cfg = MpcConfig(max_tilt_rad=SMALL_ANGLE, qp_solver="osqp")  # OSQP's rho rule (osqp+hpipm hands over instead)
     mpc = LinearMpc(MODEL, cfg)
     x0 = np.array([1.0, 0.0, 1.5, 0.0, 2.1, 0.0, 0.0, 0.0, 0.0])
     for k in range(10):

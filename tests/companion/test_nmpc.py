@@ -187,7 +187,7 @@ def test_native_solution_function_matches_numpy() -> None:
 
 
 def test_rho_is_the_nmpcs_and_none_keeps_the_settings() -> None:
-    cfg = MpcConfig(rate_hz=20.0, horizon_steps=10)
+    cfg = MpcConfig(rate_hz=20.0, horizon_steps=10, qp_solver="osqp")
     ours = NonlinearMpc(MODEL, cfg)._qp.prob.settings
     assert ours.rho == pytest.approx(NMPC_RHO) and bool(ours.adaptive_rho) is cfg.qp.adaptive_rho
     given = NonlinearMpc(MODEL, cfg, rho=None)._qp.prob.settings
@@ -210,7 +210,9 @@ def step_reference(target: np.ndarray) -> closed_loop.ReferenceFn:
 # A problem whose solution has the speed, the state tilt and the command disc limits active (checked in the
 # KKT test): attitude gains above 1 (unequal axes) make the state tilt bind before the command does.
 KKT_MODEL = variant(roll={"tau_s": 0.12, "gain": 1.25}, pitch={"tau_s": 0.16, "gain": 1.3})
-KKT_CFG = MpcConfig(rate_hz=20.0, horizon_steps=12, qp=TIGHT, max_speed_mps=0.6, max_tilt_rad=0.2)
+# OSQP: the SQP's own convergence is checked to 1e-6, below what HPIPM's multipliers reach (~1e-4 off
+# stationarity on this QP; tests/test_qp_backends.py holds HPIPM to OSQP's answer)
+KKT_CFG = MpcConfig(rate_hz=20.0, horizon_steps=12, qp=TIGHT, max_speed_mps=0.6, max_tilt_rad=0.2, qp_solver="osqp")
 KKT_X0 = np.array([0.0, 0.0, 1.5, 0.3, 0.1, 0.0, 0.1, -0.17, 0.4])
 KKT_DIST = np.array([0.4, -0.3, 0.2])
 KKT_REF = window(step_reference(np.array([0.8, -0.5, 1.7])), 0.0, KKT_CFG.dt_s, KKT_CFG.horizon_steps)
@@ -333,7 +335,7 @@ def test_further_sqp_iterations_stop_at_the_kkt_threshold_or_the_budget() -> Non
     def second_solve(**kw: object) -> ControlOutput:
         budget = kw.pop("budget", 100.0)
         qp = QpSettings(eps_abs=1e-7, eps_rel=1e-7)
-        cfg = MpcConfig(rate_hz=20.0, horizon_steps=30, qp=qp, solve_budget_fraction=budget)
+        cfg = MpcConfig(rate_hz=20.0, horizon_steps=30, qp=qp, solve_budget_fraction=budget, qp_solver="osqp")
         nm = NonlinearMpc(MODEL, cfg, cold_iterations=1, **kw)
         nm.solve(x0, d, ref)  # cold start: one QP
         return nm.solve(x0, d, ref)  # the same problem again, from that solution
