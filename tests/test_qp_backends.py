@@ -198,20 +198,23 @@ def test_qp_solver_reset_forgets_the_adapted_rho() -> None:
     np.testing.assert_array_equal(x2, x1)
 
 
-@pytest.mark.parametrize("case", ["nmpc_liss5_t035", "lmpc_circle_t015_condensed"])
-def test_two_rounds_from_reset_fly_identically(case: str) -> None:
+@pytest.mark.parametrize(("case", "solver"), [("nmpc_liss5_t035", "osqp"), ("lmpc_circle_t015_condensed", "osqp"),
+                                              ("nmpc_liss5_t035", "osqp+hpipm"), ("lmpc_circle_t015", "osqp+hpipm")])
+def test_two_rounds_from_reset_fly_identically(case: str, solver: str) -> None:
     """Saturated flights: the first round (fresh controller) and one from reset() give identical counts and
-    states (the NMPC differed from its 3rd tick on while OSQP's adapted rho survived the reset)."""
+    states (the NMPC differed from its 3rd tick on while OSQP's adapted rho survived the reset; the switching
+    solver also forgets that it had handed over)."""
     spec = CASES[case]
     model, truth = models()
-    ctrl = build_controller(spec)
+    ctrl = build_controller(spec, solver)
     ref_fn, x0 = case_start(spec)
     rounds = []
     for _ in range(2):
         res = fly(ctrl, model, truth, ref_fn, x0, 2.0, ext_force_enu_n=WIND_N, physics_dt_s=0.002)
         rounds.append(([o.solver_iterations for o in res.outputs], [o.status for o in res.outputs], res.pos_enu_m))
         ctrl.reset()
-    assert max(rounds[0][0]) >= 200  # saturated: OSQP iterates long enough for its rho to move
+    if solver == "osqp":
+        assert max(rounds[0][0]) >= 200  # saturated: OSQP iterates long enough for its rho to move
     assert rounds[1][0] == rounds[0][0]
     assert rounds[1][1] == rounds[0][1]
     np.testing.assert_array_equal(rounds[1][2], rounds[0][2])

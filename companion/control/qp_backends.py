@@ -165,12 +165,18 @@ class QpBackend:
     def _matrices_changed(self, p: bool, a: bool) -> None:
         raise NotImplementedError
 
-    def solve(self) -> QpResult:
-        """Solve the current QP (building the solver on the first call)."""
+    builds_early = False  # True: ``prepare`` may run before the first real bounds (set-up needs none of them)
+
+    def prepare(self) -> None:
+        """Build the solver now (otherwise the first solve does)."""
         if not self.built:
             self.eq = self.lo == self.hi
             self._setup()
             self.built = True
+
+    def solve(self) -> QpResult:
+        """Solve the current QP (building the solver on the first call)."""
+        self.prepare()
         return self._solve()
 
     def _solve(self) -> QpResult:
@@ -601,6 +607,7 @@ class HpipmBackend(QpBackend):
     """
 
     name = "hpipm"
+    builds_early = True  # its set-up needs no bounds: built with the controller, never in the first solve
 
     def _setup(self) -> None:
         settings = dict(self.settings)
@@ -612,27 +619,27 @@ class HpipmBackend(QpBackend):
         except HpipmUnavailable as exc:
             raise BackendUnavailable(f"QP backend 'hpipm': {exc}") from exc
         self._ocp.bind(self.p_upper.data, self.a.data, self.q, self.lo, self.hi)
-        # an equality held as a box (the first state's rows): HPIPM's two bound multipliers converge slowly to their
-        # difference (on a tight NMPC QP 4e-4 relative, 0.03 off stationarity), so its multiplier is taken from
-        # the stationarity of its variable instead, which every other row's multiplier fixes
-        eq_box = [(r, j) for r, j in self._ocp.box_rows if self.eq[r]]
-        self._eq_rows_box = np.array([r for r, _ in eq_box], dtype=np.int64)
+        # an equality held as a box (the first state's rows, l == u at solve time): HPIPM's two bound multipliers
+        # converge slowly to their difference (on a tight NMPC QP 4e-4 relative, 0.03 off stationarity), so its
+        # multiplier is taken from the stationarity of its variable instead, which every other row's fixes.
+        # Prepared for every box row (each bounds its own variable): which are equalities is read per solve
+        boxes = self._ocp.box_rows
+        rows = np.array([r for r, _ in boxes], dtype=np.int64)
+        cols = [j for _, j in boxes]
         full, pos = _full_from_upper(self.p_upper)
-        cols = [j for _, j in eq_box]
-        # per such variable j: P's column j (positions in the upper data, rows) and A's column j but the box row
+        # per boxed variable j: P's column j (positions in the upper data, rows) and A's column j but the box row
         p_pos = [pos[full.indptr[j] : full.indptr[j + 1]] for j in cols]
         p_row = [full.indices[full.indptr[j] : full.indptr[j + 1]] for j in cols]
         a_all = [np.arange(self.a.indptr[j], self.a.indptr[j + 1]) for j in cols]
-        a_pos = [k[self.a.indices[k] != r] for k, (r, _) in zip(a_all, eq_box, strict=True)]
-        self._eq_vars_box = np.array(cols, dtype=np.int64)
-        self._eq_coef_pos = np.array([k[self.a.indices[k] == r][0] for k, (r, _) in zip(a_all, eq_box, strict=True)],
-                                     dtype=np.int64)
-        self._eq_p = (np.concatenate(p_pos) if cols else np.zeros(0, np.int64),
-                      np.concatenate(p_row) if cols else np.zeros(0, np.int64),
-                      np.repeat(np.arange(len(cols)), [len(v) for v in p_pos]))
-        self._eq_a = (np.concatenate(a_pos) if cols else np.zeros(0, np.int64),
-                      self.a.indices[np.concatenate(a_pos)] if cols else np.zeros(0, np.int64),
-                      np.repeat(np.arange(len(cols)), [len(v) for v in a_pos]))
+        a_pos = [k[self.a.indices[k] != r] for k, r in zip(a_all, rows, strict=True)]
+        empty = np.zeros(0, np.int64)
+        self._box_rows, self._box_vars = rows, np.array(cols, dtype=np.int64)
+        self._box_coef_pos = np.array([k[self.a.indices[k] == r][0] for k, r in zip(a_all, rows, strict=True)],
+                                      dtype=np.int64)
+        self._box_p = (np.concatenate(p_pos) if cols else empty, np.concatenate(p_row) if cols else empty,
+                       np.repeat(np.arange(len(cols)), [len(v) for v in p_pos]))
+        a_cat = np.concatenate(a_pos) if cols else empty
+        self._box_a = (a_cat, self.a.indices[a_cat], np.repeat(np.arange(len(cols)), [len(v) for v in a_pos]))
 
     def _vectors_changed(self, q: bool, bounds: bool) -> None:
         """Nothing to push: ``_solve`` reads the current data."""
@@ -642,22 +649,20 @@ class HpipmBackend(QpBackend):
 
     def set_iteration_limit(self, iterations: int) -> None:
         """At most this many iterations per solve (up to the ``iter_max`` it was set up with)."""
-        if not self.built:
-            self.eq = self.lo == self.hi
-            self._setup()
-            self.built = True
+        self.prepare()
         self._ocp.set_iter_max(min(int(iterations), self._ocp.iter_max_created))
 
     def _solve(self) -> QpResult:
         code, iters = self._ocp.solve()
         x, y = self._ocp.x.copy(), self._ocp.y.copy()
-        if self._eq_rows_box.size:  # y_r = -(P x + q + the other rows' A'y)_j / a_rj
-            (pp, pr, pseg), (ap, ar, aseg) = self._eq_p, self._eq_a
-            k = self._eq_vars_box.size
-            grad = self.q[self._eq_vars_box].copy()
+        eq = self.lo[self._box_rows] == self.hi[self._box_rows]
+        if eq.any():  # y_r = -(P x + q + the other rows' A'y)_j / a_rj
+            (pp, pr, pseg), (ap, ar, aseg) = self._box_p, self._box_a
+            k = self._box_vars.size
+            grad = self.q[self._box_vars].copy()
             grad += np.bincount(pseg, self.p_upper.data[pp] * x[pr], minlength=k)
             grad += np.bincount(aseg, self.a.data[ap] * y[ar], minlength=k)
-            y[self._eq_rows_box] = -grad / self.a.data[self._eq_coef_pos]
+            y[self._box_rows[eq]] = -grad[eq] / self.a.data[self._box_coef_pos[eq]]
         status = _HPIPM_STATUS.get(code, "error")
         if status == "solved" and not (np.isfinite(x).all() and np.isfinite(y).all()):
             status = "error"
@@ -742,8 +747,11 @@ class BackendSolver:
 
     def setup(self, p: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, lo: np.ndarray, hi: np.ndarray,
               settings: dict | None = None) -> None:
-        """As ``QpSolver.setup``; OSQP's ``settings`` do not apply (the backend has its own)."""
+        """As ``QpSolver.setup``; OSQP's ``settings`` do not apply (the backend has its own). A backend whose
+        set-up needs no bounds is built here, so that a flight never builds it in a tick."""
         self.backend.setup(p, q, a, lo, hi)
+        if self.backend.builds_early:
+            self.backend.prepare()
 
     def update_vectors(self, q: np.ndarray | None = None, lo: np.ndarray | None = None,
                        hi: np.ndarray | None = None) -> None:
