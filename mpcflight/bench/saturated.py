@@ -10,8 +10,8 @@ chain would have replaced), cold restarts (a tick whose guess had to start again
 
 Cases (``CASES``): Lissajous (5) with the NMPC's tilt bound at 0.35 and 0.15 rad (N 30, 20 Hz), the LMPC on a
 circle of radius 1 m at 1.6 m/s^2 with its tilt bound 0.15 (N 70, 40 Hz: past its feasible set). Ours: the NMPC on
-its default QP method (OSQP handing over to HPIPM), on HPIPM alone and on OSQP alone, the LMPC; acados on the same
-OCP when it is installed.
+its default QP method (OSQP handing over to HPIPM), on HPIPM alone and on OSQP alone, the LMPC likewise; acados on
+the same OCP when it is installed.
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ def _ours(case: SaturatedCase) -> dict[str, Callable[[VehicleModel, MpcConfig], 
     def lmpc_on(solver: str) -> Callable[[VehicleModel, MpcConfig], Controller]:
         return lambda m, c: LinearMpc(m, MpcConfig(**{**_fields(c), "qp_solver": solver}))
 
-    return {"lmpc": LinearMpc, "lmpc (osqp+hpipm)": lmpc_on("osqp+hpipm"), "lmpc (hpipm)": lmpc_on("hpipm")}
+    return {"lmpc": LinearMpc, "lmpc (hpipm)": lmpc_on("hpipm"), "lmpc (osqp)": lmpc_on("osqp")}
 
 
 def _fields(cfg: MpcConfig) -> dict:
