@@ -55,7 +55,7 @@ from companion.control.closed_loop import ReferenceFn, fly  # noqa: E402
 from companion.control.lmpc import LinearMpc  # noqa: E402
 from companion.control.mpc_common import QpSolver  # noqa: E402
 from companion.control.nmpc import NonlinearMpc  # noqa: E402
-from companion.control.qp_backends import BackendUnavailable, QpBackend, make_backend  # noqa: E402
+from companion.control.qp_backends import BackendUnavailable, QpBackend, hpipm_settings, make_backend  # noqa: E402
 from companion.control.types import Controller, MpcConfig  # noqa: E402
 from mpcflight.bench.saturated import circle_reference, fly_side_by_side  # noqa: E402
 
@@ -316,6 +316,9 @@ def backend_rows(cap: Capture, names: list[str]) -> list[tuple[str, Callable[[],
         "proxqp_dense": ("proxqp_dense", PROXQP),
         "daqp": ("daqp", {}),
     }
+    if "hpipm" in names and not cap.name.endswith("condensed"):  # the stages come from the case's controller
+        stages = build_controller(CASES[cap.name])._qp.ocp_stages()  # type: ignore[union-attr]
+        extra["hpipm"] = ("hpipm", {**hpipm_settings(1e-4), "stages": stages})
     for name in names:
         if name in extra:
             backend, settings = extra[name]
@@ -433,8 +436,8 @@ LOOP_BACKENDS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-ALL_BACKENDS = ["osqp", "piqp", "piqp_multistage", "clarabel", "proxqp", "proxqp_dense", "daqp"]
-DEFAULT_BACKENDS = ["osqp", "piqp", "clarabel", "proxqp", "daqp"]  # the two others were 10-15x slower: see docs
+ALL_BACKENDS = ["osqp", "piqp", "piqp_multistage", "clarabel", "proxqp", "proxqp_dense", "daqp", "hpipm"]
+DEFAULT_BACKENDS = ["osqp", "piqp", "clarabel", "proxqp", "daqp", "hpipm"]  # two others were 10-15x slower: docs
 
 
 def main() -> None:

@@ -54,7 +54,7 @@ _SCHEMAS = {
     }, "The mission reference at this control instant (world ENU); phase: takeoff, start_hold, track, ..."),
     CONTROL: object_schema("mpcflight.companion.Control", {
         "t_s": "number", "controller": "string", "status": "string", "solve_time_s": "number",
-        "iterations": "integer", "fallback_level": "integer", "fallback_reason": "string",
+        "iterations": "integer", "qp_solver": "string", "fallback_level": "integer", "fallback_reason": "string",
         "deadline_miss": "boolean", "late_s": "number", "thrust_n": "number", "thrust_norm": "number",
         "att_cmd_rad": ("number", 3),
     }, "One control tick: solver statistics and the setpoint sent (ENU Euler roll/pitch/yaw, thrust).",
@@ -181,7 +181,8 @@ class CompanionLog:
         p(s)) is drawn with the prediction as a small sphere."""
         self._log(CONTROL, t_s, {
             "t_s": t_s, "controller": out.controller, "status": out.status, "solve_time_s": out.solve_time_s,
-            "iterations": out.solver_iterations, "fallback_level": out.fallback_level,
+            "iterations": out.solver_iterations, "qp_solver": out.info.get("qp_solver", ""),
+            "fallback_level": out.fallback_level,
             "fallback_reason": out.fallback_reason, "deadline_miss": deadline_miss, "late_s": late_s,
             "thrust_n": out.thrust_n, "thrust_norm": out.thrust_norm, "att_cmd_rad": out.att_cmd_rad,
         })

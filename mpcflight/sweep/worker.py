@@ -21,13 +21,13 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import psutil
 
 from companion.mission.schema import parse_mission
+from flightcore.fd_output import output_to
 from mpcflight.analysis.summary import CONTROL_TOPIC
 from mpcflight.analysis.tables import flown_controller
 from mpcflight.fly import FlyOptions, fly_in_process
@@ -87,26 +87,6 @@ def init_worker() -> None:
     preload()
 
 
-@contextlib.contextmanager
-def _output_to(path: Path) -> Iterator[None]:
-    """Send this process's stdout/stderr (and so the flight processes') to ``path`` for the duration."""
-    with open(path, "w") as out:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        saved = os.dup(1), os.dup(2)
-        os.dup2(out.fileno(), 1)
-        os.dup2(out.fileno(), 2)
-        try:
-            yield
-        finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            os.close(saved[0])
-            os.close(saved[1])
-
-
 def _cpu_s() -> float:
     """CPU seconds of this process and its waited-for children: the in-process flight's cost."""
     usages = (resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
@@ -151,7 +131,7 @@ def _fly(job: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     mission = parse_mission(job["mission_yaml"], str(mission_path))
     output = out_dir / "output" / f"{run_id}.txt"
     cpu0, t0 = _cpu_s(), time.perf_counter()
-    with _output_to(output):
+    with output_to(output):
         result = fly_in_process(mission, mission_path, FlyOptions(log_dir=out_dir / "logs", progress=False))
     wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
     out: dict[str, Any] = {"wall_s": wall, "cpu_s": cpu, "output": str(output)}

@@ -57,6 +57,7 @@ from companion.control.types import ControlOutput, MpcConfig, ReferenceWindow
 from companion.model.state_layout import MODEL_STATE, MPC_STATE
 from companion.model.vehicle_model import VehicleModel
 from flightcore.codegen import cache_dir
+from flightcore.fd_output import output_to
 from mpcflight.bench.peers.ocp import NU, NXI, PeerMpc, cost_states, step_function
 
 __all__ = ["ACADOS_PACKAGE", "AcadosMpc", "available", "install_hint"]
@@ -163,26 +164,6 @@ def _template(root: Path) -> ModuleType:
 
 
 @contextlib.contextmanager
-def _quiet(log: Path) -> Iterator[None]:
-    """acados prints (from Python, the renderer, make and gcc): into ``log`` at the file-descriptor level."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = os.dup(1), os.dup(2)
-    with open(log, "ab") as out:
-        os.dup2(out.fileno(), 1)
-        os.dup2(out.fileno(), 2)
-        try:
-            yield
-        finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            os.close(saved[0])
-            os.close(saved[1])
-
-
-@contextlib.contextmanager
 def _environ(**values: str) -> Iterator[None]:
     """acados_template finds its install and the renderer through these variables: set only while generating."""
     old = {k: os.environ.get(k) for k in values}
@@ -221,7 +202,7 @@ class AcadosMpc(PeerMpc):
         ocp, key = self._ocp(at, model)
         self.cache_folder = cache_dir() / "acados" / key
         self.build_s = self._generate(at, ocp)  # 0 when the cached build is reused
-        with _quiet(self.cache_folder / "load.log"):
+        with output_to(self.cache_folder / "load.log", "ab"):  # acados prints (Python, renderer, make, gcc)
             _preload(root / "install" / "lib")
             self._solver = at.AcadosOcpSolver(ocp, json_file=str(self.cache_folder / "ocp.json"), build=False,
                                               generate=False, verbose=False)
@@ -300,7 +281,7 @@ class AcadosMpc(PeerMpc):
             install = self.root / "install"
             cwd = os.getcwd()
             try:
-                with (_quiet(folder / "build.log"),
+                with (output_to(folder / "build.log", "ab"),
                       _environ(ACADOS_SOURCE_DIR=str(install), TERA_PATH=str(install / "bin" / "t_renderer"),
                                ACADOS_PYTHON_INTERFACE_PATH=str(self.root / "acados_template"))):
                     os.chdir(folder)  # acados writes a few files into the working directory
