@@ -19,6 +19,7 @@ No timing is asserted: that is the benchmark's (docs/qp_backends.md).
 
 from __future__ import annotations
 
+import itertools
 import sys
 
 import numpy as np
@@ -26,7 +27,7 @@ import pytest
 import scipy.sparse as sp
 
 from bench.bench_nmpc import WIND_N, models
-from bench.bench_qp_backends import CASES, Capture, build_controller, capture, case_start, reference_solutions
+from bench.bench_qp_backends import CASES, Capture, Case, build_controller, capture, case_start, reference_solutions
 from companion.control import hpipm_ocp
 from companion.control.closed_loop import fly
 from companion.control.lmpc import LinearMpc
@@ -313,3 +314,20 @@ def test_the_sparse_lmpc_flies_osqp_handing_over_to_hpipm_by_default() -> None:
         assert all(o.status == "solved" for o in res.outputs)
         used = [o.info["qp_solver"] for o in res.outputs[1:]]
         assert set(used) == expect, case  # the circle: handed over on the first tick, held there
+
+
+@pytest.mark.parametrize(("controller", "mission", "tilt"),
+                         [("nmpc", "lissajous_5", 0.42), ("lmpc", "lissajous_4", 0.15)])
+def test_the_switching_solver_goes_back_to_osqp_when_the_bounds_let_go(controller: str, mission: str,
+                                                                       tilt: float) -> None:
+    """A bound that binds now and then: both solvers fly, back and forth, every tick solved. The LMPC's slacks
+    (s >= 0, at 0 whenever no limit is violated) do not hold it on HPIPM."""
+    spec = Case(controller, mission, tilt)
+    model, truth = models()
+    ref_fn, x0 = case_start(spec)
+    res = fly(build_controller(spec, "auto"), model, truth, ref_fn, x0, 12.0, ext_force_enu_n=WIND_N,
+              physics_dt_s=0.002)
+    used = [o.info["qp_solver"] for o in res.outputs[1:]]
+    assert all(o.status == "solved" for o in res.outputs)
+    assert used.count("osqp") > 20 and used.count("hpipm") > 20
+    assert sum(a != b for a, b in itertools.pairwise(used)) >= 4

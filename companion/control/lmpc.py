@@ -361,8 +361,12 @@ class _QpBase:
         p, q, a_mat = self._setup_qp
         if name == "osqp+hpipm":  # OSQP (its adaptive rho, no chunks) while it converges quickly, HPIPM else
             osqp_settings = {**self.settings, "adaptive_rho": True}
+            # the limits' rows keep HPIPM while they hold; the slacks' s >= 0 rows sit at 0 whenever none is violated
+            nrx, g, n_kept = self.cons.rows_x, self.cons.groups, len(self.cons.kept)
+            slack_rows = (self.m_eq + nrx * np.arange(self.n)[:, None] + 2 * n_kept + np.arange(g)).ravel()
+            limits = np.setdiff1d(np.arange(self.m_eq, a_mat.shape[0]), slack_rows)
             switching = SwitchingSolver(QpSolver(), make_backend("hpipm", stages=self.ocp_stages(), **settings),
-                                        handover_iterations=LMPC_HANDOVER_ITERATIONS)
+                                        handover_iterations=LMPC_HANDOVER_ITERATIONS, watched_rows=limits)
             switching.setup(p, q, a_mat, -np.ones(a_mat.shape[0]), np.ones(a_mat.shape[0]), osqp_settings)
             self.solver = self.prob = switching
             self._rho_from_duals = False

@@ -796,7 +796,9 @@ class SwitchingSolver:
     """
 
     def __init__(self, osqp_solver: QpSolver, backend: QpBackend, handover_iterations: int = 25,
-                 active_tol: float = 1e-6) -> None:
+                 active_tol: float = 1e-6, watched_rows: np.ndarray | None = None) -> None:
+        """``watched_rows`` (indices): the limits whose activity keeps HPIPM; default every inequality row. A
+        soft-limit QP leaves out its slacks' s >= 0 rows: they sit at their bound whenever no limit is violated."""
         self.osqp = osqp_solver
         self.other = BackendSolver(backend)
         self.prob = self  # ``PlanReplay.update_qp_settings`` goes through ``prob``
@@ -809,6 +811,7 @@ class SwitchingSolver:
         self._max_iter = 1000
         self._pending: dict[str, Any] = {}
         self._warm: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+        self._watched = None if watched_rows is None else np.asarray(watched_rows, dtype=np.int64)
 
     @property
     def n(self) -> int:
@@ -832,7 +835,7 @@ class SwitchingSolver:
         self.other.setup(p, q, a, lo, hi)
         self._a = sp.csc_matrix(a).copy()
         self._a.sort_indices()
-        self._ineq = np.asarray(lo) != np.asarray(hi)
+        self._ineq = np.flatnonzero(np.asarray(lo) != np.asarray(hi))
 
     def update_vectors(self, q: np.ndarray | None = None, lo: np.ndarray | None = None,
                        hi: np.ndarray | None = None) -> None:
@@ -900,6 +903,7 @@ class SwitchingSolver:
         self.last_used = "hpipm"
         rows = self._a @ x
         b = self.other.backend
-        slack = np.minimum(b.hi - rows, rows - b.lo)[self._ineq]
+        watched = self._watched if self._watched is not None else self._ineq
+        slack = np.minimum(b.hi - rows, rows - b.lo)[watched]
         self._sticky = status == "solved" and bool(slack.size) and float(slack.min()) <= self.active_tol
         return x, y, status, iterations + its
