@@ -40,6 +40,11 @@ def cache_dir() -> Path:
     return Path(base) / "mpcflight"
 
 
+def c_compiler() -> str | None:
+    """The C compiler the generated code is built with: ``$CC`` (default gcc), else cc; None if neither."""
+    return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+
+
 def code_key(sources: Sequence[str | Path], extra: str = "", cflags: Sequence[str] = DEFAULT_CFLAGS) -> str:
     """Cache key: the sources that build the expression, this file, CasADi, the flags, ``extra`` (the shape)."""
     digest = hashlib.sha256()
@@ -56,7 +61,7 @@ def _compile(
     impossible (``MPCFLIGHT_NO_CODEGEN``, no compiler, a failed build: callers then keep the VM)."""
     if os.environ.get("MPCFLIGHT_NO_CODEGEN"):
         return None
-    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    compiler = c_compiler()
     if compiler is None:
         return None
     try:

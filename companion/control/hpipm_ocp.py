@@ -90,7 +90,7 @@ def shim_library() -> Path:
     target = folder / "hpipm_ocp.so"
     if target.exists():
         return target
-    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    compiler = codegen.c_compiler()
     if compiler is None:
         raise HpipmUnavailable("no C compiler (gcc or cc) to build the HPIPM shim")
     codegen.cache_dir().mkdir(parents=True, exist_ok=True)

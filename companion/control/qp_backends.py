@@ -182,6 +182,31 @@ class QpBackend:
     def _solve(self) -> QpResult:
         raise NotImplementedError
 
+    def _split_rows(self) -> None:
+        """The form of solvers that take equalities apart: the symmetric P (``_p``), the equality rows
+        (``_aeq``) and the others (``_ain``), each with where its entries sit in our data (``_p_pos``,
+        ``_aeq_pos``, ``_ain_pos``; refreshed by ``_refresh_split``), and the row indices of both."""
+        eq, ineq = np.flatnonzero(self.eq), np.flatnonzero(~self.eq)
+        self._eq_rows, self._in_rows = eq, ineq
+        p_full, self._p_pos = _full_from_upper(self.p_upper)
+        self._p = sp.csc_matrix((self.p_upper.data[self._p_pos], p_full.indices, p_full.indptr), shape=p_full.shape)
+        idx = _index_matrix(self.a)
+        parts = []
+        for rows in (eq, ineq):
+            part = idx[rows].tocsc()
+            part.sort_indices()
+            pos, _ = _gather(part)
+            parts.append((sp.csc_matrix((self.a.data[pos], part.indices, part.indptr), shape=part.shape), pos))
+        (self._aeq, self._aeq_pos), (self._ain, self._ain_pos) = parts
+
+    def _refresh_split(self, p: bool, a: bool) -> None:
+        """New values of P and/or A into ``_split_rows``' matrices (their patterns stay)."""
+        if p:
+            self._p.data[:] = self.p_upper.data[self._p_pos]
+        if a:
+            self._aeq.data[:] = self.a.data[self._aeq_pos]
+            self._ain.data[:] = self.a.data[self._ain_pos]
+
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(l, u) with absent bounds as +-inf."""
         lo = np.where(self.lo <= -_BIG, -math.inf, self.lo)
@@ -243,25 +268,15 @@ class PiqpBackend(QpBackend):
     def _setup(self) -> None:
         piqp = require("piqp", "piqp", self.name)
         self._piqp = piqp
-        eq, ineq = np.flatnonzero(self.eq), np.flatnonzero(~self.eq)
-        self._eq_rows, self._in_rows = eq, ineq
-        p_full, self._p_pos = _full_from_upper(self.p_upper)
-        self._p = sp.csc_matrix((self.p_upper.data[self._p_pos], p_full.indices, p_full.indptr), shape=p_full.shape)
-        idx = _index_matrix(self.a)
-        a_eq, g = idx[eq].tocsc(), idx[ineq].tocsc()
-        a_eq.sort_indices()
-        g.sort_indices()
-        self._aeq_pos, _ = _gather(a_eq)
-        self._g_pos, _ = _gather(g)
-        self._aeq = sp.csc_matrix((self.a.data[self._aeq_pos], a_eq.indices, a_eq.indptr), shape=a_eq.shape)
-        self._g = sp.csc_matrix((self.a.data[self._g_pos], g.indices, g.indptr), shape=g.shape)
+        self._split_rows()
+        eq, ineq = self._eq_rows, self._in_rows
         self.solver = piqp.SparseSolver()
         s = self.solver.settings
         s.verbose = False
         for key, value in self.settings.items():
             setattr(s, key, getattr(piqp, value) if key == "kkt_solver" else value)
         lo, hi = self._bounds()
-        self.solver.setup(self._p, self.q, self._aeq, self.lo[eq], self._g, lo[ineq], hi[ineq])
+        self.solver.setup(self._p, self.q, self._aeq, self.lo[eq], self._ain, lo[ineq], hi[ineq])
         self._status = {int(getattr(piqp, k)): v for k, v in _PIQP_STATUS.items()}
         self._dirty: dict[str, Any] = {}
 
@@ -273,13 +288,11 @@ class PiqpBackend(QpBackend):
             self._dirty.update(b=self.lo[self._eq_rows], h_l=lo[self._in_rows], h_u=hi[self._in_rows])
 
     def _matrices_changed(self, p: bool, a: bool) -> None:
+        self._refresh_split(p, a)
         if p:
-            self._p.data[:] = self.p_upper.data[self._p_pos]
             self._dirty["P"] = self._p
         if a:
-            self._aeq.data[:] = self.a.data[self._aeq_pos]
-            self._g.data[:] = self.a.data[self._g_pos]
-            self._dirty.update(A=self._aeq, G=self._g)
+            self._dirty.update(A=self._aeq, G=self._ain)
 
     def _solve(self) -> QpResult:
         if self._dirty:
@@ -375,18 +388,8 @@ class ProxqpBackend(QpBackend):
         proxsuite = require("proxsuite", "proxsuite", self.name)
         pq = proxsuite.proxqp
         self._pq = pq
-        eq, ineq = np.flatnonzero(self.eq), np.flatnonzero(~self.eq)
-        self._eq_rows, self._in_rows = eq, ineq
-        p_full, self._p_pos = _full_from_upper(self.p_upper)
-        self._p = sp.csc_matrix((self.p_upper.data[self._p_pos], p_full.indices, p_full.indptr), shape=p_full.shape)
-        idx = _index_matrix(self.a)
-        a_eq, c = idx[eq].tocsc(), idx[ineq].tocsc()
-        a_eq.sort_indices()
-        c.sort_indices()
-        self._aeq_pos, _ = _gather(a_eq)
-        self._c_pos, _ = _gather(c)
-        self._aeq = sp.csc_matrix((self.a.data[self._aeq_pos], a_eq.indices, a_eq.indptr), shape=a_eq.shape)
-        self._c = sp.csc_matrix((self.a.data[self._c_pos], c.indices, c.indptr), shape=c.shape)
+        self._split_rows()
+        eq, ineq = self._eq_rows, self._in_rows
         module = pq.dense if self.dense else pq.sparse
         self.solver = module.QP(self.n, eq.size, ineq.size)
         s = self.solver.settings
@@ -404,8 +407,8 @@ class ProxqpBackend(QpBackend):
 
     def _mats(self) -> tuple[Any, Any, Any]:
         if self.dense:
-            return self._p.toarray(), self._aeq.toarray(), self._c.toarray()
-        return self._p, self._aeq, self._c
+            return self._p.toarray(), self._aeq.toarray(), self._ain.toarray()
+        return self._p, self._aeq, self._ain
 
     def _vectors_changed(self, q: bool, bounds: bool) -> None:
         if q:
@@ -415,11 +418,7 @@ class ProxqpBackend(QpBackend):
             self._dirty.update(b=self.lo[self._eq_rows].copy(), l=lo[self._in_rows].copy(), u=hi[self._in_rows].copy())
 
     def _matrices_changed(self, p: bool, a: bool) -> None:
-        if p:
-            self._p.data[:] = self.p_upper.data[self._p_pos]
-        if a:
-            self._aeq.data[:] = self.a.data[self._aeq_pos]
-            self._c.data[:] = self.a.data[self._c_pos]
+        self._refresh_split(p, a)
         if p or a:
             h, a_eq, c = self._mats()
             self._dirty.update(H=h, A=a_eq, C=c)
@@ -833,16 +832,15 @@ class SwitchingSolver:
         settings["max_iter"] = min(self._max_iter, self.handover_iterations)
         self.osqp.setup(p, q, a, lo, hi, settings)
         self.other.setup(p, q, a, lo, hi)
-        self._a = sp.csc_matrix(a).copy()
-        self._a.sort_indices()
         self._ineq = np.flatnonzero(np.asarray(lo) != np.asarray(hi))
 
+    # HPIPM's backend keeps the current q, l, u and A (``QpBackend``): OSQP is pushed from there when it next
+    # runs; P goes as the caller gave it (OSQP's own upper pattern)
     def update_vectors(self, q: np.ndarray | None = None, lo: np.ndarray | None = None,
                        hi: np.ndarray | None = None) -> None:
         self.other.update_vectors(q, lo, hi)
-        for key, value in (("q", q), ("lo", lo), ("hi", hi)):
-            if value is not None:
-                self._pending[key] = value
+        self._pending["q"] = self._pending.get("q", False) or q is not None
+        self._pending["bounds"] = self._pending.get("bounds", False) or lo is not None or hi is not None
 
     def update_matrices(self, px: np.ndarray | None = None, ax: np.ndarray | None = None,
                         ax_idx: np.ndarray | None = None) -> None:
@@ -850,10 +848,6 @@ class SwitchingSolver:
         if px is not None:
             self._pending["px"] = px
         if ax is not None:
-            if ax_idx is None:
-                self._a.data[:] = ax
-            else:
-                self._a.data[ax_idx] = ax
             self._pending["ax"] = True
 
     def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
@@ -878,12 +872,12 @@ class SwitchingSolver:
 
     def _push_to_osqp(self) -> None:
         pend, self._pending = self._pending, {}
-        if "q" in pend or "lo" in pend or "hi" in pend:
-            lo = pend.get("lo", self.other.backend.lo if "hi" in pend else None)
-            hi = pend.get("hi", self.other.backend.hi if "lo" in pend else None)
-            self.osqp.update_vectors(pend.get("q"), lo, hi)
-        if "px" in pend or "ax" in pend:
-            self.osqp.update_matrices(pend.get("px"), self._a.data if "ax" in pend else None)
+        b = self.other.backend
+        if pend.get("q") or pend.get("bounds"):
+            bounds = pend.get("bounds")
+            self.osqp.update_vectors(b.q if pend.get("q") else None, b.lo if bounds else None, b.hi if bounds else None)
+        if "px" in pend or pend.get("ax"):
+            self.osqp.update_matrices(pend.get("px"), b.a.data if pend.get("ax") else None)
         x, y = self._warm
         if x is not None or y is not None:
             self.osqp.warm_start(x, y)
@@ -901,8 +895,8 @@ class SwitchingSolver:
         x, y, status, its = self.other.solve()
         self.prim_res = self.other.prim_res
         self.last_used = "hpipm"
-        rows = self._a @ x
         b = self.other.backend
+        rows = b.a @ x
         watched = self._watched if self._watched is not None else self._ineq
         slack = np.minimum(b.hi - rows, rows - b.lo)[watched]
         self._sticky = status == "solved" and bool(slack.size) and float(slack.min()) <= self.active_tol

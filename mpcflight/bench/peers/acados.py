@@ -56,7 +56,7 @@ import numpy as np
 from companion.control.types import ControlOutput, MpcConfig, ReferenceWindow
 from companion.model.state_layout import MODEL_STATE, MPC_STATE
 from companion.model.vehicle_model import VehicleModel
-from flightcore.codegen import cache_dir
+from flightcore.codegen import c_compiler, cache_dir
 from flightcore.fd_output import output_to
 from mpcflight.bench.peers.ocp import NU, NXI, PeerMpc, cost_states, step_function
 
@@ -132,7 +132,7 @@ def _probe() -> tuple[str | None, Path | None]:
     if not os.access(tera, os.X_OK):
         return f"acados' template renderer {tera} is missing or not executable: {install_hint()}", None
     missing = [tool for tool in ("make",) if shutil.which(tool) is None]
-    if shutil.which(os.environ.get("CC", "gcc")) is None and shutil.which("cc") is None:
+    if c_compiler() is None:
         missing.append("a C compiler (gcc)")
     if missing:
         return f"acados generates and compiles C code: {' and '.join(missing)} not found", None
